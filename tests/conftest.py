@@ -1,0 +1,43 @@
+"""Shared fixtures: small meshes and a way to run the CLI in a fresh process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import usdface  # noqa: F401  (registers the schemas before any test opens a stage)
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_cli(*args, cwd=None):
+    """Run ``python -m usdface.cli ARGS`` in a fresh process; returns the CompletedProcess."""
+    return subprocess.run([sys.executable, "-m", "usdface.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or REPO, timeout=300)
+
+
+def octahedron():
+    """A closed, outward-oriented octahedron: (6, 3) points, (8, 3) faces."""
+    p = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    return p, f
+
+
+def grid_patch(n=4):
+    """An open (n+1) x (n+1) grid of triangles in the XY plane, slightly bent, with per-vertex UVs."""
+    u, v = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1), indexing="ij")
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    points = np.stack([u.ravel() * 10, v.ravel() * 10, np.sin(u.ravel() * 2) * np.cos(v.ravel())], 1)
+    uv = np.stack([u.ravel(), v.ravel()], 1)
+    return points, faces, uv
+
+
+@pytest.fixture
+def cli():
+    return run_cli

@@ -1,0 +1,114 @@
+"""The ``usdface`` command line: one sub-command per capability, no logic of its own.
+
+Errors a user can cause (:class:`usdface.errors.UsdFaceError`) are printed
+as one line on standard error with exit status 1; an interrupt exits 130.
+Nothing is half-written in either case (layers are saved atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+
+def _cmd_check(args) -> int:
+    from usdface.usd import validate
+
+    status = 0
+    for path in args.files:
+        problems = validate.check_file(path)
+        errors = [p for p in problems if p.severity == validate.ERROR]
+        for p in problems:
+            if p.severity != validate.INFO or args.verbose:
+                print(f"{path}: {p}")
+        if errors:
+            status = 1
+        print(f"{path}: {len(errors)} errors, {sum(p.severity == validate.WARNING for p in problems)} warnings")
+    return status
+
+
+def _cmd_subdivide(args) -> int:
+    from usdface.usd import subdivide
+
+    for s in subdivide.subdivide_file(args.input, args.output, args.level, args.limit):
+        print(f"{s['prim']}: {s['vertices'][0]} -> {s['vertices'][1]} vertices, "
+              f"{s['faces'][0]} -> {s['faces'][1]} triangles"
+              + (f", {s['time_samples']} time samples" if s["time_samples"] else ""))
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _cmd_basemesh(args) -> int:
+    from usdface.geometry import basemesh
+
+    face = basemesh.load_base_mesh(args.base)
+    out = basemesh.save_base_mesh(face, args.output, {"parameters": {"source": str(args.base or basemesh.DEFAULT_PATH)}})
+    print(f"{len(face.points)} vertices, {len(face.faces)} triangles, {len(face.sharp_edges)} sharp edges, "
+          f"{len(face.features)} features, {len(face.lip_pairs)} lip pairs -> {out}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from usdface import demo
+
+    demo.run(args.output, level=args.level)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    import usdface
+
+    parser = argparse.ArgumentParser(
+        prog="usdface",
+        description="Measured faces to layered USD assets (Marschner, Guenter & Raghupathy, EGWR 2000).")
+    parser.add_argument("--version", action="version", version=f"usdface {usdface.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("check", help="validate USD files (UsdValidation + usdface's conventions)")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("-v", "--verbose", action="store_true", help="also print informational findings")
+    p.set_defaults(func=_cmd_check)
+
+    p = sub.add_parser("subdivide", help="pre-tessellate every Loop mesh of a layer with usdface's operators")
+    p.add_argument("input", metavar="IN.usda")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
+    p.add_argument("--level", type=int, default=2, help="subdivision level (default 2)")
+    p.add_argument("--limit", action="store_true", help="move points to the limit surface (and author limit normals)")
+    p.set_defaults(func=_cmd_subdivide)
+
+    p = sub.add_parser("basemesh", help="export the generic base face mesh")
+    p.add_argument("-o", "--output", required=True, metavar="base.usda")
+    p.add_argument("--base", default=None, help="read another base mesh layer instead of the shipped one")
+    p.set_defaults(func=_cmd_basemesh)
+
+    p = sub.add_parser("demo", help="run the pipeline on the shipped sample into a folder")
+    p.add_argument("-o", "--output", default="demo", metavar="DIR", help="output folder (default ./demo)")
+    p.add_argument("--level", type=int, default=3, help="render mesh subdivision level (default 3)")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``usdface`` console script."""
+    from usdface.errors import UsdFaceError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"usdface: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show_warning
+    try:
+        return int(args.func(args) or 0)
+    except UsdFaceError as exc:
+        print(f"usdface: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("usdface: interrupted; no output was changed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

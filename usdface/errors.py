@@ -1,0 +1,27 @@
+"""The one exception type for errors a user can cause.
+
+The CLI prints ``str(error)`` as a single line and exits non-zero; a message
+names the file (when there is one) and the problem, and says how to fix it
+where that is not obvious.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+class UsdFaceError(Exception):
+    """An error caused by the input (a file, a parameter), not by a bug.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in one line.
+    path : str or os.PathLike, optional
+        The file the problem is in; it is put at the front of the message.
+    """
+
+    def __init__(self, message: str, path: str | os.PathLike | None = None):
+        self.path = None if path is None else os.fspath(path)
+        self.message = message
+        super().__init__(f"{self.path}: {message}" if self.path else message)

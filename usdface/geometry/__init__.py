@@ -1,0 +1,1 @@
+"""Triangle-mesh geometry: Loop subdivision with sharp edges, the base face mesh, spatial queries."""

@@ -1,0 +1,413 @@
+"""Reading and writing meshes: Loop control meshes with sharp edges, render meshes, FaceMeshAPI.
+
+Arrays cross the boundary with ``Vt.*Array.FromNumpy`` and ``np.asarray``;
+there is no per-element loop. Sharp edges are authored as
+``creaseIndices/creaseLengths/creaseSharpnesses``: one crease per sharp chain,
+sharpness 10 (infinitely sharp, ``UsdGeom.Mesh.SHARPNESS_INFINITE``).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+from usdface.geometry.facemesh import FaceMesh
+from usdface.usd import schema
+
+#: Sharpness at or above which USD (OpenSubdiv) treats an edge as infinitely sharp.
+INFINITELY_SHARP = 10.0
+
+
+@dataclass
+class LoopMeshData:
+    """A Loop ``UsdGeomMesh`` read from a stage.
+
+    Attributes
+    ----------
+    path : str
+        Prim path.
+    points : (V, 3) float64 array
+    faces : (F, 3) int64 array
+    sharp_edges : (S, 2) int64 array
+        Infinitely sharp edges, sorted pairs.
+    uv : (N, 2) float64 array or None
+        ``primvars:st`` values.
+    uv_indices : (F, 3) int64 array or None
+        Face-varying index of each face corner into ``uv`` (None when ``uv`` is per vertex).
+    face : FaceMesh or None
+        The usdface structure when the prim has ``FaceMeshAPI``.
+    """
+
+    path: str
+    points: np.ndarray
+    faces: np.ndarray
+    sharp_edges: np.ndarray
+    uv: np.ndarray | None = None
+    uv_indices: np.ndarray | None = None
+    face: FaceMesh | None = None
+
+
+def sharp_chains(sharp_edges: np.ndarray) -> list[np.ndarray]:
+    """Split sharp edges into vertex chains (paths and loops) for authoring as creases.
+
+    Parameters
+    ----------
+    sharp_edges : (S, 2) int array
+
+    Returns
+    -------
+    list of (k,) int64 arrays
+        Each chain's vertices in order; a closed loop repeats its first vertex at the end.
+        Vertices where three or more sharp edges meet end chains.
+    """
+    # Chains are few and short (a handful per face); this walks edges, not mesh elements.
+    edges = [tuple(map(int, e)) for e in np.asarray(sharp_edges).reshape(-1, 2)]
+    adj: dict[int, list[int]] = {}
+    for a, b in edges:
+        adj.setdefault(a, []).append(b)
+        adj.setdefault(b, []).append(a)
+    unused = {frozenset(e) for e in edges}
+    chains = []
+
+    def walk(start, nxt):
+        chain = [start, nxt]
+        unused.discard(frozenset((start, nxt)))
+        while len(adj[chain[-1]]) == 2:
+            cand = [v for v in adj[chain[-1]] if frozenset((chain[-1], v)) in unused]
+            if not cand:
+                break
+            unused.discard(frozenset((chain[-1], cand[0])))
+            chain.append(cand[0])
+        return chain
+
+    for v in sorted(adj, key=lambda v: (len(adj[v]) == 2, v)):
+        for w in adj[v]:
+            if frozenset((v, w)) in unused:
+                chains.append(np.array(walk(v, w), dtype=np.int64))
+    return chains
+
+
+def write_loop_mesh(stage, prim_path: str, points, faces, sharp_edges=None, uv=None, uv_indices=None):
+    """Define a Loop subdivision ``UsdGeomMesh`` at ``prim_path``.
+
+    Parameters
+    ----------
+    points : (V, 3) float array
+    faces : (F, 3) int array
+    sharp_edges : (S, 2) int array, optional
+        Infinitely sharp edges.
+    uv : (V, 2) or (N, 2) float array, optional
+        Texture coordinates, authored as face-varying ``primvars:st`` (indexed).
+    uv_indices : (F, 3) int array, optional
+        Index of each face corner into ``uv``; default: ``faces`` (one UV per vertex).
+
+    Returns
+    -------
+    pxr.UsdGeom.Mesh
+    """
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    points = np.asarray(points, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    mesh = UsdGeom.Mesh.Define(stage, prim_path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.loop)
+    # Boundary edges sharp, boundary vertices with one face not corners: the rules of loop.py.
+    mesh.CreateInterpolateBoundaryAttr(UsdGeom.Tokens.edgeOnly)
+    # usdface refines face-varying UVs linearly; tell OpenSubdiv clients to do the same.
+    mesh.CreateFaceVaryingLinearInterpolationAttr(UsdGeom.Tokens.all)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    if sharp_edges is not None and len(sharp_edges):
+        chains = sharp_chains(sharp_edges)
+        mesh.CreateCreaseIndicesAttr(Vt.IntArray.FromNumpy(np.concatenate(chains).astype(np.int32)))
+        mesh.CreateCreaseLengthsAttr(Vt.IntArray.FromNumpy(np.array([len(c) for c in chains], np.int32)))
+        mesh.CreateCreaseSharpnessesAttr(Vt.FloatArray.FromNumpy(np.full(len(chains), INFINITELY_SHARP, np.float32)))
+    if uv is not None:
+        _write_st(mesh, uv, faces if uv_indices is None else uv_indices)
+    return mesh
+
+
+def _write_st(mesh, uv, uv_indices):
+    from pxr import Sdf, UsdGeom, Vt
+
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                  UsdGeom.Tokens.faceVarying)
+    pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(uv, dtype=np.float32).reshape(-1, 2)))
+    pv.SetIndices(Vt.IntArray.FromNumpy(np.asarray(uv_indices, dtype=np.int32).ravel()))
+
+
+def write_render_mesh(stage, prim_path: str, points, faces, uv=None, uv_indices=None, normals=None,
+                      primvars: dict | None = None):
+    """Define a polygonal (``subdivisionScheme = none``) triangle mesh at ``prim_path``.
+
+    Parameters
+    ----------
+    points : (V, 3) float array
+    faces : (F, 3) int array
+    uv, uv_indices : as in :func:`write_loop_mesh`
+    normals : (V, 3) float array, optional
+        Vertex normals (authored with ``vertex`` interpolation).
+    primvars : dict of str to (V,) or (V, k) float array, optional
+        Extra per-vertex float primvars (e.g. ``displacement``, ``fitError``).
+    """
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    points = np.asarray(points, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    mesh = UsdGeom.Mesh.Define(stage, prim_path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    if normals is not None:
+        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(normals, np.float32)))
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    if uv is not None:
+        _write_st(mesh, uv, faces if uv_indices is None else uv_indices)
+    api = UsdGeom.PrimvarsAPI(mesh)
+    for name, values in (primvars or {}).items():
+        values = np.asarray(values, dtype=np.float32)
+        if values.ndim == 1:
+            pv = api.CreatePrimvar(name, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+            pv.Set(Vt.FloatArray.FromNumpy(values))
+        elif values.shape[1] == 3:
+            pv = api.CreatePrimvar(name, Sdf.ValueTypeNames.Float3Array, UsdGeom.Tokens.vertex)
+            pv.Set(Vt.Vec3fArray.FromNumpy(values))
+        else:
+            raise ValueError(f"primvar {name}: unsupported shape {values.shape}")
+    return mesh
+
+
+def apply_face_api(mesh, face: FaceMesh, role: str = "control", level: int = 0) -> None:
+    """Apply ``FaceMeshAPI`` to a mesh and author the face structure (features, lip pairs)."""
+    from pxr import Gf, Sdf, Vt
+
+    prim = mesh.GetPrim()
+    if not prim.ApplyAPI(schema.FACE_MESH_API):
+        raise RuntimeError("FaceMeshAPI is not registered (usdface must be imported before any stage is opened)")
+    names = sorted(face.features)
+    prim.GetAttribute("usdface:meshRole").Set(role)
+    prim.GetAttribute("usdface:subdivisionLevel").Set(int(level))
+    prim.GetAttribute("usdface:featureNames").Set(Vt.TokenArray(names))
+    prim.GetAttribute("usdface:featureIndices").Set(Vt.IntArray([face.features[n] for n in names]))
+    prim.GetAttribute("usdface:lipPairs").Set(Vt.Vec2iArray.FromNumpy(face.lip_pairs.astype(np.int32).reshape(-1, 2)))
+
+
+def _attr_array(prim, name, dtype):
+    attr = prim.GetAttribute(name)
+    value = attr.Get() if attr else None
+    return None if value is None else np.asarray(value, dtype=dtype)
+
+
+def read_face_structure(prim) -> tuple[dict[str, int], np.ndarray] | None:
+    """Features and lip pairs authored by ``FaceMeshAPI``, or None when the prim lacks it."""
+    if not prim.HasAPI(schema.FACE_MESH_API):
+        return None
+    names = prim.GetAttribute("usdface:featureNames").Get() or []
+    idx = _attr_array(prim, "usdface:featureIndices", np.int64)
+    idx = np.zeros(0, np.int64) if idx is None else idx
+    if len(names) != len(idx):
+        raise UsdFaceError(f"{prim.GetPath()}: usdface:featureNames and usdface:featureIndices differ in length "
+                           f"({len(names)} vs {len(idx)})")
+    pairs = _attr_array(prim, "usdface:lipPairs", np.int64)
+    pairs = np.zeros((0, 2), np.int64) if pairs is None else pairs.reshape(-1, 2)
+    return dict(zip(map(str, names), map(int, idx))), pairs
+
+
+def read_mesh_arrays(mesh, time=None, source: str | os.PathLike | None = None):
+    """Points, triangles and UVs of a ``UsdGeomMesh``, checked.
+
+    Returns
+    -------
+    points : (V, 3) float64, faces : (F, 3) int64, uv : (N, 2) float64 or None, uv_indices : (F, 3) int64 or None
+    """
+    from pxr import Usd, UsdGeom
+
+    time = Usd.TimeCode.Default() if time is None else time
+    where = f"{mesh.GetPath()}"
+    points = mesh.GetPointsAttr().Get(time)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    if points is None or counts is None or indices is None or len(points) == 0 or len(counts) == 0:
+        raise UsdFaceError(f"mesh {where} has no points or faces", source)
+    points = np.asarray(points, dtype=np.float64)
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    if not np.isfinite(points).all():
+        raise UsdFaceError(f"mesh {where} has NaN or infinite points", source)
+    if counts.sum() != len(indices):
+        raise UsdFaceError(f"mesh {where}: faceVertexCounts add up to {counts.sum()} but there are "
+                           f"{len(indices)} faceVertexIndices", source)
+    if (counts != 3).any():
+        bad = int(np.flatnonzero(counts != 3)[0])
+        raise UsdFaceError(f"mesh {where} has {int((counts != 3).sum())} non-triangle faces (face {bad} has "
+                           f"{int(counts[bad])} vertices); Loop subdivision needs triangles", source)
+    if indices.min() < 0 or indices.max() >= len(points):
+        raise UsdFaceError(f"mesh {where}: faceVertexIndices reach vertex {int(indices.max())} "
+                           f"but there are {len(points)} points", source)
+    faces = indices.reshape(-1, 3)
+    if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+        faces = faces[:, ::-1].copy()
+    uv = uv_indices = None
+    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    if pv and pv.HasValue():
+        uv = np.asarray(pv.Get(time), dtype=np.float64).reshape(-1, 2)
+        interp = pv.GetInterpolation()
+        if interp == UsdGeom.Tokens.faceVarying:
+            uv_indices = (np.asarray(pv.GetIndices(time), np.int64) if pv.IsIndexed()
+                          else np.arange(len(indices), dtype=np.int64)).reshape(-1, 3)
+            if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+                uv_indices = uv_indices[:, ::-1].copy()
+        elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            if pv.IsIndexed():
+                uv = uv[np.asarray(pv.GetIndices(time), np.int64)]
+            uv_indices = None
+        else:
+            warnings.warn(f"{source or ''}: {where} primvars:st has {interp} interpolation; ignored")
+            uv = None
+        if uv is not None and uv_indices is not None and len(uv_indices) and uv_indices.max() >= len(uv):
+            raise UsdFaceError(f"mesh {where}: primvars:st indices exceed its {len(uv)} values", source)
+    return points, faces, uv, uv_indices
+
+
+def read_sharp_edges(mesh, source: str | os.PathLike | None = None) -> np.ndarray:
+    """The infinitely sharp edges of a mesh from ``creaseIndices/creaseLengths/creaseSharpnesses``.
+
+    ``creaseSharpnesses`` may hold one value per crease or one per crease
+    edge (both are valid USD). Edges with sharpness of at least 10 are
+    infinitely sharp; lower, semi-sharp values are treated as smooth with a
+    warning (usdface's rules have only sharp and smooth edges).
+
+    Returns
+    -------
+    (S, 2) int64 array of sorted vertex pairs (not yet checked against the mesh's edges)
+    """
+    where = f"{mesh.GetPath()}"
+    ci = mesh.GetCreaseIndicesAttr().Get()
+    cl = mesh.GetCreaseLengthsAttr().Get()
+    cs = mesh.GetCreaseSharpnessesAttr().Get()
+    if not ci and not cl:
+        return np.zeros((0, 2), np.int64)
+    ci = np.asarray(ci if ci is not None else [], np.int64)
+    cl = np.asarray(cl if cl is not None else [], np.int64)
+    cs = np.asarray(cs if cs is not None else [], np.float64)
+    if (cl < 2).any() or cl.sum() != len(ci):
+        raise UsdFaceError(f"mesh {where}: creaseLengths {cl.tolist()[:8]} do not add up to the "
+                           f"{len(ci)} creaseIndices (each crease needs at least 2 vertices)", source)
+    n_edges = int((cl - 1).sum())
+    if len(cs) == len(cl):
+        per_edge = np.repeat(cs, cl - 1)
+    elif len(cs) == n_edges:
+        per_edge = cs
+    else:
+        raise UsdFaceError(f"mesh {where}: {len(cs)} creaseSharpnesses for {len(cl)} creases "
+                           f"({n_edges} crease edges)", source)
+    starts = np.concatenate([[0], np.cumsum(cl)[:-1]])
+    # Edge j of crease c joins ci[starts[c] + j] and ci[starts[c] + j + 1].
+    first = np.concatenate([np.arange(s, s + l - 1) for s, l in zip(starts, cl)]) if len(cl) else np.zeros(0, int)
+    pairs = np.stack([ci[first], ci[first + 1]], axis=1)
+    sharp = per_edge >= INFINITELY_SHARP
+    semi = (per_edge > 0) & ~sharp
+    if semi.any():
+        warnings.warn(f"{os.fspath(source) + ': ' if source else ''}{where}: {int(semi.sum())} semi-sharp crease "
+                      f"edges (sharpness < {INFINITELY_SHARP:g}) are treated as smooth")
+    return np.unique(np.sort(pairs[sharp], axis=1), axis=0).reshape(-1, 2)
+
+
+def read_loop_mesh(mesh, time=None, source: str | os.PathLike | None = None) -> LoopMeshData:
+    """Read a Loop ``UsdGeomMesh`` with its sharp edges, UVs and (if applied) FaceMeshAPI structure.
+
+    The topology (manifold, orientation, crease edges that exist) is checked by
+    :func:`usdface.geometry.loop.vertex_classes`; problems are reported with
+    ``source`` and the prim path.
+    """
+    from usdface.geometry import loop
+
+    points, faces, uv, uv_indices = read_mesh_arrays(mesh, time, source)
+    sharp = read_sharp_edges(mesh, source)
+    try:
+        loop.vertex_classes(faces, len(points), sharp)
+    except UsdFaceError as exc:
+        raise UsdFaceError(f"mesh {mesh.GetPath()}: {exc.message}", source) from None
+    face = None
+    structure = read_face_structure(mesh.GetPrim())
+    if structure is not None:
+        features, pairs = structure
+        face = FaceMesh(points=points, faces=faces, sharp_edges=sharp,
+                        uv=uv if uv_indices is None else _per_vertex_uv(uv, uv_indices, faces, len(points)),
+                        features=features, lip_pairs=pairs)
+    return LoopMeshData(str(mesh.GetPath()), points, faces, sharp, uv, uv_indices, face)
+
+
+def _per_vertex_uv(uv, uv_indices, faces, n_vertices):
+    """Per-vertex UVs from face-varying ones when every vertex has one UV (a seamless chart), else None."""
+    if uv is None:
+        return None
+    per_vertex = np.full((n_vertices, 2), np.nan)
+    per_vertex[faces.ravel()] = uv[uv_indices.ravel()]
+    if not np.allclose(per_vertex[faces.ravel()], uv[uv_indices.ravel()]):
+        return None
+    return per_vertex
+
+
+def loop_meshes(stage):
+    """All ``UsdGeomMesh`` prims of a stage whose ``subdivisionScheme`` is ``loop``."""
+    from pxr import Usd, UsdGeom
+
+    return [UsdGeom.Mesh(p) for p in stage.Traverse()
+            if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop]
+
+
+def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: dict | None = None) -> dict:
+    """Author ``/Face/Skin/Control`` (Loop control mesh, guide purpose) and ``/Face/Skin/Mesh`` (render mesh).
+
+    The render mesh is the control mesh refined ``level`` times and moved to
+    its limit surface (or ``points_fine``, e.g. displaced points), with the
+    exact limit normals, UVs refined linearly, and ``FaceMeshAPI``
+    (``meshRole = render``; feature indices stay valid because a refinement
+    keeps the control vertices first).
+
+    Parameters
+    ----------
+    face : FaceMesh
+    level : int
+        Subdivision level of the render mesh (>= 1).
+    points_fine : (V_level, 3) float array, optional
+        Points of the render mesh; default: the limit positions.
+    primvars : dict of str to (V_level,) float array, optional
+        Extra vertex primvars on the render mesh (``displacement``, ``fitError``, ...).
+
+    Returns
+    -------
+    dict with ``levels`` (the loop.Level list), ``limit_points`` and ``normals`` of the render mesh.
+    """
+    from pxr import UsdGeom
+
+    from usdface.geometry import loop
+    from usdface.usd import stage as usdstage
+
+    UsdGeom.Scope.Define(stage, usdstage.SKIN)
+    control = write_loop_mesh(stage, usdstage.CONTROL, face.points, face.faces, face.sharp_edges, face.uv)
+    apply_face_api(control, face, role="control")
+    # usdview and renderers show the render mesh; the control cage is a guide.
+    UsdGeom.Imageable(control).CreatePurposeAttr(UsdGeom.Tokens.guide)
+    levels = loop.subdivision_levels(face.faces, len(face.points), face.sharp_edges, level, uv=face.uv)
+    fine = levels[-1]
+    q = fine.matrix @ face.points
+    normals = loop.limit_normals(fine.faces, q, fine.sharp_edges)
+    limit_points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q
+    render = write_render_mesh(stage, usdstage.RENDER, limit_points if points_fine is None else points_fine,
+                               fine.faces, fine.uv, fine.uv_indices, normals, primvars)
+    apply_face_api(render, face, role="render", level=level)
+    return {"levels": levels, "limit_points": limit_points, "normals": normals}

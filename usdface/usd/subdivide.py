@@ -1,0 +1,135 @@
+"""``usdface subdivide``: pre-tessellate every Loop mesh of a layer with usdface's operators.
+
+For renderers and DCC tools that lack Loop subdivision (or its sharp-edge
+rules): each Loop ``UsdGeomMesh`` becomes a ``subdivisionScheme = none``
+triangle mesh at level N, optionally moved to the limit surface (with the
+exact limit normals), with its UVs refined, every time sample of its points
+refined by the same sparse operator, and ``FaceMeshAPI`` (when applied) kept
+valid, because the first vertices of a refinement are the control vertices.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+
+_CREASE_ATTRS = ("creaseIndices", "creaseLengths", "creaseSharpnesses", "cornerIndices", "cornerSharpnesses")
+
+
+def refine_mesh_prim(mesh, level: int, limit: bool, source=None) -> dict:
+    """Replace one Loop mesh prim's topology and points by its level-``level`` refinement, in place.
+
+    Returns a summary dict (prim path, vertex and face counts before and after, time samples).
+    """
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    from usdface.geometry import loop
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import schema
+
+    data = usdmesh.read_loop_mesh(mesh, source=source)
+    n0 = len(data.points)
+    if mesh.GetPrim().GetAttribute("holeIndices").HasAuthoredValue():
+        raise UsdFaceError(f"mesh {mesh.GetPath()} has holeIndices, which usdface's Loop operators do not support",
+                           source)
+    fine = loop.subdivision_levels(data.faces, n0, data.sharp_edges, level, uv=data.uv,
+                                   uv_indices=data.uv_indices)[-1]
+    limit_op = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) if limit else None
+
+    points_attr = mesh.GetPointsAttr()
+    samples = list(points_attr.GetTimeSamples())
+    times = [Usd.TimeCode(t) for t in samples]
+    if points_attr.HasAuthoredValue() and points_attr.Get(Usd.TimeCode.Default()) is not None:
+        times.append(Usd.TimeCode.Default())
+    refined, normals = {}, {}
+    for t in times:
+        p = np.asarray(points_attr.Get(t), dtype=np.float64)
+        if p.shape != (n0, 3):
+            raise UsdFaceError(f"mesh {mesh.GetPath()}: points at time {t} have {len(p)} entries, not {n0}", source)
+        q = fine.matrix @ p
+        if limit:
+            normals[t] = loop.limit_normals(fine.faces, q, fine.sharp_edges)
+            q = limit_op @ q
+        refined[t] = q
+
+    for t, q in refined.items():
+        points_attr.Set(Vt.Vec3fArray.FromNumpy(q.astype(np.float32)), t)
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(fine.faces), 3, np.int32)))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(fine.faces.astype(np.int32).ravel()))
+    mesh.GetOrientationAttr().Set(UsdGeom.Tokens.rightHanded)  # read_loop_mesh made faces counter-clockwise
+    mesh.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
+    for name in _CREASE_ATTRS:
+        attr = mesh.GetPrim().GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            attr.Clear()
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    if data.uv is not None:
+        st = primvars.GetPrimvar("st")
+        st.SetInterpolation(UsdGeom.Tokens.faceVarying)
+        st.Set(Vt.Vec2fArray.FromNumpy(fine.uv.astype(np.float32)))
+        st.SetIndices(Vt.IntArray.FromNumpy(fine.uv_indices.astype(np.int32).ravel()))
+    # Other per-vertex primvars follow the surface: refined by the same operator.
+    for pv in primvars.GetPrimvars():
+        if pv.GetPrimvarName() == "st" or pv.GetInterpolation() not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            continue
+        value = pv.ComputeFlattened()
+        if value is None or len(value) != n0:
+            continue
+        arr = np.asarray(value)
+        out = fine.matrix @ arr.reshape(n0, -1).astype(np.float64)
+        if limit and pv.GetInterpolation() == UsdGeom.Tokens.vertex:
+            out = limit_op @ out
+        pv.GetAttr().Set(type(value).FromNumpy(out.reshape((-1,) + arr.shape[1:]).astype(arr.dtype)))
+        if pv.IsIndexed():
+            pv.BlockIndices()
+    normals_attr = mesh.GetNormalsAttr()
+    if normals:
+        for t, n in normals.items():
+            normals_attr.Set(Vt.Vec3fArray.FromNumpy(n.astype(np.float32)), t)
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    elif normals_attr.HasAuthoredValue():
+        normals_attr.Clear()  # the control mesh's normals do not fit the refined mesh
+    all_points = np.concatenate(list(refined.values()))
+    lo, hi = all_points.min(axis=0), all_points.max(axis=0)
+    mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    if mesh.GetPrim().HasAPI(schema.FACE_MESH_API):
+        prim = mesh.GetPrim()
+        prim.GetAttribute("usdface:meshRole").Set("render")
+        base = prim.GetAttribute("usdface:subdivisionLevel").Get() or 0
+        prim.GetAttribute("usdface:subdivisionLevel").Set(int(base) + int(level))
+    return {"prim": str(mesh.GetPath()), "vertices": [n0, fine.n_vertices],
+            "faces": [len(data.faces), len(fine.faces)], "time_samples": len(samples)}
+
+
+def subdivide_file(src: str | os.PathLike, dst: str | os.PathLike, level: int, limit: bool = False) -> list[dict]:
+    """Refine every Loop mesh of ``src`` (composed, then flattened) and write the result to ``dst`` atomically.
+
+    Raises
+    ------
+    UsdFaceError
+        When ``src`` is missing or unreadable, holds no Loop mesh, or a mesh is invalid
+        (quads, non-manifold, crease indices that name no edge); nothing is written then.
+    """
+    from pxr import Usd
+
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    if level < 1:
+        raise UsdFaceError(f"--level must be at least 1 (got {level})")
+    dst = usdstage.check_output_path(dst)
+    stage = usdstage.open_stage(src)
+    flat = Usd.Stage.Open(stage.Flatten())
+    meshes = usdmesh.loop_meshes(flat)
+    if not meshes:
+        raise UsdFaceError("has no mesh with subdivisionScheme = loop to subdivide", src)
+    summaries = [refine_mesh_prim(m, level, limit, source=src) for m in meshes]
+    usdstage.set_provenance(flat, "subdivide", {"level": level, "limit": limit}, {"input": src},
+                            {"meshes": {s["prim"]: {"vertices": s["vertices"][1], "faces": s["faces"][1]}
+                                        for s in summaries}})
+    usdstage.save_atomic(flat, dst)
+    return summaries

@@ -1,0 +1,122 @@
+"""``usdface check``: UsdValidation with every registered validator, plus usdface's own checks.
+
+All problems are collected (not only the first), each with a severity, the
+prim it concerns and a message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+
+ERROR, WARNING, INFO = "error", "warning", "info"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One finding of :func:`check_stage`."""
+
+    severity: str  # "error", "warning" or "info"
+    where: str  # prim path or layer
+    message: str
+    source: str = "usdface"  # "usdface" or the UsdValidation validator name
+
+    def __str__(self) -> str:
+        return f"{self.severity}: {self.where}: {self.message} [{self.source}]"
+
+
+def usd_validation(stage) -> list[Problem]:
+    """Run every validator in USD's ``ValidationRegistry`` on ``stage``."""
+    from pxr import UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    problems = []
+    sev = {UsdValidation.ValidationErrorType.Error: ERROR, UsdValidation.ValidationErrorType.Warn: WARNING,
+           UsdValidation.ValidationErrorType.Info: INFO}
+    for err in context.Validate(stage):
+        if err.HasNoError():
+            continue
+        sites = []
+        for site in err.GetSites():
+            if site.IsPrim() or site.IsProperty():
+                sites.append(str(site.GetPrim().GetPath() if site.IsPrim() else site.GetProperty().GetPath()))
+            elif site.GetLayer():
+                sites.append(site.GetLayer().identifier)
+        validator = err.GetValidator()
+        name = validator.GetMetadata().name if validator else "UsdValidation"
+        problems.append(Problem(sev.get(err.GetType(), WARNING), ", ".join(sites) or "stage",
+                                f"{err.GetName()}: {err.GetMessage()}", name))
+    return problems
+
+
+def usdface_checks(stage) -> list[Problem]:
+    """usdface's own conventions: metadata, Loop meshes, the face structure of FaceMeshAPI."""
+    from pxr import UsdGeom
+
+    from usdface.geometry import loop
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import schema
+    from usdface.usd import stage as usdstage
+
+    problems = []
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    if not math.isclose(mpu, usdstage.METERS_PER_UNIT):
+        problems.append(Problem(ERROR, "stage", f"metersPerUnit is {mpu:g}; usdface layers are in millimetres (0.001)"))
+    if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.y:
+        problems.append(Problem(ERROR, "stage", f"upAxis is {UsdGeom.GetStageUpAxis(stage)}; usdface layers are Y up"))
+    default = stage.GetDefaultPrim()
+    if not default or default.GetName() != usdstage.DEFAULT_PRIM:
+        problems.append(Problem(ERROR, "stage", f"defaultPrim is {default.GetName() if default else 'not set'}; "
+                                               f"usdface layers use {usdstage.DEFAULT_PRIM}"))
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        where = str(prim.GetPath())
+        is_loop = mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop
+        if not (is_loop or prim.HasAPI(schema.FACE_MESH_API)):
+            continue
+        try:
+            points, faces, _, _ = usdmesh.read_mesh_arrays(mesh)
+            sharp = usdmesh.read_sharp_edges(mesh) if is_loop else np.zeros((0, 2), np.int64)
+            loop.vertex_classes(faces, len(points), sharp)
+        except UsdFaceError as exc:
+            problems.append(Problem(ERROR, where, exc.message))
+            continue
+        try:
+            structure = usdmesh.read_face_structure(prim)
+        except UsdFaceError as exc:
+            problems.append(Problem(ERROR, where, exc.message))
+            continue
+        if structure is None:
+            continue
+        features, pairs = structure
+        idx = np.array(list(features.values()), np.int64)
+        if len(idx) and (idx.min() < 0 or idx.max() >= len(points)):
+            problems.append(Problem(ERROR, where, f"feature indices outside 0..{len(points) - 1}"))
+        if len(set(idx.tolist())) != len(idx):
+            problems.append(Problem(ERROR, where, "two features share a vertex"))
+        if len(pairs) and (pairs.min() < 0 or pairs.max() >= len(points)):
+            problems.append(Problem(ERROR, where, f"lip pairs outside 0..{len(points) - 1}"))
+        role = prim.GetAttribute("usdface:meshRole").Get()
+        if role == "control" and not is_loop:
+            problems.append(Problem(ERROR, where, "a FaceMeshAPI control mesh must have subdivisionScheme = loop"))
+    return problems
+
+
+def check_stage(stage) -> list[Problem]:
+    """All problems of a stage: UsdValidation's and usdface's."""
+    return usd_validation(stage) + usdface_checks(stage)
+
+
+def check_file(path: str | os.PathLike) -> list[Problem]:
+    """Open a USD file and return all its problems (raises UsdFaceError if it cannot be opened)."""
+    from usdface.usd import stage as usdstage
+
+    return check_stage(usdstage.open_stage(path))
