@@ -88,6 +88,10 @@ def atomic_path(path: str | os.PathLike):
     path = pathlib.Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
     os.close(fd)
+    # mkstemp makes the file private (0600); give it the permissions a plain open() would.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     try:
         yield pathlib.Path(tmp)
         os.replace(tmp, path)

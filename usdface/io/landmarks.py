@@ -1,0 +1,209 @@
+"""Landmarks: named 3D points on the scan, as JSON.
+
+The file format::
+
+    {"units": "mm", "points": {"pronasale": [x, y, z], "subnasale": [x, y, z], ...}}
+
+``units`` is one of ``mm``, ``cm``, ``dm``, ``m``, ``in`` (or a spelled-out
+name); points are returned in millimetres. The fit pairs each landmark with
+the base-mesh vertex of the same name (:func:`validate_landmarks` checks the
+names and the count).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Collection, Mapping
+from typing import NamedTuple
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+from usdface.io.scan import UNIT_SCALE, normalize_units, read_bytes
+
+
+class Landmarks(NamedTuple):
+    """Landmarks read from a file.
+
+    Attributes
+    ----------
+    points : dict of str to (3,) float64 array
+        Positions in millimetres, in file order.
+    units : str
+        The units the file's numbers were in (before conversion to mm).
+    notes : list of str
+        What the reader assumed (e.g. millimetres when no units were given).
+    """
+
+    points: dict
+    units: str
+    notes: list
+
+
+def read_landmarks(path: str | os.PathLike, units: str | None = None) -> Landmarks:
+    """Read landmarks from JSON, in millimetres.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    units : str or None
+        The file's units; None uses the file's ``"units"``, else assumes
+        millimetres (noted).
+
+    Returns
+    -------
+    Landmarks
+        ``points`` (name to (3,) array in mm), ``units`` (of the file), ``notes``.
+
+    Raises
+    ------
+    UsdFaceError
+        Missing file, invalid JSON, a duplicated name, no points, unknown
+        units, or coordinates that are not three finite numbers (all such
+        landmarks are listed in one message).
+    """
+    raw = read_bytes(path)
+    try:
+        doc = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_duplicates)
+    except UnicodeDecodeError:
+        raise UsdFaceError("not a landmarks JSON file: it is not UTF-8 text", path) from None
+    except json.JSONDecodeError as e:
+        raise UsdFaceError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path) from None
+    except _Duplicate as e:
+        raise UsdFaceError(f"the name {e.args[0]!r} appears twice", path) from None
+    if not isinstance(doc, dict) or "points" not in doc:
+        raise UsdFaceError('expected an object like {"units": "mm", "points": {"pronasale": [x, y, z], ...}}', path)
+    pts = doc["points"]
+    if not isinstance(pts, dict):
+        raise UsdFaceError('"points" must be an object of name: [x, y, z]', path)
+    if not pts:
+        raise UsdFaceError('"points" is empty: the file has no landmarks', path)
+
+    notes = []
+    if units is not None:
+        unit = normalize_units(units, path)
+    elif "units" in doc:
+        if not isinstance(doc["units"], str):
+            raise UsdFaceError(f'"units" must be a string such as "mm", not {doc["units"]!r}', path)
+        unit = normalize_units(doc["units"], path)
+    else:
+        unit = "mm"
+        notes.append("no units given or in the file: assuming millimetres")
+
+    problems, points = [], {}
+    for name, value in pts.items():
+        why = _coordinate_problem(value)
+        if why:
+            problems.append(f"{name!r} {why}")
+        else:
+            points[name] = np.array(value, np.float64) * UNIT_SCALE[unit]
+    if problems:
+        raise UsdFaceError(f"bad coordinates (each needs three finite numbers [x, y, z]): {'; '.join(problems)}",
+                           path)
+    return Landmarks(points, unit, notes)
+
+
+def write_landmarks(path: str | os.PathLike, points: Mapping, units: str = "mm") -> None:
+    """Write landmarks to JSON atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    points : mapping of str to (3,) array-like
+        Positions, in ``units`` (written as given, not converted).
+    units : str
+        Written as the file's ``"units"``.
+    """
+    from usdface.usd.stage import atomic_path
+
+    unit = normalize_units(units)
+    doc = {"units": unit, "points": {}}
+    for name, value in points.items():
+        p = np.asarray(value, np.float64).reshape(-1)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise UsdFaceError(f"landmark {name!r} must be three finite numbers, not {value!r}", path)
+        doc["points"][str(name)] = [float(x) for x in p]
+    folder = os.path.dirname(os.fspath(path)) or "."
+    if not os.path.isdir(folder):
+        raise UsdFaceError("the folder does not exist", folder)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=2)
+            f.write("\n")
+
+
+def validate_landmarks(landmarks, known_names: Collection[str], minimum: int = 6, path=None) -> dict:
+    """Check landmark names against the base mesh's and their number against ``minimum``.
+
+    Parameters
+    ----------
+    landmarks : Landmarks or mapping of str to (3,) array
+    known_names : collection of str
+        The landmark names the base mesh defines.
+    minimum : int
+        The fewest landmarks the fit accepts.
+    path : str or os.PathLike, optional
+        The landmarks file, for the message.
+
+    Returns
+    -------
+    dict
+        The points, unchanged.
+
+    Raises
+    ------
+    UsdFaceError
+        One message listing every unknown name (and, briefly, the known ones)
+        and/or saying how many landmarks are missing.
+    """
+    points = landmarks.points if isinstance(landmarks, Landmarks) else dict(landmarks)
+    known = list(known_names)
+    problems = []
+    unknown = [n for n in points if n not in set(known)]
+    if unknown:
+        problems.append(f"unknown landmark name{'s' if len(unknown) > 1 else ''} {_brief(unknown, 10)} "
+                        f"(the base mesh has {_brief(sorted(known), 12)})")
+    usable = len(points) - len(unknown)
+    if usable < minimum:
+        problems.append(f"{usable} usable landmark{'s' if usable != 1 else ''}, the fit needs at least {minimum}")
+    if problems:
+        raise UsdFaceError("; ".join(problems), path)
+    return points
+
+
+def _brief(names, limit: int) -> str:
+    shown = ", ".join(map(repr, names[:limit]))
+    return shown + (f", ... ({len(names)} in all)" if len(names) > limit else "") if names else "none"
+
+
+def _coordinate_problem(value) -> str | None:
+    if not isinstance(value, (list, tuple)):
+        return f"is {_short(value)}, not a list [x, y, z]"
+    if len(value) != 3:
+        return f"has {len(value)} coordinate{'s' if len(value) != 1 else ''}, needs 3"
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return f"has a non-numeric coordinate {_short(v)}"
+        if not math.isfinite(v):
+            return f"has a coordinate that is {v}"
+    return None
+
+
+def _short(value) -> str:
+    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    return text if len(text) <= 30 else text[:27] + "..."
+
+
+class _Duplicate(Exception):
+    pass
+
+
+def _no_duplicates(pairs):
+    seen = {}
+    for key, value in pairs:
+        if key in seen:
+            raise _Duplicate(key)
+        seen[key] = value
+    return seen

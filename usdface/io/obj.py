@@ -1,0 +1,188 @@
+"""OBJ scans: ``v``, ``vn`` and ``f`` lines, read vectorised.
+
+Faces may use any of the forms ``v``, ``v/vt``, ``v//vn`` and ``v/vt/vn``,
+negative (relative) indices, and any number of corners (split into triangle
+fans). Vertex normals come from ``vn`` when every vertex gets one consistent
+normal through the faces, or when there are exactly as many ``vn`` as ``v``
+lines and the faces do not say otherwise (point clouds). ``# units m`` declares
+the units. Other statements (``vt``, ``o``, ``g``, ``usemtl``, ``l``, ...) are
+ignored. OBJ has no standard way to store where the scanner was, so an OBJ
+scan has no view directions.
+
+The file is split into statements with one pass of Python string methods
+over its lines; the numbers are parsed and indexed with numpy.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+from usdface.io.scan import (Scan, fan_triangulate, finish_scan, parse_numbers, read_bytes, tokens_per_line,
+                             units_from_comment)
+
+
+def read_obj(path: str | os.PathLike, units: str | None = None) -> Scan:
+    """Read an OBJ scan (points or polygons) in millimetres.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    units : str or None
+        The file's units; None reads a ``# units ...`` comment, else assumes
+        millimetres (noted).
+
+    Returns
+    -------
+    Scan
+
+    Raises
+    ------
+    UsdFaceError
+        Missing file, malformed statements, faces indexing missing vertices,
+        no vertices, all vertices NaN, unknown units.
+    """
+    data = read_bytes(path)
+    lines = data.decode("latin-1").split("\n")
+    parts = [line.split(None, 1) for line in lines]
+    keys = np.array([p[0] if p else "" for p in parts])
+    rest = [p[1] if len(p) > 1 else "" for p in parts]
+    notes = []
+
+    comments = [line.strip().lstrip("#") for line, k in zip(lines, keys) if k.startswith("#")]
+    file_units = next((u for u in map(units_from_comment, comments) if u), None)
+
+    v_lines = np.flatnonzero(keys == "v")
+    if v_lines.size == 0:
+        raise UsdFaceError("the OBJ file has no vertices ('v' lines)" if data.strip() else "the file is empty", path)
+    points = _vectors(rest, v_lines, path, "vertex ('v')")
+    vn_lines = np.flatnonzero(keys == "vn")
+    vn = _vectors(rest, vn_lines, path, "normal ('vn')") if vn_lines.size else None
+
+    faces, normals = None, None
+    f_lines = np.flatnonzero(keys == "f")
+    corner_vn = None
+    if f_lines.size:
+        counts, corner_v, corner_vn = _face_corners(rest, f_lines, path)
+        # Relative (negative) indices count back from the statements read so far.
+        line_of_corner = np.repeat(f_lines, counts)
+        corner_v = _resolve(corner_v, np.searchsorted(v_lines, line_of_corner), len(points), "vertex",
+                            line_of_corner, path)
+        if corner_vn is not None:
+            n_vn = 0 if vn is None else len(vn)
+            corner_vn = _resolve(corner_vn, np.searchsorted(vn_lines, line_of_corner), n_vn, "normal",
+                                 line_of_corner, path)
+        faces, dropped = fan_triangulate(counts, corner_v)
+        if dropped:
+            notes.append(f"ignored {dropped} faces with fewer than 3 vertices")
+        if np.any(counts > 3):
+            notes.append(f"split {int(np.count_nonzero(counts > 3))} polygons into triangles")
+
+    if vn is not None:
+        normals, why = _vertex_normals(len(points), corner_v if f_lines.size else None, corner_vn, vn)
+        if normals is None:
+            notes.append(f"ignoring the {len(vn)} 'vn' normals: {why}")
+    return finish_scan(points, faces, normals, None, path=path, units=units, file_units=file_units, notes=notes)
+
+
+def _vectors(rest: list, rows: np.ndarray, path, what: str) -> np.ndarray:
+    """The first three numbers of each of the statements ``rows``, as (n, 3) float64."""
+    text = "\n".join(rest[i] for i in rows)
+    ntok = tokens_per_line(text.encode("latin-1"))
+    short = ntok < 3
+    if np.any(short):
+        r = int(rows[np.flatnonzero(short)[0]])
+        raise UsdFaceError(f"line {r + 1}: a {what} needs 3 numbers, found {int(ntok[short][0])}", path)
+    flat = parse_numbers(text, int(ntok.sum()), path, f"the {what} lines")
+    if np.all(ntok == ntok[0]):
+        return flat.reshape(len(rows), -1)[:, :3].copy()
+    starts = np.cumsum(ntok) - ntok
+    return flat[starts[:, None] + np.arange(3)]
+
+
+def _face_corners(rest: list, rows: np.ndarray, path):
+    """Corners of the ``f`` statements ``rows``.
+
+    Returns
+    -------
+    counts : (F,) int64 array
+        Corners per face.
+    corner_v : (sum(counts),) int64 array
+        Vertex index of each corner as written (1-based, or negative).
+    corner_vn : (sum(counts),) int64 array or None
+        Normal index of each corner as written, 0 where the corner has none;
+        None when no corner has one.
+    """
+    raw = "\n".join(rest[i] for i in rows).encode("latin-1")
+    counts = tokens_per_line(raw)
+    arr = np.frombuffer(raw, np.uint8)
+    ws = arr <= 32
+    token_start = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
+    slashes = np.flatnonzero(arr == 47)
+    per_token = np.bincount(np.searchsorted(token_start, slashes, side="right") - 1,
+                            minlength=token_start.size)                  # slashes in each corner token
+    if np.any(per_token > 2):
+        _bad_face(rows, counts, per_token > 2, path, "a corner has more than two '/'")
+    line_start = np.cumsum(counts) - counts
+    k_line = per_token[line_start[counts > 0]] if per_token.size else np.zeros(0, np.int64)
+    k = np.zeros(len(counts), np.int64)
+    k[counts > 0] = k_line
+    mixed = per_token != np.repeat(k, counts)
+    if np.any(mixed):
+        _bad_face(rows, counts, mixed, path, "its corners mix the forms v, v/vt, v//vn, v/vt/vn")
+    text = raw.replace(b"//", b"/0/").replace(b"/", b" ").decode("latin-1")
+    per_corner = np.repeat(k + 1, counts)
+    flat = parse_numbers(text, int(per_corner.sum()), path, "the face ('f') lines")
+    first = np.cumsum(per_corner) - per_corner
+    nonint = np.flatnonzero(flat != np.round(flat))
+    if nonint.size:
+        bad = np.zeros(len(first), bool)
+        bad[np.searchsorted(first, nonint, side="right") - 1] = True
+        _bad_face(rows, counts, bad, path, "an index is not an integer")
+    corner_v = flat[first].astype(np.int64)
+    has_vn = np.repeat(k == 2, counts)
+    corner_vn = None
+    if has_vn.any():
+        corner_vn = np.zeros(len(corner_v), np.int64)
+        corner_vn[has_vn] = flat[first[has_vn] + 2].astype(np.int64)
+    return counts, corner_v, corner_vn
+
+
+def _bad_face(rows, counts, bad_corner, path, why):
+    face = int(np.repeat(np.arange(len(counts)), counts)[np.flatnonzero(bad_corner)[0]])
+    raise UsdFaceError(f"line {int(rows[face]) + 1}: bad face: {why}", path)
+
+
+def _resolve(index, n_before, n_total, what, line_of_corner, path):
+    """1-based or negative OBJ indices to 0-based ones, checked against what exists."""
+    out = np.where(index < 0, n_before + index, index - 1)
+    bad = (index == 0) | (out < 0) | (out >= n_total)
+    if what == "normal":
+        bad &= index != 0                      # 0 marks a corner without a normal
+        out = np.where(index == 0, -1, out)
+    if np.any(bad):
+        c = int(np.flatnonzero(bad)[0])
+        plural = "vertices" if what == "vertex" else what + "s"
+        raise UsdFaceError(f"line {int(line_of_corner[c]) + 1}: a face uses {what} {int(index[c])}, but the file has "
+                           f"{n_total} {plural} (OBJ indices start at 1; negative ones count back)", path)
+    return out
+
+
+def _vertex_normals(n_points, corner_v, corner_vn, vn):
+    """Per-vertex normals from ``vn``, or (None, why) when they do not map onto vertices one to one."""
+    if corner_vn is None or corner_v is None:
+        if len(vn) == n_points:
+            return vn, ""
+        return None, f"no face says which vertex each belongs to, and there are {n_points} vertices"
+    if np.any(corner_vn < 0):
+        return None, "some face corners have no normal"
+    assigned = np.full(n_points, -1, np.int64)
+    assigned[corner_v] = corner_vn
+    if np.any(assigned < 0):
+        return None, "some vertices are in no face"
+    unit = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    if np.any(np.einsum("ij,ij->i", unit[assigned[corner_v]], unit[corner_vn]) < 1 - 1e-6):
+        return None, "faces give the same vertex different normals"
+    return vn[assigned], ""

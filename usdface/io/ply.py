@@ -1,0 +1,496 @@
+"""PLY scans: a vectorised reader (ASCII, binary little and big endian) and a writer.
+
+The reader parses every element of the file (so that binary files with extra
+elements, properties and lists are skipped correctly) and uses these:
+
+``vertex`` element
+    ``x, y, z`` (required) · normals ``nx, ny, nz`` or ``normal_x, normal_y, normal_z`` ·
+    view directions (from the point towards the scanner) ``vx, vy, vz``,
+    ``view_x, view_y, view_z`` or ``view_dir_x, view_dir_y, view_dir_z`` ·
+    scanner position per vertex (view direction = normalize(s - p))
+    ``sx, sy, sz``, ``scanner_x, scanner_y, scanner_z`` or
+    ``viewpoint_x, viewpoint_y, viewpoint_z``.
+``face`` element
+    the list ``vertex_indices`` (or ``vertex_index``); polygons are split
+    into triangle fans.
+``camera`` element (VCG / MeshLab, PCL)
+    ``view_px, view_py, view_pz``, the viewpoint: view direction =
+    normalize(viewpoint - p) for every vertex.
+
+Per-vertex view directions win over per-vertex scanner positions, which win
+over a ``camera`` element. A ``comment units mm`` line in the header declares
+the units. Everything else (colours, quality, texture coordinates, other
+elements) is parsed and ignored.
+
+Binary elements without lists are read with one ``np.frombuffer`` of a
+structured dtype. Elements with lists take the same path when every row has
+the same list lengths (all triangles); only elements whose lists vary in
+length (mixed triangles and quads) walk their rows in Python to find where
+each row starts, and then gather the values vectorised.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+from usdface.io.scan import (Scan, fan_triangulate, finish_scan, parse_numbers, read_bytes, tokens_per_line,
+                             units_from_comment)
+
+#: PLY scalar type names and their numpy types.
+PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
+VIEW_DIR_NAMES = (("vx", "vy", "vz"), ("view_x", "view_y", "view_z"), ("view_dir_x", "view_dir_y", "view_dir_z"))
+SCANNER_NAMES = (("sx", "sy", "sz"), ("scanner_x", "scanner_y", "scanner_z"),
+                 ("viewpoint_x", "viewpoint_y", "viewpoint_z"))
+CAMERA_NAMES = ("view_px", "view_py", "view_pz")
+FACE_LIST_NAMES = ("vertex_indices", "vertex_index")
+
+_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
+
+
+@dataclass
+class _Property:
+    name: str
+    dtype: str                      # numpy type of the value
+    count_dtype: str | None = None  # numpy type of the list length; None for a scalar
+
+
+@dataclass
+class _Element:
+    name: str
+    count: int
+    properties: list
+
+
+@dataclass
+class _Header:
+    fmt: str                        # "ascii", "binary_little_endian", "binary_big_endian"
+    elements: list
+    comments: list
+    body_offset: int
+
+
+def read_ply(path: str | os.PathLike, units: str | None = None) -> Scan:
+    """Read a PLY scan (points or polygons, ASCII or binary) in millimetres.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    units : str or None
+        The file's units; None reads a ``comment units ...`` header line,
+        else assumes millimetres (noted).
+
+    Returns
+    -------
+    Scan
+
+    Raises
+    ------
+    UsdFaceError
+        Missing file, bad header, truncated or malformed body, faces indexing
+        missing vertices, no points, all points NaN, unknown units.
+    """
+    data = read_bytes(path)
+    header = _parse_header(data, path)
+    elements = _parse_body(data, header, path)
+    notes = []
+
+    vertex = elements.get("vertex")
+    if vertex is None:
+        raise UsdFaceError("the PLY file has no 'vertex' element", path)
+    missing = [c for c in "xyz" if c not in vertex]
+    if missing:
+        raise UsdFaceError(f"the 'vertex' element has no {', '.join(missing)} properties "
+                           f"(it has {', '.join(vertex) or 'none'})", path)
+    points = _columns(vertex, "xyz")
+
+    faces = None
+    if "face" in elements:
+        face = elements["face"]
+        name = next((n for n in FACE_LIST_NAMES if n in face), None)
+        if name is None:
+            notes.append("the 'face' element has no vertex_indices list: read as a point cloud")
+        elif not isinstance(face[name], tuple):
+            raise UsdFaceError(f"the face property {name!r} is not a list", path)
+        else:
+            counts, indices = face[name]
+            faces, dropped = fan_triangulate(counts, indices)
+            if dropped:
+                notes.append(f"ignored {dropped} faces with fewer than 3 vertices")
+            if np.any(counts > 3):
+                notes.append(f"split {int(np.count_nonzero(counts > 3))} polygons into triangles")
+
+    normals = _find_columns(vertex, NORMAL_NAMES)
+    view_dirs, view_source = _find_columns(vertex, VIEW_DIR_NAMES), "per-vertex view directions"
+    if view_dirs is None:
+        scanner = _find_columns(vertex, SCANNER_NAMES)
+        if scanner is not None:
+            view_dirs, view_source = scanner - points, "per-vertex scanner positions"
+    if view_dirs is None and "camera" in elements and all(n in elements["camera"] for n in CAMERA_NAMES):
+        camera = elements["camera"]
+        viewpoint = _columns(camera, CAMERA_NAMES)
+        if len(viewpoint):
+            if len(viewpoint) > 1:
+                notes.append(f"the file has {len(viewpoint)} cameras: using the first")
+            view_dirs = viewpoint[0] - points
+            view_source = "the camera element's viewpoint " + _fmt_point(viewpoint[0])
+
+    file_units = next((u for u in map(units_from_comment, header.comments) if u), None)
+    return finish_scan(points, faces, normals, view_dirs, path=path, units=units, file_units=file_units,
+                       notes=notes, view_source=view_source)
+
+
+def write_ply(path: str | os.PathLike, points, faces=None, normals=None, view_dirs=None, binary: bool = True,
+              comments: Sequence[str] = (), *, units: str | None = None, dtype="f4",
+              byte_order: str = "<") -> None:
+    """Write points (and triangles, normals, view directions) to a PLY file atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    points : (N, 3) float array
+    faces : (M, 3) int array, optional
+        Written as ``property list uchar int vertex_indices``.
+    normals : (N, 3) float array, optional
+        Written as ``nx, ny, nz``.
+    view_dirs : (N, 3) float array, optional
+        Directions towards the scanner, written as ``vx, vy, vz``.
+    binary : bool
+        Binary (default) or ASCII.
+    comments : sequence of str
+        Header comment lines.
+    units : str, optional
+        Adds ``comment units UNITS``.
+    dtype : {"f4", "f8"}
+        Float type of the vertex properties (``float`` or ``double``).
+    byte_order : {"<", ">"}
+        Little or big endian, for binary files.
+    """
+    from usdface.usd.stage import atomic_path
+
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    dtype = np.dtype(dtype).str[1:]
+    if dtype not in ("f4", "f8"):
+        raise ValueError(f"dtype must be float32 or float64, not {dtype}")
+    if byte_order not in "<>":
+        raise ValueError("byte_order must be '<' or '>'")
+    columns, names = [points], ["x", "y", "z"]
+    for arr, nm in ((normals, NORMAL_NAMES[0]), (view_dirs, VIEW_DIR_NAMES[0])):
+        if arr is not None:
+            columns.append(np.asarray(arr, np.float64).reshape(len(points), 3))
+            names += nm
+    table = np.concatenate(columns, axis=1)
+    faces = None if faces is None else np.asarray(faces, np.int64).reshape(-1, 3)
+
+    fmt = ("binary_little_endian" if byte_order == "<" else "binary_big_endian") if binary else "ascii"
+    type_name = "float" if dtype == "f4" else "double"
+    lines = ["ply", f"format {fmt} 1.0"]
+    lines += [f"comment {c}" for c in comments]
+    if units is not None:
+        lines.append(f"comment units {units}")
+    lines.append(f"element vertex {len(points)}")
+    lines += [f"property {type_name} {n}" for n in names]
+    if faces is not None:
+        lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
+    lines.append("end_header")
+    head = ("\n".join(lines) + "\n").encode("ascii")
+
+    folder = os.path.dirname(os.fspath(path)) or "."
+    if not os.path.isdir(folder):
+        raise UsdFaceError("the folder does not exist", folder)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(head)
+        if binary:
+            f.write(table.astype(byte_order + dtype).tobytes())
+            if faces is not None:
+                rec = np.empty(len(faces), [("n", "u1"), ("v", byte_order + "i4", (3,))])
+                rec["n"], rec["v"] = 3, faces
+                f.write(rec.tobytes())
+        else:
+            np.savetxt(f, table.astype(dtype), fmt="%.9g" if dtype == "f4" else "%.17g")
+            if faces is not None:
+                np.savetxt(f, np.concatenate([np.full((len(faces), 1), 3), faces], axis=1), fmt="%d")
+
+
+# --- header --------------------------------------------------------------------------------------------------
+
+
+def _parse_header(data: bytes, path) -> _Header:
+    if not data.startswith(b"ply"):
+        raise UsdFaceError("not a PLY file: it does not start with 'ply'" if data else "the file is empty", path)
+    end = data.find(b"end_header")
+    if end < 0:
+        raise UsdFaceError("the PLY header has no 'end_header' line (is the file truncated?)", path)
+    nl = data.find(b"\n", end)
+    body_offset = len(data) if nl < 0 else nl + 1
+    lines = data[:end].decode("latin-1").splitlines()
+    fmt, elements, comments = None, [], []
+    for number, line in enumerate(lines[1:], start=2):
+        words = line.split()
+        if not words:
+            continue
+        key = words[0]
+
+        def bad(why, _n=number, _line=line):
+            return UsdFaceError(f"bad PLY header line {_n} ({_line.strip()[:60]!r}): {why}", path)
+
+        if key == "format":
+            if len(words) < 2 or words[1] not in _FORMATS:
+                raise bad(f"the format must be one of {', '.join(_FORMATS)}")
+            fmt = words[1]
+        elif key in ("comment", "obj_info"):
+            comments.append(line.split(None, 1)[1] if len(words) > 1 else "")
+        elif key == "element":
+            if len(words) != 3 or not words[2].isdigit():
+                raise bad("expected 'element NAME COUNT' with a non-negative integer count")
+            elements.append(_Element(words[1], int(words[2]), []))
+        elif key == "property":
+            if not elements:
+                raise bad("a property before any element")
+            if len(words) >= 2 and words[1] == "list":
+                if len(words) != 5 or words[2] not in PLY_TYPES or words[3] not in PLY_TYPES:
+                    raise bad(f"expected 'property list COUNT_TYPE VALUE_TYPE NAME' with types from "
+                              f"{', '.join(sorted(set(PLY_TYPES)))}")
+                if PLY_TYPES[words[2]][0] == "f":
+                    raise bad("a list's length type must be an integer type")
+                elements[-1].properties.append(_Property(words[4], PLY_TYPES[words[3]], PLY_TYPES[words[2]]))
+            else:
+                if len(words) != 3 or words[1] not in PLY_TYPES:
+                    raise bad(f"expected 'property TYPE NAME' with a type from {', '.join(sorted(set(PLY_TYPES)))}")
+                elements[-1].properties.append(_Property(words[2], PLY_TYPES[words[1]]))
+        else:
+            raise bad(f"unknown keyword {key!r}")
+    if fmt is None:
+        raise UsdFaceError("the PLY header has no 'format' line", path)
+    return _Header(fmt, elements, comments, body_offset)
+
+
+# --- body ----------------------------------------------------------------------------------------------------
+
+
+def _parse_body(data: bytes, header: _Header, path) -> dict:
+    """Every element's properties: name -> {property: (n,) array, or (counts, flat values) for a list}."""
+    if header.fmt == "ascii":
+        return _parse_ascii(data[header.body_offset:], header.elements, path)
+    order = _FORMATS[header.fmt]
+    offset, out = header.body_offset, {}
+    for el in header.elements:
+        values, offset = _parse_binary_element(data, offset, el, order, path)
+        out.setdefault(el.name, values)
+    return out
+
+
+def _parse_binary_element(data: bytes, offset: int, el: _Element, order: str, path):
+    n = el.count
+    lists = [p for p in el.properties if p.count_dtype]
+    if not lists:
+        dt = np.dtype([(f"f{i}", order + p.dtype) for i, p in enumerate(el.properties)])
+        _need(data, offset, n * dt.itemsize, el, path)
+        rec = np.frombuffer(data, dt, count=n, offset=offset) if n and dt.itemsize else np.zeros(n, dt)
+        return {p.name: rec[f"f{i}"] for i, p in enumerate(el.properties)}, offset + n * dt.itemsize
+    if n == 0:
+        return {p.name: (np.zeros(0, np.int64), np.zeros(0)) if p.count_dtype else np.zeros(0)
+                for p in el.properties}, offset
+
+    # Fast path: every row has the first row's list lengths (e.g. all triangles).
+    first = _row_list_counts(data, offset, el, order, path)
+    fields = []
+    for i, p in enumerate(el.properties):
+        if p.count_dtype:
+            fields.append((f"n{i}", order + p.count_dtype))
+            fields.append((f"f{i}", order + p.dtype, (first[i],)))
+        else:
+            fields.append((f"f{i}", order + p.dtype))
+    dt = np.dtype(fields)
+    if offset + n * dt.itemsize <= len(data):
+        rec = np.frombuffer(data, dt, count=n, offset=offset)
+        if all(np.all(rec[f"n{i}"] == first[i]) for i in first):
+            out = {}
+            for i, p in enumerate(el.properties):
+                if p.count_dtype:
+                    out[p.name] = (np.full(n, first[i], np.int64), rec[f"f{i}"].reshape(-1))
+                else:
+                    out[p.name] = rec[f"f{i}"]
+            return out, offset + n * dt.itemsize
+
+    # Ragged lists: walk the rows to find where each starts, then gather vectorised.
+    buf = np.frombuffer(data, np.uint8)
+    starts = np.empty(n, np.int64)
+    readers = [(struct.Struct(order + _struct_code(p.count_dtype)) if p.count_dtype else None,
+                np.dtype(p.dtype).itemsize) for p in el.properties]
+    pos = offset
+    try:
+        for r in range(n):
+            starts[r] = pos
+            for reader, size in readers:
+                if reader is None:
+                    pos += size
+                else:
+                    c = reader.unpack_from(data, pos)[0]
+                    if c < 0:
+                        raise UsdFaceError(f"element {el.name!r} row {r} has a negative list length", path)
+                    pos += reader.size + c * size
+    except struct.error:
+        raise UsdFaceError(f"the file ends early, in element {el.name!r} ({n} rows) (is it truncated?)",
+                           path) from None
+    _need(data, offset, pos - offset, el, path)
+    out, cursor = {}, starts.copy()
+    for p in el.properties:
+        size = np.dtype(p.dtype).itemsize
+        if p.count_dtype:
+            csize = np.dtype(p.count_dtype).itemsize
+            counts = _gather(buf, cursor, order + p.count_dtype).astype(np.int64)
+            cursor += csize
+            total = int(counts.sum())
+            first_of_row = np.cumsum(counts) - counts
+            byte_pos = np.repeat(cursor, counts) + (np.arange(total) - np.repeat(first_of_row, counts)) * size
+            out[p.name] = (counts, _gather(buf, byte_pos, order + p.dtype))
+            cursor += counts * size
+        else:
+            out[p.name] = _gather(buf, cursor, order + p.dtype)
+            cursor += size
+    return out, pos
+
+
+def _struct_code(numpy_type: str) -> str:
+    return {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I"}[numpy_type]
+
+
+def _row_list_counts(data, offset, el, order, path) -> dict:
+    """The list lengths of the row at ``offset``: property index -> length."""
+    counts, pos = {}, offset
+    for i, p in enumerate(el.properties):
+        if p.count_dtype:
+            code = struct.Struct(order + _struct_code(p.count_dtype))
+            _need(data, pos, code.size, el, path)
+            c = code.unpack_from(data, pos)[0]
+            if c < 0:
+                raise UsdFaceError(f"element {el.name!r} row 0 has a negative list length", path)
+            counts[i] = c
+            pos += code.size + c * np.dtype(p.dtype).itemsize
+        else:
+            pos += np.dtype(p.dtype).itemsize
+    return counts
+
+
+def _gather(buf: np.ndarray, byte_pos: np.ndarray, dtype: str) -> np.ndarray:
+    """Values of ``dtype`` starting at each of ``byte_pos`` in the byte array ``buf``."""
+    size = np.dtype(dtype).itemsize
+    raw = buf[byte_pos[:, None] + np.arange(size)]
+    return np.ascontiguousarray(raw).view(dtype).reshape(-1)
+
+
+def _need(data: bytes, offset: int, nbytes: int, el: _Element, path) -> None:
+    if offset + nbytes > len(data):
+        raise UsdFaceError(f"the file ends early: element {el.name!r} ({el.count} rows) needs {nbytes} bytes, "
+                           f"only {max(len(data) - offset, 0)} remain (is it truncated?)", path)
+
+
+def _parse_ascii(body: bytes, elements: list, path) -> dict:
+    """ASCII body: one row per non-blank line; properties gathered column-wise, vectorised over rows."""
+    ntok = tokens_per_line(body)
+    ntok = ntok[ntok > 0]
+    needed_rows = sum(el.count for el in elements)
+    if len(ntok) < needed_rows:
+        raise UsdFaceError(f"the file ends early: the header promises {needed_rows} rows "
+                           f"({', '.join(f'{e.count} {e.name}' for e in elements)}), the body has {len(ntok)} lines "
+                           f"(is it truncated?)", path)
+    total = int(ntok[:needed_rows].sum())
+    line_start = np.concatenate(([0], np.cumsum(ntok)))
+    text = body.decode("latin-1")
+    if len(ntok) > needed_rows:
+        # Extra lines after the last element: parse only the promised rows.
+        cut = _offset_after_lines(body, needed_rows)
+        text = body[:cut].decode("latin-1")
+    flat = parse_numbers(text, total, path, "the PLY body")
+    out, row = {}, 0
+    for el in elements:
+        starts = line_start[row:row + el.count]
+        ends = line_start[row + 1:row + el.count + 1]
+        row += el.count
+        cursor, values = starts.copy(), {}
+        for p in el.properties:
+            short = cursor >= ends
+            if np.any(short):
+                _ascii_row_error(el, p, int(np.flatnonzero(short)[0]), "has too few values", path)
+            if p.count_dtype:
+                raw = flat[cursor]
+                counts = raw.astype(np.int64)
+                if np.any(counts != raw) or np.any(counts < 0):
+                    r = int(np.flatnonzero((counts != raw) | (counts < 0))[0])
+                    _ascii_row_error(el, p, r, f"has list length {raw[r]!r}", path)
+                cursor = cursor + 1
+                if np.any(cursor + counts > ends):
+                    _ascii_row_error(el, p, int(np.flatnonzero(cursor + counts > ends)[0]),
+                                     "has fewer values than its list length says", path)
+                first_of_row = np.cumsum(counts) - counts
+                idx = np.repeat(cursor, counts) + (np.arange(int(counts.sum())) - np.repeat(first_of_row, counts))
+                values[p.name] = (counts, _as_type(flat[idx], p, el, path))
+                cursor = cursor + counts
+            else:
+                values[p.name] = _as_type(flat[cursor], p, el, path)
+                cursor = cursor + 1
+        extra = cursor != ends
+        if np.any(extra):
+            r = int(np.flatnonzero(extra)[0])
+            raise UsdFaceError(f"element {el.name!r} row {r} has {int(ends[r] - starts[r])} values, "
+                               f"the header says {int(cursor[r] - starts[r])}", path)
+        out.setdefault(el.name, values)
+    return out
+
+
+def _offset_after_lines(body: bytes, nlines: int) -> int:
+    """Byte offset just after the ``nlines``-th non-blank line."""
+    if nlines == 0:
+        return 0
+    line = int(np.flatnonzero(tokens_per_line(body) > 0)[nlines - 1])
+    newlines = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
+    return len(body) if line >= len(newlines) else int(newlines[line]) + 1
+
+
+def _as_type(values: np.ndarray, p: _Property, el: _Element, path) -> np.ndarray:
+    """ASCII values as the property's declared type (a ``float`` is rounded to float32, as in binary files).
+
+    Values of an integer property must be integers.
+    """
+    if p.dtype[0] == "f":
+        return values.astype(p.dtype)
+    bad = values != np.round(values)
+    if np.any(bad):
+        raise UsdFaceError(f"element {el.name!r} property {p.name!r} is an integer type but has the value "
+                           f"{values[bad][0]!r}", path)
+    return values
+
+
+def _ascii_row_error(el, p, row, why, path):
+    raise UsdFaceError(f"element {el.name!r} row {row} {why} (at property {p.name!r})", path)
+
+
+# --- helpers -------------------------------------------------------------------------------------------------
+
+
+def _columns(values: dict, names) -> np.ndarray:
+    return np.stack([np.asarray(values[n], np.float64) for n in names], axis=1)
+
+
+def _find_columns(values: dict, name_sets) -> np.ndarray | None:
+    for names in name_sets:
+        if all(n in values and not isinstance(values[n], tuple) for n in names):
+            return _columns(values, names)
+    return None
+
+
+def _fmt_point(p) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in p) + ")"
