@@ -49,6 +49,36 @@ def _cmd_basemesh(args) -> int:
     return 0
 
 
+def _cmd_fit(args) -> int:
+    from usdface.fit import fitting, stage
+
+    schedule = fitting.Schedule()
+    if args.iterations is not None:
+        schedule.iterations = args.iterations
+    if args.d0 is not None:
+        schedule.d0_start, schedule.d0_end = args.d0
+    if args.lam is not None:
+        schedule.lam_start, schedule.lam_end = args.lam
+    if args.mu is not None:
+        schedule.mu_start, schedule.mu_end = args.mu
+    if args.project_level is not None:
+        schedule.level = args.project_level
+    log = print if args.verbose else (lambda msg: None if msg.startswith("iteration") else print(msg))
+    stage.run(args.scan, args.landmarks, args.output, level=args.level, base=args.base, units=args.units,
+              schedule=schedule, bound=args.bound, log=log)
+    return 0
+
+
+def _cmd_samples_subject(args) -> int:
+    from usdface.samples import subject
+
+    result = subject.make_subject(args.output, seed=args.seed, noise_mm=args.noise)
+    for key, value in result.items():
+        if isinstance(value, (str, bytes)) or hasattr(value, "__fspath__"):
+            print(f"{key}: {value}")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from usdface import demo
 
@@ -81,6 +111,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="base.usda")
     p.add_argument("--base", default=None, help="read another base mesh layer instead of the shipped one")
     p.set_defaults(func=_cmd_basemesh)
+
+    p = sub.add_parser("fit", help="fit the base mesh to a range scan and displace it (geometry layer)")
+    p.add_argument("scan", metavar="SCAN", help="range scan (.ply or .obj)")
+    p.add_argument("--landmarks", required=True, metavar="L.json", help="named landmarks on the scan")
+    p.add_argument("-o", "--output", required=True, metavar="geometry.usda")
+    p.add_argument("--level", type=int, default=3, help="render mesh subdivision level (default 3)")
+    p.add_argument("--base", default=None, metavar="base.usda", help="base mesh (default: the shipped one)")
+    p.add_argument("--units", default=None, help="units of the scan (mm, cm, m, in; default: from the file, else mm)")
+    p.add_argument("--bound", type=float, default=4.0, help="largest displacement in mm (default 4)")
+    p.add_argument("--iterations", type=int, default=None, help="least-squares iterations (default 14)")
+    p.add_argument("--d0", type=float, nargs=2, metavar=("START", "END"), help="rejection distance schedule (mm)")
+    p.add_argument("--lambda", dest="lam", type=float, nargs=2, metavar=("START", "END"),
+                   help="smoothness weight schedule")
+    p.add_argument("--mu", type=float, nargs=2, metavar=("START", "END"), help="landmark weight schedule")
+    p.add_argument("--project-level", type=int, default=None,
+                   help="subdivision level the scan is projected onto (default 2)")
+    p.add_argument("-v", "--verbose", action="store_true", help="print every iteration")
+    p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("samples", help="synthetic capture data with ground truth")
+    samples = p.add_subparsers(dest="sample", metavar="KIND", required=True)
+    q = samples.add_parser("subject", help="a synthetic subject: truth.usda, scan.ply, landmarks.json")
+    q.add_argument("-o", "--output", required=True, metavar="DIR")
+    q.add_argument("--seed", type=int, default=0, help="identity seed (default 0)")
+    q.add_argument("--noise", type=float, default=0.2, help="scan noise in mm (default 0.2)")
+    q.set_defaults(func=_cmd_samples_subject)
 
     p = sub.add_parser("demo", help="run the pipeline on the shipped sample into a folder")
     p.add_argument("-o", "--output", default="demo", metavar="DIR", help="output folder (default ./demo)")

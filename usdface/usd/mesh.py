@@ -369,7 +369,8 @@ def loop_meshes(stage):
             if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop]
 
 
-def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: dict | None = None) -> dict:
+def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: dict | None = None,
+               normals_fine=None, display_color=None) -> dict:
     """Author ``/Face/Skin/Control`` (Loop control mesh, guide purpose) and ``/Face/Skin/Mesh`` (render mesh).
 
     The render mesh is the control mesh refined ``level`` times and moved to
@@ -387,12 +388,16 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
         Points of the render mesh; default: the limit positions.
     primvars : dict of str to (V_level,) float array, optional
         Extra vertex primvars on the render mesh (``displacement``, ``fitError``, ...).
+    normals_fine : (V_level, 3) float array, optional
+        Normals of the render mesh; default: the exact limit normals.
+    display_color : (V_level, 3) float array, optional
+        Per-vertex ``primvars:displayColor`` (what usdview shows without materials).
 
     Returns
     -------
     dict with ``levels`` (the loop.Level list), ``limit_points`` and ``normals`` of the render mesh.
     """
-    from pxr import UsdGeom
+    from pxr import Sdf, UsdGeom
 
     from usdface.geometry import loop
     from usdface.usd import stage as usdstage
@@ -408,6 +413,13 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     normals = loop.limit_normals(fine.faces, q, fine.sharp_edges)
     limit_points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q
     render = write_render_mesh(stage, usdstage.RENDER, limit_points if points_fine is None else points_fine,
-                               fine.faces, fine.uv, fine.uv_indices, normals, primvars)
+                               fine.faces, fine.uv, fine.uv_indices, normals if normals_fine is None else normals_fine,
+                               primvars)
     apply_face_api(render, face, role="render", level=level)
+    if display_color is not None:
+        from pxr import Vt
+
+        pv = UsdGeom.PrimvarsAPI(render).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
+                                                       UsdGeom.Tokens.vertex)
+        pv.Set(Vt.Vec3fArray.FromNumpy(np.asarray(display_color, np.float32)))
     return {"levels": levels, "limit_points": limit_points, "normals": normals}

@@ -1,0 +1,252 @@
+"""Fitting the base mesh's subdivision surface to a scan (Marschner et al. 2000, section 3.1).
+
+The functional
+
+    E(P) = E_d(P) + lambda E_s(P) + mu E_c(P)
+
+over the control points ``P`` is minimised as a sequence of linear
+least-squares problems. Before each, every scan point ``q_i`` is projected onto
+the level-k approximation of the limit surface, ``X = L_k S_k P`` (the level-k
+vertices pushed to their limit positions), and its closest point is written as
+a fixed combination of control points, ``x_i = b_i^T X = b_i^T L_k S_k P``
+(barycentric row ``b_i`` of the triangle it lands in). Then
+
+* ``E_d = sum_i a_i |q_i - x_i(P)|^2 / sum_i a_i``, with ``a_i = 0`` for points
+  farther than ``d0``, points whose scanner direction disagrees with the
+  surface normal, and points that project onto the mesh boundary;
+* ``E_s = |U P|^2 / V``, the umbrella operator ``U = I - D^-1 A`` on the control mesh;
+* ``E_c = sum_j |A_j P - l_j|^2 / J``, the limit positions ``A_j P`` of the
+  feature vertices tied to the landmarks ``l_j``;
+* ``E_lip = sum |(A_u - A_l) P|^2 / pairs`` keeps the paired lip vertices
+  together, so that the mouth stays closed (weight ``lip_weight``).
+
+Every term is a mean of squared millimetres, so lambda and mu are
+dimensionless. Lambda starts high and mu low, and they end the other way round.
+The normal equations are ``V x V`` (V = control vertices) and are assembled
+through ``B^T W B`` (level-k vertices), so one iteration costs one
+closest-point query plus sparse products linear in the number of scan points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from usdface.geometry import loop
+from usdface.geometry.facemesh import FaceMesh
+from usdface.geometry.query import closest_points, face_normals
+from usdface.geometry.topology import edges as mesh_edges
+
+
+@dataclass
+class Schedule:
+    """Parameters of the iterated least squares (distances in scan units, millimetres).
+
+    ``lam`` and ``mu`` go geometrically from their start to their end values
+    over ``iterations``; ``d0`` linearly. ``level`` is the subdivision level of
+    the surface the scan points are projected onto.
+    """
+
+    iterations: int = 14
+    lam_start: float = 3.0
+    lam_end: float = 0.003
+    mu_start: float = 0.03
+    mu_end: float = 1.0
+    d0_start: float = 12.0
+    d0_end: float = 3.0
+    level: int = 2
+    lip_weight: float = 10.0
+    #: Minimum cosine between the scanner direction (or scan normal) and the surface normal.
+    min_cos: float = 0.1
+    #: Stop early when the RMS distance changes by less than this (mm) between iterations.
+    tolerance: float = 1e-3
+
+    def values(self, i: int) -> tuple[float, float, float]:
+        """(lambda, mu, d0) of iteration ``i`` (0-based)."""
+        s = i / max(self.iterations - 1, 1)
+        lam = self.lam_start * (self.lam_end / self.lam_start) ** s
+        mu = self.mu_start * (self.mu_end / self.mu_start) ** s
+        d0 = self.d0_start + (self.d0_end - self.d0_start) * s
+        return lam, mu, d0
+
+
+@dataclass
+class FitResult:
+    """Fitted control points and the record of the iterations.
+
+    Attributes
+    ----------
+    points : (V, 3) float64 array
+        Fitted control points.
+    history : list of dict
+        Per iteration: lambda, mu, d0, the energy terms, points used, RMS distance.
+    weights : (N,) bool array
+        ``a_i`` of the last iteration.
+    """
+
+    points: np.ndarray
+    history: list = field(default_factory=list)
+    weights: np.ndarray | None = None
+
+
+def umbrella_operator(faces, n_vertices) -> sp.csr_matrix:
+    """The umbrella operator ``U = I - D^-1 A`` (V, V) of a mesh: each vertex minus the mean of its neighbours."""
+    e, _ = mesh_edges(faces)
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                        shape=(n_vertices, n_vertices)).tocsr()
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    inv = sp.diags(np.divide(1.0, deg, out=np.zeros_like(deg), where=deg > 0))
+    return (sp.identity(n_vertices, format="csr") - inv @ adj).tocsr()
+
+
+@dataclass
+class SurfaceOperators:
+    """The level-k approximation of the limit surface as a function of the control points.
+
+    Attributes
+    ----------
+    faces : (F_k, 3) int64 array
+    matrix : (V_k, V) csr: level-k limit positions = matrix @ control points
+    boundary_corner : (F_k, 3) bool array
+        True where the edge opposite a corner is a mesh boundary edge.
+    limit : (V, V) csr: the limit operator of the control mesh (rows A_j)
+    """
+
+    faces: np.ndarray
+    matrix: sp.csr_matrix
+    boundary_corner: np.ndarray
+    limit: sp.csr_matrix
+
+
+def surface_operators(face: FaceMesh, level: int) -> SurfaceOperators:
+    """Build the operators the fit needs for the base mesh's topology (independent of the points)."""
+    n0 = len(face.points)
+    fine = loop.subdivision_levels(face.faces, n0, face.sharp_edges, level)[-1]
+    matrix = (loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ fine.matrix).tocsr()
+    e, fe = mesh_edges(fine.faces)
+    count = np.bincount(fe.ravel(), minlength=len(e))
+    # face_edges[:, j] is edge (c_j, c_{j+1}); the edge opposite corner j is face_edges[:, (j + 1) % 3].
+    on_boundary = count[fe] == 1
+    boundary_corner = on_boundary[:, [1, 2, 0]]
+    return SurfaceOperators(fine.faces, matrix, boundary_corner,
+                            loop.limit_matrix(face.faces, n0, face.sharp_edges).tocsr())
+
+
+def _selection(indices, n):
+    """Sparse (len(indices), n) matrix picking rows."""
+    indices = np.asarray(indices, dtype=np.int64)
+    return sp.csr_matrix((np.ones(len(indices)), (np.arange(len(indices)), indices)), shape=(len(indices), n))
+
+
+def point_weights(dist, bary, face_idx, ops: SurfaceOperators, surface_points, directions, d0, min_cos):
+    """The paper's ``a_i``: which projected scan points take part in this iteration.
+
+    Parameters
+    ----------
+    dist : (N,) distances to the surface; bary : (N, 3); face_idx : (N,)
+    surface_points : (V_k, 3) current level-k limit points
+    directions : (N, 3) unit scanner directions (or scan normals), or None
+    d0 : float, the rejection distance; min_cos : float
+
+    Returns
+    -------
+    (N,) bool array
+    """
+    keep = dist < d0
+    # Points that land on the boundary of the face mesh lie beyond it: they say nothing about it.
+    on_edge = (bary < 1e-6) & ops.boundary_corner[face_idx]
+    keep &= ~on_edge.any(axis=1)
+    if directions is not None:
+        n = face_normals(surface_points, ops.faces)[face_idx]
+        keep &= np.einsum("ij,ij->i", n, directions) > min_cos
+    return keep
+
+
+def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, schedule: Schedule | None = None,
+                ops: SurfaceOperators | None = None, log=None) -> FitResult:
+    """Minimise ``E_d + lambda E_s + mu E_c`` (+ the lip term) over the control points.
+
+    Parameters
+    ----------
+    face : FaceMesh
+        The base mesh, already aligned to the subject (its points are the start).
+    scan_points : (N, 3) float array, millimetres
+    landmarks : dict of feature name to (3,) array
+        Only names among ``face.features`` are used.
+    directions : (N, 3) float array, optional
+        Unit vectors from each scan point towards the scanner (or the scan's
+        normals); None disables the orientation test.
+    schedule : Schedule, optional
+    ops : SurfaceOperators, optional
+        Precomputed :func:`surface_operators` for ``schedule.level``.
+
+    Returns
+    -------
+    FitResult
+    """
+    schedule = schedule or Schedule()
+    ops = ops or surface_operators(face, schedule.level)
+    q = np.asarray(scan_points, dtype=np.float64)
+    n0 = len(face.points)
+    P = face.points.copy()
+
+    names = [n for n in sorted(landmarks) if n in face.features]
+    A_c = (_selection([face.features[n] for n in names], n0) @ ops.limit).tocsr()
+    l_c = np.array([landmarks[n] for n in names], dtype=np.float64).reshape(-1, 3)
+    pairs = face.lip_pairs
+    A_lip = ((_selection(pairs[:, 0], n0) - _selection(pairs[:, 1], n0)) @ ops.limit).tocsr() if len(pairs) else None
+    U = umbrella_operator(face.faces, n0)
+    StS_s = (U.T @ U) / n0
+    CtC = (A_c.T @ A_c) / max(len(names), 1)
+    Ctl = (A_c.T @ l_c) / max(len(names), 1)
+    LtL = (A_lip.T @ A_lip) / len(pairs) if A_lip is not None else None
+    M = ops.matrix
+    Vk = M.shape[0]
+
+    result = FitResult(P)
+    previous_rms = np.inf
+    for it in range(schedule.iterations):
+        lam, mu, d0 = schedule.values(it)
+        X = M @ P
+        dist, fidx, bary, _ = closest_points(q, X, ops.faces)
+        a = point_weights(dist, bary, fidx, ops, X, directions, d0, schedule.min_cos)
+        n_used = int(a.sum())
+        if n_used < 3 * n0 // 10:
+            from usdface.errors import UsdFaceError
+
+            raise UsdFaceError(f"only {n_used} scan points lie within {d0:g} mm of the aligned base mesh: "
+                               "the scan does not cover the face (check the landmarks and the units)")
+        rows = np.repeat(np.flatnonzero(a), 3)
+        cols = ops.faces[fidx[a]].ravel()
+        B = sp.csr_matrix((bary[a].ravel(), (np.repeat(np.arange(n_used), 3), cols)), shape=(n_used, Vk))
+        BtB = (B.T @ B) / n_used
+        Btq = (B.T @ q[a]) / n_used
+        H = M.T @ (BtB @ M) + lam * StS_s + mu * CtC
+        rhs = M.T @ Btq + mu * Ctl
+        if LtL is not None:
+            H = H + schedule.lip_weight * LtL
+        H = H.toarray() if sp.issparse(H) else np.asarray(H)
+        P = np.linalg.solve(H, np.asarray(rhs))
+
+        # Record the energy terms at the new points (the same a_i and projections).
+        r = q[a] - B @ (M @ P)
+        e_d = float((r ** 2).sum() / n_used)
+        e_s = float(((U @ P) ** 2).sum() / n0)
+        e_c = float(((A_c @ P - l_c) ** 2).sum() / max(len(names), 1))
+        e_lip = float(((A_lip @ P) ** 2).sum() / len(pairs)) if A_lip is not None else 0.0
+        rms = float(np.sqrt(np.mean(dist[a] ** 2)))
+        step = dict(iteration=it, lam=lam, mu=mu, d0=d0, E_d=e_d, E_s=e_s, E_c=e_c, E_lip=e_lip,
+                    E=e_d + lam * e_s + mu * e_c + schedule.lip_weight * e_lip, points_used=n_used,
+                    rms_before=rms)
+        result.history.append(step)
+        if log:
+            log(f"iteration {it + 1:2d}: lambda {lam:.3g} mu {mu:.3g} d0 {d0:.3g} mm  E_d {e_d:.4g} "
+                f"E_s {e_s:.4g} E_c {e_c:.4g}  {n_used} points")
+        result.weights = a
+        if it >= schedule.iterations // 2 and abs(previous_rms - rms) < schedule.tolerance:
+            break
+        previous_rms = rms
+    result.points = P
+    return result

@@ -1,0 +1,124 @@
+"""Spatial queries on triangle meshes, with compiled BVHs only (libigl's AABB tree, Embree).
+
+No Python loop over points or rays: every function takes whole arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def closest_points(points, vertices, faces):
+    """Exact closest points on a triangle mesh (libigl's AABB tree).
+
+    Parameters
+    ----------
+    points : (N, 3) float array
+        Query points.
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+
+    Returns
+    -------
+    dist : (N,) float64 array
+        Euclidean distance to the mesh.
+    face : (N,) int64 array
+        Index of the triangle holding the closest point.
+    bary : (N, 3) float64 array
+        Barycentric coordinates of the closest point in that triangle.
+    closest : (N, 3) float64 array
+        The closest points.
+    """
+    import igl
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    sqd, face, closest = igl.point_mesh_squared_distance(points, vertices, faces)
+    face = np.asarray(face, dtype=np.int64)
+    bary = barycentric(closest, vertices[faces[face, 0]], vertices[faces[face, 1]], vertices[faces[face, 2]])
+    return np.sqrt(np.maximum(sqd, 0.0)), face, bary, np.asarray(closest)
+
+
+def barycentric(p, a, b, c):
+    """Barycentric coordinates of points ``p`` in triangles ``(a, b, c)``, all (N, 3); returns (N, 3).
+
+    Degenerate triangles give the coordinates of the nearest vertex-ish split (1/3 each)
+    rather than NaN.
+    """
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    ok = np.abs(den) > 1e-300
+    safe = np.where(ok, den, 1.0)
+    v = np.where(ok, (d11 * d20 - d01 * d21) / safe, 1.0 / 3.0)
+    w = np.where(ok, (d00 * d21 - d01 * d20) / safe, 1.0 / 3.0)
+    return np.stack([1.0 - v - w, v, w], axis=1)
+
+
+def face_normals(vertices, faces):
+    """Unit normals (F, 3) of triangles (counter-clockwise = outward); zero for degenerate triangles."""
+    v = np.asarray(vertices, dtype=np.float64)
+    n = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def vertex_normals(vertices, faces):
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh."""
+    v = np.asarray(vertices, dtype=np.float64)
+    n = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    corners = np.asarray(faces, dtype=np.int64).ravel()
+    per_corner = np.repeat(n, 3, axis=0)
+    out = np.stack([np.bincount(corners, per_corner[:, c], minlength=len(v)) for c in range(3)], axis=1)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+class RayCaster:
+    """First-hit ray queries against a triangle mesh with Embree (float32, releases the GIL).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    """
+
+    def __init__(self, vertices, faces):
+        from embreex import rtcore_scene as rtcs
+        from embreex.mesh_construction import TriangleMesh
+
+        self._scene = rtcs.EmbreeScene()
+        self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(vertices, dtype=np.float32),
+                                  np.ascontiguousarray(faces, dtype=np.int32))
+
+    def intersect(self, origins, directions, max_distance=np.inf):
+        """Cast rays; returns ``(t, face, normal)``.
+
+        Parameters
+        ----------
+        origins, directions : (N, 3) float arrays (directions need not be unit; ``t`` is in their units)
+        max_distance : float or (N,) array
+
+        Returns
+        -------
+        t : (N,) float64 array, ``inf`` where nothing was hit within ``max_distance``
+        face : (N,) int64 array, -1 where nothing was hit
+        normal : (N, 3) float64 array, unit geometric normal of the hit triangle (zero where none)
+        """
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        directions = np.ascontiguousarray(directions, dtype=np.float32)
+        dists = np.broadcast_to(np.asarray(max_distance, dtype=np.float32), (len(origins),)).copy()
+        dists[~np.isfinite(dists)] = np.float32(1e37)
+        res = self._scene.run(origins, directions, dists=dists, output=1)
+        face = np.asarray(res["primID"], dtype=np.int64)
+        hit = face >= 0
+        t = np.where(hit, np.asarray(res["tfar"], dtype=np.float64), np.inf)
+        ng = np.asarray(res["Ng"], dtype=np.float64)
+        length = np.linalg.norm(ng, axis=1, keepdims=True)
+        normal = np.divide(ng, length, out=np.zeros_like(ng), where=length > 0)
+        return t, face, normal
