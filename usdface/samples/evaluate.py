@@ -1,0 +1,81 @@
+"""Measuring a result against a synthetic subject's ground truth, independently of the code under test.
+
+Distances are computed with pymeshlab's Hausdorff filter (VCG's exact
+point-to-mesh distance), not with the libigl queries the fit uses. The face
+region is the truth's ``primvars:faceRegion``: a sample counts when the
+nearest truth vertex lies in it.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+
+
+def load_truth(path: str | os.PathLike) -> dict:
+    """Points (V, 3), faces (F, 3), faceRegion (V,) bool and the true features of a ``truth.usda``."""
+    from pxr import UsdGeom
+
+    from usdface.usd import stage as usdstage
+
+    stage = usdstage.open_stage(path)
+    prim = stage.GetPrimAtPath(usdstage.RENDER)
+    if not prim:
+        raise UsdFaceError(f"has no truth mesh at {usdstage.RENDER}", path)
+    mesh = UsdGeom.Mesh(prim)
+    points = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+    region = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("faceRegion")
+    region = (np.asarray(region.Get()) > 0.5) if region and region.HasValue() else np.ones(len(points), bool)
+    # The eyeballs are part of the visible surface (the scanner sees them through the eye opening,
+    # which the base mesh covers with skin): distances are measured to skin and eyeballs together.
+    eyes = stage.GetPrimAtPath(usdstage.EYES)
+    for child in (eyes.GetChildren() if eyes else []):
+        if child.IsA(UsdGeom.Mesh):
+            eye = UsdGeom.Mesh(child)
+            ep = np.asarray(eye.GetPointsAttr().Get(), np.float64)
+            ef = np.asarray(eye.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+            faces = np.concatenate([faces, ef + len(points)])
+            points = np.concatenate([points, ep])
+            region = np.concatenate([region, np.ones(len(ep), bool)])
+    features = usdstage.get_provenance(stage).get("metrics", {}).get("features", {})
+    return {"points": points, "faces": faces, "face_region": region,
+            "features": {k: np.asarray(v, np.float64) for k, v in features.items()}}
+
+
+def surface_distance(points, faces, truth: dict, samples: str = "vertices") -> dict:
+    """RMS, mean and max distance from a mesh's vertices (in the face region) to the truth surface.
+
+    Parameters
+    ----------
+    points : (V, 3) float array, faces : (F, 3) int array
+        The mesh to measure (e.g. the displaced render mesh or the limit surface).
+    truth : dict from :func:`load_truth`
+
+    Returns
+    -------
+    dict with ``rms``, ``mean``, ``max`` (mm) and ``n`` (samples in the face region)
+    """
+    import pymeshlab
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, np.float64)
+    _, nearest = cKDTree(truth["points"]).query(points)
+    keep = truth["face_region"][nearest]
+    if not keep.any():
+        raise UsdFaceError("no vertex of the mesh lies over the truth's face region")
+    # Keep the faces whose three vertices are in the region; the filter samples their vertices.
+    keep_face = keep[faces].all(axis=1)
+    used = np.unique(faces[keep_face])
+    remap = np.full(len(points), -1)
+    remap[used] = np.arange(len(used))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(points[used], remap[faces[keep_face]]))
+    ms.add_mesh(pymeshlab.Mesh(truth["points"], truth["faces"]))
+    r = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False,
+                                  samplefauxedge=False, sampleface=False, samplenum=len(used),
+                                  maxdist=pymeshlab.PercentageValue(50))
+    return {"rms": float(r["RMS"]), "mean": float(r["mean"]), "max": float(r["max"]), "n": int(r["n_samples"])}

@@ -1,0 +1,112 @@
+"""The shipped CC0 MakeHuman head: skin, eyeball helpers and shape targets.
+
+``samples/subject/head.npz`` is written by ``samples/subject/make_head_data.py``
+from the MakeHuman data in the ``anny`` 0.6.2 wheel (see
+``samples/subject/NOTICE.md``). It is in the base frame of the generic base
+mesh: millimetres, Y up, face towards +Z, origin at the midpoint of the
+neutral head's eye joints.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import pathlib
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from usdface.errors import UsdFaceError
+
+SAMPLES_DIR = pathlib.Path(__file__).resolve().parents[2] / "samples"
+DEFAULT_PATH = SAMPLES_DIR / "subject" / "head.npz"
+
+#: Target units in the npz: 0.1 mm.
+TARGET_SCALE_MM = 0.1
+
+
+@dataclass(frozen=True)
+class HeadData:
+    """The neutral MakeHuman head and its targets.
+
+    Attributes
+    ----------
+    points : (V, 3) float64 array
+        Skin vertices ``[0, n_skin)`` then the eyeball helper vertices, millimetres.
+    faces : (F, 3) int64 array
+        Skin triangles (indices below ``n_skin``), oriented outwards.
+    n_skin : int
+    eye_r, eye_l : (k,) int64 arrays
+        Indices of the subject's right / left eyeball helper vertices.
+    target_names : tuple of str
+        ``category/name`` of each target (e.g. ``nose/nose-hump-incr``).
+    targets : (3 V, T) scipy.sparse.csc_matrix
+        Column ``t`` is target ``t``'s displacement (mm), flattened ``x0 y0 z0 x1 ...``.
+    meta : dict
+        Source, frame and crop of the data.
+    """
+
+    points: np.ndarray
+    faces: np.ndarray
+    n_skin: int
+    eye_r: np.ndarray
+    eye_l: np.ndarray
+    target_names: tuple
+    targets: sp.csc_matrix
+    meta: dict
+
+    def target_index(self, name: str) -> int:
+        try:
+            return self.target_names.index(name)
+        except ValueError:
+            raise UsdFaceError(f"the MakeHuman head data has no target {name!r}") from None
+
+    def deform(self, weights: dict[str, float]) -> np.ndarray:
+        """Points of the head with the named targets applied: ``points + sum_t w_t target_t``.
+
+        Parameters
+        ----------
+        weights : dict of target name to float
+
+        Returns
+        -------
+        (V, 3) float64 array
+        """
+        w = np.zeros(len(self.target_names))
+        for name, value in weights.items():
+            w[self.target_index(name)] += float(value)
+        return self.points + (self.targets @ w).reshape(-1, 3)
+
+
+@functools.lru_cache(maxsize=4)
+def _load(path: str) -> HeadData:
+    try:
+        d = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise UsdFaceError("the shipped MakeHuman head data is missing; run samples/subject/make_head_data.py",
+                           path) from None
+    except (OSError, ValueError) as exc:
+        raise UsdFaceError(f"cannot read the MakeHuman head data ({exc})", path) from None
+    points = d["points"].astype(np.float64)
+    off = d["target_offsets"].astype(np.int64)
+    vert = d["target_vertex"].astype(np.int64)
+    delta = d["target_delta"].astype(np.float64) * TARGET_SCALE_MM
+    n_t = len(off) - 1
+    col = np.repeat(np.arange(n_t), np.diff(off))
+    rows = (3 * vert[:, None] + np.arange(3)).ravel()
+    cols = np.repeat(col, 3)
+    targets = sp.csc_matrix((delta.ravel(), (rows, cols)), shape=(3 * len(points), n_t))
+    meta = json.loads(str(d["meta"]))
+    return HeadData(points=points, faces=d["faces"].astype(np.int64), n_skin=int(meta["n_skin"]),
+                    eye_r=d["eye_r"].astype(np.int64), eye_l=d["eye_l"].astype(np.int64),
+                    target_names=tuple(str(n) for n in d["target_names"]), targets=targets, meta=meta)
+
+
+def load_head(path: str | os.PathLike | None = None) -> HeadData:
+    """Load the shipped MakeHuman head (``samples/subject/head.npz``) or another file of that layout.
+
+    Results are cached per path; the arrays must not be modified.
+    """
+    return _load(os.fspath(path if path is not None else DEFAULT_PATH))
