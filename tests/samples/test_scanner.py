@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+
+from usdface.geometry import query
 import pytest
 
 from usdface.errors import UsdFaceError
@@ -132,7 +134,7 @@ def head():
     rng = np.random.default_rng(11)
     scan = scanner.scan_subject(subj, rng, noise_mm=SIGMA, n_angles=320, n_heights=260)
     V, F, parts = scanner.subject_scene(subj, np.random.default_rng(0), hair=False)
-    dist, tri, _, closest = subject.closest_points(scan.points, V, F)
+    dist, tri, _, closest = query.closest_points(scan.points, V, F)
     return subj, scan, (V, F, dist, tri, closest)
 
 
@@ -168,7 +170,7 @@ def test_head_scan_drops_out_in_concavities(head):
     """Fewer samples per area under the nose (hidden from the camera above the laser) than on the cheek."""
     subj, scan, (V, F, dist, tri, _) = head
     P, T = subj.points, subj.faces
-    n = subject.vertex_normals(P, T)
+    n = query.vertex_normals(P, T)
     f = subj.features
     under = (np.linalg.norm(P - f["subnasale"], axis=1) < 9.0) & (n[:, 1] < -0.4)
     # the cheek: the outermost skin in front of the point between the zygion and the mouth corner

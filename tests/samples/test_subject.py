@@ -6,6 +6,8 @@ import json
 import os
 
 import numpy as np
+
+from usdface.geometry import query
 import pytest
 
 from usdface.errors import UsdFaceError
@@ -93,7 +95,7 @@ def test_face_region(subj):
 def test_true_features_on_the_truth_near_the_neutral_ones(subj):
     assert list(subj.features) == list(FEATURE_NAMES)
     q = np.array([subj.features[k] for k in FEATURE_NAMES])
-    d, _, _, _ = subject.closest_points(q, subj.points, subj.faces)
+    d, _, _, _ = query.closest_points(q, subj.points, subj.faces)
     assert d.max() < 1e-6
     neutral = subject.subject_head(0, strength=0.0)
     feats0, _ = subject.neutral_features()
@@ -108,7 +110,7 @@ def test_clicked_landmarks(subj):
     for seed in range(4):
         clicked = subject.click_landmarks(np.random.default_rng(seed), subj.features, subj.points, subj.faces)
         q = np.array([clicked[k] for k in FEATURE_NAMES])
-        d, _, _, _ = subject.closest_points(q, subj.points, subj.faces)
+        d, _, _, _ = query.closest_points(q, subj.points, subj.faces)
         assert d.max() < 1e-6                                         # back on the surface
         errs.append([np.linalg.norm(clicked[k] - subj.features[k]) for k in FEATURE_NAMES])
     errs = np.array(errs)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.errors import UsdFaceError
+from usdface.geometry.query import RayCaster, vertex_normals
 
 #: Point labels in :class:`RangeScan`.
 SURFACE, FRAGMENT, OUTLIER = 0, 1, 2
@@ -76,33 +77,17 @@ class _Scene:
     """One Embree scene of concatenated triangle meshes with a part id per triangle."""
 
     def __init__(self, V, F, part):
-        from embreex import rtcore_scene as rtcs
-        from embreex.mesh_construction import TriangleMesh
-
         self.V = np.ascontiguousarray(V, np.float64)
         self.F = np.ascontiguousarray(F, np.int64)
         self.part = np.asarray(part, np.int8)
         n = np.cross(self.V[self.F[:, 1]] - self.V[self.F[:, 0]], self.V[self.F[:, 2]] - self.V[self.F[:, 0]])
         self.normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-        self.scene = rtcs.EmbreeScene()
-        TriangleMesh(self.scene, self.V.astype(np.float32), self.F.astype(np.int32))
+        self.caster = RayCaster(self.V, self.F)
 
     def first_hit(self, origins, dirs):
         """(distance, triangle) of the first hit of each ray; inf / -1 for misses."""
-        res = self.scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
-                             output=1)
-        prim = np.asarray(res["primID"]).astype(np.int64)
-        hit = np.asarray(res["geomID"]) >= 0
-        prim[~hit] = -1
-        return np.where(hit, np.asarray(res["tfar"], np.float64), np.inf), prim
-
-
-def _vertex_normals(points, faces):
-    fn = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
-    n = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n
+        t, prim, _ = self.caster.intersect(origins, dirs)
+        return t, prim
 
 
 def _range_grid(scene, origin, d, cameras, shape, wrap, rng, *, noise_mm, min_cos, min_camera_cos, n_holes,
@@ -190,7 +175,7 @@ def _range_grid(scene, origin, d, cameras, shape, wrap, rng, *, noise_mm, min_co
         fn = np.cross(P[faces[:, 1]] - P[faces[:, 0]], P[faces[:, 2]] - P[faces[:, 0]])
         away = (fn * view[faces].mean(1)).sum(1) < 0
         faces[away] = faces[away][:, ::-1]
-    vn = _vertex_normals(P, faces) if len(faces) else np.zeros_like(P)
+    vn = vertex_normals(P, faces) if len(faces) else np.zeros_like(P)
     isolated = np.linalg.norm(vn, axis=1) < 1e-12
     vn[isolated] = view[isolated]
     vn /= np.linalg.norm(vn, axis=1, keepdims=True)
@@ -367,7 +352,7 @@ def hair_clump(points, faces, features, rng, *, height_mm=(4.0, 10.0), size_mm=(
     -------
     (K, 3) float array, (L, 3) int array
     """
-    from usdface.samples.subject import vertex_normals
+    from usdface.geometry.query import vertex_normals
 
     p = np.asarray(points, float)
     g = np.asarray(features["glabella"], float)

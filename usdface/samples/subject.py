@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.errors import UsdFaceError
+from usdface.geometry.query import closest_points, vertex_normals
 from usdface.samples import makehuman
 
 #: Levels of Loop subdivision from the MakeHuman skin (about 4 mm edges on the face) to the truth.
@@ -276,17 +277,6 @@ def refine_face(points, faces, region, max_edge_mm: float = TRUTH_MAX_EDGE_MM, r
     return p, faces, M
 
 
-def vertex_normals(points, faces):
-    """Area-weighted unit vertex normals of a triangle mesh (zero for unused vertices)."""
-    p = np.asarray(points, float)
-    fn = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
-    n = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
 def icosphere(subdivisions: int = 4):
     """Unit icosphere: (V, 3) points, (F, 3) outward triangles."""
     from usdface.geometry.topology import edges
@@ -386,32 +376,6 @@ def neutral_features():
     if missing:
         raise UsdFaceError(f"lacks the features {sorted(missing)}", ref)
     return {n: feats[n] for n in basemesh.FEATURE_NAMES}, "samples/makehuman/face_reference.npz (landmarks)"
-
-
-def closest_points(points, V, F):
-    """Closest points on a triangle mesh: (distance, triangle, barycentric coordinates, point)."""
-    import igl
-
-    P = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
-    V = np.ascontiguousarray(V, np.float64)
-    F = np.ascontiguousarray(F, np.int64)
-    d2, tri, c = igl.point_mesh_squared_distance(P, V, F)
-    tri = np.asarray(tri, np.int64).ravel()
-    c = np.asarray(c).reshape(-1, 3)
-    a, b, cc = V[F[tri, 0]], V[F[tri, 1]], V[F[tri, 2]]
-    bary = _barycentric(c, a, b, cc)
-    return np.sqrt(np.maximum(d2, 0)).ravel(), tri, bary, c
-
-
-def _barycentric(p, a, b, c):
-    v0, v1, v2 = b - a, c - a, p - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 1e-300, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    return np.stack([1.0 - v - w, v, w], 1)
 
 
 def outer_skin(points, faces, eyes=()):
