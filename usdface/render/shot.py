@@ -1,0 +1,139 @@
+"""The ``shot`` layer: an asset plus a camera framing the face and portrait lighting.
+
+``usdface shot STAGE -o shot.usda`` writes a usdface layer that sublayers the
+asset (relative path) and adds:
+
+- ``/Shot/Camera``: an 85 mm portrait lens on a 24 mm square gate (authored in
+  tenths of a scene unit, USD's camera units: ``focalLength = 850`` in a
+  millimetre stage), looking at the centre of the renderable meshes' box from
+  a slight three-quarter view (``DEFAULT_VIEW_DIR``; the face looks along +Z),
+  at the distance where the box's bounding sphere fills the frame;
+- ``/Shot/Lights/{Key,Fill,Rim}``: soft ``RectLight``s (``normalize`` on, so
+  the intensity is the light's power-like total and the irradiance at the face
+  is about ``intensity / distance^2``): the key 45 degrees to camera left and
+  30 degrees up (irradiance 2), the fill opposite and low (0.5, a 4:1 ratio),
+  the rim behind on the fill side (1.5);
+- ``/Shot/Lights/Dome``: a dim constant ``DomeLight`` (radiance 0.03) so that
+  nothing is pitch black.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+
+#: (name, azimuth deg (+ = camera right), elevation deg, distance / radius, size / radius (w, h), irradiance)
+PORTRAIT_LIGHTS = (
+    ("Key", -45.0, 30.0, 4.0, (2.6, 2.6), 2.0),
+    ("Fill", 55.0, 5.0, 4.0, (3.2, 3.2), 0.5),
+    ("Rim", 150.0, 35.0, 3.5, (1.0, 2.6), 1.5),
+)
+DOME_RADIANCE = 0.03
+
+
+def _to_gf(m):
+    from pxr import Gf
+
+    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())
+
+
+def make_shot(asset_path, out_path, view_dir=None, time=None) -> pathlib.Path:
+    """Write a shot layer for ``asset_path`` to ``out_path`` (atomically); returns the path written.
+
+    Parameters
+    ----------
+    asset_path : path
+        The asset (e.g. ``face.usda``) to sublayer.
+    out_path : path
+        The shot layer (``.usda``/``.usdc``).
+    view_dir : (3,) float, optional
+        Direction from the subject towards the camera (default a slight three-quarter view).
+    time : float, optional
+        Time code whose meshes are framed (default the start).
+    """
+    from pxr import UsdGeom, UsdLux
+
+    from usdface.render import adapter
+    from usdface.render import camera as cammod
+    from usdface.render.preview import look_at
+    from usdface.usd import stage as usdstage
+
+    asset_path = pathlib.Path(asset_path)
+    out_path = usdstage.check_output_path(out_path)
+    asset = usdstage.open_stage(asset_path)
+    tc = adapter.resolve_time(asset, time)
+    bounds = adapter.stage_bounds(asset, tc)
+    if bounds is None:
+        raise UsdFaceError("no renderable meshes to frame", asset_path)
+    lo, hi = bounds
+    mpu = UsdGeom.GetStageMetersPerUnit(asset)
+    view, up = cammod.stage_view(asset, view_dir)
+    cam = cammod.framing_camera(lo, hi, mpu, view, up=up)
+    centre = (lo + hi) / 2
+    radius = float(np.linalg.norm(hi - lo) / 2)
+
+    stage = usdstage.new_stage()
+    if abs(mpu - usdstage.METERS_PER_UNIT) > 1e-12:
+        UsdGeom.SetStageMetersPerUnit(stage, mpu)  # the shot's numbers are in the asset's units
+    if UsdGeom.GetStageUpAxis(asset) != UsdGeom.GetStageUpAxis(stage):
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(asset))  # an ordinary (non-usdface) asset
+    if asset.HasAuthoredTimeCodeRange():
+        stage.SetStartTimeCode(asset.GetStartTimeCode())
+        stage.SetEndTimeCode(asset.GetEndTimeCode())
+        stage.SetTimeCodesPerSecond(asset.GetTimeCodesPerSecond())
+    UsdGeom.Xform.Define(stage, "/Shot")
+    camera = UsdGeom.Camera.Define(stage, "/Shot/Camera")
+    UsdGeom.Xformable(camera).AddTransformOp().Set(_to_gf(cam.to_world))
+    camera.CreateFocalLengthAttr(cam.focal_length)
+    camera.CreateHorizontalApertureAttr(cam.horizontal_aperture)
+    camera.CreateVerticalApertureAttr(cam.vertical_aperture)
+    camera.CreateClippingRangeAttr((cam.near, cam.far))
+    camera.CreateFocusDistanceAttr(float(np.linalg.norm(cam.to_world[:3, 3] - centre)))
+
+    UsdGeom.Scope.Define(stage, "/Shot/Lights")
+    r_ax, u_ax, b_ax = cam.to_world[:3, 0], cam.to_world[:3, 1], cam.to_world[:3, 2]  # right, up, back (to camera)
+    lights = {}
+    eye = cam.to_world[:3, 3]
+    tan_half = cam.horizontal_aperture / (2 * cam.focal_length)
+    for name, az, el, dist, (w, h), irradiance in PORTRAIT_LIGHTS:
+        a = math.radians(az)
+        for e in np.radians(np.arange(el, 90.0, 5.0)):  # raise a light until the camera cannot see it
+            d = math.cos(e) * (math.sin(a) * r_ax + math.cos(a) * b_ax) + math.sin(e) * u_ax
+            pos = centre + d * dist * radius
+            m = look_at(pos, centre, u_ax)
+            corners = pos + np.array([[sx * w / 2, sy * h / 2] for sx in (-1, 1) for sy in (-1, 1)]) * radius @ \
+                np.stack([m[:3, 0], m[:3, 1]])
+            v = corners - eye
+            depth = v @ -b_ax
+            inside = (depth > 0) & (np.abs(v @ r_ax) < 1.2 * tan_half * depth) & \
+                (np.abs(v @ u_ax) < 1.2 * tan_half * depth)
+            if not inside.any():
+                break
+        light = UsdLux.RectLight.Define(stage, f"/Shot/Lights/{name}")
+        UsdGeom.Xformable(light).AddTransformOp().Set(_to_gf(m))
+        light.CreateWidthAttr(w * radius)
+        light.CreateHeightAttr(h * radius)
+        light.CreateNormalizeAttr(True)
+        light.CreateIntensityAttr(float(irradiance * (dist * radius) ** 2))
+        lights[name] = [float(x) for x in pos]
+    dome = UsdLux.DomeLight.Define(stage, "/Shot/Lights/Dome")
+    dome.CreateIntensityAttr(DOME_RADIANCE)
+    usdstage.set_provenance(stage, "shot", parameters={"view_dir": [float(x) for x in view],
+                                                       "focal_mm": cammod.PORTRAIT_FOCAL_MM,
+                                                       "gate_mm": cammod.PORTRAIT_GATE_MM},
+                            inputs={"asset": asset_path},
+                            metrics={"bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi],
+                                     "camera_distance": float(np.linalg.norm(cam.to_world[:3, 3] - centre))})
+    # Sublayer the asset on a detached copy: an in-memory stage would try to resolve the relative path now.
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateAnonymous(out_path.suffix)
+    layer.TransferContent(stage.GetRootLayer())
+    rel = os.path.relpath(asset_path.resolve(), out_path.resolve().parent).replace(os.sep, "/")
+    layer.subLayerPaths = [rel if rel.startswith("../") else f"./{rel}"]
+    return usdstage.save_atomic(layer, out_path)
