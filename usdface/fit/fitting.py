@@ -51,7 +51,7 @@ class Schedule:
 
     iterations: int = 14
     lam_start: float = 3.0
-    lam_end: float = 0.003
+    lam_end: float = 0.001
     mu_start: float = 0.03
     mu_end: float = 1.0
     d0_start: float = 12.0
@@ -62,6 +62,12 @@ class Schedule:
     min_cos: float = 0.1
     #: Stop early when the RMS distance changes by less than this (mm) between iterations.
     tolerance: float = 1e-3
+    #: "umbrella": E_s = |U P|^2 (the paper's term); "relative": E_s = |U (P - P_0)|^2, the
+    #: umbrella of the change from the aligned base mesh P_0 (keeps the base's layout of vertices).
+    smoothness: str = "relative"
+    #: d0 is also capped at robust_k robust standard deviations (1.4826 MAD) of the distances
+    #: (never below d0_end); 0 turns this off and uses the schedule alone.
+    robust_k: float = 3.0
 
     def values(self, i: int) -> tuple[float, float, float]:
         """(lambda, mu, d0) of iteration ``i`` (0-based)."""
@@ -199,6 +205,8 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
     A_lip = ((_selection(pairs[:, 0], n0) - _selection(pairs[:, 1], n0)) @ ops.limit).tocsr() if len(pairs) else None
     U = umbrella_operator(face.faces, n0)
     StS_s = (U.T @ U) / n0
+    P0 = face.points.copy()
+    rest = StS_s @ P0 if schedule.smoothness == "relative" else np.zeros_like(P0)
     CtC = (A_c.T @ A_c) / max(len(names), 1)
     Ctl = (A_c.T @ l_c) / max(len(names), 1)
     LtL = (A_lip.T @ A_lip) / len(pairs) if A_lip is not None else None
@@ -211,6 +219,12 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
         lam, mu, d0 = schedule.values(it)
         X = M @ P
         dist, fidx, bary, _ = closest_points(q, X, ops.faces)
+        if schedule.robust_k > 0:
+            # d0 no larger than robust_k robust standard deviations of the current distances:
+            # clumps of stray surface (hair) stand out from the skin around them from the start.
+            near = dist[dist < d0]
+            if len(near):
+                d0 = float(np.clip(schedule.robust_k * 1.4826 * np.median(near), schedule.d0_end, d0))
         a = point_weights(dist, bary, fidx, ops, X, directions, d0, schedule.min_cos)
         n_used = int(a.sum())
         if n_used < 3 * n0 // 10:
@@ -224,7 +238,7 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
         BtB = (B.T @ B) / n_used
         Btq = (B.T @ q[a]) / n_used
         H = M.T @ (BtB @ M) + lam * StS_s + mu * CtC
-        rhs = M.T @ Btq + mu * Ctl
+        rhs = M.T @ Btq + mu * Ctl + lam * rest
         if LtL is not None:
             H = H + schedule.lip_weight * LtL
         H = H.toarray() if sp.issparse(H) else np.asarray(H)
@@ -233,7 +247,7 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
         # Record the energy terms at the new points (the same a_i and projections).
         r = q[a] - B @ (M @ P)
         e_d = float((r ** 2).sum() / n_used)
-        e_s = float(((U @ P) ** 2).sum() / n0)
+        e_s = float(((U @ (P - (P0 if schedule.smoothness == "relative" else 0.0))) ** 2).sum() / n0)
         e_c = float(((A_c @ P - l_c) ** 2).sum() / max(len(names), 1))
         e_lip = float(((A_lip @ P) ** 2).sum() / len(pairs)) if A_lip is not None else 0.0
         rms = float(np.sqrt(np.mean(dist[a] ** 2)))

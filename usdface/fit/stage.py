@@ -21,6 +21,7 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 from usdface.fit.align import apply_similarity, similarity_transform
+from usdface.fit.clean import remove_fragments
 from usdface.fit.displace import scalar_displacement
 from usdface.fit.fitting import Schedule, fit_surface, surface_operators
 from usdface.geometry.facemesh import FaceMesh
@@ -116,7 +117,7 @@ def write_convergence_plot(history, path):
 
 
 def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None,
-        schedule: Schedule | None = None, bound: float = 4.0, log=print) -> dict:
+        schedule: Schedule | None = None, bound: float = 4.0, min_fragment: float = 0.05, log=print) -> dict:
     """Fit the base mesh to a scan and write ``output`` (the geometry layer) and its convergence plot.
 
     Returns a dict with the output paths and the metrics.
@@ -135,6 +136,7 @@ def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None
     schedule = schedule or Schedule()
     face = basemesh.load_base_mesh(base)
     scan = read_scan(scan_path, units=units)
+    scan, _ = remove_fragments(scan, min_fragment)
     for note in scan.notes:
         log(f"{scan_path}: {note}")
     landmarks = validate_landmarks(read_landmarks(landmarks_path), face.features.keys(), minimum=6,
@@ -200,7 +202,7 @@ def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None
                        primvars={"displacement": disp, "fitError": fit_error,
                                  "displacementValid": valid.astype(np.float32)},
                        normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error))
-    params = {"level": level, "bound_mm": bound, "units": units or "from file",
+    params = {"level": level, "bound_mm": bound, "units": units or "from file", "min_fragment": min_fragment,
               "schedule": dataclasses.asdict(schedule)}
     inputs = {"scan": scan_path, "landmarks": landmarks_path, "base": base or basemesh.DEFAULT_PATH}
     metrics["total_seconds"] = float(time.perf_counter() - t_start)

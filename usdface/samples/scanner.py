@@ -202,7 +202,7 @@ def _check(noise_mm, shape):
 
 def cylindrical_scan(V, F, parts, rng, *, noise_mm: float = 0.2, n_angles: int = 512, n_heights: int = 400,
                      radius_mm: float = 300.0, axis=(0.0, -55.0), y_range=None,
-                     camera_offsets_mm=(90.0,), min_cos: float = 0.2, min_camera_cos: float = 0.1,
+                     camera_offsets_mm=(90.0, -90.0), min_cos: float = 0.2, min_camera_cos: float = 0.1,
                      n_holes: int = 6, hole_radius_mm=(3.0, 7.0), hole_region=None,
                      n_outliers: int = 25, outlier_mm=(8.0, 40.0), max_range_jump_mm: float = 5.0,
                      truth_parts=(PART_SKIN, PART_EYE)) -> RangeScan:
@@ -231,7 +231,8 @@ def cylindrical_scan(V, F, parts, rng, *, noise_mm: float = 0.2, n_angles: int =
         the scene down 335 mm (the head, the neck and the top of the shoulders).
     camera_offsets_mm : sequence of float
         Vertical offsets of the triangulation cameras from the laser; a sample is
-        kept when any camera sees it.
+        kept when any camera sees it. The default views the stripe from above and
+        below, as the mirror pair of Cyberware's head scanners does.
     min_cos, min_camera_cos : float
         Smallest cosine of incidence of the laser / the camera view at the surface.
     n_holes : int
@@ -357,7 +358,12 @@ def hair_clump(points, faces, features, rng, *, height_mm=(4.0, 10.0), size_mm=(
     p = np.asarray(points, float)
     g = np.asarray(features["glabella"], float)
     # the scalp point on the midline 60 mm above the glabella (highest z there)
-    band = (np.abs(p[:, 0]) < 3.0) & (np.abs(p[:, 1] - (g[1] + 60.0)) < 3.0)
+    midline = np.abs(p[:, 0]) < 3.0
+    if not midline.any():
+        raise UsdFaceError("cannot place the hair clump: no skin on the midline")
+    # 60 mm above the glabella, or just below the top of the head on a smaller head
+    height = min(g[1] + 60.0, p[midline, 1].max() - 5.0)
+    band = midline & (np.abs(p[:, 1] - height) < 3.0)
     if not band.any():
         raise UsdFaceError("cannot place the hair clump: no scalp above the glabella")
     top = p[np.flatnonzero(band)[np.argmax(p[band, 2])]]
