@@ -65,7 +65,7 @@ def _cmd_fit(args) -> int:
         schedule.level = args.project_level
     log = print if args.verbose else (lambda msg: None if msg.startswith("iteration") else print(msg))
     stage.run(args.scan, args.landmarks, args.output, level=args.level, base=args.base, units=args.units,
-              schedule=schedule, bound=args.bound, log=log)
+              schedule=schedule, bound=args.bound, smooth=args.smooth, log=log)
     return 0
 
 
@@ -79,10 +79,36 @@ def _cmd_samples_subject(args) -> int:
     return 0
 
 
+def _cmd_render(args) -> int:
+    from usdface.render import frames
+
+    written = frames.render_cli(args.stage, args.output, time=args.time, frames=args.frames, spp=args.spp,
+                                resolution=tuple(args.resolution) if args.resolution else None,
+                                camera=args.camera, integrator=args.integrator, max_depth=args.max_depth)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_shot(args) -> int:
+    from usdface.render import shot
+
+    print(f"wrote {shot.make_shot(args.stage, args.output)}")
+    return 0
+
+
+def _cmd_preview(args) -> int:
+    from usdface.render import frames
+
+    for path in frames.preview_cli(args.stage, args.output, frames=args.frames):
+        print(f"wrote {path}")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from usdface import demo
 
-    demo.run(args.output, level=args.level)
+    demo.run(args.output, level=args.level, seed=args.seed, spp=args.spp)
     return 0
 
 
@@ -120,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base", default=None, metavar="base.usda", help="base mesh (default: the shipped one)")
     p.add_argument("--units", default=None, help="units of the scan (mm, cm, m, in; default: from the file, else mm)")
     p.add_argument("--bound", type=float, default=4.0, help="largest displacement in mm (default 4)")
+    p.add_argument("--smooth", type=int, default=1,
+                   help="averaging passes over the displacement against scan noise (default 1; 0: raw hits)")
     p.add_argument("--iterations", type=int, default=None, help="least-squares iterations (default 14)")
     p.add_argument("--d0", type=float, nargs=2, metavar=("START", "END"), help="rejection distance schedule (mm)")
     p.add_argument("--lambda", dest="lam", type=float, nargs=2, metavar=("START", "END"),
@@ -138,9 +166,38 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--noise", type=float, default=0.2, help="scan noise in mm (default 0.2)")
     q.set_defaults(func=_cmd_samples_subject)
 
+    p = sub.add_parser("render", help="path-trace a composed stage with Mitsuba (Lafortune skin)")
+    p.add_argument("stage", metavar="STAGE")
+    p.add_argument("-o", "--output", required=True, metavar="frame.exr",
+                   help="linear EXR (+ sRGB PNG beside it) or PNG; frame.####.exr for ranges")
+    when = p.add_mutually_exclusive_group()
+    when.add_argument("--time", type=float, default=None, help="time code (default: the start time code)")
+    when.add_argument("--frames", default=None, metavar="A:B", help="frame range A:B or A:B:STEP")
+    p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), default=None,
+                   help="image size (default 512 wide, the camera's aspect)")
+    p.add_argument("--camera", default=None, metavar="PATH", help="camera prim (default: the shot's)")
+    p.add_argument("--integrator", choices=("direct", "path"), default="direct",
+                   help="direct lighting with MIS, as the paper (default), or full path tracing")
+    p.add_argument("--max-depth", type=int, default=8, help="path depth for --integrator path")
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("shot", help="a shot layer: the asset + a framing camera + portrait lighting")
+    p.add_argument("stage", metavar="STAGE")
+    p.add_argument("-o", "--output", required=True, metavar="shot.usda")
+    p.set_defaults(func=_cmd_shot)
+
+    p = sub.add_parser("preview", help="fast raster preview (pyrender, EGL); a contact sheet for frame ranges")
+    p.add_argument("stage", metavar="STAGE")
+    p.add_argument("-o", "--output", required=True, metavar="preview.png")
+    p.add_argument("--frames", default=None, metavar="A:B", help="frame range for a contact sheet")
+    p.set_defaults(func=_cmd_preview)
+
     p = sub.add_parser("demo", help="run the pipeline on the shipped sample into a folder")
     p.add_argument("-o", "--output", default="demo", metavar="DIR", help="output folder (default ./demo)")
     p.add_argument("--level", type=int, default=3, help="render mesh subdivision level (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="sample subject's identity seed (default 0)")
+    p.add_argument("--spp", type=int, default=64, help="samples per pixel of the rendered picture (default 64)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

@@ -73,3 +73,40 @@ def _point_cloud_displacement(points, normals, scan_points, bound, min_cos, k):
     spread = dist.max(axis=1)
     ok &= (np.abs(t) <= bound) & (np.linalg.norm(hit - centre, axis=1) <= spread)
     return np.where(ok, t, 0.0), ok
+
+
+def smooth_displacement(displacement, valid, faces, passes: int = 1):
+    """Reduce the scan's noise in a displacement field: ``passes`` rounds of averaging over the mesh.
+
+    Each round replaces every valid displacement by the mean of itself and the
+    mean of its valid one-ring neighbours (a Laplacian step of 1/2). Vertices
+    without a hit stay zero and flagged; they do not contribute.
+
+    Parameters
+    ----------
+    displacement : (V,) float array
+    valid : (V,) bool array
+    faces : (F, 3) int array of the render mesh
+    passes : int
+
+    Returns
+    -------
+    (V,) float64 array
+    """
+    import scipy.sparse as sp
+
+    from usdface.geometry.topology import edges
+
+    d = np.asarray(displacement, dtype=np.float64).copy()
+    if passes <= 0:
+        return d
+    n = len(d)
+    e, _ = edges(faces)
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+    w = adj.tocsr() @ sp.diags(valid.astype(np.float64))  # only valid neighbours count
+    count = np.asarray(w.sum(axis=1)).ravel()
+    use = valid & (count > 0)
+    for _ in range(passes):
+        mean = (w @ d) / np.maximum(count, 1.0)
+        d = np.where(use, 0.5 * d + 0.5 * mean, d)
+    return d

@@ -22,7 +22,7 @@ import numpy as np
 from usdface.errors import UsdFaceError
 from usdface.fit.align import apply_similarity, similarity_transform
 from usdface.fit.clean import remove_fragments
-from usdface.fit.displace import scalar_displacement
+from usdface.fit.displace import scalar_displacement, smooth_displacement
 from usdface.fit.fitting import Schedule, fit_surface, surface_operators
 from usdface.geometry.facemesh import FaceMesh
 
@@ -117,7 +117,8 @@ def write_convergence_plot(history, path):
 
 
 def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None,
-        schedule: Schedule | None = None, bound: float = 4.0, min_fragment: float = 0.05, log=print) -> dict:
+        schedule: Schedule | None = None, bound: float = 4.0, min_fragment: float = 0.05, smooth: int = 1,
+        log=print) -> dict:
     """Fit the base mesh to a scan and write ``output`` (the geometry layer) and its convergence plot.
 
     Returns a dict with the output paths and the metrics.
@@ -166,6 +167,7 @@ def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None
     normals = loop.limit_normals(fine.faces, q_fine, fine.sharp_edges)
     limit_points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q_fine
     disp, valid = scalar_displacement(limit_points, normals, scan.points, scan.faces, bound=bound)
+    disp = smooth_displacement(disp, valid, fine.faces, smooth)
     displaced = limit_points + disp[:, None] * normals
     if scan.faces is not None and len(scan.faces):
         fit_error = closest_points(limit_points, scan.points, scan.faces)[0]
@@ -203,6 +205,7 @@ def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None
                                  "displacementValid": valid.astype(np.float32)},
                        normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error))
     params = {"level": level, "bound_mm": bound, "units": units or "from file", "min_fragment": min_fragment,
+              "smooth_passes": smooth,
               "schedule": dataclasses.asdict(schedule)}
     inputs = {"scan": scan_path, "landmarks": landmarks_path, "base": base or basemesh.DEFAULT_PATH}
     metrics["total_seconds"] = float(time.perf_counter() - t_start)
