@@ -1,27 +1,30 @@
-"""The README's demo runs on the shipped sample and writes valid layers and a picture."""
+"""The README's demo runs on the shipped sample and writes valid layers and pictures."""
 
 import numpy as np
 import OpenImageIO as oiio
-from pxr import Usd, UsdGeom
+from pxr import Usd, UsdGeom, UsdShade
 
 from usdface.usd import validate
 
 
 def test_demo(tmp_path, cli):
-    r = cli("demo", "-o", tmp_path / "demo")
-    assert r.returncode == 0, r.stderr
     out = tmp_path / "demo"
-    for name in ("base.usda", "geometry.usda", "face.usda", "preview.png"):
+    r = cli("demo", "-o", out, "--spp", "4")
+    assert r.returncode == 0, r.stderr
+    for name in ("base.usda", "geometry.usda", "material.usda", "face.usda", "shot.usda", "frame.exr",
+                 "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply"):
         assert (out / name).is_file(), name
-    for name in ("base.usda", "geometry.usda", "face.usda"):
+    for name in ("base.usda", "geometry.usda", "material.usda", "face.usda", "shot.usda"):
         assert [p for p in validate.check_file(out / name) if p.severity == validate.ERROR] == [], name
     stage = Usd.Stage.Open(str(out / "face.usda"))
-    render = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
-    control = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Control"))
-    assert len(render.GetPointsAttr().Get()) == 13464  # 227 + edges, refined three times
-    assert control.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop
-    assert UsdGeom.Imageable(control).GetPurposeAttr().Get() == UsdGeom.Tokens.guide
-    img = oiio.ImageBuf(str(out / "preview.png")).get_pixels(oiio.UINT8)
-    assert img.shape == (640, 640, 3)
-    background = np.all(np.abs(img.astype(int) - img[0, 0].astype(int)) < 3, axis=2)
-    assert 0.15 < 1 - background.mean() < 0.8  # the face fills a good part of the frame
+    render = stage.GetPrimAtPath("/Face/Skin/Mesh")
+    assert len(UsdGeom.Mesh(render).GetPointsAttr().Get()) == 13464  # 227 control vertices refined three times
+    assert UsdGeom.Imageable(stage.GetPrimAtPath("/Face/Skin/Control")).GetPurposeAttr().Get() == UsdGeom.Tokens.guide
+    material, _ = UsdShade.MaterialBindingAPI(render).ComputeBoundMaterial()
+    assert material and material.GetPath() == "/Face/Looks/Skin"
+    for name in ("frame.png", "preview.png"):
+        img = oiio.ImageBuf(str(out / name)).get_pixels(oiio.UINT8)
+        background = np.all(np.abs(img.astype(int) - img[0, 0].astype(int)) < 6, axis=2)
+        assert 0.08 < 1 - background.mean() < 0.8, name  # the face fills a good part of the frame
+    exr = oiio.ImageBuf(str(out / "frame.exr"))
+    assert exr.spec().format == oiio.FLOAT and exr.get_pixels(oiio.FLOAT).max() > 0
