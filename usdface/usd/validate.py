@@ -39,7 +39,15 @@ def usd_validation(stage) -> list[Problem]:
     problems = []
     sev = {UsdValidation.ValidationErrorType.Error: ERROR, UsdValidation.ValidationErrorType.Warn: WARNING,
            UsdValidation.ValidationErrorType.Info: INFO}
-    for err in context.Validate(stage):
+    from pxr import Tf
+
+    try:
+        errors = context.Validate(stage)
+    except Tf.ErrorException as exc:
+        # Some validators raise instead of reporting (e.g. a shader whose source asset does not resolve).
+        detail = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())[:300]
+        return [Problem(ERROR, "stage", f"UsdValidation failed: {detail}", "UsdValidation")]
+    for err in errors:
         if err.HasNoError():
             continue
         sites = []
