@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.errors import UsdFaceError
+from usdface.geometry.query import vertex_normals
 from usdface.render import camera as cammod
 from usdface.render import lights as lightmod
 from usdface.render.materials import MaterialResolver
@@ -371,17 +372,6 @@ def to_mitsuba_uv(st):
     """USD ``st`` (origin bottom left) -> Mitsuba ``uv`` (origin top left): ``(s, 1 - t)``."""
     st = np.asarray(st, np.float64)
     return np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
-
-
-def vertex_normals(points, faces) -> np.ndarray:
-    """Area-weighted vertex normals (V, 3)."""
-    p = np.asarray(points, np.float64)
-    f = np.asarray(faces, np.int64)
-    fn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    n = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
 
 
 def _split_keys(points, vert, normals, n_corner, uv, uv_corner):

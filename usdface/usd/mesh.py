@@ -91,6 +91,23 @@ def sharp_chains(sharp_edges: np.ndarray) -> list[np.ndarray]:
     return chains
 
 
+def _define_triangle_mesh(stage, prim_path, points, faces, scheme):
+    """Define a right-handed triangle ``UsdGeomMesh`` with points, topology, extent and subdivision scheme."""
+    from pxr import Gf, UsdGeom, Vt
+
+    points = np.asarray(points, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    mesh = UsdGeom.Mesh.Define(stage, prim_path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(scheme)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    return mesh
+
+
 def write_loop_mesh(stage, prim_path: str, points, faces, sharp_edges=None, uv=None, uv_indices=None):
     """Define a Loop subdivision ``UsdGeomMesh`` at ``prim_path``.
 
@@ -109,22 +126,13 @@ def write_loop_mesh(stage, prim_path: str, points, faces, sharp_edges=None, uv=N
     -------
     pxr.UsdGeom.Mesh
     """
-    from pxr import Gf, Sdf, UsdGeom, Vt
+    from pxr import UsdGeom, Vt
 
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    mesh = UsdGeom.Mesh.Define(stage, prim_path)
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.loop)
+    mesh = _define_triangle_mesh(stage, prim_path, points, faces, UsdGeom.Tokens.loop)
     # Boundary edges sharp, boundary vertices with one face not corners: the rules of loop.py.
     mesh.CreateInterpolateBoundaryAttr(UsdGeom.Tokens.edgeOnly)
     # usdface refines face-varying UVs linearly; tell OpenSubdiv clients to do the same.
     mesh.CreateFaceVaryingLinearInterpolationAttr(UsdGeom.Tokens.all)
-    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
     if sharp_edges is not None and len(sharp_edges):
         chains = sharp_chains(sharp_edges)
         mesh.CreateCreaseIndicesAttr(Vt.IntArray.FromNumpy(np.concatenate(chains).astype(np.int32)))
@@ -158,18 +166,9 @@ def write_render_mesh(stage, prim_path: str, points, faces, uv=None, uv_indices=
     primvars : dict of str to (V,) or (V, k) float array, optional
         Extra per-vertex float primvars (e.g. ``displacement``, ``fitError``).
     """
-    from pxr import Gf, Sdf, UsdGeom, Vt
+    from pxr import Sdf, UsdGeom, Vt
 
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    mesh = UsdGeom.Mesh.Define(stage, prim_path)
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    mesh = _define_triangle_mesh(stage, prim_path, points, faces, UsdGeom.Tokens.none)
     if normals is not None:
         mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(normals, np.float32)))
         mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
