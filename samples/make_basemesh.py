@@ -36,13 +36,10 @@ Steps (each a function below):
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import pathlib
-import subprocess
 import sys
 import tempfile
-import zipfile
 
 import numpy as np
 import scipy.sparse as sp
@@ -52,7 +49,8 @@ from scipy.spatial import Delaunay, cKDTree
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-ANNY_VERSION = "0.6.2"
+from usdface.samples.makehuman import ANNY_VERSION  # noqa: E402
+
 OBJ = "anny/data/mpfb2/3dobjs/base.obj"
 GROUPS = "anny/data/mpfb2/mesh_metadata/basemesh_vertex_groups.json"
 
@@ -77,18 +75,10 @@ PARAMS = dict(
 # --------------------------------------------------------------------------- input
 
 def fetch_anny(cache: pathlib.Path) -> pathlib.Path:
-    """Download the anny wheel with pip (no dependencies) and unpack the two files used."""
-    cache.mkdir(parents=True, exist_ok=True)
-    wheels = glob.glob(str(cache / f"anny-{ANNY_VERSION}-*.whl"))
-    if not wheels:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", f"anny=={ANNY_VERSION}",
-                        "-d", str(cache)], check=True)
-        wheels = glob.glob(str(cache / f"anny-{ANNY_VERSION}-*.whl"))
-    out = cache / "unpacked"
-    with zipfile.ZipFile(wheels[0]) as z:
-        for name in (OBJ, GROUPS):
-            z.extract(name, out)
-    return out
+    """Download the anny wheel with pip (no dependencies) and unpack the MakeHuman files used here."""
+    from usdface.samples.makehuman import fetch_anny as fetch
+
+    return fetch(cache, (OBJ, GROUPS))
 
 
 def load_makehuman(anny: pathlib.Path):

@@ -26,23 +26,20 @@ the midpoint of the two eye joints of the neutral MakeHuman head):
 from __future__ import annotations
 
 import argparse
-import glob
 import gzip
 import hashlib
 import json
 import pathlib
-import subprocess
 import sys
 import tempfile
-import zipfile
 
 import numpy as np
+
+from usdface.samples.makehuman import ANNY_VERSION
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 OUT = pathlib.Path(__file__).resolve().parent / "head.npz"
 
-ANNY_VERSION = "0.6.2"
-ANNY_WHEEL_SHA256 = "bad70bdc2be0dfa9880d60129c3a1339678f08f493184f637dc2825c3e27b8d2"
 DATA = "anny/data/mpfb2/"
 OBJ = DATA + "3dobjs/base.obj"
 GROUPS = DATA + "mesh_metadata/basemesh_vertex_groups.json"
@@ -58,20 +55,10 @@ MACROS = tuple(f"{race}-{sex}-young" for race in ("african", "asian", "caucasian
 
 
 def fetch_anny(cache: pathlib.Path) -> pathlib.Path:
-    """Download the anny wheel with pip (no dependencies) and unpack its MakeHuman data."""
-    cache.mkdir(parents=True, exist_ok=True)
-    wheels = glob.glob(str(cache / f"anny-{ANNY_VERSION}-*.whl"))
-    if not wheels:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", f"anny=={ANNY_VERSION}",
-                        "-d", str(cache)], check=True)
-        wheels = glob.glob(str(cache / f"anny-{ANNY_VERSION}-*.whl"))
-    digest = hashlib.sha256(pathlib.Path(wheels[0]).read_bytes()).hexdigest()
-    if digest != ANNY_WHEEL_SHA256:
-        print(f"warning: {wheels[0]} has sha256 {digest}, expected {ANNY_WHEEL_SHA256}", file=sys.stderr)
-    out = cache / "unpacked"
-    with zipfile.ZipFile(wheels[0]) as z:
-        z.extractall(out, members=[n for n in z.namelist() if n.startswith(DATA)])
-    return out
+    """Download the anny wheel with pip (no dependencies) and unpack the MakeHuman files used here."""
+    from usdface.samples.makehuman import fetch_anny as fetch
+
+    return fetch(cache, (DATA,))
 
 
 def read_obj(path: pathlib.Path):

@@ -308,14 +308,7 @@ class MeshReader:
             if v is None or len(v) == 0:
                 return None, None
             vals, interp, idx = np.asarray(v, np.float64).reshape(-1, 3), mesh.GetNormalsInterpolation(), None
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            elem = indices[corners]
-        elif interp == UsdGeom.Tokens.faceVarying:
-            elem = corners
-        elif interp == UsdGeom.Tokens.uniform:
-            elem = np.repeat(face_of_tri[:, None], 3, axis=1)
-        else:
-            elem = np.zeros_like(corners)
+        elem = _corner_elements(interp, indices, corners, face_of_tri)
         if idx is not None:
             elem = idx[elem]
         if elem.max() >= len(vals):
@@ -331,14 +324,7 @@ class MeshReader:
             return None, None
         vals = np.asarray(pv.Get(time), np.float64).reshape(-1, 2)
         interp = pv.GetInterpolation()
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            elem = indices[corners]
-        elif interp == UsdGeom.Tokens.faceVarying:
-            elem = corners
-        elif interp == UsdGeom.Tokens.uniform:
-            elem = np.repeat(face_of_tri[:, None], 3, axis=1)
-        else:
-            elem = np.zeros_like(corners)
+        elem = _corner_elements(interp, indices, corners, face_of_tri)
         if pv.IsIndexed():
             elem = np.asarray(pv.GetIndices(time), np.int64)[elem]
         if len(elem) and elem.max() >= len(vals):
@@ -366,6 +352,23 @@ class MeshReader:
         if not covered.all():
             groups.append((None, (~covered)[face_of_tri]))
         return groups
+
+
+def _corner_elements(interp, indices, corners, face_of_tri):
+    """Index of the primvar element each triangle corner reads, by interpolation: (T, 3) int array.
+
+    ``indices`` are the face-vertex indices, ``corners`` (T, 3) each triangle corner's
+    position in them, ``face_of_tri`` (T,) the polygon each triangle came from.
+    """
+    from pxr import UsdGeom
+
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+        return indices[corners]
+    if interp == UsdGeom.Tokens.faceVarying:
+        return corners
+    if interp == UsdGeom.Tokens.uniform:
+        return np.repeat(face_of_tri[:, None], 3, axis=1)
+    return np.zeros_like(corners)  # constant
 
 
 def to_mitsuba_uv(st):

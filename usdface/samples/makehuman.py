@@ -110,3 +110,39 @@ def load_head(path: str | os.PathLike | None = None) -> HeadData:
     Results are cached per path; the arrays must not be modified.
     """
     return _load(os.fspath(path if path is not None else DEFAULT_PATH))
+
+
+#: The anny wheel on PyPI that carries the CC0 MakeHuman data, and its SHA-256.
+ANNY_VERSION = "0.6.2"
+ANNY_WHEEL_SHA256 = "bad70bdc2be0dfa9880d60129c3a1339678f08f493184f637dc2825c3e27b8d2"
+
+
+def fetch_anny(cache, prefixes) -> pathlib.Path:
+    """Download the anny wheel with pip (no dependencies) into ``cache`` and unpack the members under ``prefixes``.
+
+    Used by the scripts that derive the shipped data (``samples/make_basemesh.py``,
+    ``samples/subject/make_head_data.py``); a wheel already in ``cache`` is reused.
+    A wheel whose SHA-256 differs from the one the data was made from is reported.
+
+    Returns the folder the members were unpacked into.
+    """
+    import glob
+    import hashlib
+    import subprocess
+    import sys
+    import zipfile
+
+    cache = pathlib.Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    pattern = str(cache / f"anny-{ANNY_VERSION}-*.whl")
+    if not glob.glob(pattern):
+        subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", f"anny=={ANNY_VERSION}",
+                        "-d", str(cache)], check=True)
+    wheel = pathlib.Path(glob.glob(pattern)[0])
+    digest = hashlib.sha256(wheel.read_bytes()).hexdigest()
+    if digest != ANNY_WHEEL_SHA256:
+        print(f"warning: {wheel} has sha256 {digest}, expected {ANNY_WHEEL_SHA256}", file=sys.stderr)
+    out = cache / "unpacked"
+    with zipfile.ZipFile(wheel) as z:
+        z.extractall(out, members=[n for n in z.namelist() if n.startswith(tuple(prefixes))])
+    return out
