@@ -14,7 +14,11 @@ a fixed combination of control points, ``x_i = b_i^T X = b_i^T L_k S_k P``
 * ``E_d = sum_i a_i |q_i - x_i(P)|^2 / sum_i a_i``, with ``a_i = 0`` for points
   farther than ``d0``, points whose scanner direction disagrees with the
   surface normal, and points that project onto the mesh boundary;
-* ``E_s = |U P|^2 / V``, the umbrella operator ``U = I - D^-1 A`` on the control mesh;
+* ``E_s = |U (P - P_0)|^2 / V``, the umbrella operator ``U = I - D^-1 A`` on the
+  control mesh applied to the change from the aligned base mesh ``P_0`` (the
+  default, ``smoothness = "relative"``: where the scan has holes the surface
+  keeps the base's shape), or ``|U P|^2 / V`` (``"umbrella"``: the paper's
+  term on the positions themselves);
 * ``E_c = sum_j |A_j P - l_j|^2 / J``, the limit positions ``A_j P`` of the
   feature vertices tied to the landmarks ``l_j``;
 * ``E_lip = sum |(A_u - A_l) P|^2 / pairs`` keeps the paired lip vertices
@@ -29,11 +33,12 @@ closest-point query plus sparse products linear in the number of scan points.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
+from usdface.errors import UsdFaceError
 from usdface.geometry import loop
 from usdface.geometry.facemesh import FaceMesh
 from usdface.geometry.query import closest_points, face_normals
@@ -193,6 +198,8 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
     FitResult
     """
     schedule = schedule or Schedule()
+    if schedule.smoothness not in ("relative", "umbrella"):
+        raise UsdFaceError(f"smoothness must be 'relative' or 'umbrella', not {schedule.smoothness!r}")
     ops = ops or surface_operators(face, schedule.level)
     q = np.asarray(scan_points, dtype=np.float64)
     n0 = len(face.points)
@@ -205,8 +212,9 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
     A_lip = ((_selection(pairs[:, 0], n0) - _selection(pairs[:, 1], n0)) @ ops.limit).tocsr() if len(pairs) else None
     U = umbrella_operator(face.faces, n0)
     StS_s = (U.T @ U) / n0
-    P0 = face.points.copy()
-    rest = StS_s @ P0 if schedule.smoothness == "relative" else np.zeros_like(P0)
+    # E_s = |U (P - P_rest)|^2: P_rest is the aligned base mesh ("relative") or zero ("umbrella").
+    P_rest = face.points.copy() if schedule.smoothness == "relative" else np.zeros_like(P)
+    rest = StS_s @ P_rest
     CtC = (A_c.T @ A_c) / max(len(names), 1)
     Ctl = (A_c.T @ l_c) / max(len(names), 1)
     LtL = (A_lip.T @ A_lip) / len(pairs) if A_lip is not None else None
@@ -228,11 +236,8 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
         a = point_weights(dist, bary, fidx, ops, X, directions, d0, schedule.min_cos)
         n_used = int(a.sum())
         if n_used < 3 * n0 // 10:
-            from usdface.errors import UsdFaceError
-
             raise UsdFaceError(f"only {n_used} scan points lie within {d0:g} mm of the aligned base mesh: "
                                "the scan does not cover the face (check the landmarks and the units)")
-        rows = np.repeat(np.flatnonzero(a), 3)
         cols = ops.faces[fidx[a]].ravel()
         B = sp.csr_matrix((bary[a].ravel(), (np.repeat(np.arange(n_used), 3), cols)), shape=(n_used, Vk))
         BtB = (B.T @ B) / n_used
@@ -247,7 +252,7 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
         # Record the energy terms at the new points (the same a_i and projections).
         r = q[a] - B @ (M @ P)
         e_d = float((r ** 2).sum() / n_used)
-        e_s = float(((U @ (P - (P0 if schedule.smoothness == "relative" else 0.0))) ** 2).sum() / n0)
+        e_s = float(((U @ (P - P_rest)) ** 2).sum() / n0)
         e_c = float(((A_c @ P - l_c) ** 2).sum() / max(len(names), 1))
         e_lip = float(((A_lip @ P) ** 2).sum() / len(pairs)) if A_lip is not None else 0.0
         rms = float(np.sqrt(np.mean(dist[a] ** 2)))
