@@ -157,7 +157,10 @@ def run(scan_path, landmarks_path, output, level: int = 3, base=None, units=None
     q = scan.points[near]
     dirs = None if directions is None else directions[near]
     t_fit = time.perf_counter()
-    result = fit_surface(aligned, q, landmarks, dirs, schedule, ops, log=log)
+    try:
+        result = fit_surface(aligned, q, landmarks, dirs, schedule, ops, log=log)
+    except UsdFaceError as exc:
+        raise UsdFaceError(exc.message, scan_path) from None
     t_fit = time.perf_counter() - t_fit
     fitted = dataclasses.replace(aligned, points=result.points)
 

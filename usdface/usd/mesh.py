@@ -394,7 +394,8 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
 
     Returns
     -------
-    dict with ``levels`` (the loop.Level list), ``limit_points`` and ``normals`` of the render mesh.
+    dict with ``levels`` (the loop.Level list), ``limit_points`` (None when ``points_fine`` was given)
+    and ``normals`` of the render mesh.
     """
     from pxr import Sdf, UsdGeom
 
@@ -409,11 +410,12 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     levels = loop.subdivision_levels(face.faces, len(face.points), face.sharp_edges, level, uv=face.uv)
     fine = levels[-1]
     q = fine.matrix @ face.points
-    normals = loop.limit_normals(fine.faces, q, fine.sharp_edges)
-    limit_points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q
+    # Only what the caller did not compute already (the fit passes displaced points and their normals).
+    normals = loop.limit_normals(fine.faces, q, fine.sharp_edges) if normals_fine is None else normals_fine
+    limit_points = (loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q
+                    if points_fine is None else None)
     render = write_render_mesh(stage, usdstage.RENDER, limit_points if points_fine is None else points_fine,
-                               fine.faces, fine.uv, fine.uv_indices, normals if normals_fine is None else normals_fine,
-                               primvars)
+                               fine.faces, fine.uv, fine.uv_indices, normals, primvars)
     apply_face_api(render, face, role="render", level=level)
     if display_color is not None:
         from pxr import Vt
