@@ -90,19 +90,11 @@ def load_makehuman(anny: pathlib.Path):
     body : (T, 3) int array, triangles of the ``body`` group
     info : dict with eye centres/radii, the head joint, the origin (MakeHuman mm)
     """
-    verts, faces, groups, g = [], [], [], None
-    with open(anny / OBJ) as f:
-        for line in f:
-            if line.startswith("v "):
-                verts.append(line.split()[1:4])
-            elif line.startswith("g "):
-                g = line.split()[1]
-            elif line.startswith("f "):
-                faces.append([int(t.split("/")[0]) - 1 for t in line.split()[1:]])
-                groups.append(g)
-    V = np.asarray(verts, float) * 100.0          # decimetres -> millimetres
+    from usdface.samples.makehuman import read_makehuman_obj
+
+    verts, faces, groups = read_makehuman_obj(anny / OBJ)
+    V = verts * 100.0          # decimetres -> millimetres
     faces = np.asarray(faces)
-    groups = np.asarray(groups)
     vg = json.load(open(anny / GROUPS))
 
     def members(name):

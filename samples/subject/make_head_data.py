@@ -63,17 +63,9 @@ def fetch_anny(cache: pathlib.Path) -> pathlib.Path:
 
 def read_obj(path: pathlib.Path):
     """Vertices (decimetres), faces (vertex indices) and the group of each face of a MakeHuman OBJ."""
-    verts, faces, groups, g = [], [], [], None
-    with open(path) as f:
-        for line in f:
-            if line.startswith("v "):
-                verts.append(line.split()[1:4])
-            elif line.startswith("g "):
-                g = line.split()[1]
-            elif line.startswith("f "):
-                faces.append([int(t.split("/")[0]) - 1 for t in line.split()[1:]])
-                groups.append(g)
-    return np.asarray(verts, float), faces, np.asarray(groups)
+    from usdface.samples.makehuman import read_makehuman_obj
+
+    return read_makehuman_obj(path)
 
 
 def read_target(path: pathlib.Path, n_vertices: int) -> np.ndarray:

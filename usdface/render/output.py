@@ -36,8 +36,6 @@ def write_exr(image: np.ndarray, path, metadata: dict | None = None) -> pathlib.
     """
     import OpenImageIO as oiio
 
-    from usdface.usd.stage import atomic_path
-
     path = pathlib.Path(path)
     _folder_ok(path)
     img = np.ascontiguousarray(image, dtype=np.float32)
@@ -49,15 +47,7 @@ def write_exr(image: np.ndarray, path, metadata: dict | None = None) -> pathlib.
     spec.attribute("compression", "zip")
     for k, v in (metadata or {}).items():
         spec.attribute(f"{META_PREFIX}{k}", str(v))
-    with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise UsdFaceError(f"cannot write EXR: {oiio.geterror()}", path)
-        ok = out.write_image(img)
-        out.close()
-        if not ok:
-            raise UsdFaceError(f"cannot write EXR: {oiio.geterror()}", path)
-    return path
+    return _write_image(path, img, spec, "EXR")
 
 
 def read_exr(path) -> tuple[np.ndarray, dict]:
@@ -87,8 +77,6 @@ def write_png(image: np.ndarray, path, metadata: dict | None = None, exposure: f
     """Write a linear (H, W, 3) float image (or a uint8 one as is) as an sRGB PNG, atomically."""
     import OpenImageIO as oiio
 
-    from usdface.usd.stage import atomic_path
-
     path = pathlib.Path(path)
     _folder_ok(path)
     img = image if image.dtype == np.uint8 else to_srgb8(image, exposure)
@@ -97,14 +85,23 @@ def write_png(image: np.ndarray, path, metadata: dict | None = None, exposure: f
     spec.attribute("oiio:ColorSpace", "sRGB")
     for k, v in (metadata or {}).items():
         spec.attribute(f"{META_PREFIX}{k}", str(v))
+    return _write_image(path, img, spec, "PNG")
+
+
+def _write_image(path: pathlib.Path, img: np.ndarray, spec, what: str) -> pathlib.Path:
+    """Write ``img`` with OpenImageIO to a temporary file beside ``path``, then rename it onto ``path``."""
+    import OpenImageIO as oiio
+
+    from usdface.usd.stage import atomic_path
+
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
-            raise UsdFaceError(f"cannot write PNG: {oiio.geterror()}", path)
+            raise UsdFaceError(f"cannot write {what}: {oiio.geterror()}", path)
         ok = out.write_image(img)
         out.close()
         if not ok:
-            raise UsdFaceError(f"cannot write PNG: {oiio.geterror()}", path)
+            raise UsdFaceError(f"cannot write {what}: {oiio.geterror()}", path)
     return path
 
 

@@ -84,21 +84,7 @@ def render_mesh(points, faces, normals=None, size=(512, 512), color=(0.82, 0.62,
 
 
 def write_png(image: np.ndarray, path: str | os.PathLike) -> pathlib.Path:
-    """Write an (H, W, 3) uint8 image as PNG with OpenImageIO, atomically."""
-    import OpenImageIO as oiio
+    """Write an (H, W, 3) uint8 image as PNG with OpenImageIO, atomically (:func:`usdface.render.output.write_png`)."""
+    from usdface.render import output
 
-    from usdface.usd.stage import atomic_path
-
-    path = pathlib.Path(path)
-    if not path.parent.is_dir():
-        raise UsdFaceError("the folder does not exist", path.parent)
-    with atomic_path(path) as tmp:
-        spec = oiio.ImageSpec(image.shape[1], image.shape[0], image.shape[2], oiio.UINT8)
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise UsdFaceError(f"cannot write PNG: {oiio.geterror()}", path)
-        ok = out.write_image(np.ascontiguousarray(image))
-        out.close()
-        if not ok:
-            raise UsdFaceError(f"cannot write PNG: {oiio.geterror()}", path)
-    return path
+    return output.write_png(np.ascontiguousarray(image, dtype=np.uint8), path)

@@ -146,3 +146,26 @@ def fetch_anny(cache, prefixes) -> pathlib.Path:
     with zipfile.ZipFile(wheel) as z:
         z.extractall(out, members=[n for n in z.namelist() if n.startswith(tuple(prefixes))])
     return out
+
+
+def read_makehuman_obj(path):
+    """Vertices (decimetres), faces (lists of vertex indices) and the group of each face of a MakeHuman OBJ.
+
+    The one text parser of the data scripts: it runs once, offline, on MakeHuman's
+    fixed 19,158-vertex file, not in any stage.
+
+    Returns
+    -------
+    vertices : (V, 3) float64 array, faces : list of lists of int, groups : (F,) str array
+    """
+    verts, faces, groups, g = [], [], [], None
+    with open(path) as f:
+        for line in f:
+            if line.startswith("v "):
+                verts.append(line.split()[1:4])
+            elif line.startswith("g "):
+                g = line.split()[1]
+            elif line.startswith("f "):
+                faces.append([int(t.split("/")[0]) - 1 for t in line.split()[1:]])
+                groups.append(g)
+    return np.asarray(verts, float), faces, np.asarray(groups)
