@@ -74,6 +74,9 @@ def test_track_image_sequence_with_clicks(take, setup):
     fe = np.linalg.norm(np.einsum("fij,nj->fni", est[:, :3, :3], F) + est[:, None, :3, 3]
                         - (np.einsum("fij,nj->fni", truth[:, :3, :3], F) + truth[:, None, :3, 3]), axis=2)
     assert np.median(fe) < 1.5, np.median(fe)
+    # the registration is kept in the layer (the albedo stage places the hat's geometry with it)
+    np.testing.assert_allclose(h["head_to_hat"], r.extra["head_to_hat"], atol=1e-9)
+    assert np.abs(h["head_to_hat"] - np.eye(4)).max() > 1.0
 
 
 def test_track_stills_keyed_by_file(take, setup):

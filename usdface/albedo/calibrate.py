@@ -313,27 +313,16 @@ def colourchecker_reflectance(patch: str = "neutral 5 (.70 D)", chart: str = "Co
     """The linear sRGB reflectance (3,) of a ColorChecker patch: its spectral reflectance
     (colour.SDS_COLOURCHECKERS) integrated under D65 with the CIE 1931 2-degree observer
     (colour.sd_to_XYZ, Y of the perfect diffuser = 1), then XYZ -> linear sRGB (D65 white, no
-    adaptation needed)."""
+    adaptation needed). :func:`usdface.io.lights.patch_reflectance`, which lights.json's patch
+    names go through; an unknown chart or patch is a UsdFaceError."""
     import warnings
+
+    from usdface.io.lights import patch_reflectance
 
     with warnings.catch_warnings():
         # colour warns without matplotlib and when it aligns the spectral shapes (harmless here).
         warnings.simplefilter("ignore")
-        import colour
-
-        return _patch_rgb(colour, patch, chart)
-
-
-def _patch_rgb(colour, patch: str, chart: str) -> np.ndarray:
-    sds = colour.SDS_COLOURCHECKERS[chart]
-    if patch not in sds:
-        raise KeyError(f"{chart} has no patch {patch!r}; it has {sorted(sds)}")
-    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
-    d65 = colour.SDS_ILLUMINANTS["D65"]
-    xyz = colour.sd_to_XYZ(sds[patch], cmfs, d65) / 100.0
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-    return np.asarray(colour.XYZ_to_RGB(xyz, srgb, srgb.whitepoint, chromatic_adaptation_transform=None,
-                                        apply_cctf_encoding=False), dtype=np.float64)
+        return patch_reflectance(patch, chart)
 
 
 def measure_patch(image: np.ndarray, mask: np.ndarray, response: np.ndarray, *, clip_code: int = 250,

@@ -477,7 +477,8 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
     quality = {"corners": tr.n_corners[keep], "rms_px": tr.rms_px[keep], "interpolated": tr.interpolated[keep]}
     files = [src.names[i] for i in keep] if src.names is not None else None
     usdcap.write_head_motion(stage, times, head_to_world[keep], quality, 0.0 if stills else src.fps, files=files,
-                             camera=camera, cam_to_world=cam_to_world)
+                             camera=camera, cam_to_world=cam_to_world,
+                             head_to_hat=None if registration["method"] == "none" else head_to_hat)
     v = raw.valid
     metrics = {"frames": int(len(raw)), "tracked": int(v.sum()), "fps": 0.0 if stills else float(src.fps),
                "stills": bool(stills), "smoothing": "none" if stills else params.smooth,

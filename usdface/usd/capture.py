@@ -134,6 +134,8 @@ STABILISE_MARKERS = "usdface:stabilise:markers"
 STABILISE_RMS = "usdface:stabilise:rmsMm"
 STABILISE_INTERPOLATED = "usdface:stabilise:interpolated"
 CAPTURE_FILES = "usdface:capture:files"
+#: The hat-to-head registration (head frame -> hat frame), uniform matrix4d on /Face (row-vector USD order).
+TRACK_HEAD_TO_HAT = "usdface:track:headToHat"
 CAMERA_JSON = "usdface:camera:json"
 
 
@@ -157,7 +159,7 @@ def _write_camera_min(stage, path: str, camera: Camera, cam_to_world: np.ndarray
 
 
 def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, files=None, camera: Camera | None = None,
-                      cam_to_world: np.ndarray | None = None, source: str = "track"):
+                      cam_to_world: np.ndarray | None = None, source: str = "track", head_to_hat=None):
     """Author the head's rigid motion on ``/Face`` of ``stage`` (a :func:`usdface.usd.stage.new_stage`).
 
     ``/Face`` gets ``xformOp:translate`` (double3) and ``xformOp:orient`` (quatd) time-sampled at
@@ -175,6 +177,8 @@ def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, f
     head_to_world : (F, 4, 4) rigid transforms (mm)
     quality : dict with ``corners`` (F,) int, ``rms_px`` (F,) float, ``interpolated`` (F,) bool
     rate : time codes per second (0 or None for stills: 1 is written)
+    head_to_hat : (4, 4), optional: the hat-to-head registration (head frame -> hat frame), written as
+        ``usdface:track:headToHat`` so that the albedo stage can place the hat's geometry on the face
     source : ``"track"`` (the capture stage: corners and pixels) or ``"stabilise"`` (the motion stage's
         markers: ``quality`` holds ``markers`` (F,) int and ``rms_mm`` (F,) float, written as
         ``usdface:stabilise:markers`` / ``rmsMm`` / ``interpolated``)
@@ -223,6 +227,9 @@ def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, f
     if files is not None:
         prim.CreateAttribute(CAPTURE_FILES, Sdf.ValueTypeNames.StringArray, custom=True,
                              variability=Sdf.VariabilityUniform).Set(Vt.StringArray([str(f) for f in files]))
+    if head_to_hat is not None:
+        prim.CreateAttribute(TRACK_HEAD_TO_HAT, Sdf.ValueTypeNames.Matrix4d, custom=True,
+                             variability=Sdf.VariabilityUniform).Set(_gf_matrix(np.asarray(head_to_hat, np.float64)))
     if camera is not None:
         UsdGeom.Scope.Define(stage, CAPTURE)
         _write_camera_min(stage, CAPTURE_CAMERA, camera, np.eye(4) if cam_to_world is None else cam_to_world)
@@ -236,7 +243,7 @@ def read_head_motion(path: str | os.PathLike) -> dict:
     -------
     dict with ``times`` (F,), ``head_to_world`` (F, 4, 4), ``corners`` (F,), ``rms_px`` (F,),
     ``interpolated`` (F,), ``files`` (list or None), ``rate``, ``camera`` (Camera or None),
-    ``cam_to_world`` ((4, 4) OpenCV camera frame, or None) and ``source`` (``track``; ``stabilise`` for the
+    ``cam_to_world`` ((4, 4) OpenCV camera frame, or None), ``head_to_hat`` ((4, 4) or None) and ``source`` (``track``; ``stabilise`` for the
     motion stage's layer, which adds ``markers`` (F,) and ``rms_mm`` (F,))
     """
     from pxr import UsdGeom
@@ -277,6 +284,8 @@ def read_head_motion(path: str | os.PathLike) -> dict:
            "source": "stabilise" if stabilised else "track",
            "files": list(files.Get()) if files and files.Get() is not None else None,
            "rate": float(stage.GetTimeCodesPerSecond()), "camera": None, "cam_to_world": None}
+    h2h = prim.GetAttribute(TRACK_HEAD_TO_HAT)
+    out["head_to_hat"] = np.array(h2h.Get(), np.float64).T if h2h and h2h.Get() is not None else None
     if stabilised:
         out["markers"] = samples(STABILISE_MARKERS, np.int64, 0)
         out["rms_mm"] = samples(STABILISE_RMS, np.float64, -1.0)
