@@ -72,3 +72,27 @@ def test_the_shipped_hat_is_the_default_hat():
 
     shipped = read_hat(resource_path("capture", "hat.json"))
     assert shipped.to_dict() == hat_from_dict(default_hat().to_dict()).to_dict()
+
+
+def test_plate_quads_cover_every_corner_with_its_margin():
+    from usdface.geometry.hat import plate_quads
+
+    hat = default_hat()
+    to_hats = np.array([t.to_hat for t in hat.targets])
+    sizes = np.array([t.board.size_mm for t in hat.targets])
+    p, f = plate_quads(to_hats, sizes, margin_mm=5.0)
+    assert p.shape == (4 * len(hat.targets), 3) and f.shape == (2 * len(hat.targets), 3)
+    for k, t in enumerate(hat.targets):
+        quad = p[4 * k:4 * k + 4]
+        # in the board's plane, and its corners the chessboard's grown by the margin
+        local = (quad - t.to_hat[:3, 3]) @ t.to_hat[:3, :3]
+        np.testing.assert_allclose(local[:, 2], 0, atol=1e-9)
+        w, h = t.board.size_mm
+        np.testing.assert_allclose(local[:, :2], [[-5, -5], [w + 5, -5], [w + 5, h + 5], [-5, h + 5]], atol=1e-9)
+        # the two triangles cover the quad exactly once: their areas add up to it
+        tri = p[f[[k, k + len(hat.targets)]]]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        np.testing.assert_allclose(area, (w + 10) * (h + 10), rtol=1e-9)
+        # every printed corner of the target lies inside its quad's chessboard rectangle
+        c = (t.corners_hat() - t.to_hat[:3, 3]) @ t.to_hat[:3, :3]
+        assert (c[:, 0] > -5).all() and (c[:, 0] < w + 5).all() and (c[:, 1] > -5).all() and (c[:, 1] < h + 5).all()

@@ -146,3 +146,25 @@ def strap_mesh(to_hats, sizes_mm, band_mm: float = 30.0, thickness_mm: float = 2
         parts_f.append(sf + n)
         n += len(sp)
     return np.concatenate(parts_p), np.concatenate(parts_f).astype(np.int64)
+
+
+def plate_quads(to_hats, sizes_mm, margin_mm: float = 10.0):
+    """The hat's plates as flat quads (two triangles each) in the hat frame, each board's chessboard
+    grown by ``margin_mm`` on every side (its white margin and mount, for occlusion tests: err on the
+    large side).
+
+    Returns
+    -------
+    points : (4 T, 3) float array, mm; faces : (2 T, 3) int64 array
+    """
+    to_hats = np.asarray(to_hats, np.float64).reshape(-1, 4, 4)
+    sizes = np.asarray(sizes_mm, np.float64).reshape(-1, 2)
+    m = float(margin_mm)
+    w, h = sizes[:, 0], sizes[:, 1]
+    local = np.stack([np.stack([-m + 0 * w, -m + 0 * h], 1), np.stack([w + m, -m + 0 * h], 1),
+                      np.stack([w + m, h + m], 1), np.stack([-m + 0 * w, h + m], 1)], axis=1)  # (T, 4, 2)
+    local = np.concatenate([local, np.zeros(local.shape[:2] + (1,))], axis=2)
+    pts = np.einsum("tij,tkj->tki", to_hats[:, :3, :3], local) + to_hats[:, None, :3, 3]
+    base = 4 * np.arange(len(to_hats))[:, None]
+    faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=0)
+    return pts.reshape(-1, 3), faces.astype(np.int64)

@@ -279,3 +279,41 @@ def read_photo_gray(path: str | os.PathLike) -> np.ndarray:
             g = img[..., 0].astype(np.float32)
         gray = np.clip(np.round(g * scale), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(orient(gray, orientation))
+
+
+def read_photo_rgb(path: str | os.PathLike) -> np.ndarray:
+    """A photograph as measured data for the albedo stage: (H, W, 3) RGB as displayed (EXIF orientation
+    applied). 8-bit files stay uint8 (their codes go through the camera's inverse response); 16-bit
+    integer files become uint8 by rounding (a response is per code); float files (EXR, float TIFF:
+    linear radiance) are float32, non-finite values an error. A grey image is repeated to three channels.
+
+    Raises
+    ------
+    UsdFaceError
+        The file is missing, not an image, truncated or corrupt, or holds NaN or infinite values.
+    """
+    import OpenImageIO as oiio
+
+    inp, spec, orientation = _open_photo(path)
+    floating = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+    nch = min(spec.nchannels, 3)
+    try:
+        with _quiet_stderr():
+            data = inp.read_image(0, 0, 0, nch, oiio.FLOAT if floating else
+                                  (oiio.UINT8 if spec.format.basetype == oiio.UINT8 else oiio.UINT16))
+        err = inp.geterror().strip()
+    finally:
+        inp.close()
+    if data is None or err:
+        line = (err or oiio.geterror().strip() or "unreadable pixels").splitlines()[0]
+        raise UsdFaceError(f"the photograph is corrupt or truncated ({line[:160]})", path)
+    img = np.asarray(data).reshape(spec.height, spec.width, nch)
+    if floating:
+        img = img.astype(np.float32)
+        if not np.isfinite(img).all():
+            raise UsdFaceError("the photograph holds NaN or infinite values", path)
+    elif img.dtype != np.uint8:
+        img = np.round(img.astype(np.float32) / 257.0).astype(np.uint8)
+    if nch < 3:
+        img = np.repeat(img[..., :1], 3, axis=2)
+    return np.ascontiguousarray(orient(img, orientation))
