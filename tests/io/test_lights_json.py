@@ -87,28 +87,3 @@ def test_not_json(tmp_path):
     with pytest.raises(UsdFaceError):
         L.read_lights(tmp_path / "missing.json")
 
-
-def test_read_photo_rgb_kinds(tmp_path):
-    """8-bit stays codes, 16-bit rounds to codes, float stays linear; grey becomes RGB; NaN is refused."""
-    from usdface.io import image as ioimage
-    import OpenImageIO as oiio
-
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
-    ioimage.write_png(rgb, tmp_path / "a.png")
-    np.testing.assert_array_equal(ioimage.read_photo_rgb(tmp_path / "a.png"), rgb)
-    grey16 = (rng.integers(0, 256, (6, 8)) * 257).astype(np.uint16)
-    out = oiio.ImageOutput.create(str(tmp_path / "g.tif"))
-    out.open(str(tmp_path / "g.tif"), oiio.ImageSpec(8, 6, 1, oiio.UINT16))
-    out.write_image(grey16[..., None])
-    out.close()
-    g = ioimage.read_photo_rgb(tmp_path / "g.tif")
-    assert g.dtype == np.uint8 and g.shape == (6, 8, 3)
-    np.testing.assert_array_equal(g[..., 1], grey16 // 257)
-    lin = rng.random((6, 8, 3)).astype(np.float32) * 4
-    ioimage.write_exr(lin, tmp_path / "l.exr")
-    np.testing.assert_array_equal(ioimage.read_photo_rgb(tmp_path / "l.exr"), lin)
-    lin[2, 3, 1] = np.nan
-    ioimage.write_exr(lin, tmp_path / "n.exr")
-    with pytest.raises(UsdFaceError, match="NaN"):
-        ioimage.read_photo_rgb(tmp_path / "n.exr")

@@ -64,13 +64,19 @@ def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     return img, meta
 
 
-def to_srgb8(image: np.ndarray, exposure: float = 0.0) -> np.ndarray:
-    """Linear (H, W, C) image -> (H, W, 3) uint8 sRGB (colour-science's sRGB transfer function, clipped to [0, 1])."""
-    import colour
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function (IEC 61966-2-1) of linear values in [0, 1] (clipped), as float32:
+    ``12.92 x`` up to 0.0031308, ``1.055 x^(1/2.4) - 0.055`` above (numpy: importing colour-science
+    for it cost a second per command)."""
+    x = np.clip(np.asarray(linear, np.float32), 0.0, 1.0)
+    return np.where(x <= 0.0031308, x * np.float32(12.92),
+                    np.float32(1.055) * np.power(x, np.float32(1 / 2.4)) - np.float32(0.055))
 
-    lin = np.clip(np.asarray(image, np.float64)[..., :3] * 2.0 ** exposure, 0.0, 1.0)
-    enc = colour.cctf_encoding(lin, function="sRGB")
-    return np.round(np.clip(enc, 0, 1) * 255).astype(np.uint8)
+
+def to_srgb8(image: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear (H, W, C) image -> (H, W, 3) uint8 sRGB (:func:`srgb_encode`, clipped to [0, 1])."""
+    lin = np.asarray(image, np.float32)[..., :3] * np.float32(2.0 ** exposure)
+    return np.round(srgb_encode(lin) * 255).astype(np.uint8)
 
 
 def write_exr(image: np.ndarray, path, metadata: dict | None = None, timestamp: bool = True) -> pathlib.Path:

@@ -93,3 +93,40 @@ def surface_distance(points, faces, truth: dict, samples: str = "vertices") -> d
                                   samplefauxedge=False, sampleface=False, samplenum=len(used),
                                   maxdist=pymeshlab.PercentageValue(50))
     return {"rms": float(r["RMS"]), "mean": float(r["mean"]), "max": float(r["max"]), "n": int(r["n_samples"])}
+
+
+def albedo_errors(estimate: np.ndarray, truth: np.ndarray, count: np.ndarray, *, min_count: int = 2,
+                  bright: float = 0.1) -> dict:
+    """An albedo map against the true one, the way issue 12 measures it.
+
+    Over the texels seen by at least ``min_count`` photographs (``count`` (S, S), the merge's
+    photographs with a positive weight): per channel, the relative error ``|est - true| / true``
+    where the true albedo is above ``bright``, and the absolute error where it is not. Returns a
+    dict with ``texels`` (how many were measured), ``mean_rel`` and ``p95_rel`` (3,), ``mean_abs``
+    and ``p95_abs`` (3,) (NaN for a channel with no dark texels), ``median_ratio`` (3,) (est / true:
+    a scale error shows here) and ``rms_abs`` (3,).
+
+    estimate, truth : (S, S, 3) linear reflectance
+    """
+    est = np.asarray(estimate, np.float64)
+    tru = np.asarray(truth, np.float64)
+    if est.shape != tru.shape:
+        raise ValueError(f"estimate {est.shape} and truth {tru.shape} differ")
+    seen = np.asarray(count) >= min_count
+    e, t = est[seen], tru[seen]  # (K, 3)
+    out = {"texels": int(seen.sum()), "mean_rel": np.full(3, np.nan), "p95_rel": np.full(3, np.nan),
+           "mean_abs": np.full(3, np.nan), "p95_abs": np.full(3, np.nan), "median_ratio": np.full(3, np.nan),
+           "rms_abs": np.full(3, np.nan)}
+    if not len(e):
+        return out
+    for c in range(3):
+        hi = t[:, c] > bright
+        if hi.any():
+            rel = np.abs(e[hi, c] - t[hi, c]) / t[hi, c]
+            out["mean_rel"][c], out["p95_rel"][c] = rel.mean(), np.percentile(rel, 95)
+            out["median_ratio"][c] = np.median(e[hi, c] / t[hi, c])
+        if (~hi).any():
+            ab = np.abs(e[~hi, c] - t[~hi, c])
+            out["mean_abs"][c], out["p95_abs"][c] = ab.mean(), np.percentile(ab, 95)
+        out["rms_abs"][c] = np.sqrt(np.mean((e[:, c] - t[:, c]) ** 2))
+    return out
