@@ -279,3 +279,111 @@ def read_photo_gray(path: str | os.PathLike) -> np.ndarray:
             g = img[..., 0].astype(np.float32)
         gray = np.clip(np.round(g * scale), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(orient(gray, orientation))
+
+
+# --------------------------------------------------------------------------- textures for renderers, JPEG with EXIF
+
+def make_tx(src: str | os.PathLike, dst: str | os.PathLike, *, tile: int = 64, wrap: str = "clamp") -> pathlib.Path:
+    """A tiled, mip-mapped texture (``.tx``: TIFF tiles of ``tile`` pixels, every MIP level down to 1 x 1)
+    of the image ``src``, made with OpenImageIO's ``ImageBufAlgo.make_texture`` (what ``maketx`` runs),
+    written atomically. Pixels are kept as stored (float EXR stays float, no colour conversion);
+    ``wrap`` is recorded as the texture's wrap modes. No write time is recorded, so the same image
+    gives the same bytes."""
+    import OpenImageIO as oiio
+
+    src = pathlib.Path(src)
+    dst = files.check_output_file(dst)
+    buf = oiio.ImageBuf(os.fspath(src))
+    if buf.has_error or buf.spec().width < 1:
+        raise UsdFaceError(f"cannot read the texture to convert: {buf.geterror().strip() or 'unknown format'}", src)
+    config = oiio.ImageSpec()
+    config.tile_width = config.tile_height = int(tile)
+    config.attribute("wrapmodes", f"{wrap},{wrap}")
+    config.attribute("maketx:filtername", "lanczos3")
+    config.attribute("maketx:fixnan", "box3")
+    config.attribute("compression", "zip")
+    config.attribute("DateTime", "")
+    config.attribute("maketx:fileformatname", "tiff")
+    with files.atomic_path(dst) as tmp:
+        ok = oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, os.fspath(tmp), config)
+        if not ok:
+            raise UsdFaceError(f"cannot make the tiled texture: {oiio.geterror().strip()}", dst)
+    return dst
+
+
+def texture_levels(path: str | os.PathLike) -> list[tuple[int, int, int, int]]:
+    """(width, height, tile width, tile height) of each MIP level of a texture file (one entry for a flat image)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(os.fspath(path))
+    if inp is None:
+        raise UsdFaceError(f"cannot read the texture: {oiio.geterror().strip()}", path)
+    levels = []
+    try:
+        m = 0
+        while inp.seek_subimage(0, m):
+            s = inp.spec()
+            levels.append((s.width, s.height, s.tile_width, s.tile_height))
+            m += 1
+    finally:
+        inp.close()
+    return levels
+
+
+def exposure_time(path: str | os.PathLike) -> float | None:
+    """A photograph's EXIF ``ExposureTime`` in seconds (read with OpenImageIO from its header), or
+    None when the file records none (or a non-positive one)."""
+    inp, spec, _ = _open_photo(path)
+    inp.close()
+    value = spec.getattribute("ExposureTime")
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        return None
+    return t if np.isfinite(t) and t > 0 else None
+
+
+def read_photo_rgb(path: str | os.PathLike) -> np.ndarray:
+    """A photograph as stored in 8 bits (H, W, 3) uint8 RGB (display-encoded codes, as the camera wrote
+    them; grey images repeated to 3 channels), its EXIF orientation applied. 16-bit files are
+    refused (the response calibration and the albedo stage work on 8-bit codes)."""
+    import OpenImageIO as oiio
+
+    inp, spec, orientation = _open_photo(path)
+    try:
+        if spec.format.basetype != oiio.UINT8:
+            raise UsdFaceError(f"is a {spec.format} image; the albedo stage reads 8-bit photographs (JPEG, 8-bit PNG or TIFF)",
+                               path)
+        nch = min(spec.nchannels, 3)
+        with _quiet_stderr():
+            data = inp.read_image(0, 0, 0, nch, oiio.UINT8)
+        err = inp.geterror().strip()
+    finally:
+        inp.close()
+    if data is None or err:
+        line = (err or oiio.geterror().strip() or "unreadable pixels").splitlines()[0]
+        raise UsdFaceError(f"the photograph is corrupt or truncated ({line[:160]})", path)
+    img = np.asarray(data, np.uint8).reshape(spec.height, spec.width, nch)
+    if nch < 3:
+        img = np.repeat(img[..., :1], 3, axis=2)
+    return np.ascontiguousarray(orient(img, orientation))
+
+
+def write_jpeg(image: np.ndarray, path, quality: int = 95, exif: dict | None = None) -> pathlib.Path:
+    """An 8-bit photograph ((H, W) grey or (H, W, 3) RGB uint8) as a baseline JPEG of ``quality``
+    (4:2:0 chroma, as cameras write), atomically, with EXIF tags from ``exif`` (OpenImageIO names:
+    ``ExposureTime`` in seconds, ``FNumber``, ``ISOSpeedRatings``, ``Make``, ``Model``, ...)."""
+    import OpenImageIO as oiio
+
+    path = files.check_output_file(path)
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3)):
+        raise ValueError(f"write_jpeg needs (H, W) or (H, W, 3) uint8, got {img.dtype} {img.shape}")
+    img = np.ascontiguousarray(img[..., None] if img.ndim == 2 else img)
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8)
+    spec.attribute("Compression", f"jpeg:{int(quality)}")
+    spec.attribute("oiio:ColorSpace", "sRGB")
+    for key, value in (exif or {}).items():
+        spec.attribute(str(key), float(value) if isinstance(value, (int, float, np.floating, np.integer))
+                       and not isinstance(value, bool) else str(value))
+    return _write_image(path, img, spec, None, "JPEG")

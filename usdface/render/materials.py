@@ -16,7 +16,8 @@ A material's surface is looked up in this order:
      ``metallic``, ``specular = F0(ior) / 0.08``, ``clearcoat``);
    - specular workflow: ``roughplastic`` (``diffuse_reflectance``,
      ``alpha = roughness^2``, ``int_ior = ior``, specular scaled so that its
-     normal-incidence reflectance is ``specularColor``);
+     normal-incidence reflectance is ``specularColor``, a constant or a texture
+     (the albedo layer's specular map: ``specularColor / F0(int_ior)``);
    - ``opacity < 1`` wraps the BSDF in ``mask``; ``emissiveColor`` makes the
      mesh an ``area`` emitter; ``normal`` and ``displacement`` are ignored;
    - every opaque BSDF is wrapped in ``twosided`` (DCC assets are often seen
@@ -155,10 +156,11 @@ class MaterialResolver:
         return MaterialInfo(name, "fallback", _twosided({"type": "diffuse", "reflectance": _rgb([FALLBACK_GREY] * 3)}))
 
     # -- inputs ---------------------------------------------------------------------------------------
-    def _input(self, shader, name, channels):
+    def _input(self, shader, name, channels, gain: float = 1.0):
         """Constant value (float or (3,) array), a Mitsuba texture dict, or None when not authored.
 
-        ``channels`` is 1 (float input) or 3 (colour input).
+        ``channels`` is 1 (float input) or 3 (colour input); a texture's values are multiplied by
+        ``gain`` (after its own scale and bias; constants are returned as authored).
         """
         from pxr import UsdShade
 
@@ -174,7 +176,7 @@ class MaterialResolver:
             out_name = attr.GetBaseName()
             sid = _shader_id(src)
             if sid == "UsdUVTexture":
-                return self._texture(src, out_name, channels)
+                return self._texture(src, out_name, channels, gain)
             if sid.startswith("UsdPrimvarReader"):
                 fb = src.GetInput("fallback")
                 v = fb.Get(self.time) if fb else None
@@ -187,7 +189,7 @@ class MaterialResolver:
         v = attr.Get(self.time)
         return None if v is None else _const(v, channels)
 
-    def _texture(self, tex, output, channels):
+    def _texture(self, tex, output, channels, gain: float = 1.0):
         where = str(tex.GetPath())
         fattr = tex.GetInput("file")
         value = fattr.Get(self.time) if fattr else None
@@ -195,7 +197,7 @@ class MaterialResolver:
             self.warn(f"texture {where} has no inputs:file; using its fallback")
             fb = tex.GetInput("fallback")
             v = np.asarray(fb.Get(self.time) if fb and fb.Get(self.time) is not None else (0, 0, 0, 1), np.float64)
-            return _pick_const(v, output, channels)
+            return _pick_const(v * gain, output, channels)
         path = value.resolvedPath
         if not path or not os.path.isfile(path):
             layer = fattr.GetAttr().GetPropertyStack(self.time)
@@ -212,6 +214,7 @@ class MaterialResolver:
                       f"using {wrap_s}")
         if "black" in (wrap_s, wrap_t):
             self.warn(f"texture {where}: wrap mode black is not supported; using clamp")
+        scale, bias = scale * np.float32(gain), bias * np.float32(gain)
         key = (path, cs, tuple(scale), tuple(bias), output, channels)
         if key not in self.bitmaps:
             img = read_image(path, cs)
@@ -316,14 +319,17 @@ class MaterialResolver:
                 bsdf = {"type": "diffuse", "reflectance": _tex(diffuse, 3)}
                 kind = "diffuse"
             else:
-                f0 = ((ior_v - 1) / (ior_v + 1)) ** 2 if ior_v != 1 else 0.04
-                spec_scale = _tex(spec / f0, 3) if _is_const(spec) else _tex(spec, 3)
-                if not _is_const(spec):
-                    self.warn(f"shader {shader.GetPath()}: a specularColor texture is used as the specular scale")
+                int_ior = ior_v if ior_v > 1 else 1.5
+                f0 = ((int_ior - 1) / (int_ior + 1)) ** 2
+                # roughplastic's specular_reflectance scales the Fresnel term of its int_ior (F0 = f0):
+                # specularColor / f0 makes the normal-incidence reflectance specularColor, textured too
+                # (the albedo layer's specular map, scaled to skin's 0.028).
+                spec_scale = _tex(spec / f0, 3) if _is_const(spec) else self._input(shader, "specularColor", 3,
+                                                                                        gain=1.0 / f0)
                 r = _scalar(roughness, 0.5, f"{shader.GetPath()}.roughness", self)
                 bsdf = {"type": "roughplastic", "diffuse_reflectance": _tex(diffuse, 3),
                         "specular_reflectance": spec_scale, "alpha": max(r * r, 1e-3),
-                        "int_ior": ior_v if ior_v > 1 else 1.5, "nonlinear": False}
+                        "int_ior": int_ior, "nonlinear": False}
                 kind = "preview"
         else:
             if _is_const(metallic) and float(metallic) == 0 and abs(ior_v - 1.0) < 1e-6 and _is_const(clearcoat) \
