@@ -52,7 +52,9 @@ def _smooth_sample_mask(images: np.ndarray, channel: int, max_gradient: float) -
 
 
 def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.random.Generator, *,
-                   max_gradient: float = 5.0, intensity_bins: int = 96, grid: int = 16) -> np.ndarray:
+                   max_gradient: float = 5.0, intensity_bins: int = 96, grid: int = 16,
+                   usable: np.ndarray | None = None, monotone_tolerance: int | None = None,
+                   order: np.ndarray | None = None) -> np.ndarray:
     """Flat indices (N,) of sample pixels for one channel, well spread in intensity and in space and
     taken from smooth regions.
 
@@ -60,7 +62,10 @@ def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.ran
     flattest 20 % when too few are flat). They are binned by their summed code over the exposures
     (a monotone proxy of scene radiance, so the whole bracket's range is covered evenly) and by a
     ``grid`` x ``grid`` spatial cell; one pixel per (intensity bin, cell) in a seeded random order,
-    then an equal share per intensity bin.
+    then an equal share per intensity bin. ``usable`` (P, H*W) bool, optional: observations that
+    count (a pixel needs two usable, unclipped ones); ``monotone_tolerance`` with ``order`` (the
+    exposures' indices by increasing time): pixels whose usable codes fall by more than that as the
+    exposure grows are left out (they moved between exposures).
     """
     p, h, w = images.shape[:3]
     mask = _smooth_sample_mask(images, channel, max_gradient)
@@ -76,7 +81,16 @@ def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.ran
     total = images[..., channel].reshape(p, -1)[:, idx].astype(np.int64).sum(axis=0)
     # Pixels clipped or black in all exposures say nothing about g.
     z_all = images[..., channel].reshape(p, -1)[:, idx]
-    informative = ((z_all > 5) & (z_all < 250)).sum(axis=0) >= 2
+    ok_obs = (z_all > 5) & (z_all < 250)
+    if usable is not None:
+        ok_obs &= usable[:, idx]
+    informative = ok_obs.sum(axis=0) >= 2
+    if monotone_tolerance is not None and order is not None:
+        # Codes of the usable observations in order of exposure: each at least the previous one's
+        # (minus the tolerance); unusable ones carry the running maximum so they never fail the test.
+        zo = np.where(ok_obs[order], z_all[order].astype(np.int64), -1)
+        run = np.maximum.accumulate(zo, axis=0)
+        informative &= ~np.any(ok_obs[order] & (zo < run - monotone_tolerance), axis=0)
     idx, total = idx[informative], total[informative]
     if idx.size == 0:
         raise ValueError("no pixel of the bracket is unclipped in two exposures")
@@ -106,7 +120,7 @@ def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.ran
 
 
 def solve_g(z: np.ndarray, log_times: np.ndarray, lam: float, weight: np.ndarray, *,
-            log_axis: bool = False) -> np.ndarray:
+            log_axis: bool = False, valid: np.ndarray | None = None) -> np.ndarray:
     """Debevec & Malik's least squares for one channel: minimise
 
         sum_ij [w(Z_ij) (g(Z_ij) - ln E_i - ln dt_j)]^2 + lam^2 n sum_z [w_s(z) g''(z)]^2
@@ -114,13 +128,16 @@ def solve_g(z: np.ndarray, log_times: np.ndarray, lam: float, weight: np.ndarray
     over g (256,) and ln E_i, with g(MID) = 0; ``z`` (N, P) integer codes, ``log_times`` (P,),
     ``weight`` the hat w (256,), n = (number of data terms) / 254 so ``lam`` does not depend on the
     sample count, w_s = max(w, 0.05) so g extrapolates smoothly into the clipped ends (``log_axis``:
-    penalise d^2 g / d(ln z)^2 instead, measured no better on the simulator). Solved by
-    the sparse normal equations (scipy.sparse.linalg.spsolve). Returns g (256,)."""
+    penalise d^2 g / d(ln z)^2 instead, measured no better on the simulator); ``valid`` (N, P) bool,
+    optional: observations to use (False: weight 0, e.g. next to clipping). Solved by the sparse
+    normal equations (scipy.sparse.linalg.spsolve). Returns g (256,)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
 
     n, p = z.shape
     wz = weight[z]
+    if valid is not None:
+        wz = np.where(valid, wz, 0.0)
     i, j = np.nonzero(wz > 0)
     k = np.arange(i.size)
     wk = wz[i, j]
@@ -155,28 +172,108 @@ def solve_g(z: np.ndarray, log_times: np.ndarray, lam: float, weight: np.ndarray
 
 
 def recover_response(images, times, *, n_samples: int = 3000, lam: float = 10.0, seed: int = 0,
-                     z_min: int = 5, z_max: int = 250, max_gradient: float = 5.0) -> np.ndarray:
+                     z_min: int = 5, z_max: int = 250, max_gradient: float = 5.0, align: bool = True,
+                     clip_margin: int = 4, clip_code: int = 250, monotone_tolerance: int = 6,
+                     log_axis: bool = False) -> np.ndarray:
     """The inverse camera response from a bracket (Debevec & Malik 1997, section 2.1).
 
-    ``images``: P exposures of one scene, each (H, W, C) or (H, W) uint8; ``times`` (P,) exposure
-    times (any common unit). Per channel, samples from smooth regions well spread in intensity and
-    space (:func:`select_samples`), the hat-weighted least squares with a second-derivative
-    smoothness term (:func:`solve_g`), g(MID) = 0. Returns the (256, C) float64 lookup exp g_c(z)
-    of relative linear exposure, 1 at mid-grey in every channel.
+    ``images``: P exposures of one scene, each (H, W, C) or (H, W) uint8, in any order; ``times``
+    (P,) exposure times (any common unit; EXIF labels through :func:`shutter_times`). Robust to a
+    real hand-held camera's bracket:
+
+    * ``align``: the exposures are aligned by integer translations (median-threshold bitmaps,
+      :func:`align_bracket`; the residual sub-pixel shift is what the gradient limit is for);
+    * samples from smooth regions well spread in intensity and space (:func:`select_samples`), no
+      steeper than ``max_gradient`` codes per pixel in any exposure (edges, sharpening halos);
+    * an observation is dropped when any channel of that exposure is clipped (>= ``clip_code``)
+      within ``clip_margin`` pixels (camera JPEG processing, chroma subsampling and
+      blooming corrupt the codes next to clipped areas), and a sample whose codes fall by more than
+      ``monotone_tolerance`` as the exposure grows (something moved) is dropped altogether;
+    * the hat-weighted least squares with a second-derivative smoothness term (:func:`solve_g`),
+      g(MID) = 0.
+
+    Returns the (256, C) float64 lookup exp g_c(z) of relative linear exposure, 1 at mid-grey in
+    every channel.
     """
     stack = _as_stack(images)
     times = np.asarray(times, dtype=np.float64)
-    if times.shape != (stack.shape[0],) or np.any(times <= 0):
+    if times.shape != (stack.shape[0],) or np.any(~np.isfinite(times)) or np.any(times <= 0):
         raise ValueError(f"need {stack.shape[0]} positive exposure times, got {times!r}")
+    if align:
+        stack, _ = align_bracket(stack)
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     weight = hat_weight(z_min, z_max)
     p, h, w, c = stack.shape
+    near_clip = _near_clipped(stack, clip_margin, clip_code, z_min).reshape(p, -1)   # (P, H*W)
+    order = np.argsort(times, kind="stable")
     out = np.empty((256, c))
     for ch in range(c):
-        idx = select_samples(stack, ch, n_samples, rng, max_gradient=max_gradient)
+        idx = select_samples(stack, ch, n_samples, rng, max_gradient=max_gradient,
+                             usable=~near_clip, monotone_tolerance=monotone_tolerance, order=order)
         z = stack[..., ch].reshape(p, -1)[:, idx].T.astype(np.int64)
-        out[:, ch] = np.exp(solve_g(z, np.log(times), lam, weight))
+        out[:, ch] = np.exp(solve_g(z, np.log(times), lam, weight, valid=~near_clip[:, idx].T, log_axis=log_axis))
     return out
+
+
+def _near_clipped(stack: np.ndarray, margin: int, clip_code: int, z_min: int) -> np.ndarray:
+    """(P, H, W) bool: pixels of each exposure within ``margin`` pixels of a code >= ``clip_code`` in any
+    channel (saturation bleeds into its neighbours through demosaicing, chroma subsampling and
+    ringing; black does not, and the hat weight already ignores codes <= ``z_min``)."""
+    import cv2
+
+    clipped = np.any(stack >= clip_code, axis=-1).astype(np.uint8)
+    if margin <= 0:
+        return clipped.astype(bool)
+    k = np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
+    return np.stack([cv2.dilate(m, k) for m in clipped]).astype(bool)
+
+
+def align_bracket(images, *, max_bits: int = 6, exclude: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Align the exposures of a hand-held bracket by integer translations (Ward's median-threshold
+    bitmaps, OpenCV's ``AlignMTB.calculateShift``, which does not depend on the exposure), each to the
+    middle exposure (by index), and crop every exposure to the part all of them see.
+
+    ``images`` P (H, W[, C]) uint8; ``max_bits``: the pyramid depth (shifts up to 2**max_bits px);
+    ``exclude``: codes within this of the median are ignored (noise). Returns the (P, H', W', C)
+    uint8 aligned stack and the (P, 2) integer shifts (dx, dy) that move each exposure's content onto
+    the middle one's (aligned_j(x, y) = image_j(x - dx, y - dy), before the crop)."""
+    import cv2
+
+    stack = _as_stack(images)
+    p, h, w, c = stack.shape
+    grey = [s[..., 0] if c == 1 else cv2.cvtColor(np.ascontiguousarray(s[..., :3]), cv2.COLOR_RGB2GRAY)
+            for s in stack]
+    mtb = cv2.createAlignMTB(max_bits, exclude, False)
+    ref = p // 2
+    shifts = np.zeros((p, 2), np.int64)
+    for j in range(p):  # a loop over the bracket's few exposures
+        if j != ref:
+            shifts[j] = mtb.calculateShift(grey[ref], grey[j])
+    if not shifts.any():
+        return stack, shifts
+    lo = np.maximum(shifts.max(axis=0), 0)
+    hi = np.maximum(-shifts.min(axis=0), 0)
+    if lo[0] + hi[0] >= w // 2 or lo[1] + hi[1] >= h // 2:
+        raise ValueError(f"the exposures are shifted by up to {np.abs(shifts).max()} pixels: not one scene")
+    out = np.empty((p, h - lo[1] - hi[1], w - lo[0] - hi[0], c), np.uint8)
+    for j in range(p):
+        dx, dy = shifts[j]
+        # Cropped pixel (x, y) is the aligned (x + lo_x, y + lo_y), i.e. exposure j's (x + lo_x - dx, ...).
+        y0, x0 = lo[1] - dy, lo[0] - dx
+        out[j] = stack[j, y0:y0 + out.shape[1], x0:x0 + out.shape[2]]
+    return out, shifts
+
+
+def shutter_times(labels, step: float = 1.0 / 3.0) -> np.ndarray:
+    """The true exposure times (P,) of a camera's nominal shutter-speed labels (EXIF ``ExposureTime``
+    as written by most cameras: 1/60, 1/15, 1/125 ...): cameras step the shutter in exact fractions of
+    a stop of 1 s (``step`` 1/3, or 1/2 on some bodies), and label 2**-6 s "1/60" and 2**-4 s "1/15",
+    so a bracket's label ratios can be off by 7 % (1/15 : 1/4 is 3.75, the shutter's is 4). Each
+    label is rounded to the nearest ``step`` stop; ``step`` None (or 0) keeps them as they are."""
+    t = np.asarray(labels, dtype=np.float64)
+    if not step:
+        return t
+    return np.exp2(np.round(np.log2(t) / step) * step)
 
 
 def opencv_response(images, times, *, samples: int = 70, lam: float = 10.0, random: bool = False) -> np.ndarray:

@@ -387,3 +387,23 @@ def write_jpeg(image: np.ndarray, path, quality: int = 95, exif: dict | None = N
         spec.attribute(str(key), float(value) if isinstance(value, (int, float, np.floating, np.integer))
                        and not isinstance(value, bool) else str(value))
     return _write_image(path, img, spec, None, "JPEG")
+
+
+def read_bracket(paths) -> tuple[list[np.ndarray], np.ndarray]:
+    """The exposures of a bracket: P (H, W, 3) uint8 photographs (:func:`read_photo_rgb`) and their EXIF
+    ``ExposureTime`` labels (P,) in seconds. A photograph without one, or of another size than the
+    first, is a UsdFaceError naming it."""
+    images, times = [], []
+    for p in paths:
+        t = exposure_time(p)
+        if t is None:
+            raise UsdFaceError("the bracket's photograph records no EXIF ExposureTime", p)
+        img = read_photo_rgb(p)
+        if images and img.shape != images[0].shape:
+            raise UsdFaceError(f"is {img.shape[1]} x {img.shape[0]} pixels, the bracket's first photograph "
+                               f"{images[0].shape[1]} x {images[0].shape[0]}", p)
+        images.append(img)
+        times.append(t)
+    if len(images) < 2:
+        raise UsdFaceError("a bracket needs at least two photographs", paths[0] if paths else "bracket")
+    return images, np.asarray(times, np.float64)

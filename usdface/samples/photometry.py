@@ -83,15 +83,22 @@ def _shift(image: np.ndarray, dy: float, dx: float) -> np.ndarray:
 
 def expose(radiance: np.ndarray, time: float, response: CameraResponse, rng: np.random.Generator, *,
            read_noise: float = 0.0002, shot_noise: float = 3e-5, jpeg_quality: int | None = None,
-           shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+           shift: tuple[float, float] = (0.0, 0.0), sharpen: float = 0.0) -> np.ndarray:
     """One 8-bit photograph (H, W, 3) uint8 RGB of ``radiance`` (H, W, 3) at exposure ``time``:
     X = E t (+ Gaussian read and shot noise, variance read^2 + shot X), clipped at sensor
-    saturation 1, through ``response``, quantised to 8 bits, optionally JPEG round-tripped
-    (cv2.imencode, 4:2:0) and translated by ``shift`` (dy, dx) pixels before exposure."""
+    saturation 1, through ``response``, optionally sharpened as camera JPEG engines do (an unsharp
+    mask of ``sharpen`` times the detail above a 1-pixel Gaussian, on the tone-mapped codes),
+    quantised to 8 bits, optionally JPEG round-tripped (cv2.imencode, 4:2:0) and translated by
+    ``shift`` (dy, dx) pixels before exposure."""
     e = radiance if shift == (0.0, 0.0) else _shift(radiance, *shift).astype(np.float64)
     x = e * time
     x = x + rng.standard_normal(x.shape) * np.sqrt(read_noise ** 2 + shot_noise * np.clip(x, 0, None))
-    codes = np.clip(np.round(255.0 * response.forward(x)), 0, 255).astype(np.uint8)
+    y = 255.0 * response.forward(x)
+    if sharpen:
+        import cv2
+
+        y = y + sharpen * (y - cv2.GaussianBlur(y, (0, 0), 1.0))
+    codes = np.clip(np.round(y), 0, 255).astype(np.uint8)
     if jpeg_quality is not None:
         import cv2
 
