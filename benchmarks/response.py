@@ -51,7 +51,7 @@ def run(seeds, misalign, jpeg, sharpen):
             aligned, shifts = cal.align_bracket(imgs)
             ocv_al = cal.opencv_response(list(aligned), times)
             rows.append((p, seed, error(own, truth), error(plain, truth), error(ocv, truth), error(ocv_al, truth),
-                         t_own))
+                         t_own, error(own, truth, 13, 242), error(ocv_al, truth, 13, 242)))
     return rows
 
 
@@ -65,13 +65,15 @@ def main():
     rows = run(a.seeds, a.misalign, a.jpeg, a.sharpen)
     print(f"JPEG {a.jpeg}, misalignment up to {a.misalign} px, sharpening {a.sharpen}; max relative error over "
           f"codes {LO}..{HI} (normalised at 128)\n")
-    print("| exposures | seed | usdface (aligned, clip margin) | usdface (plain) | OpenCV | OpenCV (aligned) | s |")
-    print("|---|---|---|---|---|---|---|")
-    for p, seed, e1, e2, e3, e4, t in rows:
-        print(f"| {p} | {seed} | {100 * e1:.1f} % | {100 * e2:.1f} % | {100 * e3:.1f} % | {100 * e4:.1f} % | {t:.2f} |")
-    arr = np.array([r[2:6] for r in rows])
-    print(f"| all | median | {100 * np.median(arr[:, 0]):.1f} % | {100 * np.median(arr[:, 1]):.1f} % | "
-          f"{100 * np.median(arr[:, 2]):.1f} % | {100 * np.median(arr[:, 3]):.1f} % | |")
+    print("| exposures | seed | usdface | usdface (no alignment, no clip margin, no motion test) | OpenCV | "
+          "OpenCV (aligned by usdface) | usdface 13..242 | OpenCV aligned 13..242 | usdface s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for p, seed, e1, e2, e3, e4, t, e5, e6 in rows:
+        print(f"| {p} | {seed} | {100 * e1:.1f} % | {100 * e2:.1f} % | {100 * e3:.1f} % | {100 * e4:.1f} % | "
+              f"{100 * e5:.1f} % | {100 * e6:.1f} % | {t:.2f} |")
+    arr = np.array([r[2:6] + r[7:9] for r in rows])
+    med = " | ".join(f"{100 * m:.1f} %" for m in np.median(arr, axis=0))
+    print(f"| all | median | {med} | |")
 
 
 if __name__ == "__main__":

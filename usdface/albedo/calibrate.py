@@ -54,7 +54,7 @@ def _smooth_sample_mask(images: np.ndarray, channel: int, max_gradient: float) -
 def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.random.Generator, *,
                    max_gradient: float = 5.0, intensity_bins: int = 96, grid: int = 16,
                    usable: np.ndarray | None = None, monotone_tolerance: int | None = None,
-                   order: np.ndarray | None = None) -> np.ndarray:
+                   order: np.ndarray | None = None, z_range: tuple[int, int] = (5, 250)) -> np.ndarray:
     """Flat indices (N,) of sample pixels for one channel, well spread in intensity and in space and
     taken from smooth regions.
 
@@ -65,7 +65,8 @@ def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.ran
     then an equal share per intensity bin. ``usable`` (P, H*W) bool, optional: observations that
     count (a pixel needs two usable, unclipped ones); ``monotone_tolerance`` with ``order`` (the
     exposures' indices by increasing time): pixels whose usable codes fall by more than that as the
-    exposure grows are left out (they moved between exposures).
+    exposure grows are left out (they moved between exposures). ``z_range``: codes strictly inside it
+    are unclipped.
     """
     p, h, w = images.shape[:3]
     mask = _smooth_sample_mask(images, channel, max_gradient)
@@ -81,7 +82,7 @@ def select_samples(images: np.ndarray, channel: int, n_samples: int, rng: np.ran
     total = images[..., channel].reshape(p, -1)[:, idx].astype(np.int64).sum(axis=0)
     # Pixels clipped or black in all exposures say nothing about g.
     z_all = images[..., channel].reshape(p, -1)[:, idx]
-    ok_obs = (z_all > 5) & (z_all < 250)
+    ok_obs = (z_all > z_range[0]) & (z_all < z_range[1])
     if usable is not None:
         ok_obs &= usable[:, idx]
     informative = ok_obs.sum(axis=0) >= 2
@@ -172,7 +173,7 @@ def solve_g(z: np.ndarray, log_times: np.ndarray, lam: float, weight: np.ndarray
 
 
 def recover_response(images, times, *, n_samples: int = 3000, lam: float = 10.0, seed: int = 0,
-                     z_min: int = 5, z_max: int = 250, max_gradient: float = 5.0, align: bool = True,
+                     z_min: int = 2, z_max: int = 250, max_gradient: float = 5.0, align: bool = True,
                      clip_margin: int = 4, clip_code: int = 250, monotone_tolerance: int = 6,
                      log_axis: bool = False) -> np.ndarray:
     """The inverse camera response from a bracket (Debevec & Malik 1997, section 2.1).
@@ -190,7 +191,9 @@ def recover_response(images, times, *, n_samples: int = 3000, lam: float = 10.0,
       blooming corrupt the codes next to clipped areas), and a sample whose codes fall by more than
       ``monotone_tolerance`` as the exposure grows (something moved) is dropped altogether;
     * the hat-weighted least squares with a second-derivative smoothness term (:func:`solve_g`),
-      g(MID) = 0.
+      g(MID) = 0. The hat starts at ``z_min`` = 2 (not 5): with little weight on the shadows the
+      smoothness term straightens the toe (-15 % at code 10 on the simulator's 5-exposure brackets;
+      about -2 % with 2: benchmarks/response.py).
 
     Returns the (256, C) float64 lookup exp g_c(z) of relative linear exposure, 1 at mid-grey in
     every channel.
@@ -209,7 +212,8 @@ def recover_response(images, times, *, n_samples: int = 3000, lam: float = 10.0,
     out = np.empty((256, c))
     for ch in range(c):
         idx = select_samples(stack, ch, n_samples, rng, max_gradient=max_gradient,
-                             usable=~near_clip, monotone_tolerance=monotone_tolerance, order=order)
+                             usable=~near_clip, monotone_tolerance=monotone_tolerance, order=order,
+                             z_range=(z_min, z_max))
         z = stack[..., ch].reshape(p, -1)[:, idx].T.astype(np.int64)
         out[:, ch] = np.exp(solve_g(z, np.log(times), lam, weight, valid=~near_clip[:, idx].T, log_axis=log_axis))
     return out
