@@ -556,3 +556,25 @@ def test_a_product_pattern_expands_to_every_matching_product_in_name_order(tmp_p
     assert pipeline._resolve_refs("@capture.board", outputs, r.steps) == [str(tmp_path / "capture" / "board.json")]
     with pytest.raises(UsdFaceError, match=r"@capture.nothing_\*: no product of stage capture-sample matches"):
         pipeline._resolve_refs("@capture.nothing_*", outputs, r.steps)
+
+
+def test_a_shared_temporary_folder_is_never_an_outer_workspace(tmp_path):
+    """A stage once run straight in a sticky, world-writable folder (/tmp) leaves its state there; outputs in
+    folders below it keep their own workspace (else every test under /tmp shared one lock)."""
+    import os
+    import stat
+
+    from usdface.pipeline import STATE_DIR, find_workspace
+
+    shared = tmp_path / "tmp"
+    (shared / STATE_DIR).mkdir(parents=True)
+    (shared / STATE_DIR / "lock").write_text("")
+    below = shared / "pytest" / "test0"
+    below.mkdir(parents=True)
+    assert find_workspace(below) == shared  # an ordinary folder holding build state is the workspace
+    os.chmod(shared, 0o1777)
+    try:
+        assert find_workspace(below) == below
+        assert find_workspace(shared) == shared  # the folder itself still is, when the output is there
+    finally:
+        os.chmod(shared, stat.S_IRWXU)

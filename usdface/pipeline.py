@@ -408,9 +408,20 @@ def find_workspace(folder: pathlib.Path) -> pathlib.Path:
     """The workspace of an output in ``folder``: the nearest folder at or above it that holds build state
     (``.usdface/``, e.g. a build folder), so that a stage run by hand inside a build shares the build's lock
     and journals; else ``folder`` itself."""
+    import stat
+
     folder = folder if str(folder) else pathlib.Path(".")
     # a build's outputs sit at most a few folders below it (demo/subject/truth.usda): look no higher than that
     for candidate in [folder, *list(folder.resolve().parents)[:WORKSPACE_DEPTH]]:
+        if candidate is not folder:
+            try:
+                shared = bool(candidate.stat().st_mode & stat.S_ISVTX)
+            except OSError:
+                shared = False
+            if shared:
+                # a shared temporary folder (/tmp: sticky, world-writable) is nobody's build: a stage once
+                # run there must not become the workspace of every unrelated output below it
+                break
         if (candidate / STATE_DIR / "lock").is_file():
             return candidate
     return folder
