@@ -31,6 +31,12 @@ from __future__ import annotations
 
 import numpy as np
 
+# region_weights moved to usdface.geometry.regions (the albedo stage's specular map uses it too);
+# it and its helpers stay importable from here under their old names.
+from usdface.geometry.regions import gauss as _gauss  # noqa: F401
+from usdface.geometry.regions import region_weights
+from usdface.geometry.regions import segment_distance as _segment_distance  # noqa: F401
+from usdface.geometry.regions import snap as _snap  # noqa: F401
 from usdface.geometry.texels import texel_positions
 
 #: The measured Lafortune skin fit's diffuse reflectance (copied from usdface.shading.skin.SKIN_RHO_D).
@@ -48,72 +54,6 @@ BROW = np.array([0.58, 0.50, 0.45])
 LIPS = np.array([1.0, 0.56, 0.66])
 FRECKLE = np.array([0.80, 0.70, 0.62])
 BLEMISH = np.array([1.05, 0.72, 0.75])
-
-
-def _gauss(d, sigma):
-    return np.exp(-0.5 * (d / sigma) ** 2)
-
-
-def _segment_distance(p, a, b):
-    """Distance (...,) from points p (..., 3) to the segment a-b."""
-    ab = b - a
-    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1), t
-
-
-def _snap(points, x):
-    """The mesh vertex nearest to x (so a derived region centre lies on the skin)."""
-    return points[np.argmin(np.linalg.norm(points - x, axis=1))]
-
-
-def region_weights(positions: np.ndarray, points: np.ndarray, features: dict[str, int]) -> dict[str, np.ndarray]:
-    """Smooth region weights in [0, 1] of each texel, from 3D distances to the face's features.
-
-    Parameters
-    ----------
-    positions : (..., 3) texel surface points, mm; points : (V, 3) mesh points; features : name -> vertex
-
-    Returns
-    -------
-    dict with ``cheeks``, ``nose``, ``brows``, ``lips``, ``forehead``, ``chin`` (each (...,) float)
-    """
-    f = {k: points[v] for k, v in features.items()}
-    out = {}
-    cheeks = np.zeros(positions.shape[:-1])
-    for s in ("l", "r"):
-        # The cheek's apex: below the outer eye corner, between it, the nostril wing and the zygion.
-        centre = _snap(points, 0.4 * f[f"exocanthion_{s}"] + 0.4 * f[f"alare_{s}"] + 0.2 * f[f"zygion_{s}"])
-        cheeks = np.maximum(cheeks, _gauss(np.linalg.norm(positions - centre, axis=-1), 16.0))
-    out["cheeks"] = cheeks
-    nose_line = _segment_distance(positions, 0.5 * (f["nasion"] + f["pronasale"]), f["pronasale"])[0]
-    alae = np.minimum(np.linalg.norm(positions - f["alare_l"], axis=-1),
-                      np.linalg.norm(positions - f["alare_r"], axis=-1))
-    out["nose"] = np.maximum(_gauss(nose_line, 9.0), 0.7 * _gauss(alae, 6.0))
-    brows = np.zeros_like(cheeks)
-    for s in ("l", "r"):
-        a, b = f[f"brow_inner_{s}"], f[f"brow_outer_{s}"]
-        d, t = _segment_distance(positions, a, b)
-        # A band ~9 mm tall, thinning and fading towards the outer end.
-        half = 4.5 - 1.5 * t
-        band = np.clip((half + 1.5 - d) / 3.0, 0.0, 1.0)
-        brows = np.maximum(brows, band * (1.0 - 0.35 * t))
-    out["brows"] = brows
-    # The vermilion: an ellipse in the face's (X, Y) plane centred on the stomion, reaching the cheilia
-    # sideways and the labialia up and down, near the lips' depth only.
-    st = f["stomion"]
-    ax = 0.5 * np.linalg.norm(f["cheilion_l"] - f["cheilion_r"])
-    up = max(f["labiale_superius"][1] - st[1], 3.0)
-    down = max(st[1] - f["labiale_inferius"][1], 3.0)
-    dx = (positions[..., 0] - st[0]) / ax
-    dy = positions[..., 1] - st[1]
-    dy = np.where(dy > 0, dy / up, dy / down)
-    # The upper lip's bow: its edge dips towards the corners.
-    r = np.sqrt(dx ** 2 + (dy * (1.0 + 0.25 * dx ** 2)) ** 2)
-    depth = _gauss(np.abs(positions[..., 2] - st[2]), 14.0)
-    out["lips"] = np.clip((1.08 - r) / 0.16, 0.0, 1.0) * depth
-    out["forehead"] = _gauss(np.linalg.norm(positions - (f["glabella"] + [0.0, 25.0, -6.0]), axis=-1), 20.0)
-    out["chin"] = _gauss(np.linalg.norm(positions - f["pogonion"], axis=-1), 12.0)
-    return out
 
 
 def _mottling(rng, positions, n=24):

@@ -1,0 +1,132 @@
+"""Hole filling and the chart's gutter (usdface.albedo.fill) on a smooth known field with holes,
+against the field itself and against OpenImageIO's fillholes_pushpull (an independent push-pull)."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from usdface.albedo.fill import fill_holes, push_pull
+
+S = 256
+
+
+@pytest.fixture(scope="module")
+def field():
+    """A smooth 3-channel field (sinusoids, a ramp, a quadratic), a disc chart, two holes in it (one
+    12 % of the chart across, one thin ellipse) and one touching the chart's border."""
+    yy, xx = np.mgrid[0:S, 0:S] / S
+    f = np.stack([0.4 + 0.2 * np.sin(2 * np.pi * xx * 1.5 + 0.3) * np.cos(2 * np.pi * yy) + 0.1 * xx,
+                  0.3 + 0.1 * yy ** 2, 0.2 + 0.05 * np.cos(3 * xx + 2 * yy)], -1)
+    chart = (xx - 0.5) ** 2 + (yy - 0.5) ** 2 < 0.4 ** 2
+    holes = (((xx - 0.45) ** 2 + (yy - 0.5) ** 2 < 0.08 ** 2) | ((xx - 0.7) ** 2 / 4 + (yy - 0.3) ** 2 < 0.03 ** 2)
+             | ((xx - 0.5) ** 2 + (yy - 0.9) ** 2 < 0.05 ** 2)) & chart
+    known = chart & ~holes
+    img = np.where(known[..., None], f, np.nan).astype(np.float32)
+    return f, chart, holes, known, img
+
+
+def _kink(out, f, holes, chart):
+    """The largest change of the second difference (out - truth) over texel triples in the chart that
+    straddle a hole's border: a step or a crease at the seam shows here, a C1 fill leaves ~ the
+    truth's own curvature error."""
+    worst = 0.0
+    for ax in (0, 1):
+        mixed = (np.diff(holes.astype(int), 2, axis=ax) != 0) & (np.diff(chart.astype(int), 2, axis=ax) == 0)
+        mixed &= np.take(chart, np.arange(chart.shape[ax] - 2), axis=ax)
+        worst = max(worst, float(np.abs(np.diff(out - f, 2, axis=ax))[mixed].max()))
+    return worst
+
+
+def _oiio(img, known):
+    import OpenImageIO as oiio
+
+    rgba = np.concatenate([np.nan_to_num(img) * known[..., None], known[..., None]], -1).astype(np.float32)
+    res = oiio.ImageBufAlgo.fillholes_pushpull(oiio.ImageBuf(rgba))
+    return res.get_pixels(oiio.FLOAT)[..., :3].astype(np.float64)
+
+
+def test_filled_close_to_field_and_smooth(field):
+    f, chart, holes, known, img = field
+    out, filled = fill_holes(img, known, chart)
+    assert out.dtype == np.float32 and out.shape == img.shape
+    np.testing.assert_array_equal(out[known], img[known])  # the measured texels are untouched
+    assert np.array_equal(filled, ~known)  # holes and the whole gutter (pad=None)
+    err = np.abs(out - f)[holes]
+    # The field spans ~0.5 over the texture; the biggest hole is 40 texels across.
+    assert err.max() < 0.005 and np.sqrt((err ** 2).mean()) < 0.0015
+    # C1 at the seam: the second difference across the border changes no more than the field's own
+    # (max |d2 f| is 2.7e-4 per texel^2); a value step of 0.001 alone would give 0.001 here.
+    assert _kink(out, f, holes, chart) < 2e-4
+
+
+def test_against_oiio_pushpull(field):
+    """Our push-pull is a push-pull (errors like OpenImageIO's); the biharmonic fill is 10x closer to
+    the truth and has no crease at the seams, which OIIO's and the harmonic fill do."""
+    f, chart, holes, known, img = field
+    theirs = _oiio(img, known)
+    np.testing.assert_allclose(theirs[known], img[known], atol=1e-6)
+    rms = lambda out: float(np.sqrt(((out - f)[holes] ** 2).mean()))
+    pp, _ = fill_holes(img, known, chart, method="pushpull")
+    harm, _ = fill_holes(img, known, chart, method="harmonic")
+    bih, _ = fill_holes(img, known, chart)
+    assert 0.5 < rms(pp) / rms(theirs) < 2.0
+    assert rms(bih) < 0.1 * rms(theirs) and rms(bih) < 0.1 * rms(harm)
+    assert _kink(bih, f, holes, chart) < 0.05 * min(_kink(theirs, f, holes, chart), _kink(harm, f, holes, chart))
+
+
+def test_linear_ramp_is_exact():
+    yy, xx = np.mgrid[0:64, 0:64].astype(np.float64)
+    ramp = (0.01 * xx - 0.02 * yy + 0.5)[..., None]
+    chart = np.ones((64, 64), bool)
+    known = np.ones_like(chart)
+    known[20:40, 10:30] = False
+    for method in ("biharmonic", "harmonic"):
+        out, _ = fill_holes(np.where(known[..., None], ramp, np.nan), known, chart, method=method)
+        np.testing.assert_allclose(out, ramp, atol=1e-9)
+
+
+def test_gutter_keeps_mipmaps_from_black(field):
+    f, chart, holes, known, img = field
+    out, _ = fill_holes(img, known, chart)
+    assert np.isfinite(out).all()
+    # Next to the chart the gutter continues it (a step of at most a few texels' gradient).
+    ring = ndimage.binary_dilation(chart) & ~chart
+    assert np.abs(out - f)[ring].max() < 0.02
+    # Every mip level (2x2 box averages) stays within the field's range: no block mixes in black.
+    lo, hi = f.reshape(-1, 3).min(0), f.reshape(-1, 3).max(0)
+    m = out.astype(np.float64)
+    while m.shape[0] > 1:
+        m = m.reshape(m.shape[0] // 2, 2, m.shape[1] // 2, 2, 3).mean(axis=(1, 3))
+        assert (m > lo - 0.05).all() and (m < hi + 0.05).all()
+    # A finite pad: the gutter is pad texels wide, 0 beyond.
+    padded, filled = fill_holes(img, known, chart, pad=4)
+    dist = ndimage.distance_transform_cdt(~chart, metric="chessboard")
+    np.testing.assert_array_equal(padded[(dist > 0) & (dist <= 4)], out[(dist > 0) & (dist <= 4)])
+    assert (padded[dist > 4] == 0).all() and not filled[dist > 4].any()
+
+
+def test_deterministic_and_checked(field):
+    f, chart, holes, known, img = field
+    a, ma = fill_holes(img, known, chart)
+    b, mb = fill_holes(img.copy(), known.copy(), chart.copy())
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(ma, mb)
+    # Single channel in, single channel out; a NaN marked known counts as a hole.
+    k2 = known.copy()
+    img1 = img[..., 0].copy()
+    img1[holes] = np.nan
+    k2[holes] = True
+    one, m1 = fill_holes(img1, k2, chart)
+    np.testing.assert_array_equal(one, a[..., 0])
+    with pytest.raises(ValueError, match="no known"):
+        fill_holes(img, np.zeros_like(known), chart)
+
+
+def test_push_pull_odd_sizes():
+    rng = np.random.default_rng(np.random.SeedSequence(5))
+    img = rng.uniform(size=(37, 53, 2))
+    w = rng.uniform(size=(37, 53)) < 0.1
+    out = push_pull(img, w)
+    assert out.shape == img.shape and np.isfinite(out).all()
+    np.testing.assert_array_equal(out[w], img[w])
+    assert out.min() >= img[w].min() - 1e-12 and out.max() <= img[w].max() + 1e-12  # convex combinations
