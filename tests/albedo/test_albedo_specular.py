@@ -1,0 +1,137 @@
+"""The specular scale map (usdface.albedo.specular, paper section 5) on a real stitched skin."""
+
+import numpy as np
+import pytest
+
+from conftest import run_fit, run_stage
+from usdface.albedo import specular as sp
+from usdface.geometry.regions import region_weights
+from usdface.geometry.texels import texel_positions
+from usdface.samples import albedo as alb
+from usdface.samples import subject
+
+SIZE = 512
+
+
+@pytest.fixture(scope="module")
+def skin(tmp_path_factory):
+    """The sample subject fitted (level 2) and stitched by the eyes stage, its 512^2 texel map and a
+    true albedo on it (as in tests/samples/test_true_albedo.py)."""
+    from pxr import Usd, UsdGeom
+
+    from usdface.usd import mesh as usdmesh
+
+    d = tmp_path_factory.mktemp("specular")
+    paths = subject.make_subject(d / "subject", seed=0, noise_mm=0.2)
+    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
+    eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3, texture_size=64)
+    stage = Usd.Stage.Open(str(eyes.path))
+    prim = stage.GetPrimAtPath("/Face/Skin/Mesh")
+    points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim))
+    features, _ = usdmesh.read_face_structure(prim)
+    tm = texel_positions(uv, uv_indices, points, faces, SIZE)
+    albedo, _ = alb.true_albedo(11, SIZE, uv=uv, features=features, points=points, faces=faces,
+                                uv_indices=uv_indices)
+    geo = sp.specular_map(tm.positions, tm.mask, points, features)
+    return {"points": points, "features": features, "tm": tm, "albedo": albedo, "geo": geo,
+            "regions": region_weights(tm.positions, points, features)}
+
+
+def _neighbour_pairs(tm):
+    """(value index pairs, their 3D distances) of 4-neighbouring chart texels that are neighbours on
+    the surface too (closer than 3 median spacings: no UV seam between them)."""
+    h = sp.texel_spacing(tm.positions, tm.mask)
+    out = []
+    for ax in (0, 1):
+        sl_a = (slice(0, SIZE - 1), slice(None)) if ax == 0 else (slice(None), slice(0, SIZE - 1))
+        sl_b = (slice(1, SIZE), slice(None)) if ax == 0 else (slice(None), slice(1, SIZE))
+        d = np.linalg.norm(tm.positions[sl_b] - tm.positions[sl_a], axis=-1)
+        ok = tm.mask[sl_a] & tm.mask[sl_b] & (d > 0) & (d < 3 * h)
+        out.append((sl_a, sl_b, ok, d))
+    return out, h
+
+
+def test_range_and_gutter(skin):
+    s = skin["geo"]
+    assert s.dtype == np.float32 and s.shape == (SIZE, SIZE)
+    assert np.isfinite(s).all() and s.min() >= 0.0 and s.max() <= 1.0
+    np.testing.assert_array_equal(s, sp.specular_map(skin["tm"].positions, skin["tm"].mask, skin["points"],
+                                                     skin["features"]))  # deterministic
+
+
+def test_region_values(skin):
+    s, r, m, tm = skin["geo"], skin["regions"], skin["tm"].mask, skin["tm"]
+    P, f = skin["points"], skin["features"]
+    quiet = lambda *names: sum(r[k] for k in ("cheeks", "nose", "brows", "lips", "forehead", "chin")
+                               if k not in names)
+    # No sheen on the brows (the true albedo's brow band) ...
+    assert np.percentile(s[m & (r["brows"] > 0.9)], 95) < 0.02
+    # ... nor on the lash lines: the texels within 1 mm of the lid margins' features.
+    for name in ("palpebrale_superius_l", "palpebrale_superius_r", "palpebrale_inferius_l",
+                 "palpebrale_inferius_r", "endocanthion_l", "exocanthion_r"):
+        near = m & (np.linalg.norm(tm.positions - P[f[name]], axis=-1) < 1.0)
+        assert near.sum() > 0 and s[near].max() < 0.02, name
+    # Full on the forehead, nose and upper cheeks.
+    forehead = m & (r["forehead"] > 0.5) & (quiet("forehead") < 0.02) & (tm.positions[..., 1] < P[f["glabella"]][1] + 40)
+    nose = m & (r["nose"] > 0.8) & (tm.positions[..., 1] > P[f["subnasale"]][1] + 3)
+    cheeks = m & (r["cheeks"] > 0.8) & (quiet("cheeks") < 0.05)
+    for region in (forehead, nose, cheeks):
+        assert region.sum() > 200 and np.percentile(s[region], 5) > 0.99 and s[region].min() > 0.95
+    # Reduced on the lower face: chin and lips at LOWER_FACE.
+    for region in (m & (r["chin"] > 0.5), m & (r["lips"] > 0.9)):
+        assert region.sum() > 200
+        np.testing.assert_allclose(np.median(s[region]), sp.LOWER_FACE, atol=0.01)
+        assert 0.6 <= s[region].min() and s[region].max() <= 0.8
+    # Hair: the temples behind the zygia; the scalp above the hairline (this skin ends about there:
+    # its top row is ~54 mm above the glabella, the hairline estimated at HAIRLINE_MM = 50).
+    y = tm.positions[..., 1]
+    g = P[f["glabella"]]
+    zyg = P[f["zygion_l"]]
+    temple = m & (tm.positions[..., 2] < zyg[2] - 8) & (y > zyg[1] + 5) & (y < g[1])
+    assert temple.sum() > 100 and np.median(s[temple]) < 0.02
+    top = m & (y > g[1] + 52)
+    assert top.sum() > 100 and np.median(s[top]) < 0.2
+    scalp = g + np.array([[0.0, 60.0, -10.0], [30.0, 58.0, -30.0], [-20.0, 70.0, -50.0]])
+    np.testing.assert_allclose(sp.region_factors(scalp, P, f)["geometric"], 0.0, atol=1e-12)
+
+
+def test_smooth_no_hard_masks(skin):
+    """Neighbouring texels differ by at most the steepest ramp (1.5 / RAMP_MM per mm: a hard mask would
+    jump by 1 across 0.6 mm), and the map takes many values in its transitions."""
+    s = skin["geo"]
+    pairs, h = _neighbour_pairs(skin["tm"])
+    for sl_a, sl_b, ok, d in pairs:
+        step = np.abs(s[sl_b] - s[sl_a])[ok]
+        assert (step / d[ok]).max() < 1.5 / sp.RAMP_MM + 0.01
+        assert step.max() < 0.4  # at most ~1.3 mm between neighbours where the chart is stretched most
+    mid = (s > 0.05) & (s < 0.65) & skin["tm"].mask
+    assert mid.sum() > 0.02 * skin["tm"].mask.sum()
+
+
+def test_albedo_lowers_it_on_hair_only(skin):
+    """The true albedo (freckles, lips, redness, blemishes, brows) leaves the map as it was; a dark
+    hair-like patch on the forehead lowers it, smoothly, where the photographs saw it."""
+    tm, P, f = skin["tm"], skin["points"], skin["features"]
+    a = skin["albedo"]
+    conf = np.where(tm.mask, 0.3, 0.0)
+    with_true = sp.specular_map(tm.positions, tm.mask, P, f, albedo=a, confidence=conf)
+    assert np.abs(with_true - skin["geo"])[tm.mask].max() < 0.02
+    # A patch of hair 4 mm around a forehead point, every channel at 35 %, with streaks.
+    guess = P[f["glabella"]] + np.array([15.0, 25.0, -5.0])
+    centre = tm.positions[tm.mask][np.argmin(np.linalg.norm(tm.positions[tm.mask] - guess, axis=-1))]
+    d = np.linalg.norm(tm.positions - centre, axis=-1)
+    patch = tm.mask & (d < 4.0)
+    hairy = a.copy()
+    hairy[patch] *= 0.35 * (1.0 + 0.1 * np.sin(tm.positions[patch][:, :1] * 3.0))
+    s = sp.specular_map(tm.positions, tm.mask, P, f, albedo=hairy, confidence=conf)
+    assert skin["geo"][patch].min() > 0.99
+    assert np.median(s[tm.mask & (d < 2.5)]) < 0.2
+    assert np.abs(s - skin["geo"])[tm.mask & (d > 12.0)].max() < 0.02  # local
+    pairs, _ = _neighbour_pairs(tm)
+    for sl_a, sl_b, ok, dd in pairs:
+        assert (np.abs(s[sl_b] - s[sl_a])[ok] / dd[ok]).max() < 0.4  # the blur: no hard edge
+    # Not seen (confidence 0 there): no change; NaN albedo there is fine.
+    unseen = np.where(patch, 0.0, conf)
+    hairy[patch] = np.nan
+    s2 = sp.specular_map(tm.positions, tm.mask, P, f, albedo=hairy, confidence=unseen)
+    assert np.abs(s2 - skin["geo"])[tm.mask].max() < 0.02
