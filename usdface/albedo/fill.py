@@ -2,15 +2,18 @@
 
 Two steps, both vectorised over texels:
 
-1. **Holes inside the chart** (under the chin, inside the nostrils) are filled by a *biharmonic*
-   interpolation of the known texels: the hole's values minimise sum_t (L u)_t^2, L the 5-point
-   Laplacian, with every texel outside the hole held fixed. Its Euler-Lagrange equation is
-   L^2 u = 0 in the hole, which matches the surrounding values *and* their gradient at the hole's
-   border (C1, no crease or step at the seam) and reproduces linear ramps exactly. The system
-   (L^2)_HH u_H = -(L^2)_H,rest x_rest is sparse, symmetric positive definite (B^T B with
-   B = L[:, H]) and solved directly (SuperLU, one factorisation for all channels; measured about
-   2.6 s for 90 000 hole texels, 13 s for 250 000 on this machine). ``method="harmonic"`` solves
-   L u = 0 instead (C0 only, cheaper); ``method="pushpull"`` keeps the push-pull values alone.
+1. **Holes inside the chart** (under the chin, inside the nostrils) are filled by a *thin-plate*
+   (biharmonic) interpolation of the known texels: the hole's values minimise the discrete energy
+   sum (u_xx^2 + 2 u_xy^2 + u_yy^2) over every difference stencil lying in the chart, with every
+   texel outside the hole held fixed. Its Euler-Lagrange equation is the biharmonic equation in
+   the hole, which matches the surrounding values *and* their gradient at the hole's border (C1,
+   no crease or step at the seam) and reproduces linear ramps exactly; at the chart's own border
+   the energy leaves the values free (a natural boundary, well posed because the energy's null
+   space is only the linear functions). The normal equations B^T B u_H = -B^T (fixed part) are
+   sparse, symmetric positive definite and solved directly (SuperLU, one factorisation for all
+   channels; about 1.7 s for 19 000 hole texels in a 1024^2 map, 5 s for 76 000 and 14 s for 200 000
+   in a 2048^2 map on this 2-core machine, push-pull included). ``method="harmonic"`` minimises
+   sum (u_x^2 + u_y^2) instead (C0 only); ``method="pushpull"`` keeps the push-pull values alone.
 2. **The gutter outside the chart**: push-pull (Gortler et al. 1996, the Lumigraph's pyramid of
    weighted averages) from the filled chart, so that bilinear lookups and mip-maps (whose coarse
    levels average whole blocks of the texture) never read black across the chart's border. Push:
@@ -18,8 +21,8 @@ Two steps, both vectorised over texels:
    its weight their summed weights clamped to 1; pull: from the coarsest level down, each level's
    missing part (1 - w) is taken from the bilinear upsampling of the level below.
 
-Push-pull also gives the values outside the chart that the hole solve holds fixed where a hole
-touches the chart's border.
+A first push-pull from the known texels alone is the hole solve's weak prior (a 1e-10 Tikhonov
+term): it decides only texels no whole stencil reaches (a chart sliver one texel wide).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ def _upsample(x: np.ndarray, shape) -> np.ndarray:
         c = np.clip((np.arange(n_fine) - 0.5) / 2.0, 0.0, n - 1)
         j0 = np.minimum(np.floor(c).astype(np.int64), max(n - 2, 0))
         j1 = np.minimum(j0 + 1, n - 1)
-        t = (c - j0).reshape((-1,) + (1,) * (x.ndim - 1 - axis))
+        t = (c - j0).reshape((-1,) + (1,) * (x.ndim - 1 - axis)).astype(x.dtype)
         x = np.take(x, j0, axis=axis) * (1.0 - t) + np.take(x, j1, axis=axis) * t
     return x
 
@@ -49,11 +52,14 @@ def push_pull(image: np.ndarray, weight: np.ndarray) -> np.ndarray:
 
     Returns
     -------
-    (H, W, C) float64: the known texels unchanged where weight is 1, every other texel a blend of
-    its own value (weight w) and the coarser levels' interpolation (1 - w). Zeros if no weight.
+    (H, W, C) float64 (float32 for a float32 image): the known texels unchanged where weight is 1, every
+    other texel a blend of its own value (weight w) and the coarser levels' interpolation (1 - w).
+    Zeros if no weight.
     """
-    w = np.clip(np.asarray(weight, np.float64), 0.0, 1.0)
-    x = np.where(w[..., None] > 0, np.nan_to_num(np.asarray(image, np.float64)), 0.0)
+    # float32 images are pushed and pulled in float32 (half the memory traffic, ample for reflectances).
+    dtype = np.float64 if np.asarray(image).dtype == np.float64 else np.float32
+    w = np.clip(np.asarray(weight, dtype), 0.0, 1.0)
+    x = np.where(w[..., None] > 0, np.nan_to_num(np.asarray(image, dtype)), dtype(0.0))
     levels = [(x, w)]
     while max(x.shape[:2]) > 1:
         h, wd = x.shape[:2]
@@ -64,8 +70,8 @@ def push_pull(image: np.ndarray, weight: np.ndarray) -> np.ndarray:
         ws = np.minimum(w, 1.0)
         wsum = ws.reshape(x.shape[0] // 2, 2, x.shape[1] // 2, 2).sum(axis=(1, 3))
         xsum = (ws[..., None] * x).reshape(x.shape[0] // 2, 2, x.shape[1] // 2, 2, -1).sum(axis=(1, 3))
-        x = np.where(wsum[..., None] > 0, xsum / np.maximum(wsum, 1e-300)[..., None], 0.0)
-        w = np.minimum(wsum, 1.0)
+        x = np.where(wsum[..., None] > 0, xsum / np.maximum(wsum, 1e-30)[..., None], dtype(0.0)).astype(dtype)
+        w = np.minimum(wsum, 1.0).astype(dtype)
         levels.append((x, w))
     x = levels[-1][0]
     for xf, wf in reversed(levels[:-1]):
@@ -94,32 +100,47 @@ _MEMBRANE = (
 _TIKHONOV = 1e-10
 
 
-def _difference_operator(domain: np.ndarray, holes: np.ndarray, stencils):
-    """The rows of every stencil placement lying wholly in ``domain`` and touching ``holes``, as a
-    sparse (R, H * W) matrix over the flat texels."""
+def _difference_system(domain: np.ndarray, holes: np.ndarray, values: np.ndarray, stencils):
+    """Every stencil placement lying wholly in ``domain`` and touching ``holes``, split into its hole
+    part B (R, |H|) sparse (columns in flat-index order of the holes) and its fixed part (R, C) (the
+    stencil applied to ``values`` (H * W, C) outside the holes). Work is O(|H|), not O(H * W)."""
     import scipy.sparse as sp
 
     h, w = domain.shape
-    rr, cc = np.mgrid[0:h, 0:w]
-    ii, jj, vv = [], [], []
+    dom = domain.ravel()
+    hole_flat = holes.ravel()
+    h_idx = np.flatnonzero(hole_flat)
+    col_of = np.full(h * w, -1, np.int64)
+    col_of[h_idx] = np.arange(len(h_idx))
+    hr, hc = np.divmod(h_idx, w)
+    ii, jj, vv, fixed = [], [], [], []
     n = 0
-    for offsets, coeffs in stencils:  # a loop over the few stencils, each vectorised over texels
-        inside = np.ones((h, w), bool)
-        touches = np.zeros((h, w), bool)
+    for offsets, coeffs in stencils:  # a loop over the few stencils, each vectorised over the holes
+        # The anchors whose stencil covers a hole: each hole minus each offset.
+        ar = np.concatenate([hr - dr for dr, dc in offsets])
+        ac = np.concatenate([hc - dc for dr, dc in offsets])
+        keep = (ar >= 0) & (ar < h) & (ac >= 0) & (ac < w)
+        ar, ac = np.divmod(np.unique(ar[keep] * w + ac[keep]), w)
+        ok = np.ones(len(ar), bool)
         for dr, dc in offsets:
-            r, c = rr + dr, cc + dc
-            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-            r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
-            inside &= ok & domain[r, c]
-            touches |= ok & holes[r, c]
-        anchors = np.flatnonzero(inside & touches)
-        ar, ac = np.divmod(anchors, w)
+            r, c = ar + dr, ac + dc
+            inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+            ok &= inside
+            ok[inside] &= dom[r[inside] * w + c[inside]]
+        ar, ac = ar[ok], ac[ok]
+        rows = n + np.arange(len(ar))
+        fix = np.zeros((len(ar), values.shape[1]))
         for (dr, dc), coef in zip(offsets, coeffs):
-            ii.append(n + np.arange(len(anchors)))
-            jj.append((ar + dr) * w + (ac + dc))
-            vv.append(np.full(len(anchors), coef))
-        n += len(anchors)
-    return sp.csr_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(n, h * w))
+            t = (ar + dr) * w + (ac + dc)
+            is_h = hole_flat[t]
+            ii.append(rows[is_h])
+            jj.append(col_of[t[is_h]])
+            vv.append(np.full(is_h.sum(), coef))
+            fix[~is_h] += coef * values[t[~is_h]]
+        fixed.append(fix)
+        n += len(ar)
+    b = sp.csr_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(n, len(h_idx)))
+    return b, np.concatenate(fixed), h_idx
 
 
 def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, method: str = "biharmonic",
@@ -154,14 +175,14 @@ def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, metho
         return out
     ch = out.shape[2]
     flat = out.reshape(-1, ch)
-    h_idx = np.flatnonzero(holes)
-    d = _difference_operator(domain, holes, stencils)
-    fixed = np.where(holes.ravel()[:, None], 0.0, np.nan_to_num(flat))
-    b = d[:, h_idx].tocsc()
+    b, fixed, h_idx = _difference_system(domain, holes, np.nan_to_num(flat), stencils)
+    b = b.tocsc()
     p = np.zeros((len(h_idx), ch)) if prior is None else np.asarray(prior, np.float64).reshape(-1, ch)[h_idx]
     a = (b.T @ b + _TIKHONOV * sp.identity(len(h_idx))).tocsc()
-    rhs = -(b.T @ (d @ fixed)) + _TIKHONOV * p
-    flat[h_idx] = sla.splu(a).solve(np.asarray(rhs, np.float64))
+    rhs = -(b.T @ fixed) + _TIKHONOV * p
+    # A is symmetric positive definite: a symmetric ordering, no pivoting (less fill than COLAMD).
+    lu = sla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    flat[h_idx] = lu.solve(np.asarray(rhs, np.float64))
     return out
 
 
