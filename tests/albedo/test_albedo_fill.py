@@ -47,7 +47,7 @@ def _oiio(img, known):
 
 def test_filled_close_to_field_and_smooth(field):
     f, chart, holes, known, img = field
-    out, filled = fill_holes(img, known, chart)
+    out, filled = fill_holes(img, known, chart, tension=0.0)  # the pure thin plate
     assert out.dtype == np.float32 and out.shape == img.shape
     np.testing.assert_array_equal(out[known], img[known])  # the measured texels are untouched
     assert np.array_equal(filled, ~known)  # holes and the whole gutter (pad=None)
@@ -57,6 +57,9 @@ def test_filled_close_to_field_and_smooth(field):
     # C1 at the seam: the second difference across the border changes no more than the field's own
     # (max |d2 f| is 2.7e-4 per texel^2); a value step of 0.001 alone would give 0.001 here.
     assert _kink(out, f, holes, chart) < 2e-4
+    # The default (a little tension, for textured albedo): still close and C1.
+    out, _ = fill_holes(img, known, chart)
+    assert np.abs(out - f)[holes].max() < 0.025 and _kink(out, f, holes, chart) < 1e-3
 
 
 def test_against_oiio_pushpull(field):
@@ -68,10 +71,12 @@ def test_against_oiio_pushpull(field):
     rms = lambda out: float(np.sqrt(((out - f)[holes] ** 2).mean()))
     pp, _ = fill_holes(img, known, chart, method="pushpull")
     harm, _ = fill_holes(img, known, chart, method="harmonic")
-    bih, _ = fill_holes(img, known, chart)
+    bih, _ = fill_holes(img, known, chart, tension=0.0)
+    default, _ = fill_holes(img, known, chart)
     assert 0.5 < rms(pp) / rms(theirs) < 2.0
     assert rms(bih) < 0.1 * rms(theirs) and rms(bih) < 0.1 * rms(harm)
     assert _kink(bih, f, holes, chart) < 0.05 * min(_kink(theirs, f, holes, chart), _kink(harm, f, holes, chart))
+    assert rms(default) < 0.5 * rms(theirs) and _kink(default, f, holes, chart) < 0.2 * _kink(theirs, f, holes, chart)
 
 
 def test_linear_ramp_is_exact():
@@ -80,8 +85,8 @@ def test_linear_ramp_is_exact():
     chart = np.ones((64, 64), bool)
     known = np.ones_like(chart)
     known[20:40, 10:30] = False
-    for method in ("biharmonic", "harmonic"):
-        out, _ = fill_holes(np.where(known[..., None], ramp, np.nan), known, chart, method=method)
+    for method, tension in (("biharmonic", 0.0), ("biharmonic", 0.03), ("harmonic", 0.0)):
+        out, _ = fill_holes(np.where(known[..., None], ramp, np.nan), known, chart, method=method, tension=tension)
         np.testing.assert_allclose(out, ramp, atol=1e-9)
 
 

@@ -1,4 +1,4 @@
-"""The specular scale map (usdface.albedo.specular, paper section 5) on a real stitched skin."""
+"""The specular scale map (usdface.albedo.specular, paper section 5) and the hole fill on a real stitched skin."""
 
 import numpy as np
 import pytest
@@ -135,3 +135,29 @@ def test_albedo_lowers_it_on_hair_only(skin):
     hairy[patch] = np.nan
     s2 = sp.specular_map(tm.positions, tm.mask, P, f, albedo=hairy, confidence=unseen)
     assert np.abs(s2 - skin["geo"])[tm.mask].max() < 0.02
+
+
+def test_fill_on_the_skin_chart(skin):
+    """Holes where no photograph sees (under the chin, reaching the chart's border, and around the
+    nostrils) filled on the true albedo: close to the truth (its freckles and mottling cannot be
+    guessed), like OpenImageIO's push-pull or better, the known texels unchanged."""
+    import OpenImageIO as oiio
+
+    from usdface.albedo.fill import fill_holes
+
+    tm, P, f, a = skin["tm"], skin["points"], skin["features"], skin["albedo"]
+    m, p = tm.mask, tm.positions
+    holes = m & ((p[..., 1] < P[f["menton"]][1] + 15) | (np.linalg.norm(p - P[f["subnasale"]], axis=-1) < 6))
+    known = m & ~holes
+    assert holes.sum() > 5000
+    img = np.where(known[..., None], a, np.nan).astype(np.float32)
+    out, filled = fill_holes(img, known, m)
+    np.testing.assert_array_equal(out[known], a[known])
+    assert filled[holes].all() and not filled[known].any() and np.isfinite(out).all()
+    rgba = np.concatenate([np.nan_to_num(img), known[..., None].astype(np.float32)], -1)
+    theirs = oiio.ImageBufAlgo.fillholes_pushpull(oiio.ImageBuf(rgba)).get_pixels(oiio.FLOAT)[..., :3]
+    rel = lambda x: np.abs(x - a)[holes] / a[holes]
+    ours, oi = rel(out), rel(theirs)
+    assert (np.median(ours, 0) < 0.02).all() and (np.percentile(ours, 95, 0) < 0.07).all()
+    assert (np.median(ours, 0) <= np.median(oi, 0)).all()
+    assert (np.percentile(ours, 95, 0) < 1.4 * np.percentile(oi, 95, 0)).all()

@@ -14,6 +14,9 @@ Two steps, both vectorised over texels:
    channels; about 1.7 s for 19 000 hole texels in a 1024^2 map, 5 s for 76 000 and 14 s for 200 000
    in a 2048^2 map on this 2-core machine, push-pull included). ``method="harmonic"`` minimises
    sum (u_x^2 + u_y^2) instead (C0 only); ``method="pushpull"`` keeps the push-pull values alone.
+   By default a little membrane energy is added to the thin plate's (:data:`TENSION`, a tension
+   spline): on real, textured albedo the pure thin plate carries a border texel's gradient (a
+   freckle, noise) far into the hole; the tension lets it die out over a few texels.
 2. **The gutter outside the chart**: push-pull (Gortler et al. 1996, the Lumigraph's pyramid of
    weighted averages) from the filled chart, so that bilinear lookups and mip-maps (whose coarse
    levels average whole blocks of the texture) never read black across the chart's border. Push:
@@ -94,6 +97,16 @@ _MEMBRANE = (
     (((0, 0), (1, 0)), (-1.0, 1.0)),
 )
 
+#: The default tension of the hole fill (``fill_holes(tension=...)``): the weight of the membrane energy
+#: next to the thin plate's, in texel units (it takes over beyond ~1 / sqrt(TENSION) = 6 texels from
+#: the known data). Pure thin plate (0) is exact on smooth data but carries the gradient of whatever
+#: lies at a hole's border (a freckle, noise) far into it, and extrapolates linearly where a hole
+#: reaches the chart's border; measured on the simulator's albedo with holes under the chin and
+#: at the nostrils (512^2): median / p95 relative error 2.9 % / 17 % at 0, 1.3 % / 5.5 % at 0.03
+#: (OpenImageIO's push-pull 1.7 % / 5.6 %), while a smooth field's worst error stays 2.5x below
+#: push-pull's and the seams ~10x smoother.
+TENSION = 0.03
+
 #: A weak pull towards the push-pull values (relative to the unit difference stencils): it decides
 #: only what the smoothness leaves free (a sliver of chart no whole stencil covers), far below
 #: the smallest eigenvalue of the energy for any hole of a 16384^2 texture.
@@ -144,13 +157,15 @@ def _difference_system(domain: np.ndarray, holes: np.ndarray, values: np.ndarray
 
 
 def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, method: str = "biharmonic",
-                prior: np.ndarray | None = None) -> np.ndarray:
+                prior: np.ndarray | None = None, tension: float = 0.0) -> np.ndarray:
     """Replace ``values`` in ``holes`` by the smoothest interpolation of the rest of ``domain``.
 
     ``"biharmonic"``: minimise the discrete thin-plate energy sum (u_xx^2 + 2 u_xy^2 + u_yy^2) over
     every stencil inside the domain (Euler-Lagrange: the biharmonic equation in the holes; the
     chart's border is free, a natural boundary, and linear ramps are reproduced up to it).
     ``"harmonic"``: the membrane energy sum (u_x^2 + u_y^2) (Laplace's equation, Neumann borders).
+    ``tension`` > 0 adds tension * the membrane energy to the thin plate's (a tension spline: still C1
+    at the seams, but a border's gradient dies out over ~1 / sqrt(tension) texels).
     The normal equations B^T B u_H = -B^T D x_fixed (B = D[:, H]) are solved by SuperLU.
 
     Parameters
@@ -169,6 +184,8 @@ def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, metho
     stencils = {"biharmonic": _THIN_PLATE, "harmonic": _MEMBRANE}.get(method)
     if stencils is None:
         raise ValueError(f"solve_holes: unknown method {method!r}")
+    if method == "biharmonic" and tension > 0:
+        stencils = stencils + tuple((o, tuple(np.sqrt(tension) * np.asarray(c))) for o, c in _MEMBRANE)
     out = np.array(values, np.float64)
     holes = holes & domain
     if not holes.any():
@@ -187,7 +204,7 @@ def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, metho
 
 
 def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: int | None = None,
-               method: str = "biharmonic") -> tuple[np.ndarray, np.ndarray]:
+               method: str = "biharmonic", tension: float = TENSION) -> tuple[np.ndarray, np.ndarray]:
     """Fill a texture's holes inside its chart smoothly, and a gutter outside it (see the module).
 
     Parameters
@@ -199,6 +216,7 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
         outside the chart, which is what mip-maps need (their coarse levels average whole blocks);
         texels beyond ``pad`` are 0
     method : "biharmonic" (default), "harmonic" or "pushpull" for the holes inside the chart
+    tension : the biharmonic fill's membrane weight (see :data:`TENSION`; 0 = pure thin plate)
 
     Returns
     -------
@@ -222,7 +240,7 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
         inside = first
     else:
         inside = solve_holes(np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first), holes,
-                             chart | known, method, prior=first)
+                             chart | known, method, prior=first, tension=tension)
     inside = np.where(known[..., None], x, inside)
     # The gutter from the whole (filled) chart, so it continues the holes' values too.
     source = chart | known
