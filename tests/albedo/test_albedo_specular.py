@@ -59,6 +59,14 @@ def test_range_and_gutter(skin):
                                                      skin["features"]))  # deterministic
 
 
+def test_needs_the_features(skin):
+    f = {k: v for k, v in skin["features"].items() if k != "palpebrale_superius_l"}
+    with pytest.raises(ValueError, match="palpebrale_superius_l"):
+        sp.specular_map(skin["tm"].positions, skin["tm"].mask, skin["points"], f)
+    with pytest.raises(ValueError, match="empty"):
+        sp.specular_map(skin["tm"].positions, np.zeros_like(skin["tm"].mask), skin["points"], skin["features"])
+
+
 def test_region_values(skin):
     s, r, m, tm = skin["geo"], skin["regions"], skin["tm"].mask, skin["tm"]
     P, f = skin["points"], skin["features"]

@@ -41,6 +41,12 @@ HAIR_RATIO = (0.5, 0.75)
 BLUR_MM = 1.5
 
 
+#: The FaceMeshAPI features the map is built from (names of usdface.geometry.basemesh).
+REQUIRED_FEATURES = tuple(f"{k}_{s}" for s in ("l", "r") for k in (
+    "brow_inner", "brow_outer", "endocanthion", "exocanthion", "palpebrale_superius", "palpebrale_inferius",
+    "zygion")) + ("glabella", "subnasale")
+
+
 def smoothstep(e0, e1, x):
     """The C1 ramp 0 at e0 to 1 at e1 (3 t^2 - 2 t^3, t = clip((x - e0) / (e1 - e0))), elementwise."""
     t = np.clip((np.asarray(x, np.float64) - e0) / (e1 - e0), 0.0, 1.0)
@@ -63,6 +69,9 @@ def region_factors(positions: np.ndarray, points: np.ndarray, features: dict[str
     -------
     dict ``brows``, ``lashes``, ``hair``, ``lower`` (the factors) and ``geometric`` (their product)
     """
+    missing = [k for k in REQUIRED_FEATURES if k not in features]
+    if missing:
+        raise ValueError(f"specular map: the skin lacks the features {', '.join(missing)}")
     f = {k: np.asarray(points[v], np.float64) for k, v in features.items()}
     p = np.asarray(positions, np.float64)
     flat = p.reshape(-1, 3)
