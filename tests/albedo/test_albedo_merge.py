@@ -74,3 +74,26 @@ def test_merge_photo_maps_and_scatter():
     img = mg.scatter(np.array([0, 5, 15]), out.confidence[:3], 4, fill=0.0)
     assert img.shape == (4, 4) and img[0, 0] == pytest.approx(w0 + w1) and img[1, 1] == pytest.approx(w0)
     assert img[3, 3] == pytest.approx(w1) and img.sum() == pytest.approx(2 * w0 + 2 * w1)
+
+
+def test_accumulator_one_photograph_at_a_time_equals_the_stack():
+    from usdface.albedo.merge import Accumulator, merge, merge_weights
+
+    rng = np.random.default_rng(3)
+    n, m = 5, 1000
+    r = rng.uniform(0.1, 0.7, (n, m, 3))
+    r[rng.random((n, m)) < 0.2] = np.nan
+    w = merge_weights(rng.random((n, m)), rng.random((n, m)), rng.random((n, m)) < 0.9)
+    acc = Accumulator(m)
+    for k in range(n):
+        acc.add(r[k], w[k])
+    a, b = acc.result(), merge(r, w)
+    np.testing.assert_array_equal(a.count, b.count)
+    np.testing.assert_allclose(a.confidence, b.confidence)
+    np.testing.assert_allclose(a.albedo, b.albedo, equal_nan=True)
+    # and it is the weighted mean: check one texel by hand
+    k = int(np.flatnonzero(b.count >= 2)[0])
+    ok = np.isfinite(r[:, k, 0]) & (w[:, k] > 0)
+    np.testing.assert_allclose(a.albedo[k], (w[ok, k, None] * r[ok, k]).sum(0) / w[ok, k].sum(), rtol=1e-6)
+    with pytest.raises(ValueError):
+        acc.add(r[0, :10], w[0])

@@ -59,6 +59,37 @@ def merge_weights(cos_i, cos_e, usable, c: float = C, p: float = P) -> np.ndarra
     return np.where(usable & (x > 0.0), w, 0.0)
 
 
+class Accumulator:
+    """The weighted mean of :func:`merge`, one photograph at a time (the stage maps a photograph, adds
+    it and forgets it: an (N, M, 3) stack of 2048^2 maps would hold gigabytes).
+
+    ``add(reflectance (M, C), weight (M,))`` per photograph, then ``result()`` -> :class:`Merged`.
+    """
+
+    def __init__(self, m: int, channels: int = 3):
+        self.num = np.zeros((int(m), int(channels)))
+        self.den = np.zeros(int(m))
+        self.count = np.zeros(int(m), np.int32)
+
+    def add(self, reflectance, weight) -> None:
+        r = np.asarray(reflectance, np.float64)
+        if r.ndim == 1:
+            r = r[:, None]
+        w = np.asarray(weight, np.float64)
+        if r.shape != self.num.shape or w.shape != self.den.shape:
+            raise ValueError(f"merge: a map of {r.shape} with weights {w.shape}, expected {self.num.shape}")
+        ok = np.isfinite(r).all(axis=1)
+        w = np.where(ok, np.maximum(w, 0.0), 0.0)
+        self.num += w[:, None] * np.where(ok[:, None], r, 0.0)
+        self.den += w
+        self.count += w > 0.0
+
+    def result(self) -> Merged:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            albedo = np.where(self.den[:, None] > 0.0, self.num / self.den[:, None], np.nan)
+        return Merged(albedo.astype(np.float32), self.den.astype(np.float32), self.count.copy())
+
+
 def merge(reflectances, weights) -> Merged:
     """The weighted mean, per channel, of the per-photograph reflectance maps.
 
@@ -76,23 +107,13 @@ def merge(reflectances, weights) -> Merged:
     n, m = weights.shape
     if len(reflectances) != n:
         raise ValueError(f"merge: {len(reflectances)} reflectance maps but {n} weight rows")
-    num = None
-    den = np.zeros(m)
-    count = np.zeros(m, np.int32)
+    acc = None
     for k in range(n):  # a loop over photographs, each vectorised over texels
         r = np.asarray(reflectances[k], np.float64)
-        if r.ndim == 1:
-            r = r[:, None]
-        if num is None:
-            num = np.zeros((m, r.shape[1]))
-        ok = np.isfinite(r).all(axis=1)
-        w = np.where(ok, np.maximum(weights[k], 0.0), 0.0)
-        num += w[:, None] * np.where(ok[:, None], r, 0.0)
-        den += w
-        count += w > 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        albedo = np.where(den[:, None] > 0.0, num / den[:, None], np.nan)
-    return Merged(albedo.astype(np.float32), den.astype(np.float32), count)
+        if acc is None:
+            acc = Accumulator(m, 1 if r.ndim == 1 else r.shape[1])
+        acc.add(r, weights[k])
+    return acc.result()
 
 
 def merge_photo_maps(maps, c: float = C, p: float = P) -> Merged:
