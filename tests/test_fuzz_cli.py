@@ -43,7 +43,7 @@ SCALE = int(os.environ.get("USDFACE_FUZZ_SCALE") or (20 if os.environ.get("HYPOT
 #: Examples per stage in the default (ci) profile.
 EXAMPLES = {"basemesh": 40, "subject": 8, "fit": 30, "material": 200, "compose": 200, "shot": 100, "render": 100,
             "preview": 20, "eyes": 12, "gaze": 60, "motion": 20, "hat": 20, "track": 30, "board": 30, "calibrate": 8,
-            "camera": 60, "capture-sample": 3, "motion-sample": 3}
+            "camera": 60, "capture-sample": 3, "motion-sample": 3, "albedo-sample": 3}
 #: Options that set a run's cost: their valid values are drawn from the cheapest ones.
 CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)},
          "render": {"spp": (1, 2), "resolution": (1, 8), "max_depth": (1, 2)},
@@ -52,14 +52,19 @@ CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)}
          "capture-sample": {"seed": (0, 0), "frames": (1, 2), "width": (64, 128), "height": (64, 128),
                             "stills": (0, 1), "stills_width": (64, 128), "stills_height": (64, 128),
                             "board_photos": (0, 1), "clicks": (1, 1)},
-         "motion-sample": {"seed": (0, 0), "frames": (1, 5), "markers": (12, 20), "truth_stride": (1, 5)}}
+         "motion-sample": {"seed": (0, 0), "frames": (1, 5), "markers": (12, 20), "truth_stride": (1, 5)},
+         "albedo-sample": {"seed": (0, 0), "photos": (1, 1), "width": (64, 96), "height": (64, 96),
+                           "texture_size": (16, 32), "spp": (1, 1), "bracket": (0, 1), "board_photos": (0, 0),
+                           "clicks": (1, 1)}}
 #: Options always given (first, so that a drawn value of the same option overrides them).
 BASE_OPTIONS = {"fit": ["--iterations", "1", "--level", "1", "--project-level", "1"],
                 "render": ["--spp", "1", "--resolution", "8", "8"],
                 "preview": ["--size", "8", "8"], "eyes": ["--texture-size", "64"], "gaze": ["--frames", "0:20"],
                 "capture-sample": ["--frames", "2", "--width", "96", "--height", "64", "--stills", "0",
                                    "--board-photos", "1"],
-                "motion-sample": ["--frames", "3", "--markers", "20"]}
+                "motion-sample": ["--frames", "3", "--markers", "20"],
+                "albedo-sample": ["--photos", "1", "--width", "64", "--height", "64", "--texture-size", "16",
+                                  "--spp", "1", "--bracket", "0", "--board-photos", "0"]}
 STATS = {"cases": 0, "by_rc": {}}
 
 
@@ -128,7 +133,8 @@ def _stage_args(name: str, d: pathlib.Path) -> list[str]:
             "calibrate": [*[str(d / f"view{i:02d}.jpg") for i in range(6)]],
             "camera": [str(d / "calibrated.json")],
             "capture-sample": [],
-            "motion-sample": []}[name]
+            "motion-sample": [],
+            "albedo-sample": [str(d / "eyes.usda")]}[name]
 
 
 # --------------------------------------------------------------------------- option values

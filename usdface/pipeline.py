@@ -66,6 +66,7 @@ REGISTRY: dict[str, str] = {
     "motion": "usdface.motion.stage:STAGE",
     "capture-sample": "usdface.samples.stage:CAPTURE_SAMPLE",
     "motion-sample": "usdface.samples.stage:MOTION_SAMPLE",
+    "albedo-sample": "usdface.samples.stage:ALBEDO_SAMPLE",
     "hat": "usdface.capture.stage:HAT",
     "track": "usdface.capture.stage:TRACK",
     "board": "usdface.capture.stage:BOARD",

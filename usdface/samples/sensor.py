@@ -112,7 +112,8 @@ def motion_kernel(length_px: float, angle_deg: float) -> np.ndarray:
 def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray, rng: np.random.Generator, *,
                noise: float = 0.01, jpeg_quality: int | None = 90, blur_px: float = 0.0,
                motion_blur_px: float = 0.0, motion_angle: float = 0.0, gain: float = 1.0,
-               response_gamma: float = 2.2, maps=None, full_well: float = FULL_WELL) -> np.ndarray:
+               response_gamma: float = 2.2, maps=None, full_well: float = FULL_WELL, response=None,
+               vignetting: np.ndarray | None = None) -> np.ndarray:
     """An 8-bit photograph of an ideal pinhole render through ``camera``'s lens and sensor.
 
     Parameters
@@ -131,6 +132,10 @@ def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray
     gain : exposure multiplier applied before clipping
     response_gamma : the response curve ``v = clip(E)^(1/gamma)`` (1: linear)
     maps : the cached result of :func:`distortion_map` for this camera and render
+    response : a :class:`usdface.samples.photometry.CameraResponse` used instead of the gamma curve
+        (``v = response.forward(clip(E))``, per channel)
+    vignetting : (H, W) multiplier on the sensor's pixels (the flat field), applied after the lens
+        and before the gain, noise and response
 
     Returns
     -------
@@ -153,10 +158,19 @@ def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray
         img = cv2.GaussianBlur(img, (0, 0), float(blur_px))
     if motion_blur_px > 0:
         img = cv2.filter2D(img, -1, motion_kernel(motion_blur_px, motion_angle), borderType=cv2.BORDER_REFLECT)
+    if vignetting is not None:
+        v = np.asarray(vignetting, np.float32)
+        if v.shape != img.shape[:2]:
+            raise UsdFaceError(f"the vignetting is {v.shape[1]} x {v.shape[0]}, the photograph "
+                               f"{img.shape[1]} x {img.shape[0]}")
+        img = img * (v if img.ndim == 2 else v[..., None])
     img = np.maximum(img * np.float32(gain), 0.0)
     std = np.sqrt(np.float32(noise) ** 2 + img / np.float32(full_well))
     img = img + rng.standard_normal(img.shape, dtype=np.float32) * std
-    img = np.clip(img, 0.0, 1.0) ** np.float32(1.0 / response_gamma)
+    if response is not None:
+        img = response.forward(img if img.ndim == 3 else img[..., None]).astype(np.float32).reshape(img.shape)
+    else:
+        img = np.clip(img, 0.0, 1.0) ** np.float32(1.0 / response_gamma)
     out = np.round(img * 255.0).astype(np.uint8)
     if jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out if out.ndim == 2 else out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY,

@@ -240,3 +240,140 @@ MOTION_SAMPLE = Stage(
     params=MotionSampleParams, inputs={},
     output="motion/markers.c3d", suffixes=(".c3d",), run=_run_motion_sample,
     products=lambda out, params: {"map": out.with_name("map.json"), "truth": out.with_name("truth.npz")})
+
+
+@dataclass
+class AlbedoSampleParams:
+    """Parameters of a simulated albedo photo session (the photo-capture simulator)."""
+
+    seed: int = param(0, "session seed (true albedo, camera, chair poses, hat placement, lights, response, noise)",
+                      min=0, max=2**32 - 1)
+    photos: int = param(15, "photographs on the rotating chair", min=1, max=60)
+    width: int = param(1600, "photograph width", units="px", min=64, max=8192, soft_max=4096)
+    height: int = param(1200, "photograph height", units="px", min=64, max=8192, soft_max=4096)
+    texture_size: int = param(1024, "size of the true albedo texture (a power of two)", units="px", min=16,
+                              max=16384, soft_max=4096)
+    spp: int = param(2, "render samples per pixel and light (Monte Carlo noise stays far below the sensor's)",
+                     min=1, max=4096, soft_max=64)
+    bracket: int = param(5, "exposures of the response calibration's bracket, two stops apart (0: none)", min=0,
+                         max=9)
+    board_photos: int = param(14, "photographs of the ChArUco board (resources/capture/board.json) with the same "
+                              "camera, for `usdface calibrate` (0: none)", min=0, max=60)
+    clicks: int = param(2, "photographs with clicked landmarks (clicks.json)", min=1, max=10)
+
+
+def _albedo_products(out, params) -> dict:
+    p = {f"photo_{k:02d}": out.parent / "photos" / f"photo_{k:02d}.jpg" for k in range(int(params.photos))}
+    if params.board_photos:
+        p["board"] = out.with_name("board.json")
+    for k in range(int(params.board_photos)):
+        p[f"board_{k:02d}"] = out.parent / "board" / f"view_{k:02d}.jpg"
+    for k in range(int(params.bracket)):
+        p[f"bracket_{k}"] = out.parent / "bracket" / f"exposure_{k}.jpg"
+    p.update(card=out.with_name("card.jpg"), lights=out.with_name("lights.json"), hat=out.with_name("hat.json"),
+             clicks=out.with_name("clicks.json"), camera_truth=out.with_name("camera_truth.json"),
+             albedo_truth=out.with_name("truth_albedo.exr"), flat_truth=out.with_name("truth_flat.exr"))
+    return p
+
+
+def _write_exif_jpeg(path, img, exposure_time: float, quality: int = 95) -> None:
+    """An 8-bit RGB photograph as a JPEG (OpenImageIO) with its EXIF ``ExposureTime`` (seconds)."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    img = np.ascontiguousarray(img, np.uint8)
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2], oiio.UINT8)
+    spec.attribute("ExposureTime", float(exposure_time))
+    spec.attribute("Compression", f"jpeg:{int(quality)}")
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec) or not out.write_image(img) or not out.close():
+        raise OSError(f"{path}: cannot write the JPEG ({oiio.geterror()})")
+
+
+def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams) -> StageResult:
+    import types
+
+    import numpy as np
+
+    from usdface.errors import UsdFaceError
+    from usdface.io.capture import write_json
+    from usdface.io.image import write_exr
+    from usdface.io.lights import write_lights
+    from usdface.samples import capture, photos
+
+    size = int(params.texture_size)
+    if size & (size - 1):
+        raise UsdFaceError(f"texture_size must be a power of two, got {size}")
+    photos.skin_arrays(inputs["face"])  # checks the asset (skin, st) before any rendering
+    sim = photos.simulate_photos(inputs["face"], params.seed, params.photos, (params.width, params.height),
+                                 texture_size=size, spp=params.spp, bracket=params.bracket, log=output.log)
+    times = sim["times"]
+    names = []
+    for k, img in enumerate(sim["photos"]):
+        path = output.temp(f"photo_{k:02d}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_exif_jpeg(path, img, times["photo"])
+        names.append(f"photo_{k:02d}.jpg")
+    for k, img in enumerate(sim["bracket"]):
+        path = output.temp(f"bracket_{k}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_exif_jpeg(path, img, times["bracket"][k])
+    _write_exif_jpeg(output.temp("card"), sim["card"], times["card"])
+    write_lights(sim["rig"], output.temp("lights"))
+    write_json(sim["hat"].to_dict(), output.temp("hat"))
+    write_json(sim["camera"].to_dict(), output.temp("camera_truth"))
+    write_exr(sim["albedo"], output.temp("albedo_truth"), metadata={"content": "true albedo (linear sRGB reflectance)",
+                                                                   "seed": str(params.seed)}, timestamp=False)
+    write_exr(np.repeat(sim["flat"][..., None], 3, axis=2), output.temp("flat_truth"),
+              metadata={"content": "true flat field (vignetting), 1 at the image centre"}, timestamp=False)
+    skin = sim["skin"]
+    subject = types.SimpleNamespace(points=skin["points"], faces=skin["faces"],
+                                    features={k: skin["points"][v] for k, v in skin["features"].items()})
+    truth = {"head_to_cam": sim["head_to_cam"], "hat_to_head": sim["hat_to_head"], "hat": sim["hat"],
+             "camera": sim["camera"], "subject": subject, "events": [],
+             "occluded": np.zeros(len(sim["head_to_cam"]), bool)}
+    frames = capture.click_frames(truth, min(params.clicks, params.photos))
+    clicks = capture.click_features(truth, frames, np.random.default_rng(np.random.SeedSequence([params.seed, 0xC11])))
+    for entry in clicks["frames"]:
+        entry["file"] = names[entry.pop("frame")]
+    write_json(clicks, output.temp("clicks"))
+    if params.board_photos:
+        from usdface.files import resource_path
+        from usdface.io.capture import read_board
+        from usdface.samples import calibration
+
+        board = read_board(resource_path("capture", "board.json"))
+        shots = calibration.simulate_board_photos(params.seed + 7919, params.board_photos, board=board,
+                                                  camera=sim["camera"])
+        for k, img in enumerate(shots["images"]):
+            path = output.temp(f"board_{k:02d}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _write_jpeg(path, img)
+        write_json({"usdface": "board", **board.to_dict()}, output.temp("board"))
+    extra_names = {"photos": [f"photos/{n}" for n in names], "card": "card.jpg",
+                   "bracket": [f"bracket/exposure_{k}.jpg" for k in range(len(sim["bracket"]))],
+                   "clicked": [entry["file"] for entry in clicks["frames"]]}
+    write_json(photos.truth_dict(sim, names, {"paths": extra_names}), output.temp())
+    metrics = {"photos": params.photos, "spp": params.spp, "render_seconds": round(sim["render_seconds"], 2),
+               "lights": len(sim["lights"]), "exposure_time": times["photo"], "card_exposure_time": times["card"],
+               "bracket_times": times["bracket"], "drift": [round(float(d), 5) for d in sim["drift"]],
+               "flat_corner": round(float(sim["flat"][0, 0]), 4), "clicked": extra_names["clicked"]}
+    output.log(f"{params.photos} photographs ({len(sim['lights'])} lights, {params.spp} spp) rendered in "
+               f"{sim['render_seconds']:.1f} s; card, {len(sim['bracket'])} bracket exposures, "
+               f"{params.board_photos} board photographs")
+    return StageResult(layer=None, metrics=metrics, extra=sim)
+
+
+ALBEDO_SAMPLE = Stage(
+    name="albedo-sample", help="a simulated albedo photo session: photographs, lights.json, card, bracket, truth",
+    description="Photographs the rest asset's stitched skin with a seeded true albedo (Lambertian: cross-polarised "
+                "light) and its eyes, wearing the target hat on a rotating chair, under 2-3 small sphere lights near "
+                "a stationary camera (lens distortion, vignetting, light drift, noise, a non-linear response, 8-bit "
+                "JPEG with EXIF ExposureTime), rendered through usdface's Mitsuba adapter with direct lighting. "
+                "Also writes the measured lights (lights.json: lights, reference sample, white card), a white-card "
+                "photograph, an exposure bracket, board photographs for `usdface calibrate`, the hat, clicked "
+                "landmarks, and the ground truth (truth.json, truth_albedo.exr, truth_flat.exr).",
+    params=AlbedoSampleParams,
+    inputs={"face": Input("the rest asset (needs /Face/Skin/Mesh with primvars:st: the eyes stage's stitched skin)",
+                          USD_SUFFIXES)},
+    output="albedo_sample/truth.json", suffixes=(".json",), run=_run_albedo_sample, products=_albedo_products)

@@ -1,0 +1,498 @@
+"""The photo-capture simulator of the albedo stage (paper section 5.1, figure 3): ground truth.
+
+A stationary camera photographs the subject (the rest asset's stitched skin ``/Face/Skin/Mesh`` with
+a seeded true albedo texture, and its eyeballs) turning on a chair, wearing the target hat, lit by
+2-3 small sphere lights near the lens, cross-polarised: only the diffuse reflection is recorded, so
+the skin renders **Lambertian** with the true albedo, and the cornea (a specular reflector) is hidden.
+A reference sample (a ColorChecker grey patch) stands beside the head in every photograph; a white
+card is photographed once under the same lights; a bracket of exposures calibrates the response.
+
+Rendering goes through usdface's own adapter (:mod:`usdface.render.adapter`): :func:`photo_stage`
+composes a temporary USD stage over the face asset (the skin's material overridden to a
+``UsdPreviewSurface`` with ``useSpecularWorkflow = 1``, ``specularColor = 0`` reading the albedo EXR,
+which the adapter makes Mitsuba ``diffuse``; the hat, the reference sample, a black backdrop,
+``UsdLux.SphereLight``\\ s with ``normalize = 0`` and the pinhole camera of
+:func:`usdface.samples.sensor.pinhole_camera_for`), rendered with the ``direct`` integrator (no
+interreflection, as the reconstruction assumes). Each light is rendered on its own and the images
+summed: with one light in the scene Mitsuba's emitter sampling of a sphere is almost noiseless on a
+lit point, whereas with several it picks one light per sample at random (Monte Carlo noise far above
+the sensor's). The world frame of the stage is the camera's (OpenCV: +X right, +Y down, +Z forward);
+the face is placed with ``face_to_cam`` per photograph (a time code per photograph).
+
+Radiometry (what the albedo stage inverts): a sphere light of radius ``r`` and radiance ``L``
+has intensity ``I = L pi r^2`` (:attr:`usdface.io.lights.Light.radiance`); a fully visible sphere
+delivers ``E = I cos(theta_i) / d^2`` (exact above the horizon); a Lambertian surface of albedo
+``rho`` returns radiance ``rho E / pi``. The sensor records
+``X = exposure_scale * time * drift[n] * flat(x, y) * radiance`` (:func:`usdface.samples.sensor.photograph`
+with ``vignetting`` and ``response``), so ``rho = gain * linear / E`` with ``gain = pi / (exposure_scale
+* time * drift * flat)``, which the reference sample of known reflectance measures per photograph.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+
+from usdface.io.capture import Camera
+from usdface.io.lights import Light, Patch, Rig, patch_reflectance
+
+#: The reference sample: a ColorChecker neutral patch (linear reflectance about 0.19).
+REFERENCE_PATCH, REFERENCE_CHART = "neutral 6.5 (.44 D)", "ColorChecker N Ohta"
+#: The white card's reflectance and the backdrop's (black velvet).
+CARD_REFLECTANCE, BACKDROP_REFLECTANCE = 0.9, 0.01
+#: The hat's fabric and its printed boards (linear reflectance).
+FABRIC_REFLECTANCE = 0.05
+#: Brightest pixel (99.99th percentile of every photograph) as a fraction of full scale.
+EXPOSURE_TARGET = 0.85
+#: The photographs' exposure time (s); the card's and the bracket's are multiples of it.
+PHOTO_TIME = 1.0 / 60.0
+#: Focal length in image widths (a short telephoto framing the head, the hat and the reference sample).
+FOCAL_PER_WIDTH = 1.4
+#: Measured lights: stated sizes this much too large (the paper's footnote), position error (mm, sd).
+SIZE_MARGIN, POSITION_ERROR_MM = 1.15, 1.0
+
+
+def _rng(seed, *tags):
+    return np.random.default_rng(np.random.SeedSequence([int(seed), *[int(t) for t in tags]]))
+
+
+# --------------------------------------------------------------------------- the rig
+
+def true_lights(seed: int) -> tuple[Light, ...]:
+    """2 or 3 small sphere lights within about 300 mm of the lens (camera frame, mm): one each side
+    of the camera, slightly above it, and sometimes a third above; intensities within 10 % of each
+    other, slightly tinted (a few per cent per channel)."""
+    rng = _rng(seed, 0x11647)
+    n = int(rng.integers(2, 4))
+    pos = [np.array([-rng.uniform(170, 240), -rng.uniform(30, 110), rng.uniform(-20, 40)]),
+           np.array([rng.uniform(170, 240), -rng.uniform(30, 110), rng.uniform(-20, 40)]),
+           np.array([rng.uniform(-40, 40), -rng.uniform(230, 280), rng.uniform(0, 50)])]
+    names = ["left", "right", "top"]
+    out = []
+    for k in range(n):
+        tint = np.exp(rng.uniform(-0.03, 0.03, 3))
+        intensity = 1.0e6 * rng.uniform(0.9, 1.1) * tint / tint.mean()
+        out.append(Light(names[k], "sphere", pos[k], intensity, radius=float(rng.uniform(15.0, 25.0))))
+    return tuple(out)
+
+
+def _quad(centre, normal, up, size) -> np.ndarray:
+    """(4, 3) corners of a rectangle (width, height) at ``centre`` facing ``normal``, in order round it."""
+    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
+    u = np.asarray(up, np.float64) - np.dot(up, n) * n
+    u /= np.linalg.norm(u)
+    r = np.cross(u, n)
+    w, h = size[0] / 2.0, size[1] / 2.0
+    c = np.asarray(centre, np.float64)
+    return np.stack([c - r * w - u * h, c + r * w - u * h, c + r * w + u * h, c - r * w + u * h])
+
+
+def reference_sample(seed: int, head_distance_mm: float) -> Patch:
+    """The reference sample on its stand: a 50 mm ColorChecker grey patch 175-195 mm to the right
+    of the head (camera frame), at the head's depth less 60-90 mm (in front of the turning head,
+    so that it is never shadowed by it), facing the camera within a few degrees."""
+    rng = _rng(seed, 0x5A3B)
+    c = np.array([rng.uniform(175, 195), rng.uniform(40, 80), head_distance_mm - rng.uniform(60, 90)])
+    normal = -c / np.linalg.norm(c) + rng.normal(0, 0.05, 3)
+    rho = patch_reflectance(REFERENCE_PATCH, REFERENCE_CHART)
+    return Patch(rho, _quad(c, normal, (0.0, -1.0, 0.0), (50.0, 50.0)), REFERENCE_PATCH)
+
+
+def white_card(seed: int, camera: Camera, distance_mm: float) -> Patch:
+    """The white card held where the face was: a plane ``distance_mm`` away, tilted a few degrees,
+    large enough to fill the frame (with a margin)."""
+    rng = _rng(seed, 0xCA4D)
+    (fx, fy), (w, h) = camera.focal_px, camera.image_size
+    size = (1.6 * w / fx * distance_mm, 1.6 * h / fy * distance_mm)
+    normal = np.array([rng.normal(0, 0.05), rng.normal(0, 0.05), -1.0])
+    return Patch(np.full(3, CARD_REFLECTANCE), _quad([0.0, 0.0, distance_mm], normal, (0.0, -1.0, 0.0), size))
+
+
+def measured_rig(seed: int, lights, reference: Patch, card: Patch) -> Rig:
+    """The rig as measured (what ``lights.json`` holds): positions with ``POSITION_ERROR_MM`` of seeded
+    error per axis, sizes stated ``SIZE_MARGIN`` too large, the nominal (drift-free) intensities."""
+    rng = _rng(seed, 0x3EA5)
+    out = tuple(Light(lt.name, lt.shape, lt.position + rng.normal(0, POSITION_ERROR_MM, 3), lt.intensity,
+                      radius=lt.radius * SIZE_MARGIN) for lt in lights)
+    return Rig(out, reference, card)
+
+
+def flat_field(size: tuple[int, int], corner: float) -> np.ndarray:
+    """(H, W) float32 vignetting, a smooth cos^4-like fall-off ``(1 + r^2 / rho^2)^-2`` of the distance
+    ``r`` from the image centre ((W - 1) / 2, (H - 1) / 2) in half-diagonals: 1 at the centre,
+    ``corner`` at the corners."""
+    w, h = size
+    x = (np.arange(w) - (w - 1) / 2.0) / math.hypot((w - 1) / 2.0, (h - 1) / 2.0)
+    y = (np.arange(h) - (h - 1) / 2.0) / math.hypot((w - 1) / 2.0, (h - 1) / 2.0)
+    r2 = x[None, :] ** 2 + y[:, None] ** 2
+    rho2 = 1.0 / (corner ** -0.5 - 1.0)
+    return (1.0 + r2 / rho2) ** -2.0
+
+
+def irradiance(points: np.ndarray, normals: np.ndarray, lights) -> np.ndarray:
+    """(M, 3) unoccluded irradiance ``sum_l I_l max(cos theta_i, 0) / d^2`` at ``points`` (M, 3) with
+    unit ``normals`` (M, 3), all in the lights' frame (exact for spheres above the horizon)."""
+    E = np.zeros((len(points), 3))
+    for lt in lights:  # a loop over the 2-3 lights
+        d = lt.position[None, :] - points
+        d2 = np.einsum("ij,ij->i", d, d)
+        cos = np.maximum(np.einsum("ij,ij->i", d, normals) / np.sqrt(d2), 0.0)
+        E += (cos / d2)[:, None] * lt.intensity[None, :]
+    return E
+
+
+# --------------------------------------------------------------------------- the USD stage
+
+def _matrix(m):
+    from pxr import Gf
+
+    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())  # Gf acts on row vectors
+
+
+def _diffuse_material(stage, path: str, colour=None, texture: str | None = None, scale=None, bias=None):
+    """A Lambertian ``UsdPreviewSurface`` (specular workflow, specularColor 0: the adapter's ``diffuse``),
+    constant ``colour`` or reading ``texture`` (raw, optional scale and bias)."""
+    from pxr import Gf, Sdf, UsdShade
+
+    mat = UsdShade.Material.Define(stage, path)
+    sh = UsdShade.Shader.Define(stage, f"{path}/Preview")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    sh.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    diffuse = sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    if texture is None:
+        diffuse.Set(Gf.Vec3f(*[float(c) for c in colour]))
+    else:
+        reader = UsdShade.Shader.Define(stage, f"{path}/stReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        tex = UsdShade.Shader.Define(stage, f"{path}/Texture")
+        tex.CreateIdAttr("UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(str(texture))
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+        tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+        tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+        if scale is not None:
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
+        if bias is not None:
+            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    return mat
+
+
+def _mesh(stage, path: str, points, faces, material, st=None):
+    from pxr import Sdf, UsdGeom, UsdShade, Vt
+
+    m = UsdGeom.Mesh.Define(stage, path)
+    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32)))
+    f = np.asarray(faces, np.int32)
+    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), f.shape[1], np.int32)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    if st is not None:
+        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32)))
+    UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material)
+    return m
+
+
+def _patch_mesh(stage, path, patch: Patch, material):
+    return _mesh(stage, path, patch.corners, [[0, 1, 2, 3]], material)
+
+
+def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None, hat=None, hat_to_head=None,
+                reference: Patch | None = None, card: Patch | None = None, pinhole: Camera,
+                backdrop_mm: float = 1600.0):
+    """The temporary USD stage of the photographs (world = the camera's OpenCV frame, mm).
+
+    Parameters
+    ----------
+    face_path : the rest asset (sublayered), or None for a photograph without the subject (the card)
+    albedo_texture : path of the skin's (padded) albedo EXR, bound to ``/Face/Skin/Mesh``
+    tmp_dir : where the hat's board textures are written
+    lights : true :class:`Light` s (camera frame); each becomes a ``UsdLux.SphereLight`` (normalize 0,
+        ``intensity`` = the radiance ``I / (pi r^2)`` of its brightest channel, ``color`` the ratios)
+    face_to_cam : (N, 4, 4) the face's pose at time codes 0 .. N-1
+    hat, hat_to_head : the hat and its placement on the head (moves with the face)
+    reference, card : the reference sample and the white card (camera frame), when shown
+    pinhole : the ideal pinhole :class:`Camera` the stage's ``/Sim/Camera`` renders
+    backdrop_mm : depth of the black backdrop
+
+    Every mesh of the face asset other than ``/Face/Skin/Mesh`` and the eyeballs is made invisible
+    (its guide and proxy meshes are not rendered anyway), and so are the corneas.
+    """
+    from pxr import Usd, UsdGeom, UsdLux, UsdShade
+
+    from usdface.samples.capture import BOARD_MARGIN_MM, INK, PAPER, board_texture, hat_band
+    from usdface.usd.capture import write_camera
+
+    stage = Usd.Stage.CreateInMemory("albedo_sample.usda")
+    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    root = stage.GetRootLayer()
+    if face_path is not None:
+        root.subLayerPaths.append(str(pathlib.Path(face_path).resolve()))
+    UsdGeom.Xform.Define(stage, "/Sim")
+    UsdGeom.Scope.Define(stage, "/Sim/Looks")
+    n_times = 0 if face_to_cam is None else len(face_to_cam)
+    if n_times:
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(max(n_times - 1, 0))
+    if face_path is not None:
+        face = stage.GetPrimAtPath("/Face")
+        xf = UsdGeom.Xformable(face)
+        xf.ClearXformOpOrder()  # the rest pose: the asset's own /Face transform (if any) is replaced
+        op = xf.AddTransformOp(opSuffix="albedoSample")
+        for t, m in enumerate(face_to_cam):
+            op.Set(_matrix(m), Usd.TimeCode(t))
+        skin = _diffuse_material(stage, "/Sim/Looks/TrueSkin", texture=albedo_texture)
+        for prim in Usd.PrimRange(face):
+            if not prim.IsA(UsdGeom.Mesh):
+                continue
+            path = str(prim.GetPath())
+            if path == "/Face/Skin/Mesh":
+                UsdShade.MaterialBindingAPI.Apply(prim).Bind(skin, UsdShade.Tokens.strongerThanDescendants)
+            elif not path.startswith("/Face/Eyes/") or "cornea" in prim.GetName().lower():
+                UsdGeom.Imageable(prim).MakeInvisible()
+    if hat is not None and n_times:
+        hx = UsdGeom.Xform.Define(stage, "/Sim/Hat")
+        hop = hx.AddTransformOp()
+        for t, m in enumerate(face_to_cam):
+            hop.Set(_matrix(np.asarray(m) @ hat_to_head), Usd.TimeCode(t))
+        fabric = _diffuse_material(stage, "/Sim/Looks/Fabric", colour=[FABRIC_REFLECTANCE] * 3)
+        bp, bf = hat_band(hat)
+        _mesh(stage, "/Sim/Hat/Band", bp, bf, fabric)
+        m = BOARD_MARGIN_MM
+        for k, target in enumerate(hat.targets):  # a loop over the hat's few boards
+            img = board_texture(target.board)
+            tex = pathlib.Path(tmp_dir) / f"board_{k}.png"
+            _write_gray_png(tex, img)
+            mat = _diffuse_material(stage, f"/Sim/Looks/Board{k}", texture=str(tex),
+                                    scale=(PAPER - INK,) * 3 + (1.0,), bias=(INK,) * 3 + (0.0,))
+            w, h = target.board.size_mm
+            q = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], np.float64)
+            pos = q @ target.to_hat[:3, :3].T + target.to_hat[:3, 3]
+            # the image's top row (board y = -margin) at t = 1 (UsdUVTexture's origin is the bottom left)
+            st = np.array([[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]])
+            _mesh(stage, f"/Sim/Hat/Board{k}", pos, [[0, 3, 2, 1]], mat, st=st)
+    if reference is not None:
+        _patch_mesh(stage, "/Sim/Reference", reference,
+                    _diffuse_material(stage, "/Sim/Looks/Reference", colour=reference.reflectance))
+    if card is not None:
+        _patch_mesh(stage, "/Sim/Card", card, _diffuse_material(stage, "/Sim/Looks/Card", colour=card.reflectance))
+    if backdrop_mm > 0:
+        back = Patch(np.full(3, BACKDROP_REFLECTANCE), _quad([0.0, 0.0, backdrop_mm], [0, 0, -1], [0, -1, 0],
+                                                            (6.0 * backdrop_mm, 4.5 * backdrop_mm)))
+        _patch_mesh(stage, "/Sim/Backdrop", back,
+                    _diffuse_material(stage, "/Sim/Looks/Backdrop", colour=back.reflectance))
+    UsdGeom.Scope.Define(stage, "/Sim/Lights")
+    for lt in lights:
+        sl = UsdLux.SphereLight.Define(stage, f"/Sim/Lights/{lt.name}")
+        L = np.asarray(lt.radiance, np.float64)
+        sl.CreateRadiusAttr(float(lt.radius))
+        sl.CreateIntensityAttr(float(L.max()))
+        sl.CreateColorAttr(tuple(float(c) for c in L / L.max()))
+        sl.CreateNormalizeAttr(False)
+        sl.AddTranslateOp().Set(tuple(float(c) for c in lt.position))
+    write_camera(stage, "/Sim/Camera", pinhole)
+    return stage
+
+
+def _write_gray_png(path, img: np.ndarray) -> None:
+    import cv2
+
+    if not cv2.imwrite(str(path), np.ascontiguousarray(img)):
+        raise OSError(f"{path}: cannot write the board texture")
+
+
+def pinhole_of(camera: Camera, supersample: int) -> tuple[Camera, np.ndarray]:
+    """The ideal pinhole render of ``camera`` (:func:`usdface.samples.sensor.pinhole_camera_for`) as a
+    distortion-free :class:`Camera` and its (3, 3) K."""
+    from usdface.samples.sensor import pinhole_camera_for
+
+    K, size = pinhole_camera_for(camera, supersample)
+    return Camera(size, (K[0, 0], K[1, 1]), (K[0, 2], K[1, 2]), np.zeros(5)), K
+
+
+def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None) -> np.ndarray:
+    """(h, w, 3) float32 linear radiance of ``stage`` at ``time`` through ``/Sim/Camera``: each light
+    rendered on its own with Mitsuba's ``direct`` integrator and the images summed (see the module)."""
+    import dataclasses
+    import warnings
+
+    from usdface.render import adapter
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the eyes' primvar readers and the like: noted by the render stage
+        build = adapter.build_scene(stage, time, camera="/Sim/Camera", resolution=pinhole.image_size, spp=spp,
+                                    integrator="direct", reader=reader)
+    light_keys = [k for k, p in build.shape_paths.items() if p.startswith("/Sim/Lights/")]
+    # A box pixel filter: each pixel is the area average of the radiance over it, as a sensor's pixel
+    # integrates (the adapter's default Gaussian would blur by about half a pixel, and costs more).
+    sensor_entry = {**build.scene["sensor"], "film": {**build.scene["sensor"]["film"], "rfilter": {"type": "box"}}}
+    total = None
+    for j, key in enumerate(light_keys):  # a loop over the 2-3 lights
+        scene = {k: v for k, v in build.scene.items() if k == key or k not in light_keys}
+        scene["sensor"] = sensor_entry
+        img, _ = adapter.render(dataclasses.replace(build, scene=scene), seed=seed * 7 + j)
+        total = img if total is None else total + img
+    return total
+
+
+# --------------------------------------------------------------------------- the session
+
+def skin_arrays(face_path) -> dict:
+    """The rest asset's stitched skin (points, faces, uv, uv_indices, features) and its eyeball meshes
+    (list of (points, faces) in the face frame, corneas excluded)."""
+    from pxr import Usd, UsdGeom
+
+    from usdface.errors import UsdFaceError
+    from usdface.usd import mesh as usdmesh
+
+    stage = Usd.Stage.Open(str(face_path))
+    prim = stage.GetPrimAtPath("/Face/Skin/Mesh")
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        raise UsdFaceError("has no /Face/Skin/Mesh (the eyes stage's stitched skin): give the rest asset", face_path)
+    points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim))
+    if uv is None:
+        raise UsdFaceError("/Face/Skin/Mesh has no primvars:st (the UV chart the albedo maps)", face_path)
+    features, _ = usdmesh.read_face_structure(prim)
+    eyes = []
+    cache = UsdGeom.XformCache()
+    eyes_prim = stage.GetPrimAtPath("/Face/Eyes")
+    face_inv = np.linalg.inv(np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath("/Face")), np.float64).T)
+    if eyes_prim:
+        for p in Usd.PrimRange(eyes_prim):
+            if p.IsA(UsdGeom.Mesh) and "cornea" not in p.GetName().lower():
+                ep, ef = usdmesh.read_mesh_arrays(UsdGeom.Mesh(p))[:2]
+                m = face_inv @ np.array(cache.GetLocalToWorldTransform(p), np.float64).T
+                eyes.append((ep @ m[:3, :3].T + m[:3, 3], ef))
+    return {"points": points, "faces": faces, "uv": uv, "uv_indices": uv_indices, "features": features,
+            "eyes": eyes}
+
+
+def padded_albedo(albedo: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The albedo with every texel outside the chart set to its nearest chart texel's (a gutter, so that
+    the renderer's bilinear lookups at the chart's edges never blend in black)."""
+    from scipy import ndimage
+
+    _, (iy, ix) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    return albedo[iy, ix]
+
+
+def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *, texture_size: int = 1024,
+                    spp: int = 2, supersample: int = 1, bracket: int = 5, work_dir=None, log=None) -> dict:
+    """The albedo capture session of the rest asset ``face_path``: photographs, card, bracket, truth.
+
+    Returns a dict: ``photos`` (list of (H, W, 3) uint8), ``card`` ((H, W, 3) uint8), ``bracket``
+    (list of (H, W, 3) uint8), ``times`` (photo, card and bracket exposure times), ``rig`` (measured
+    :class:`Rig`), ``lights`` (true lights), ``reference``, ``card_patch``, ``camera``, ``hat``,
+    ``hat_to_head``, ``head_to_cam`` (n, 4, 4), ``drift`` (n,), ``card_drift``, ``response``
+    (:class:`CameraResponse`), ``flat`` ((H, W) float32), ``albedo`` ((S, S, 3) float32), ``mask``,
+    ``exposure_scale`` and ``linear`` (the pinhole renders, (n, h, w, 3) float32), ``pinhole``
+    (:class:`Camera`), ``skin``.
+    """
+    import tempfile
+    import time as _time
+
+    from usdface.render.adapter import MeshReader
+    from usdface.samples import albedo as alb
+    from usdface.samples import capture, sensor
+    from usdface.samples.photometry import CameraResponse
+
+    log = log or (lambda msg: None)
+    skin = skin_arrays(face_path)
+    albedo, mask = alb.true_albedo(seed, texture_size, uv=skin["uv"], features=skin["features"],
+                                   points=skin["points"], faces=skin["faces"], uv_indices=skin["uv_indices"])
+    # f about 1.4 x the width: the head and hat fill about half the frame's height, the reference beside it
+    camera = capture.random_camera(int(seed) + 7919, size, focal_px=FOCAL_PER_WIDTH * 1280.0)
+    hat = capture.default_hat()
+    feature_points = {k: skin["points"][v] for k, v in skin["features"].items()}
+    hat_to_head = capture.place_hat(seed, skin["points"], feature_points, hat)
+    head_to_cam = capture.chair_poses(seed, n)
+    distance = float(np.median(head_to_cam[:, 2, 3]))
+    lights = true_lights(seed)
+    reference = reference_sample(seed, distance)
+    card = white_card(seed, camera, distance)
+    rig = measured_rig(seed, lights, reference, card)
+    rng = _rng(seed, 0x9407)
+    drift = 1.0 + rng.uniform(-0.03, 0.03, n)
+    card_drift = 1.0 + float(rng.uniform(-0.03, 0.03))
+    flat = flat_field(camera.image_size, float(rng.uniform(0.7, 0.85))).astype(np.float32)
+    response = CameraResponse.random(_rng(seed, 0x4E59))
+    pinhole, K = pinhole_of(camera, supersample)
+    maps = sensor.distortion_map(camera, K, pinhole.image_size, supersample=supersample)
+    t0 = _time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=work_dir) as tmp:
+        tex = pathlib.Path(tmp) / "albedo.exr"
+        from usdface.io.image import write_exr
+
+        write_exr(padded_albedo(albedo, mask), tex, timestamp=False)
+        stage = photo_stage(face_path, str(tex), tmp, lights=lights, face_to_cam=head_to_cam, hat=hat,
+                            hat_to_head=hat_to_head, reference=reference, pinhole=pinhole)
+        reader = MeshReader(0)
+        linear = []
+        for k in range(n):  # a loop over photographs
+            linear.append(render_linear(stage, k, pinhole, spp, seed * 1000 + k, reader))
+            log(f"photograph {k + 1}/{n} rendered ({_time.perf_counter() - t0:.1f} s)")
+        card_stage = photo_stage(None, None, tmp, lights=lights, card=card, pinhole=pinhole, backdrop_mm=0.0)
+        card_linear = render_linear(card_stage, None, pinhole, spp, seed * 1000 + 999)
+    linear = np.stack(linear)
+    render_s = _time.perf_counter() - t0
+    # One exposure for all photographs: the brightest pixels (boards, skin, reference) below full scale.
+    peak = float(np.percentile(linear * drift[:, None, None, None], 99.99))
+    exposure_scale = EXPOSURE_TARGET / (peak * PHOTO_TIME)
+    card_peak = float(np.percentile(card_linear, 99.9)) * card_drift
+    card_time = PHOTO_TIME * 2.0 ** math.floor(math.log2(EXPOSURE_TARGET / (card_peak * exposure_scale * PHOTO_TIME)))
+    noise = dict(noise=0.002, blur_px=0.35, jpeg_quality=None, response=response, vignetting=flat, maps=maps)
+    photos = [sensor.photograph(linear[k], camera, K, _rng(seed, 0x9407, k),
+                                gain=exposure_scale * PHOTO_TIME * drift[k], **noise) for k in range(n)]
+    card_img = sensor.photograph(card_linear, camera, K, _rng(seed, 0xCA4D, 1),
+                                 gain=exposure_scale * card_time * card_drift, **noise)
+    bracket_imgs, bracket_times = [], []
+    if bracket:
+        front = int(np.argmin(np.abs(np.degrees(np.arctan2(head_to_cam[:, 0, 2], -head_to_cam[:, 2, 2])))))
+        for j in range(int(bracket)):  # about two stops apart, centred on the photographs' exposure
+            t = PHOTO_TIME * 4.0 ** (j - (int(bracket) - 1) / 2.0)
+            bracket_times.append(t)
+            bracket_imgs.append(sensor.photograph(linear[front], camera, K, _rng(seed, 0xB4AC, j),
+                                                  gain=exposure_scale * t * drift[front], **noise))
+        bracket_scene = front
+    else:
+        bracket_scene = None
+    return {"photos": photos, "card": card_img, "bracket": bracket_imgs, "bracket_scene": bracket_scene,
+            "times": {"photo": PHOTO_TIME, "card": card_time, "bracket": bracket_times}, "rig": rig,
+            "lights": lights, "reference": reference, "card_patch": card, "camera": camera, "hat": hat,
+            "hat_to_head": hat_to_head, "head_to_cam": head_to_cam, "drift": drift, "card_drift": card_drift,
+            "response": response, "flat": flat, "albedo": albedo, "mask": mask, "exposure_scale": exposure_scale,
+            "linear": linear, "pinhole": pinhole, "K": K, "skin": skin, "render_seconds": render_s,
+            "spp": spp, "supersample": supersample}
+
+
+def truth_dict(sim: dict, files: list[str], names: dict) -> dict:
+    """truth.json of a session from :func:`simulate_photos` (transforms as nested lists, mm)."""
+    inv = sim["response"].inverse()
+    inv = inv / inv[128][None, :]
+    R = lambda a: np.asarray(a, np.float64).round(9).tolist()  # noqa: E731
+    return {"usdface": "albedo-truth", "units": "mm", "camera_frame": "opencv (+X right, +Y down, +Z forward)",
+            "head_frame": "the rest asset's (face) frame",
+            "head_to_cam": R(sim["head_to_cam"]), "hat_to_head": R(sim["hat_to_head"]),
+            "camera": sim["camera"].to_dict(), "files": files,
+            "response_inverse": R(inv), "response_inverse_note": "true f^-1 at codes 0..255 (256 x 3), 1 at code 128",
+            "response": {"gamma": R(sim["response"].gamma), "contrast": R(sim["response"].contrast),
+                         "shift": R(sim["response"].shift)},
+            "drift": R(sim["drift"]), "card_drift": round(float(sim["card_drift"]), 9),
+            "exposure_time": sim["times"]["photo"], "card_exposure_time": sim["times"]["card"],
+            "bracket_times": list(sim["times"]["bracket"]), "bracket_photo": sim["bracket_scene"],
+            "exposure_scale": float(sim["exposure_scale"]),
+            "gain_note": "sensor X = exposure_scale * time * drift * flat * radiance; radiance = albedo * E / pi "
+                         "with E = sum_l I_l cos / d^2 (true lights)",
+            "lights": [lt.to_dict() for lt in sim["lights"]],
+            "reference_sample": sim["reference"].to_dict(), "white_card": sim["card_patch"].to_dict(),
+            "spp": int(sim["spp"]), "supersample": int(sim["supersample"]), **names}
+
