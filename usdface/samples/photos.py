@@ -46,8 +46,10 @@ CARD_REFLECTANCE, BACKDROP_REFLECTANCE = 0.9, 0.01
 FABRIC_REFLECTANCE = 0.05
 #: Brightest pixel (99.99th percentile of every photograph) as a fraction of full scale.
 EXPOSURE_TARGET = 0.85
-#: The photographs' exposure time (s); the card's and the bracket's are multiples of it.
-PHOTO_TIME = 1.0 / 60.0
+#: The photographs' exposure time (s); the card's and the bracket's are multiples of it. Every time is a
+#: power of two, which EXIF's ExposureTime holds exactly as OpenImageIO writes it (it truncates 1/60 to
+#: 0.016666, 1/50 to 0.019999).
+PHOTO_TIME = 1.0 / 64.0
 #: Focal length in image widths (a short telephoto framing the head, the hat and the reference sample).
 FOCAL_PER_WIDTH = 1.4
 #: Measured lights: stated sizes this much too large (the paper's footnote), position error (mm, sd).
@@ -448,7 +450,8 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     peak = float(np.percentile(linear * drift[:, None, None, None], 99.99))
     exposure_scale = EXPOSURE_TARGET / (peak * PHOTO_TIME)
     card_peak = float(np.percentile(card_linear, 99.9)) * card_drift
-    card_time = PHOTO_TIME * 2.0 ** math.floor(math.log2(EXPOSURE_TARGET / (card_peak * exposure_scale * PHOTO_TIME)))
+    card_time = _power_of_two(PHOTO_TIME * 2.0 ** math.floor(math.log2(EXPOSURE_TARGET / (card_peak * exposure_scale
+                                                                                           * PHOTO_TIME))))
     noise = dict(noise=0.002, blur_px=0.35, jpeg_quality=None, response=response, vignetting=flat, maps=maps)
     photos = [sensor.photograph(linear[k], camera, K, _rng(seed, 0x9407, k),
                                 gain=exposure_scale * PHOTO_TIME * drift[k], **noise) for k in range(n)]
@@ -458,7 +461,7 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     if bracket:
         front = int(np.argmin(np.abs(np.degrees(np.arctan2(head_to_cam[:, 0, 2], -head_to_cam[:, 2, 2])))))
         for j in range(int(bracket)):  # about two stops apart, centred on the photographs' exposure
-            t = PHOTO_TIME * 4.0 ** (j - (int(bracket) - 1) / 2.0)
+            t = _power_of_two(PHOTO_TIME * 4.0 ** (j - (int(bracket) - 1) / 2.0))
             bracket_times.append(t)
             bracket_imgs.append(sensor.photograph(linear[front], camera, K, _rng(seed, 0xB4AC, j),
                                                   gain=exposure_scale * t * drift[front], **noise))
@@ -472,6 +475,11 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
             "response": response, "flat": flat, "albedo": albedo, "mask": mask, "exposure_scale": exposure_scale,
             "linear": linear, "pinhole": pinhole, "K": K, "skin": skin, "render_seconds": render_s,
             "spp": spp, "supersample": supersample}
+
+
+def _power_of_two(t: float) -> float:
+    """``t`` seconds rounded to the nearest power of two (in log)."""
+    return float(2.0 ** round(math.log2(t)))
 
 
 def truth_dict(sim: dict, files: list[str], names: dict) -> dict:
