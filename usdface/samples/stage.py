@@ -375,5 +375,5 @@ ALBEDO_SAMPLE = Stage(
                 "landmarks, and the ground truth (truth.json, truth_albedo.exr, truth_flat.exr).",
     params=AlbedoSampleParams,
     inputs={"face": Input("the rest asset (needs /Face/Skin/Mesh with primvars:st: the eyes stage's stitched skin)",
-                          USD_SUFFIXES)},
+                          USD_SUFFIXES, positional=True)},
     output="albedo_sample/truth.json", suffixes=(".json",), run=_run_albedo_sample, products=_albedo_products)
