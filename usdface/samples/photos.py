@@ -226,7 +226,8 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
     backdrop_mm : depth of the black backdrop
 
     Every mesh of the face asset other than ``/Face/Skin/Mesh`` and the eyeballs is made invisible
-    (its guide and proxy meshes are not rendered anyway), and so are the corneas.
+    (its guide and proxy meshes are not rendered anyway), and so are the corneas; the eyeballs'
+    preview surfaces lose their specular lobe (``specularColor = 0``: cross-polarised light).
     """
     from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
@@ -261,6 +262,8 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
                 UsdShade.MaterialBindingAPI.Apply(prim).Bind(skin, UsdShade.Tokens.strongerThanDescendants)
             elif not path.startswith("/Face/Eyes/") or "cornea" in prim.GetName().lower():
                 UsdGeom.Imageable(prim).MakeInvisible()
+            else:  # the polariser removes the sclera's specular reflection too: its preview surface made diffuse
+                _diffuse_only(prim)
     if hat is not None and n_times:
         hx = UsdGeom.Xform.Define(stage, "/Sim/Hat")
         hop = hx.AddTransformOp()
@@ -303,6 +306,22 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
         sl.AddTranslateOp().Set(tuple(float(c) for c in lt.position))
     write_camera(stage, "/Sim/Camera", pinhole)
     return stage
+
+
+def _diffuse_only(prim) -> None:
+    """Author ``specularColor = 0`` (specular workflow) on the ``UsdPreviewSurface`` bound to ``prim``."""
+    from pxr import Gf, Sdf, UsdShade
+
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    if not material:
+        return
+    out = material.GetSurfaceOutput()
+    if not (out and out.HasConnectedSource()):
+        return
+    shader = UsdShade.Shader(out.GetConnectedSource()[0].GetPrim())
+    if shader.GetIdAttr().Get() == "UsdPreviewSurface":
+        shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
 
 
 def _write_gray_png(path, img: np.ndarray) -> None:
