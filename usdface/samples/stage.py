@@ -276,20 +276,6 @@ def _albedo_products(out, params) -> dict:
     return p
 
 
-def _write_exif_jpeg(path, img, exposure_time: float, quality: int = 95) -> None:
-    """An 8-bit RGB photograph as a JPEG (OpenImageIO) with its EXIF ``ExposureTime`` (seconds)."""
-    import numpy as np
-    import OpenImageIO as oiio
-
-    img = np.ascontiguousarray(img, np.uint8)
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2], oiio.UINT8)
-    spec.attribute("ExposureTime", float(exposure_time))
-    spec.attribute("Compression", f"jpeg:{int(quality)}")
-    out = oiio.ImageOutput.create(str(path))
-    if out is None or not out.open(str(path), spec) or not out.write_image(img) or not out.close():
-        raise OSError(f"{path}: cannot write the JPEG ({oiio.geterror()})")
-
-
 def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams) -> StageResult:
     import types
 
@@ -297,7 +283,7 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
 
     from usdface.errors import UsdFaceError
     from usdface.io.capture import write_json
-    from usdface.io.image import write_exr
+    from usdface.io.image import write_exr, write_jpeg
     from usdface.io.lights import write_lights
     from usdface.samples import capture, photos
 
@@ -312,13 +298,13 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     for k, img in enumerate(sim["photos"]):
         path = output.temp(f"photo_{k:02d}")
         path.parent.mkdir(parents=True, exist_ok=True)
-        _write_exif_jpeg(path, img, times["photo"])
+        write_jpeg(img, path, exif={"ExposureTime": times["photo"]})
         names.append(f"photo_{k:02d}.jpg")
     for k, img in enumerate(sim["bracket"]):
         path = output.temp(f"bracket_{k}")
         path.parent.mkdir(parents=True, exist_ok=True)
-        _write_exif_jpeg(path, img, times["bracket"][k])
-    _write_exif_jpeg(output.temp("card"), sim["card"], times["card"])
+        write_jpeg(img, path, exif={"ExposureTime": times["bracket"][k]})
+    write_jpeg(sim["card"], output.temp("card"), exif={"ExposureTime": times["card"]})
     write_lights(sim["rig"], output.temp("lights"))
     write_json(sim["hat"].to_dict(), output.temp("hat"))
     write_json(sim["camera"].to_dict(), output.temp("camera_truth"))
