@@ -148,10 +148,13 @@ def test_light_samples_lie_on_the_light_and_cover_the_sphere_cone():
     s = lt.light_samples(disk, 32)
     assert s.shape == (32, 3)
     np.testing.assert_allclose(s[:, 2], 100.0)
-    assert np.hypot(s[:, 0], s[:, 1]).max() < 20.0 and np.hypot(s[:, 0], s[:, 1]).max() > 19.0
+    r = np.hypot(s[:, 0], s[:, 1])
+    assert np.allclose(r[:16], 20.0) and r[16:].max() < 20.0 and len(np.unique(s.round(9), axis=0)) == 32
     rect = _light("rect", [0.0, 0.0, 100.0], size=(40.0, 10.0), normal=[0, 0, -1], up=[0, -1, 0])
     s = lt.light_samples(rect, 16)
-    assert np.abs(s[:, 0]).max() < 20 and np.abs(s[:, 1]).max() < 5 and np.abs(s[:, 0]).max() > 15
+    edge = np.isclose(np.abs(s[:, 0]), 20) | np.isclose(np.abs(s[:, 1]), 5)
+    assert np.all(np.abs(s[:, 0]) <= 20 + 1e-9) and np.all(np.abs(s[:, 1]) <= 5 + 1e-9)
+    assert edge[:8].all() and not edge[8:].any()
     sph = _light("sphere", [0.0, 50.0, 200.0], radius=25.0)
     recv = np.array([[0.0, 0, 0], [30.0, -10, 40]])
     s = lt.light_samples_towards(sph, recv, 64)
@@ -160,7 +163,7 @@ def test_light_samples_lie_on_the_light_and_cover_the_sphere_cone():
         axis = sph.position - recv[i]
         ang = np.arccos(to @ axis / np.linalg.norm(to, axis=1) / np.linalg.norm(axis))
         half = math.asin(25.0 / np.linalg.norm(axis))
-        assert ang.max() < half and ang.max() > 0.95 * half   # inside the cone, reaching its rim
+        assert ang.max() < half * (1 + 1e-9) and np.allclose(ang[:32], half)   # inside the cone, half on its rim
 
 
 def test_patch_irradiance_is_the_solid_angle_over_the_area():

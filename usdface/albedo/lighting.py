@@ -9,9 +9,10 @@ Every function works in whatever frame its points and lights share (the albedo s
 lights into the face frame of each photograph; the reference sample and the white card stay in the
 camera frame).
 
-Light sample points (for shadow rays) are fixed, stratified and deterministic: a sunflower
-(golden-angle) spiral on a disk, a rank-1 Fibonacci lattice on a rect, and, for a sphere, a
-sunflower on the disk the receiver sees as the sphere's silhouette (the circle where the cone of
+Light sample points (for shadow rays) are fixed, stratified and deterministic: half on the rim
+(where a partial shadow always begins), the rest a sunflower (golden-angle) spiral inside a disk
+or a rank-1 Fibonacci lattice inside a rect; for a sphere, the same on the disk the receiver
+sees as the sphere's silhouette (the circle where the cone of
 directions from the receiver touches the sphere), so the rays cover exactly the directions the
 sphere fills as seen from that receiver.
 """
@@ -54,6 +55,30 @@ def _sunflower(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
 
 
+def _disk_points(n: int) -> np.ndarray:
+    """(n, 2) points in the closed unit disk for shadow rays: half of them (n // 2, for n >= 4)
+    evenly round the rim, the rest a sunflower inside. An occluder that hides part of a light
+    always hides part of its rim first (and leaves part of the rim last), so rim points find
+    partial shadows that interior points would need many more rays for; the interior points
+    catch thin occluders across the middle (lashes, hair)."""
+    n_rim = n // 2 if n >= 4 else 0
+    phi = (np.arange(n_rim) + 0.5) / max(n_rim, 1) * 2.0 * math.pi
+    rim = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    return np.concatenate([rim, _sunflower(n - n_rim)])
+
+
+def _rect_points(n: int) -> np.ndarray:
+    """(n, 2) points in [-1/2, 1/2]^2 for shadow rays: half of them (n >= 4) evenly along the
+    perimeter, the rest a Fibonacci lattice inside (see :func:`_disk_points`)."""
+    n_rim = n // 2 if n >= 4 else 0
+    s = (np.arange(n_rim) + 0.5) / max(n_rim, 1) * 4.0          # arc length along the unit square's edges
+    side, f = np.divmod(s, 1.0)
+    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    side = side.astype(np.int64)
+    rim = corners[side] + f[:, None] * (corners[(side + 1) % 4] - corners[side])
+    return np.concatenate([rim, _lattice(n - n_rim)])
+
+
 def _lattice(n: int) -> np.ndarray:
     """(n, 2) points in [-1/2, 1/2]^2: the rank-1 Fibonacci lattice ((k + 1/2) / n, frac((k + 1/2) g))."""
     k = np.arange(n) + 0.5
@@ -63,9 +88,11 @@ def _lattice(n: int) -> np.ndarray:
 def light_samples(light: Light, n: int) -> np.ndarray:
     """(n, 3) fixed stratified points on a light's emitting surface, for shadow rays.
 
-    rect: a Fibonacci lattice over width x height; disk: a sunflower spiral; point: its position
-    repeated. A sphere's useful points depend on the receiver (:func:`light_samples_towards`);
-    here a sphere gives its silhouette seen from the frame's origin (the camera, for lights.json).
+    rect: half the points evenly along the perimeter, the rest a Fibonacci lattice inside; disk:
+    half evenly round the rim, the rest a sunflower spiral inside (:func:`_disk_points`: the rim
+    finds partial shadows); point: its position repeated. A sphere's useful points depend on the
+    receiver (:func:`light_samples_towards`); here a sphere gives its silhouette seen from the
+    frame's origin (the camera, for lights.json).
     """
     c = np.asarray(light.position, np.float64)
     if light.shape == "point":
@@ -74,21 +101,22 @@ def light_samples(light: Light, n: int) -> np.ndarray:
         return light_samples_towards(light, np.zeros((1, 3)), n)[0]
     if light.shape == "disk":
         right, up = _frame(light.normal)
-        uv = _sunflower(n) * light.radius
+        uv = _disk_points(n) * light.radius
     else:
         right, up = light.right, light.up
-        uv = _lattice(n) * np.asarray(light.size, np.float64)
+        uv = _rect_points(n) * np.asarray(light.size, np.float64)
     return c + uv[:, :1] * right + uv[:, 1:] * up
 
 
 def light_samples_towards(light: Light, receivers, n: int) -> np.ndarray:
     """(M, n, 3) light sample points for each receiver (M, 3).
 
-    For a sphere of radius r at distance d: the sunflower on the silhouette disk, centred
-    ``c - (r^2 / d) w`` (``w`` the unit direction from the receiver to the centre), of radius
-    ``r sqrt(1 - r^2 / d^2)``, orthogonal to ``w``: the rays to it fill the cone of half-angle
-    ``asin(r / d)``, exactly the directions in which the receiver sees the sphere. Other shapes
-    broadcast :func:`light_samples`. A receiver inside the sphere gets its centre.
+    For a sphere of radius r at distance d: points on the silhouette disk (rim and interior as
+    :func:`_disk_points`), centred ``c - (r^2 / d) w`` (``w`` the unit direction from the receiver
+    to the centre), of radius ``r sqrt(1 - r^2 / d^2)``, orthogonal to ``w``: the rays to it fill
+    the cone of half-angle ``asin(r / d)``, exactly the directions in which the receiver sees the
+    sphere. Other shapes broadcast :func:`light_samples`. A receiver inside the sphere gets its
+    centre.
     """
     p = np.asarray(receivers, np.float64).reshape(-1, 3)
     if light.shape != "sphere":
@@ -106,8 +134,9 @@ def light_samples_towards(light: Light, receivers, n: int) -> np.ndarray:
     e1 = np.cross(w, a)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(w, e1)
-    s = _sunflower(n)
-    return (centre[:, None, :] + rho[:, None, None] * (s[None, :, :1] * e1[:, None, :] + s[None, :, 1:] * e2[:, None, :]))
+    s = _disk_points(n)
+    offsets = s[None, :, :1] * e1[:, None, :] + s[None, :, 1:] * e2[:, None, :]
+    return centre[:, None, :] + rho[:, None, None] * offsets
 
 
 def _quadrature(light: Light, n_quad: int) -> tuple[np.ndarray, float]:

@@ -1,0 +1,366 @@
+"""Reverse mapping (paper section 5.1): each texel of the skin's UV chart, in each photograph, to a
+Lambertian reflectance and the visibility classes that say whether it may be used.
+
+The outer loop is over the texels, in blocks. Each texel carries J jittered samples over its
+footprint (:func:`texel_samples`). For one photograph (:func:`photo_reflectance`), every sample:
+
+1. is culled before any ray when it faces away from the camera or falls outside the image
+   (its normalised image coordinates outside the image's, so a lens polynomial folding back far
+   off-axis cannot bring it in);
+2. traces one ray to the camera's centre: the **visibility class** of the texel is full when all
+   its samples see the camera, partial when some do, none otherwise (the hat and its strap are in
+   the occluder mesh, so texels they cover are not visible);
+3. for texels fully visible and inside the image, traces rays to each light's fixed sample points
+   (:mod:`usdface.albedo.lighting`). A texel's ``light_rays`` points per light are shared round-robin
+   among its valid samples (sample r of n gets points r, r + n, ...), so each light point is tested
+   once per texel, from a different place in the footprint: the texel is far smaller than any
+   penumbra, so this classifies it as well as every sample to every point would at 1/J the rays.
+   A light point below a sample's tangent plane, or a sample behind a one-sided light, counts as
+   blocked without a ray. The **lighting class** per light is full when every ray reaches the
+   light, partial when some do, none otherwise;
+4. gets its image value (bilinear, in the linearised, flat-fielded photograph) and the irradiance
+   of each light (inverse-square law and the light's size, :func:`lighting.irradiance`).
+
+A texel is **usable** when it is fully visible, inside the image, fully lit by at least one light
+and partially lit by none (the paper's classes); its reflectance is then
+``gain * mean_j(value_j) / mean_j(E_j)``, E the sum over its fully lit lights.
+
+theta_i with several lights: ``cos_i`` is the cosine between the texel's normal and the summed
+vector irradiance of its fully lit lights (``V = sum_l integral L w dw``; a point or sphere light
+contributes ``I / d^2`` along its direction). For a Lambertian surface ``E = n . V``: the lights
+together act exactly as one directional light along V, so the angle to V is the one whose cosine
+scales the irradiance and whose tangent scales the relative error a normal error makes
+(``dE / E = tan(theta_V) dtheta``). The worst lit light's angle would discard texels that a grazing
+but weak second light barely affects; a plain average of the cosines would not weigh the lights.
+
+Rays: origins are offset along the (interpolated) normal by ``offset_mm`` (0.02 mm by default:
+about a thousand float32 steps at a face's 200 mm coordinates, so a ray never re-hits the triangle
+it starts on, yet a fraction of a texel and far below any feature's thickness, so it cannot leak
+through the lids or the nostrils); rays to the camera stop ``stop_mm`` short of its centre, shadow
+rays the same short of the light sample (so geometry at a light or at the lens, if any is in the
+scene, does not count). Rays per texel and photograph: J to the camera (for front-facing,
+in-image samples only), and, for texels fully visible, ``max(light_rays, J)`` per light (point
+lights: J, one per sample) minus those culled by the horizon.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from typing import NamedTuple
+
+import numpy as np
+
+from usdface.albedo import lighting
+from usdface.geometry.query import RayCaster, vertex_normals
+from usdface.geometry.texels import texel_positions
+from usdface.io.capture import Camera
+from usdface.io.lights import Light
+
+#: Default texels per block (bounds the working memory to some tens of MB per worker).
+BLOCK = 16384
+
+
+class TexelSamples(NamedTuple):
+    """The chart's texels, each with J jittered samples over its footprint.
+
+    size : int, texels per side
+    index : (M,) int64, flat texel index ``row * size + col`` (row 0 is v = 1)
+    positions : (J, M, 3) float32, mm, the surface point of each sample (0 where not valid)
+    normals : (J, M, 3) float32, unit interpolated vertex normals (0 where not valid)
+    valid : (J, M) bool, the jittered sample fell inside the chart
+    offsets : (J, 2) float64, each sample's position inside its texel in texel units (ox, oy)
+    """
+
+    size: int
+    index: np.ndarray
+    positions: np.ndarray
+    normals: np.ndarray
+    valid: np.ndarray
+    offsets: np.ndarray | None = None
+
+
+def sample_offsets(n_samples: int, seed: int = 0) -> np.ndarray:
+    """(J, 2) stratified jittered offsets in a texel: a k x k grid of strata (k = ceil(sqrt(J))), J of
+    them drawn, one uniform point in each; the centre (0.5, 0.5) for J = 1."""
+    if n_samples < 1:
+        raise ValueError("n_samples must be at least 1")
+    if n_samples == 1:
+        return np.array([[0.5, 0.5]])
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 5001]))
+    k = int(np.ceil(np.sqrt(n_samples)))
+    cells = rng.permutation(k * k)[:n_samples]
+    cells.sort()
+    return (np.stack([cells % k, cells // k], axis=1) + rng.uniform(0.0, 1.0, (n_samples, 2))) / k
+
+
+def texel_samples(uv, uv_indices, points, faces, size: int, n_samples: int = 4, seed: int = 0) -> TexelSamples:
+    """J = ``n_samples`` stratified jittered samples over each texel's footprint.
+
+    Sample j of every texel sits at the same offset inside its texel (:func:`sample_offsets`,
+    seeded), found by :func:`usdface.geometry.texels.texel_positions` (``offset=``); a texel is kept
+    when at least one of its samples lies in the chart. uv (N, 2), uv_indices (F, 3) or None,
+    points (V, 3) mm, faces (F, 3). Returns :class:`TexelSamples`.
+    """
+    offsets = sample_offsets(n_samples, seed)
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    vn = vertex_normals(points, faces)
+    maps = [texel_positions(uv, uv_indices, points, faces, size, offset=tuple(o), normals=vn) for o in offsets]
+    valid_all = np.stack([m.mask.ravel() for m in maps])              # (J, S^2)
+    index = np.flatnonzero(valid_all.any(axis=0)).astype(np.int64)
+    positions = np.stack([m.positions.reshape(-1, 3)[index] for m in maps]).astype(np.float32)
+    normals = np.stack([m.normals.reshape(-1, 3)[index] for m in maps]).astype(np.float32)
+    return TexelSamples(int(size), index, positions, normals, valid_all[:, index], offsets)
+
+
+class PhotoMap(NamedTuple):
+    """One photograph's reverse map over the chart's M texels (see the module).
+
+    reflectance : (M, 3) float32, NaN where not usable
+    cos_i : (M,) float32, cosine to the fully lit lights' summed vector irradiance (0 when none)
+    cos_e : (M,) float32, mean cosine between the normal and the direction to the camera (>= 0)
+    visible : (M,) uint8, 0 none / 1 partial / 2 full (samples seeing the camera)
+    lit : (M, L) uint8, per light likewise (0 for texels not fully visible: not traced)
+    usable : (M,) bool
+    rays : int, rays traced
+    inside : (M,) bool, every valid sample inside the image
+    """
+
+    reflectance: np.ndarray
+    cos_i: np.ndarray
+    cos_e: np.ndarray
+    visible: np.ndarray
+    lit: np.ndarray
+    usable: np.ndarray
+    rays: int
+    inside: np.ndarray | None = None
+
+
+def _to_frame(light: Light, rot: np.ndarray, trans: np.ndarray) -> Light:
+    """A light moved by ``x -> rot x + trans``."""
+    kw = {"position": rot @ np.asarray(light.position, np.float64) + trans}
+    if light.normal is not None:
+        kw["normal"] = rot @ light.normal
+    if light.up is not None:
+        kw["up"] = rot @ light.up
+    return replace(light, **kw)
+
+
+def _bilinear(image: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """(N, C) bilinear samples of image (H, W, C) at pixel positions (N, 2) (x, y), edge-clamped."""
+    h, w = image.shape[:2]
+    x = np.clip(px[:, 0], 0.0, w - 1.0)
+    y = np.clip(px[:, 1], 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2) if w > 1 else np.zeros(len(x), np.int64)
+    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
+    bottom = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def _normalised_bounds(camera: Camera, margin: float = 0.02) -> np.ndarray:
+    """(4,) x_min, x_max, y_min, y_max of the normalised coordinates of the image's border pixels
+    (undistorted), widened by ``margin`` of the extent: where the lens model is trusted."""
+    w, h = camera.image_size
+    t = np.linspace(0.0, 1.0, 65)
+    zero, xs, ys = np.zeros_like(t), t * (w - 1), t * (h - 1)
+    border = np.concatenate([np.stack([xs, zero], 1), np.stack([xs, zero + h - 1], 1),
+                             np.stack([zero, ys], 1), np.stack([zero + w - 1, ys], 1)])
+    xy = camera.undistort_pixels(border)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    pad = margin * (hi - lo)
+    return np.array([lo[0] - pad[0], hi[0] + pad[0], lo[1] - pad[1], hi[1] + pad[1]])
+
+
+def _texel_class(hit_count: np.ndarray, total: np.ndarray) -> np.ndarray:
+    """uint8 class per texel: 2 all of ``total`` (> 0), 1 some, 0 none."""
+    return np.where((hit_count == total) & (total > 0), 2, np.where(hit_count > 0, 1, 0)).astype(np.uint8)
+
+
+def _ray_targets(light: Light, pos: np.ndarray, rank: np.ndarray, count: np.ndarray, n_points: int, j: int):
+    """The shadow rays of one light for samples ``pos`` (S, 3) of rank ``rank`` among their texel's
+    ``count`` valid samples: (sample index (R,), target point (R, 3)). See the module, step 3."""
+    if light.shape == "point":
+        return np.arange(len(pos)), np.broadcast_to(np.asarray(light.position, np.float64), (len(pos), 3))
+    n = max(n_points, j)
+    per = (n - rank + count - 1) // count                         # points of sample s: rank, rank + count, ...
+    rep = np.repeat(np.arange(len(pos)), per)
+    m = np.arange(len(rep)) - np.repeat(np.cumsum(per) - per, per)
+    k = rank[rep] + count[rep] * m
+    if light.shape == "sphere":
+        targets = lighting.light_samples_towards(light, pos, n)   # (S, n, 3): receiver dependent
+        return rep, targets[rep, k]
+    return rep, lighting.light_samples(light, n)[k]
+
+
+def _block(sl, samples: TexelSamples, image, gain, rot, trans, camera, bounds, lights_f, cam_f,
+           scene: RayCaster, light_rays: int, offset_mm: float, stop_mm: float, n_quad: int):
+    """The reverse map of texels ``sl`` (a slice) of one photograph: a tuple of per-texel arrays."""
+    valid = samples.valid[:, sl]                                   # (J, B)
+    j, b = valid.shape
+    jj, tb = np.nonzero(valid)                                     # samples, texel-major order below
+    order = np.lexsort((jj, tb))
+    jj, tb = jj[order], tb[order]
+    pos = samples.positions[jj, sl.start + tb].astype(np.float64)  # (S, 3) face frame
+    nrm = samples.normals[jj, sl.start + tb].astype(np.float64)
+    count = np.bincount(tb, minlength=b)
+    rank = np.arange(len(tb)) - (np.cumsum(count) - count)[tb]
+    n_lights = len(lights_f)
+    rays = 0
+
+    view = cam_f - pos
+    dist_cam = np.linalg.norm(view, axis=1)
+    cos_e_s = np.einsum("ij,ij->i", nrm, view) / dist_cam
+    pc = pos @ rot.T + trans                                       # camera frame
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xn, yn = pc[:, 0] / z, pc[:, 1] / z
+    w, h = camera.image_size
+    in_norm = (z > 1e-6) & (xn >= bounds[0]) & (xn <= bounds[1]) & (yn >= bounds[2]) & (yn <= bounds[3])
+    px = np.zeros((len(pos), 2))
+    px[in_norm] = camera.distort_normalized(np.stack([xn[in_norm], yn[in_norm]], 1))
+    in_img = in_norm & (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
+    front = cos_e_s > 0
+    cand = np.flatnonzero(front & in_img)
+    origin = pos + offset_mm * nrm
+    seen = np.zeros(len(pos), bool)
+    if cand.size:
+        d = cam_f - origin[cand]
+        tmax = 1.0 - stop_mm / np.linalg.norm(d, axis=1)
+        t, _, _ = scene.intersect(origin[cand], d, tmax)
+        seen[cand] = ~np.isfinite(t)
+        rays += cand.size
+    visible = _texel_class(np.bincount(tb, seen, minlength=b), count)
+    inside = np.bincount(tb, in_img, minlength=b) == count
+    cos_e = np.bincount(tb, np.maximum(cos_e_s, 0.0), minlength=b) / np.maximum(count, 1)
+
+    lit = np.zeros((b, n_lights), np.uint8)
+    e_sum = np.zeros((b, 3))
+    v_sum = np.zeros((b, 3))
+    n_sum = np.zeros((b, 3))
+    go = (visible == 2) & inside
+    s_go = np.flatnonzero(go[tb])
+    if s_go.size:
+        p_g, n_g, o_g, t_g = pos[s_go], nrm[s_go], origin[s_go], tb[s_go]
+        r_g, c_g = rank[s_go], count[tb[s_go]]
+        e_l = np.zeros((n_lights, len(s_go), 3))
+        v_l = np.zeros((n_lights, len(s_go), 3))
+        for li, light in enumerate(lights_f):
+            rep, q = _ray_targets(light, p_g, r_g, c_g, light_rays, j)
+            to = q - p_g[rep]
+            ok = np.einsum("ij,ij->i", to, n_g[rep]) > 0            # above the sample's tangent plane
+            if light.normal is not None:                           # in front of a one-sided emitter
+                ok &= (p_g[rep] - light.position) @ light.normal > 0
+            idx = np.flatnonzero(ok)
+            reach = np.zeros(len(rep), bool)
+            if idx.size:
+                d = q[idx] - o_g[rep[idx]]
+                tmax = 1.0 - stop_mm / np.linalg.norm(d, axis=1)
+                t, _, _ = scene.intersect(o_g[rep[idx]], d, tmax)
+                reach[idx] = ~np.isfinite(t)
+                rays += idx.size
+            total = np.bincount(t_g[rep], minlength=b)
+            lit[:, li] = _texel_class(np.bincount(t_g[rep], reach, minlength=b), total)
+            e_l[li], v_l[li] = lighting.vector_irradiance(p_g, n_g, light, n_quad)
+        full = lit[t_g] == 2                                       # (S', L)
+        e_s = np.einsum("sl,lsc->sc", full, e_l)
+        v_s = np.einsum("sl,lsc->sc", full, v_l)
+        value = _bilinear(image, px[s_go])
+        for c in range(3):
+            e_sum[:, c] = np.bincount(t_g, e_s[:, c], minlength=b)
+            v_sum[:, c] = np.bincount(t_g, v_s[:, c], minlength=b)
+            n_sum[:, c] = np.bincount(t_g, n_g[:, c], minlength=b)
+        val_sum = np.stack([np.bincount(t_g, value[:, c], minlength=b) for c in range(3)], axis=1)
+    else:
+        val_sum = np.zeros((b, 3))
+    usable = go & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1) & np.all(e_sum > 0, axis=1)
+    refl = np.full((b, 3), np.nan)
+    refl[usable] = gain * val_sum[usable] / e_sum[usable]
+    usable &= np.all(np.isfinite(refl), axis=1)
+    refl[~usable] = np.nan
+    vn = np.linalg.norm(v_sum, axis=1)
+    nn = np.linalg.norm(n_sum, axis=1)
+    ok = (vn > 0) & (nn > 0)
+    cos_i = np.zeros(b)
+    cos_i[ok] = np.einsum("ij,ij->i", n_sum[ok], v_sum[ok]) / (vn[ok] * nn[ok])
+    return refl, np.maximum(cos_i, 0.0), cos_e, visible, lit, usable, inside, rays
+
+
+def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, camera: Camera, lights,
+                      scene: RayCaster, *, light_rays: int = 8, block: int = BLOCK, offset_mm: float = 0.02,
+                      stop_mm: float = 0.5, n_quad: int = lighting.N_QUAD, threads: int | None = None) -> PhotoMap:
+    """One photograph's reverse map: reflectance, cosines and visibility classes per texel (see the module).
+
+    Parameters
+    ----------
+    samples : TexelSamples (face frame)
+    image_linear : (H, W, 3) float32, the photograph linearised and flat-fielded; H, W = camera.image_size
+    gain : (3,) the photograph's gain from the reference sample (``calibrate.reference_scale``)
+    face_to_cam : (4, 4) the face frame to the camera frame (OpenCV's) for this photograph
+    camera : Camera (intrinsics and lens distortion)
+    lights : sequence of Light in the camera frame (lights.json)
+    scene : RayCaster over the occluders in the face frame (:func:`occluder_mesh`)
+    light_rays : shadow-ray points per light per texel (point lights: one per sample)
+    block : texels per block; blocks run on ``threads`` threads (default: the CPUs; Embree and
+        numpy release the GIL)
+
+    Returns
+    -------
+    PhotoMap over the M texels of ``samples``
+    """
+    image = np.asarray(image_linear, np.float32)
+    w, h = camera.image_size
+    if image.shape[:2] != (h, w) or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"the image is {image.shape}, the camera {w} x {h} (RGB)")
+    m = np.asarray(face_to_cam, np.float64)
+    rot, trans = m[:3, :3], m[:3, 3]
+    inv_rot = rot.T
+    lights_f = [_to_frame(light, inv_rot, -inv_rot @ trans) for light in lights]
+    cam_f = -inv_rot @ trans
+    gain = np.asarray(gain, np.float64).reshape(3)
+    bounds = _normalised_bounds(camera)
+    n_tex = len(samples.index)
+    slices = [slice(a, min(a + block, n_tex)) for a in range(0, n_tex, block)]
+    args = (samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, light_rays, offset_mm,
+            stop_mm, n_quad)
+    workers = threads or os.cpu_count() or 1
+    if workers > 1 and len(slices) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            parts = list(pool.map(lambda s: _block(s, *args), slices))
+    else:
+        parts = [_block(s, *args) for s in slices]
+    if not parts:
+        z = np.zeros(0)
+        return PhotoMap(np.zeros((0, 3), np.float32), z.astype(np.float32), z.astype(np.float32),
+                        z.astype(np.uint8), np.zeros((0, len(lights)), np.uint8), z.astype(bool), 0, z.astype(bool))
+    cat = [np.concatenate([p[k] for p in parts]) for k in range(7)]
+    return PhotoMap(cat[0].astype(np.float32), cat[1].astype(np.float32), cat[2].astype(np.float32), cat[3],
+                    cat[4], cat[5], int(sum(p[7] for p in parts)), cat[6])
+
+
+def occluder_mesh(skin, eyes=(), hat_points_faces=None, hat_to_face=None) -> tuple[np.ndarray, np.ndarray]:
+    """One triangle mesh of everything that can hide or shadow the skin, in the face frame.
+
+    skin : (points (V, 3), faces (F, 3)); eyes : iterable of (points, faces) (the eyeballs, face
+    frame); hat_points_faces : (points, faces) of the hat (plates, band, strap) in the hat's frame,
+    or None; hat_to_face : (4, 4), the hat's pose in the face frame (``inv(head_to_hat)``).
+    Returns points (V', 3) float64 and faces (F', 3) int64 (the skin's first, so its face indices
+    are unchanged), for :class:`usdface.geometry.query.RayCaster`.
+    """
+    parts = [(np.asarray(skin[0], np.float64).reshape(-1, 3), np.asarray(skin[1], np.int64).reshape(-1, 3))]
+    for p, f in eyes:
+        parts.append((np.asarray(p, np.float64).reshape(-1, 3), np.asarray(f, np.int64).reshape(-1, 3)))
+    if hat_points_faces is not None:
+        hp = np.asarray(hat_points_faces[0], np.float64).reshape(-1, 3)
+        if hat_to_face is not None:
+            t = np.asarray(hat_to_face, np.float64)
+            hp = hp @ t[:3, :3].T + t[:3, 3]
+        parts.append((hp, np.asarray(hat_points_faces[1], np.int64).reshape(-1, 3)))
+    base = np.cumsum([0] + [len(p) for p, _ in parts[:-1]])
+    return np.concatenate([p for p, _ in parts]), np.concatenate([f + o for (_, f), o in zip(parts, base)])
