@@ -96,7 +96,7 @@ def test_rect_centred_above_matches_the_form_factor():
     light = _light("rect", [0.0, 0.0, d], size=(w, h), normal=[0, 0, -1], up=[0, -1, 0])
     e, _ = lt.irradiance(np.zeros((1, 3)), np.array([[0.0, 0, 1]]), light)
     L = light.intensity / (w * h)
-    np.testing.assert_allclose(e[0], math.pi * L * 4 * _corner_form_factor(w / 2, h / 2, d), rtol=6e-4)
+    np.testing.assert_allclose(e[0], math.pi * L * 4 * _corner_form_factor(w / 2, h / 2, d), rtol=1e-9)
 
 
 def _polygon_irradiance(p, n, corners, L):
@@ -124,7 +124,7 @@ def test_tilted_offset_rect_and_disk_match_independent_integrals():
                         [(-1, -1), (1, -1), (1, 1), (-1, 1)]])
     L = light.intensity / (w * h)
     for i in range(2):
-        np.testing.assert_allclose(e[i], _polygon_irradiance(p[i], n[i], corners, L), rtol=3e-4)
+        np.testing.assert_allclose(e[i], _polygon_irradiance(p[i], n[i], corners, L), rtol=1e-9)
     # A disk: against a fine polar quadrature (4000 x 400) of the same integrand.
     disk = _light("disk", [120.0, -60.0, 280.0], radius=45.0, normal=normal)
     ed, _ = lt.irradiance(p, n, disk)
@@ -141,6 +141,25 @@ def test_tilted_offset_rect_and_disk_match_independent_integrals():
         dist = np.linalg.norm(to, axis=-1)
         g = (-(to @ normal) / dist) * np.maximum(to @ n[i] / dist, 0) / dist ** 2 * da
         np.testing.assert_allclose(ed[i], disk.intensity / disk.area * g.sum(), rtol=3e-4)
+
+
+def test_rect_straddling_the_horizon_matches_a_clipped_brute_force_integral():
+    normal = np.array([-1.0, 0.0, -0.2])
+    light = _light("rect", [150.0, 0.0, 20.0], size=(60.0, 90.0), normal=normal, up=[0, 0, 1])
+    p = np.zeros((2, 3))
+    n = np.array([[0.0, 0.0, 1.0], [0.3, 0.0, 1.0]])            # the rect spans z = -25..65: cut by z = 0
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    e, _ = lt.irradiance(p, n, light, n_quad=400)
+    m = 1200
+    x = ((np.arange(m) + 0.5) / m - 0.5) * 60
+    y = ((np.arange(m) + 0.5) / m - 0.5) * 90
+    X, Y = np.meshgrid(x, y)
+    q = light.position + X[..., None] * light.right + Y[..., None] * light.up
+    for i in range(2):
+        to = q - p[i]
+        d = np.linalg.norm(to, axis=-1)
+        g = (-(to @ light.normal) / d) * np.maximum(to @ n[i] / d, 0) / d ** 2 * (60 * 90 / m / m)
+        np.testing.assert_allclose(e[i], light.intensity / (60 * 90) * g.sum(), rtol=3e-3)
 
 
 def test_light_samples_lie_on_the_light_and_cover_the_sphere_cone():
@@ -164,6 +183,8 @@ def test_light_samples_lie_on_the_light_and_cover_the_sphere_cone():
         ang = np.arccos(to @ axis / np.linalg.norm(to, axis=1) / np.linalg.norm(axis))
         half = math.asin(25.0 / np.linalg.norm(axis))
         assert ang.max() < half * (1 + 1e-9) and np.allclose(ang[:32], half)   # inside the cone, half on its rim
+    k = np.array([3, 40])
+    np.testing.assert_allclose(lt.light_samples_towards(sph, recv, 64, k), s[[0, 1], k])
 
 
 def test_patch_irradiance_is_the_solid_angle_over_the_area():

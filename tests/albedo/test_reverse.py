@@ -368,3 +368,15 @@ def test_occluder_mesh_moves_the_hat_into_the_face_frame():
     pts, faces = rv.occluder_mesh(skin, [eye], hat, m)
     np.testing.assert_array_equal(faces, [[0, 1, 2], [3, 5, 4], [6, 7, 8]])
     np.testing.assert_allclose(pts[6:], hat[0] + [10, 20, 30])
+
+
+def test_occlusion_rays_agree_with_first_hits(sphere_scene):
+    mesh, _ = sphere_scene
+    rc = RayCaster(mesh[0], mesh[1])
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-80, 80, (20000, 3))
+    d = rng.uniform(-80, 80, (20000, 3)) - o
+    tmax = rng.uniform(0.2, 1.2, 20000)
+    t, _, _ = rc.intersect(o, d, tmax)
+    np.testing.assert_array_equal(rc.occluded(o, d, tmax), np.isfinite(t))
+    assert 0.2 < np.isfinite(t).mean() < 0.8 and rc.occluded(o[:0], d[:0]).shape == (0,)

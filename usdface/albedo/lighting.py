@@ -2,8 +2,8 @@
 
 Units follow ``usdface.io.lights``: relative radiant intensity ``I`` (RGB), millimetres. A point
 light, or a sphere light above the receiver's horizon, gives ``E = I cos(theta_i) / d^2``; disks
-and rects are one-sided Lambertian emitters of radiance ``L = I / area`` and are integrated by a
-midpoint quadrature over their surface. No pi appears: the reference sample's gain absorbs it.
+and rects are one-sided Lambertian emitters of radiance ``L = I / area``, integrated exactly
+(Lambert's polygon formula) or, where they straddle the horizon, by a midpoint quadrature. No pi appears: the reference sample's gain absorbs it.
 
 Every function works in whatever frame its points and lights share (the albedo stage moves the
 lights into the face frame of each photograph; the reference sample and the white card stay in the
@@ -108,8 +108,9 @@ def light_samples(light: Light, n: int) -> np.ndarray:
     return c + uv[:, :1] * right + uv[:, 1:] * up
 
 
-def light_samples_towards(light: Light, receivers, n: int) -> np.ndarray:
-    """(M, n, 3) light sample points for each receiver (M, 3).
+def light_samples_towards(light: Light, receivers, n: int, k=None) -> np.ndarray:
+    """(M, n, 3) light sample points for each receiver (M, 3); with ``k`` (M,) int, only point
+    ``k[m]`` of the n for receiver m: (M, 3).
 
     For a sphere of radius r at distance d: points on the silhouette disk (rim and interior as
     :func:`_disk_points`), centred ``c - (r^2 / d) w`` (``w`` the unit direction from the receiver
@@ -120,21 +121,25 @@ def light_samples_towards(light: Light, receivers, n: int) -> np.ndarray:
     """
     p = np.asarray(receivers, np.float64).reshape(-1, 3)
     if light.shape != "sphere":
-        return np.broadcast_to(light_samples(light, n), (len(p), n, 3))
+        pts = light_samples(light, n)
+        return np.broadcast_to(pts, (len(p), n, 3)) if k is None else pts[np.asarray(k)]
     c = np.asarray(light.position, np.float64)
     r = float(light.radius)
     to = c - p
-    d = np.linalg.norm(to, axis=1)
-    w = to / np.maximum(d, 1e-300)[:, None]
+    d = np.maximum(np.linalg.norm(to, axis=1), 1e-300)
+    w = to / d[:, None]
     inside = d <= r
-    rho = np.where(inside, 0.0, r * np.sqrt(np.clip(1.0 - (r / np.maximum(d, 1e-300)) ** 2, 0.0, 1.0)))
-    centre = c - np.where(inside, 0.0, r * r / np.maximum(d, 1e-300))[:, None] * w
+    rho = np.where(inside, 0.0, r * np.sqrt(np.clip(1.0 - (r / d) ** 2, 0.0, 1.0)))
+    centre = c - np.where(inside, 0.0, r * r / d)[:, None] * w
     # A frame orthogonal to each w (the branch avoids a helper vector parallel to w).
     a = np.where(np.abs(w[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = np.cross(w, a)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(w, e1)
     s = _disk_points(n)
+    if k is not None:
+        s = s[np.asarray(k)]
+        return centre + rho[:, None] * (s[:, :1] * e1 + s[:, 1:] * e2)
     offsets = s[None, :, :1] * e1[:, None, :] + s[None, :, 1:] * e2[:, None, :]
     return centre[:, None, :] + rho[:, None, None] * offsets
 
@@ -219,11 +224,59 @@ def vector_irradiance(points, normals, light: Light, n_quad: int = N_QUAD) -> tu
             factor = _sphere_factor(cos_t, s2) / (math.pi * r2)
             factor[d2 <= r2] = np.nan
         return factor[:, None] * intensity, (imean / d2)[:, None] * w
+    # Disk and rect: Lambert's exact polygon formula where the whole emitter is above the receiver's
+    # horizon (a disk as the regular 32-gon of its area); the midpoint quadrature, which clips
+    # each point at the horizon, where it straddles it. Receivers behind the emitter get nothing.
+    corners = _polygon(light)
+    ln = np.asarray(light.normal, np.float64)
+    e = np.zeros(len(p))
+    v = np.zeros((len(p), 3))
+    front = (p - np.asarray(light.position, np.float64)) @ ln > 0
+    step = max(1, _CHUNK_ELEMENTS // (8 * len(corners)))
+    for a in range(0, len(p), step):
+        b = min(a + step, len(p))
+        f = np.flatnonzero(front[a:b]) + a
+        if f.size == 0:
+            continue
+        to = corners[None, :, :] - p[f, None, :]                       # (B, K, 3)
+        above = np.all(np.einsum("bkj,bj->bk", to, nrm[f]) > 0, axis=1)
+        u = to / np.linalg.norm(to, axis=2, keepdims=True)
+        w = np.roll(u, -1, axis=1)
+        cr = np.cross(u, w)
+        sin = np.linalg.norm(cr, axis=2)
+        theta = np.arctan2(sin, np.einsum("bkj,bkj->bk", u, w))
+        gamma = np.einsum("bk,bkj->bj", theta / np.maximum(sin, 1e-300), cr)
+        # The sum's sign depends on the corners' order as seen from the receiver: V points at the light.
+        gamma *= np.sign(np.einsum("bj,bj->b", gamma, np.asarray(light.position) - p[f]))[:, None]
+        v_unit = gamma / (2.0 * light.area)                            # V / I (L = I / area)
+        v[f] = imean * v_unit
+        e[f[above]] = np.einsum("bj,bj->b", v_unit[above], nrm[f[above]])
+        clip = f[~above]
+        if clip.size:
+            e[clip] = _quadrature_irradiance(p[clip], nrm[clip], light, n_quad)
+    return e[:, None] * intensity, v
+
+
+def _polygon(light: Light, sides: int = 32) -> np.ndarray:
+    """(K, 3) corners of a rect, or of the regular ``sides``-gon with a disk's area (its circumradius
+    ``r sqrt(2 pi / (K sin(2 pi / K)))``), in order round it."""
+    c = np.asarray(light.position, np.float64)
+    if light.shape == "rect":
+        w, h = light.size
+        return np.array([c + sx * w / 2 * light.right + sy * h / 2 * light.up
+                         for sx, sy in [(-1, -1), (1, -1), (1, 1), (-1, 1)]])
+    right, up = _frame(light.normal)
+    radius = light.radius * math.sqrt(2.0 * math.pi / (sides * math.sin(2.0 * math.pi / sides)))
+    phi = np.arange(sides) / sides * 2.0 * math.pi
+    return c + radius * (np.cos(phi)[:, None] * right + np.sin(phi)[:, None] * up)
+
+
+def _quadrature_irradiance(p: np.ndarray, nrm: np.ndarray, light: Light, n_quad: int) -> np.ndarray:
+    """(M,) E / I of a disk or rect by the midpoint quadrature of ``L cos_l max(cos_r, 0) / r^2``."""
     pts, da = _quadrature(light, n_quad)
     ln = np.asarray(light.normal, np.float64)
     radiance_da = da / light.area                                  # L dA / I
     e = np.empty(len(p))
-    v = np.empty((len(p), 3))
     step = max(1, _CHUNK_ELEMENTS // len(pts))
     for a in range(0, len(p), step):
         b = min(a + step, len(p))
@@ -232,10 +285,8 @@ def vector_irradiance(points, normals, light: Light, n_quad: int = N_QUAD) -> tu
         inv_d = 1.0 / np.sqrt(d2)
         cos_l = np.maximum(-(to @ ln) * inv_d, 0.0)                # one-sided emitter
         cos_r = np.einsum("bkj,bj->bk", to, nrm[a:b]) * inv_d
-        g = radiance_da * cos_l / d2                               # dE / I per point, before the receiver's cosine
-        e[a:b] = (g * np.maximum(cos_r, 0.0)).sum(axis=1)
-        v[a:b] = imean * np.einsum("bk,bkj->bj", g * inv_d, to)
-    return e[:, None] * intensity, v
+        e[a:b] = (radiance_da * cos_l / d2 * np.maximum(cos_r, 0.0)).sum(axis=1)
+    return e
 
 
 def irradiance(points, normals, light: Light, n_quad: int = N_QUAD) -> tuple[np.ndarray, np.ndarray]:
@@ -243,8 +294,11 @@ def irradiance(points, normals, light: Light, n_quad: int = N_QUAD) -> tuple[np.
 
     point: ``E = I max(cos theta_i, 0) / d^2``; sphere: exact, ``I cos theta_i / d^2`` while the sphere
     is above the horizon and the horizon-clipped cone integral (Snyder's formula) while it
-    straddles it; disk / rect: midpoint quadrature (``n_quad`` points) of ``L cos_l cos_r / r^2``
-    over the one-sided emitting surface, each point's receiver cosine clipped at 0.
+    straddles it; disk / rect (one-sided, radiance ``L = I / area``): exact by Lambert's polygon
+    formula ``E = L/2 sum_k theta_k n . unit(v_k x v_k+1)`` while the whole emitter is above the
+    horizon (a disk as the regular 32-gon of its area: within 1e-4 of the disk at a light's
+    distances), and the midpoint quadrature (``n_quad`` points) of ``L cos_l max(cos_r, 0) / r^2``
+    while it straddles it; 0 behind the emitter.
 
     points, normals : (M, 3), normals unit. Returns E (M, 3) float64 (RGB) and cos_i (M,): the cosine
     between the normal and the light's vector irradiance (:func:`vector_irradiance`), i.e. the

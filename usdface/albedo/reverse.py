@@ -19,11 +19,15 @@ footprint (:func:`texel_samples`). For one photograph (:func:`photo_reflectance`
    blocked without a ray. The **lighting class** per light is full when every ray reaches the
    light, partial when some do, none otherwise;
 4. gets its image value (bilinear, in the linearised, flat-fielded photograph) and the irradiance
-   of each light (inverse-square law and the light's size, :func:`lighting.irradiance`).
+   of each light (inverse-square law and the light's size, :func:`lighting.vector_irradiance`).
+   The lights are hundreds of millimetres away, so over one texel ``E = n . V`` is linear in the
+   normal and the vector irradiance V constant to ~(texel / distance)^2 (1e-6): ``mean_j E_j`` is
+   computed exactly as ``|mean_j n_j| E(centroid, unit mean normal)``, one evaluation per texel.
 
 A texel is **usable** when it is fully visible, inside the image, fully lit by at least one light
 and partially lit by none (the paper's classes); its reflectance is then
-``gain * mean_j(value_j) / mean_j(E_j)``, E the sum over its fully lit lights.
+``gain * mean_j(value_j) / mean_j(E_j)``, E the sum over its fully lit lights. A sphere light's
+ray targets are its silhouette seen from the texel's centroid.
 
 theta_i with several lights: ``cos_i`` is the cosine between the texel's normal and the summed
 vector irradiance of its fully lit lights (``V = sum_l integral L w dw``; a point or sphere light
@@ -119,7 +123,7 @@ class PhotoMap(NamedTuple):
     """One photograph's reverse map over the chart's M texels (see the module).
 
     reflectance : (M, 3) float32, NaN where not usable
-    cos_i : (M,) float32, cosine to the fully lit lights' summed vector irradiance (0 when none)
+    cos_i : (M,) float32, cosine to the fully lit lights' summed vector irradiance (0 where not usable)
     cos_e : (M,) float32, mean cosine between the normal and the direction to the camera (>= 0)
     visible : (M,) uint8, 0 none / 1 partial / 2 full (samples seeing the camera)
     lit : (M, L) uint8, per light likewise (0 for texels not fully visible: not traced)
@@ -178,24 +182,37 @@ def _normalised_bounds(camera: Camera, margin: float = 0.02) -> np.ndarray:
     return np.array([lo[0] - pad[0], hi[0] + pad[0], lo[1] - pad[1], hi[1] + pad[1]])
 
 
+def _norm(v: np.ndarray) -> np.ndarray:
+    """(N,) lengths of (N, 3) vectors."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _unblocked(scene: RayCaster, origins: np.ndarray, to: np.ndarray, stop_mm: float) -> np.ndarray:
+    """(N,) bool: nothing in ``scene`` between each origin and ``stop_mm`` short of ``origin + to``."""
+    return ~scene.occluded(origins, to, 1.0 - stop_mm / _norm(to))
+
+
 def _texel_class(hit_count: np.ndarray, total: np.ndarray) -> np.ndarray:
     """uint8 class per texel: 2 all of ``total`` (> 0), 1 some, 0 none."""
     return np.where((hit_count == total) & (total > 0), 2, np.where(hit_count > 0, 1, 0)).astype(np.uint8)
 
 
-def _ray_targets(light: Light, pos: np.ndarray, rank: np.ndarray, count: np.ndarray, n_points: int, j: int):
-    """The shadow rays of one light for samples ``pos`` (S, 3) of rank ``rank`` among their texel's
-    ``count`` valid samples: (sample index (R,), target point (R, 3)). See the module, step 3."""
+def _ray_targets(light: Light, centroid: np.ndarray, t_s: np.ndarray, rank: np.ndarray, count: np.ndarray,
+                 n_points: int, j: int):
+    """The shadow rays of one light for samples of rank ``rank`` among their texel's ``count`` valid
+    samples (``t_s`` (S,) their texel in ``centroid`` (T, 3)): (sample index (R,), target point (R, 3)).
+    A sphere's points are those of its silhouette seen from the texel's centroid (over a texel far
+    smaller than the light's distance the silhouette moves by a negligible fraction of its size).
+    See the module, step 3."""
     if light.shape == "point":
-        return np.arange(len(pos)), np.broadcast_to(np.asarray(light.position, np.float64), (len(pos), 3))
+        return np.arange(len(t_s)), np.broadcast_to(np.asarray(light.position, np.float64), (len(t_s), 3))
     n = max(n_points, j)
     per = (n - rank + count - 1) // count                         # points of sample s: rank, rank + count, ...
-    rep = np.repeat(np.arange(len(pos)), per)
+    rep = np.repeat(np.arange(len(t_s)), per)
     m = np.arange(len(rep)) - np.repeat(np.cumsum(per) - per, per)
     k = rank[rep] + count[rep] * m
-    if light.shape == "sphere":
-        targets = lighting.light_samples_towards(light, pos, n)   # (S, n, 3): receiver dependent
-        return rep, targets[rep, k]
+    if light.shape == "sphere":                                    # receiver dependent
+        return rep, lighting.light_samples_towards(light, centroid, n)[t_s[rep], k]
     return rep, lighting.light_samples(light, n)[k]
 
 
@@ -204,9 +221,7 @@ def _block(sl, samples: TexelSamples, image, gain, rot, trans, camera, bounds, l
     """The reverse map of texels ``sl`` (a slice) of one photograph: a tuple of per-texel arrays."""
     valid = samples.valid[:, sl]                                   # (J, B)
     j, b = valid.shape
-    jj, tb = np.nonzero(valid)                                     # samples, texel-major order below
-    order = np.lexsort((jj, tb))
-    jj, tb = jj[order], tb[order]
+    tb, jj = np.nonzero(valid.T)                                   # samples in texel-major order
     pos = samples.positions[jj, sl.start + tb].astype(np.float64)  # (S, 3) face frame
     nrm = samples.normals[jj, sl.start + tb].astype(np.float64)
     count = np.bincount(tb, minlength=b)
@@ -214,9 +229,9 @@ def _block(sl, samples: TexelSamples, image, gain, rot, trans, camera, bounds, l
     n_lights = len(lights_f)
     rays = 0
 
+    # 1. Culling: front-facing, inside the image (and where the lens model holds).
     view = cam_f - pos
-    dist_cam = np.linalg.norm(view, axis=1)
-    cos_e_s = np.einsum("ij,ij->i", nrm, view) / dist_cam
+    cos_e_s = np.einsum("ij,ij->i", nrm, view) / _norm(view)
     pc = pos @ rot.T + trans                                       # camera frame
     z = pc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -226,60 +241,72 @@ def _block(sl, samples: TexelSamples, image, gain, rot, trans, camera, bounds, l
     px = np.zeros((len(pos), 2))
     px[in_norm] = camera.distort_normalized(np.stack([xn[in_norm], yn[in_norm]], 1))
     in_img = in_norm & (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
-    front = cos_e_s > 0
-    cand = np.flatnonzero(front & in_img)
+    cand = np.flatnonzero((cos_e_s > 0) & in_img)
     origin = pos + offset_mm * nrm
+    # 2. Rays to the camera: the visibility class.
     seen = np.zeros(len(pos), bool)
     if cand.size:
-        d = cam_f - origin[cand]
-        tmax = 1.0 - stop_mm / np.linalg.norm(d, axis=1)
-        t, _, _ = scene.intersect(origin[cand], d, tmax)
-        seen[cand] = ~np.isfinite(t)
+        seen[cand] = _unblocked(scene, origin[cand], cam_f - origin[cand], stop_mm)
         rays += cand.size
     visible = _texel_class(np.bincount(tb, seen, minlength=b), count)
     inside = np.bincount(tb, in_img, minlength=b) == count
     cos_e = np.bincount(tb, np.maximum(cos_e_s, 0.0), minlength=b) / np.maximum(count, 1)
 
+    # 3. Rays to the lights, for fully visible texels inside the image: the lighting classes.
     lit = np.zeros((b, n_lights), np.uint8)
-    e_sum = np.zeros((b, 3))
-    v_sum = np.zeros((b, 3))
-    n_sum = np.zeros((b, 3))
     go = (visible == 2) & inside
     s_go = np.flatnonzero(go[tb])
+    t_go = np.flatnonzero(go)
+    # Per texel: the centroid of its valid samples and the mean of their normals (not unit).
+    local = np.full(b, -1)
+    local[t_go] = np.arange(len(t_go))
+    sums = np.stack([np.bincount(tb, w, minlength=b) for w in (*pos.T, *nrm.T)], axis=1)[t_go]
+    centroid = sums[:, :3] / count[t_go, None]
+    mean_n = sums[:, 3:] / count[t_go, None]
     if s_go.size:
-        p_g, n_g, o_g, t_g = pos[s_go], nrm[s_go], origin[s_go], tb[s_go]
-        r_g, c_g = rank[s_go], count[tb[s_go]]
-        e_l = np.zeros((n_lights, len(s_go), 3))
-        v_l = np.zeros((n_lights, len(s_go), 3))
+        n_g, o_g, t_g = nrm[s_go], origin[s_go], tb[s_go]
+        r_g, c_g, l_g = rank[s_go], count[t_g], local[t_g]
+        p_g = pos[s_go]
         for li, light in enumerate(lights_f):
-            rep, q = _ray_targets(light, p_g, r_g, c_g, light_rays, j)
-            to = q - p_g[rep]
-            ok = np.einsum("ij,ij->i", to, n_g[rep]) > 0            # above the sample's tangent plane
+            rep, q = _ray_targets(light, centroid, l_g, r_g, c_g, light_rays, j)
+            ok = np.einsum("ij,ij->i", q - p_g[rep], n_g[rep]) > 0   # above the sample's tangent plane
             if light.normal is not None:                           # in front of a one-sided emitter
                 ok &= (p_g[rep] - light.position) @ light.normal > 0
             idx = np.flatnonzero(ok)
             reach = np.zeros(len(rep), bool)
             if idx.size:
-                d = q[idx] - o_g[rep[idx]]
-                tmax = 1.0 - stop_mm / np.linalg.norm(d, axis=1)
-                t, _, _ = scene.intersect(o_g[rep[idx]], d, tmax)
-                reach[idx] = ~np.isfinite(t)
+                o = o_g[rep[idx]]
+                reach[idx] = _unblocked(scene, o, q[idx] - o, stop_mm)
                 rays += idx.size
-            total = np.bincount(t_g[rep], minlength=b)
-            lit[:, li] = _texel_class(np.bincount(t_g[rep], reach, minlength=b), total)
-            e_l[li], v_l[li] = lighting.vector_irradiance(p_g, n_g, light, n_quad)
-        full = lit[t_g] == 2                                       # (S', L)
-        e_s = np.einsum("sl,lsc->sc", full, e_l)
-        v_s = np.einsum("sl,lsc->sc", full, v_l)
-        value = _bilinear(image, px[s_go])
+            lit[:, li] = _texel_class(np.bincount(t_g[rep], reach, minlength=b), np.bincount(t_g[rep], minlength=b))
+    usable = go & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1)
+
+    # 4. Radiance and irradiance (only where usable): E from the fully lit lights. The lights are
+    # hundreds of mm away, so over a texel E = n . V (V the vector irradiance) is linear in the
+    # normal and V constant to ~(texel / distance)^2: mean_j E_j = |mean_j n_j| E(centroid, their
+    # unit mean normal), one irradiance per texel rather than J.
+    e_sum = np.zeros((b, 3))
+    v_sum = np.zeros((b, 3))
+    n_sum = np.zeros((b, 3))
+    val_sum = np.zeros((b, 3))
+    u_loc = np.flatnonzero(usable[t_go])                            # usable texels, indices into t_go
+    if u_loc.size:
+        t_u = t_go[u_loc]
+        length = np.linalg.norm(mean_n[u_loc], axis=1)
+        unit_n = mean_n[u_loc] / length[:, None]
+        for li, light in enumerate(lights_f):
+            f = np.flatnonzero(lit[t_u, li] == 2)
+            if f.size:
+                e_l, v_l = lighting.vector_irradiance(centroid[u_loc[f]], unit_n[f], light, n_quad)
+                e_sum[t_u[f]] += e_l * length[f, None]
+                v_sum[t_u[f]] += v_l
+        n_sum[t_u] = unit_n
+        s_u = np.flatnonzero(usable[tb])
+        value = _bilinear(image, px[s_u])
         for c in range(3):
-            e_sum[:, c] = np.bincount(t_g, e_s[:, c], minlength=b)
-            v_sum[:, c] = np.bincount(t_g, v_s[:, c], minlength=b)
-            n_sum[:, c] = np.bincount(t_g, n_g[:, c], minlength=b)
-        val_sum = np.stack([np.bincount(t_g, value[:, c], minlength=b) for c in range(3)], axis=1)
-    else:
-        val_sum = np.zeros((b, 3))
-    usable = go & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1) & np.all(e_sum > 0, axis=1)
+            val_sum[:, c] = np.bincount(tb[s_u], value[:, c], minlength=b)
+        val_sum /= np.maximum(count, 1)[:, None]                   # mean_j value_j
+    usable &= np.all(e_sum > 0, axis=1)
     refl = np.full((b, 3), np.nan)
     refl[usable] = gain * val_sum[usable] / e_sum[usable]
     usable &= np.all(np.isfinite(refl), axis=1)

@@ -151,3 +151,15 @@ class RayCaster:
         length = np.linalg.norm(ng, axis=1, keepdims=True)
         normal = np.divide(ng, length, out=np.zeros_like(ng), where=length > 0)
         return t, face, normal
+
+    def occluded(self, origins, directions, max_distance=np.inf):
+        """Occlusion rays (Embree's any-hit query: no hit point, no normal; about twice as fast as
+        :meth:`intersect` through this wrapper): (N,) bool, True where something lies along the ray
+        within ``max_distance`` (in units of ``directions``, which need not be unit)."""
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        directions = np.ascontiguousarray(directions, dtype=np.float32)
+        dists = np.broadcast_to(np.asarray(max_distance, dtype=np.float32), (len(origins),)).copy()
+        dists[~np.isfinite(dists)] = np.float32(1e37)
+        if len(origins) == 0:
+            return np.zeros(0, bool)
+        return np.asarray(self._scene.run(origins, directions, dists=dists, query="OCCLUDED")) >= 0
