@@ -14,8 +14,9 @@ Prints, on this machine in one run:
 
 - the time of ``reverse.texel_samples`` (once) and of ``reverse.photo_reflectance`` for all
   photographs (the map's cost), the texels, samples, rays traced and rays per texel and photograph;
-- bare Embree throughput: ``RayCaster.intersect`` on 4 M rays between random surface points of
-  the same mesh, on one thread and on as many threads as CPUs (the reverse map runs blocks on all);
+- bare Embree throughput: ``RayCaster.occluded`` (the query the map traces) on 4 M rays leaving
+  the same mesh, on one thread and on as many threads as CPUs (the map runs blocks on all), and
+  ``RayCaster.intersect`` for reference;
 - the ratios: the reverse map's texel samples per second over bare rays per second (the issue's
   figure; goal >= 50 %), and its rays per second over bare rays per second (the share of the time
   spent tracing rather than on the rest).
@@ -77,22 +78,24 @@ def poses(n, centre, distance=600.0):
     return out
 
 
-def bare_rays(scene, points, n_rays, threads, seed=0):
-    """Rays per second of RayCaster.intersect between random pairs of the mesh's points
-    (as the shadow and camera rays are: short segments that mostly hit nothing or the face)."""
+def bare_rays(scene, points, n_rays, threads, seed=0, query="occluded"):
+    """Rays per second of RayCaster.occluded (or .intersect) on segments from random points near
+    the mesh to points 300 mm beyond it (as the shadow and camera rays are: they leave the face
+    and mostly hit nothing)."""
     rng = np.random.default_rng(seed)
     a = points[rng.integers(0, len(points), n_rays)] + rng.normal(0, 1.0, (n_rays, 3))
     b = points[rng.integers(0, len(points), n_rays)] + rng.normal(0, 1.0, (n_rays, 3)) + [0, 0, 300.0]
     d = b - a
     chunks = np.array_split(np.arange(n_rays), max(threads * 8, 1))
-    scene.intersect(a[:1000], d[:1000], 1.0)               # warm-up
+    fn = getattr(scene, query)
+    fn(a[:1000], d[:1000], 1.0)                             # warm-up
     t0 = time.perf_counter()
     if threads == 1:
         for c in chunks:
-            scene.intersect(a[c], d[c], 1.0)
+            fn(a[c], d[c], 1.0)
     else:
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(lambda c: scene.intersect(a[c], d[c], 1.0), chunks))
+            list(pool.map(lambda c: fn(a[c], d[c], 1.0), chunks))
     return n_rays / (time.perf_counter() - t0)
 
 
@@ -139,13 +142,14 @@ def main(argv=None):
           f"({usable / (m * args.photos):.1%})")
     bare1 = bare_rays(scene, points, 4_000_000, 1)
     bare = bare_rays(scene, points, 4_000_000, args.threads) if args.threads > 1 else bare1
+    inter = bare_rays(scene, points, 4_000_000, args.threads, query="intersect")
     samples_rate = n_samples / t_map
     ray_rate = rays / t_map
-    print(f"bare Embree: {bare1 / 1e6:.2f} M rays/s on 1 thread, {bare / 1e6:.2f} M rays/s on {args.threads}")
+    print(f"bare Embree occlusion rays (what the map traces): {bare1 / 1e6:.2f} M rays/s on 1 thread, "
+          f"{bare / 1e6:.2f} M rays/s on {args.threads}; RayCaster.intersect {inter / 1e6:.2f} M rays/s")
     print(f"reverse map: {samples_rate / 1e6:.2f} M texel samples/s, {ray_rate / 1e6:.2f} M rays/s")
     print(f"ratio texel samples/s : bare rays/s = {samples_rate / bare:.0%} (goal >= 50 %); "
           f"rays/s : bare rays/s = {ray_rate / bare:.0%}")
-
 
 if __name__ == "__main__":
     main()

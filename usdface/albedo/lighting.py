@@ -132,10 +132,13 @@ def light_samples_towards(light: Light, receivers, n: int, k=None) -> np.ndarray
     rho = np.where(inside, 0.0, r * np.sqrt(np.clip(1.0 - (r / d) ** 2, 0.0, 1.0)))
     centre = c - np.where(inside, 0.0, r * r / d)[:, None] * w
     # A frame orthogonal to each w (the branch avoids a helper vector parallel to w).
-    a = np.where(np.abs(w[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(w, a)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(w, e1)
+    # e1 = unit(w x x) or unit(w x y) (whichever is far from parallel), e2 = w x e1, written out.
+    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+    use_x = np.abs(wx) < 0.9
+    zero = np.zeros_like(wx)
+    e1 = np.where(use_x[:, None], np.stack([zero, wz, -wy], 1), np.stack([-wz, zero, wx], 1))
+    e1 /= np.sqrt(np.einsum("ij,ij->i", e1, e1))[:, None]
+    e2 = np.stack([wy * e1[:, 2] - wz * e1[:, 1], wz * e1[:, 0] - wx * e1[:, 2], wx * e1[:, 1] - wy * e1[:, 0]], 1)
     s = _disk_points(n)
     if k is not None:
         s = s[np.asarray(k)]

@@ -64,6 +64,10 @@ from usdface.io.lights import Light
 
 #: Default texels per block (bounds the working memory to some tens of MB per worker).
 BLOCK = 16384
+#: Pass 1 traces every STRIDE-th light point per texel, interleaved over 2 x 2 texels.
+STRIDE = 4
+#: Texels around a blocked sparse ray (or an untraced texel) that trace all points in pass 2.
+SPARSE_RADIUS = 2
 
 
 class TexelSamples(NamedTuple):
@@ -198,125 +202,202 @@ def _texel_class(hit_count: np.ndarray, total: np.ndarray) -> np.ndarray:
 
 
 def _ray_targets(light: Light, centroid: np.ndarray, t_s: np.ndarray, rank: np.ndarray, count: np.ndarray,
-                 n_points: int, j: int):
+                 n: int, stride: int, phase):
     """The shadow rays of one light for samples of rank ``rank`` among their texel's ``count`` valid
     samples (``t_s`` (S,) their texel in ``centroid`` (T, 3)): (sample index (R,), target point (R, 3)).
-    A sphere's points are those of its silhouette seen from the texel's centroid (over a texel far
-    smaller than the light's distance the silhouette moves by a negligible fraction of its size).
-    See the module, step 3."""
+
+    Texel t uses the points ``k = phase[t] + stride * i`` of the light's n (all of them for stride 1),
+    shared round-robin among its samples (rank r gets i = r, r + count, ...). A sphere's points are
+    those of its silhouette seen from the texel's centroid (over a texel far smaller than the
+    light's distance the silhouette moves by a negligible fraction of its size)."""
     if light.shape == "point":
         return np.arange(len(t_s)), np.broadcast_to(np.asarray(light.position, np.float64), (len(t_s), 3))
-    n = max(n_points, j)
-    per = (n - rank + count - 1) // count                         # points of sample s: rank, rank + count, ...
+    n_sub = n // stride
+    per = np.maximum((n_sub - rank + count - 1) // count, 0)
     rep = np.repeat(np.arange(len(t_s)), per)
     m = np.arange(len(rep)) - np.repeat(np.cumsum(per) - per, per)
     k = rank[rep] + count[rep] * m
+    if stride > 1:
+        k = phase[t_s[rep]] + stride * k
     if light.shape == "sphere":                                    # receiver dependent
-        return rep, lighting.light_samples_towards(light, centroid, n)[t_s[rep], k]
+        return rep, lighting.light_samples_towards(light, centroid[t_s[rep]], n, k)
     return rep, lighting.light_samples(light, n)[k]
 
 
-def _block(sl, samples: TexelSamples, image, gain, rot, trans, camera, bounds, lights_f, cam_f,
-           scene: RayCaster, light_rays: int, offset_mm: float, stop_mm: float, n_quad: int):
-    """The reverse map of texels ``sl`` (a slice) of one photograph: a tuple of per-texel arrays."""
-    valid = samples.valid[:, sl]                                   # (J, B)
-    j, b = valid.shape
-    tb, jj = np.nonzero(valid.T)                                   # samples in texel-major order
-    pos = samples.positions[jj, sl.start + tb].astype(np.float64)  # (S, 3) face frame
-    nrm = samples.normals[jj, sl.start + tb].astype(np.float64)
-    count = np.bincount(tb, minlength=b)
-    rank = np.arange(len(tb)) - (np.cumsum(count) - count)[tb]
-    n_lights = len(lights_f)
-    rays = 0
+class _Samples(NamedTuple):
+    """The valid samples of a block of texels in one photograph (texel-major order)."""
 
-    # 1. Culling: front-facing, inside the image (and where the lens model holds).
-    view = cam_f - pos
-    cos_e_s = np.einsum("ij,ij->i", nrm, view) / _norm(view)
-    pc = pos @ rot.T + trans                                       # camera frame
+    tb: np.ndarray        # (S,) texel within the block
+    pos: np.ndarray       # (S, 3) face frame
+    nrm: np.ndarray       # (S, 3)
+    origin: np.ndarray    # (S, 3) ray origins, offset along the normal
+    count: np.ndarray     # (B,) valid samples per texel (all of them, also where not kept)
+    rank: np.ndarray      # (S,) rank of the sample among its texel's
+    cos_e: np.ndarray     # (S,)
+    px: np.ndarray | None       # unused
+    in_img: np.ndarray | None   # (S,) bool, inside the image (pass 1)
+    centroid: np.ndarray  # (B, 3) mean position of the valid samples
+    mean_n: np.ndarray    # (B, 3) mean normal (not unit)
+
+
+class _Flat(NamedTuple):
+    """The valid samples of all texels, texel-major (the same for every photograph)."""
+
+    tex: np.ndarray       # (S,) texel of each sample
+    start: np.ndarray     # (M + 1,) texel t's samples are start[t]:start[t + 1]
+    pos: np.ndarray       # (S, 3) float64
+    nrm: np.ndarray       # (S, 3)
+    rank: np.ndarray      # (S,)
+    count: np.ndarray     # (M,)
+    centroid: np.ndarray  # (M, 3)
+    mean_n: np.ndarray    # (M, 3), not unit
+
+
+_FLAT: list = []   # [(samples.positions, samples.valid, _Flat)]: the last layout, reused across photographs
+
+
+def _flat(samples: TexelSamples) -> _Flat:
+    """The texel-major layout of ``samples`` (cached for the last TexelSamples seen: the arrays are
+    compared by identity and kept alive, so a reused id cannot match)."""
+    if _FLAT and _FLAT[0][0] is samples.positions and _FLAT[0][1] is samples.valid:
+        return _FLAT[0][2]
+    tex, jj = np.nonzero(samples.valid.T)
+    pos = samples.positions[jj, tex].astype(np.float64)
+    nrm = samples.normals[jj, tex].astype(np.float64)
+    m = len(samples.index)
+    count = np.bincount(tex, minlength=m)
+    start = np.concatenate([[0], np.cumsum(count)])
+    rank = np.arange(len(tex)) - start[tex]
+    k = np.maximum(count, 1)[:, None]
+    centroid = np.stack([np.bincount(tex, v, minlength=m) for v in pos.T], axis=1) / k
+    mean_n = np.stack([np.bincount(tex, v, minlength=m) for v in nrm.T], axis=1) / k
+    flat = _Flat(tex, start, pos, nrm, rank, count, centroid, mean_n)
+    _FLAT[:] = [(samples.positions, samples.valid, flat)]
+    return flat
+
+
+def _project(pos, rot, trans, camera: Camera, bounds):
+    """Image positions (N, 2) of face-frame points and whether they fall inside the image (N,)."""
+    pc = np.einsum("ij,nj->ni", rot, pos) + trans                  # camera frame
     z = pc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         xn, yn = pc[:, 0] / z, pc[:, 1] / z
     w, h = camera.image_size
-    in_norm = (z > 1e-6) & (xn >= bounds[0]) & (xn <= bounds[1]) & (yn >= bounds[2]) & (yn <= bounds[3])
+    ok = (z > 1e-6) & (xn >= bounds[0]) & (xn <= bounds[1]) & (yn >= bounds[2]) & (yn <= bounds[3])
     px = np.zeros((len(pos), 2))
-    px[in_norm] = camera.distort_normalized(np.stack([xn[in_norm], yn[in_norm]], 1))
-    in_img = in_norm & (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
-    cand = np.flatnonzero((cos_e_s > 0) & in_img)
-    origin = pos + offset_mm * nrm
-    # 2. Rays to the camera: the visibility class.
-    seen = np.zeros(len(pos), bool)
+    px[ok] = camera.distort_normalized(np.stack([xn[ok], yn[ok]], 1))
+    ok &= (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
+    return px, ok
+
+
+def _samples(sl, samples: TexelSamples, cam_f, offset_mm, keep=None) -> _Samples:
+    """The samples of texels ``sl`` (only texels with ``keep`` (B,) when given): positions, normals,
+    ray origins, cosines to the camera. Image positions are filled in by the caller."""
+    fl = _flat(samples)
+    a, b = fl.start[sl.start], fl.start[sl.stop]
+    tb = fl.tex[a:b] - sl.start
+    pos, nrm, rank = fl.pos[a:b], fl.nrm[a:b], fl.rank[a:b]
+    if keep is not None:
+        sel = np.flatnonzero(keep[tb])
+        tb, pos, nrm, rank = tb[sel], pos[sel], nrm[sel], rank[sel]
+    view = cam_f - pos
+    cos_e = np.einsum("ij,ij->i", nrm, view) / _norm(view)
+    return _Samples(tb, pos, nrm, pos + offset_mm * nrm, fl.count[sl], rank, cos_e, None, None,
+                    fl.centroid[sl], fl.mean_n[sl])
+
+
+def _light_rays(sm: _Samples, todo: np.ndarray, lights_f, scene: RayCaster, n: int, stride: int, phase,
+                stop_mm: float):
+    """Shadow rays for the (texel, light) pairs ``todo`` (B, L) bool: rays that reach the light and
+    rays tried per pair ((B, L) int each; a point below the sample's tangent plane, or a sample
+    behind a one-sided light, is tried and fails without a ray), and the rays traced."""
+    b = len(sm.count)
+    reached = np.zeros((b, len(lights_f)), np.int64)
+    tried = np.zeros((b, len(lights_f)), np.int64)
+    rays = 0
+    for li, light in enumerate(lights_f):
+        sel = np.flatnonzero(todo[sm.tb, li])
+        if sel.size == 0:
+            continue
+        t_s = sm.tb[sel]
+        rep, q = _ray_targets(light, sm.centroid, t_s, sm.rank[sel], sm.count[t_s], n, stride, phase)
+        s_r = sel[rep]
+        ok = np.einsum("ij,ij->i", q - sm.pos[s_r], sm.nrm[s_r]) > 0   # above the sample's tangent plane
+        if light.normal is not None:                                   # in front of a one-sided emitter
+            ok &= (sm.pos[s_r] - light.position) @ light.normal > 0
+        idx = np.flatnonzero(ok)
+        reach = np.zeros(len(rep), bool)
+        if idx.size:
+            o = sm.origin[s_r[idx]]
+            reach[idx] = _unblocked(scene, o, q[idx] - o, stop_mm)
+            rays += idx.size
+        reached[:, li] = np.bincount(t_s[rep], reach, minlength=b)
+        tried[:, li] = np.bincount(t_s[rep], minlength=b)
+    return reached, tried, rays
+
+
+def _pass1(sl, samples, rot, trans, camera, bounds, lights_f, cam_f, scene, n, phase, offset_mm, stop_mm):
+    """Camera rays (the visibility class) and the sparse, interleaved shadow rays of texels ``sl``."""
+    sm = _samples(sl, samples, cam_f, offset_mm)
+    b = len(sm.count)
+    front = np.flatnonzero(sm.cos_e > 0)                           # cull before projecting and tracing
+    in_img = np.zeros(len(sm.tb), bool)
+    in_img[front] = _project(sm.pos[front], rot, trans, camera, bounds)[1]
+    sm = sm._replace(in_img=in_img)
+    cand = np.flatnonzero(in_img)
+    seen = np.zeros(len(sm.tb), bool)
     if cand.size:
-        seen[cand] = _unblocked(scene, origin[cand], cam_f - origin[cand], stop_mm)
-        rays += cand.size
-    visible = _texel_class(np.bincount(tb, seen, minlength=b), count)
-    inside = np.bincount(tb, in_img, minlength=b) == count
-    cos_e = np.bincount(tb, np.maximum(cos_e_s, 0.0), minlength=b) / np.maximum(count, 1)
-
-    # 3. Rays to the lights, for fully visible texels inside the image: the lighting classes.
-    lit = np.zeros((b, n_lights), np.uint8)
+        seen[cand] = _unblocked(scene, sm.origin[cand], cam_f - sm.origin[cand], stop_mm)
+    visible = _texel_class(np.bincount(sm.tb, seen, minlength=b), sm.count)
+    inside = np.bincount(sm.tb, sm.in_img, minlength=b) == sm.count
+    cos_e = np.bincount(sm.tb, np.maximum(sm.cos_e, 0.0), minlength=b) / np.maximum(sm.count, 1)
     go = (visible == 2) & inside
-    s_go = np.flatnonzero(go[tb])
-    t_go = np.flatnonzero(go)
-    # Per texel: the centroid of its valid samples and the mean of their normals (not unit).
-    local = np.full(b, -1)
-    local[t_go] = np.arange(len(t_go))
-    sums = np.stack([np.bincount(tb, w, minlength=b) for w in (*pos.T, *nrm.T)], axis=1)[t_go]
-    centroid = sums[:, :3] / count[t_go, None]
-    mean_n = sums[:, 3:] / count[t_go, None]
-    if s_go.size:
-        n_g, o_g, t_g = nrm[s_go], origin[s_go], tb[s_go]
-        r_g, c_g, l_g = rank[s_go], count[t_g], local[t_g]
-        p_g = pos[s_go]
-        for li, light in enumerate(lights_f):
-            rep, q = _ray_targets(light, centroid, l_g, r_g, c_g, light_rays, j)
-            ok = np.einsum("ij,ij->i", q - p_g[rep], n_g[rep]) > 0   # above the sample's tangent plane
-            if light.normal is not None:                           # in front of a one-sided emitter
-                ok &= (p_g[rep] - light.position) @ light.normal > 0
-            idx = np.flatnonzero(ok)
-            reach = np.zeros(len(rep), bool)
-            if idx.size:
-                o = o_g[rep[idx]]
-                reach[idx] = _unblocked(scene, o, q[idx] - o, stop_mm)
-                rays += idx.size
-            lit[:, li] = _texel_class(np.bincount(t_g[rep], reach, minlength=b), np.bincount(t_g[rep], minlength=b))
-    usable = go & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1)
+    todo = np.repeat(go[:, None], len(lights_f), axis=1)
+    reached, tried, rays = _light_rays(sm, todo, lights_f, scene, n, STRIDE, phase[sl], stop_mm)
+    return visible, inside, cos_e, reached == tried, rays + cand.size
 
-    # 4. Radiance and irradiance (only where usable): E from the fully lit lights. The lights are
-    # hundreds of mm away, so over a texel E = n . V (V the vector irradiance) is linear in the
-    # normal and V constant to ~(texel / distance)^2: mean_j E_j = |mean_j n_j| E(centroid, their
-    # unit mean normal), one irradiance per texel rather than J.
+
+def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
+           offset_mm, stop_mm, n_quad):
+    """The lighting classes of texels ``sl`` (all n points where ``suspect`` (B, L), full elsewhere
+    where ``full`` (B, L)), then radiance / irradiance where usable."""
+    traced = np.any(full[sl] | suspect[sl], axis=1)
+    sm = _samples(sl, samples, cam_f, offset_mm, keep=traced)
+    b = len(sm.count)
+    reached, tried, rays = _light_rays(sm, suspect[sl], lights_f, scene, n, 1, None, stop_mm)
+    lit = np.where(suspect[sl], _texel_class(reached, tried), np.where(full[sl], 2, 0)).astype(np.uint8)
+    usable = np.any(full[sl] | suspect[sl], axis=1) & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1)
+    # Radiance and irradiance (only where usable), E from the fully lit lights (the module, step 4).
     e_sum = np.zeros((b, 3))
     v_sum = np.zeros((b, 3))
-    n_sum = np.zeros((b, 3))
-    val_sum = np.zeros((b, 3))
-    u_loc = np.flatnonzero(usable[t_go])                            # usable texels, indices into t_go
-    if u_loc.size:
-        t_u = t_go[u_loc]
-        length = np.linalg.norm(mean_n[u_loc], axis=1)
-        unit_n = mean_n[u_loc] / length[:, None]
+    n_unit = np.zeros((b, 3))
+    val = np.zeros((b, 3))
+    t_u = np.flatnonzero(usable)
+    if t_u.size:
+        length = np.linalg.norm(sm.mean_n[t_u], axis=1)
+        unit_n = sm.mean_n[t_u] / length[:, None]
         for li, light in enumerate(lights_f):
             f = np.flatnonzero(lit[t_u, li] == 2)
             if f.size:
-                e_l, v_l = lighting.vector_irradiance(centroid[u_loc[f]], unit_n[f], light, n_quad)
+                e_l, v_l = lighting.vector_irradiance(sm.centroid[t_u[f]], unit_n[f], light, n_quad)
                 e_sum[t_u[f]] += e_l * length[f, None]
                 v_sum[t_u[f]] += v_l
-        n_sum[t_u] = unit_n
-        s_u = np.flatnonzero(usable[tb])
-        value = _bilinear(image, px[s_u])
+        n_unit[t_u] = unit_n
+        s_u = np.flatnonzero(usable[sm.tb])
+        value = _bilinear(image, _project(sm.pos[s_u], rot, trans, camera, bounds)[0])
         for c in range(3):
-            val_sum[:, c] = np.bincount(tb[s_u], value[:, c], minlength=b)
-        val_sum /= np.maximum(count, 1)[:, None]                   # mean_j value_j
+            val[:, c] = np.bincount(sm.tb[s_u], value[:, c], minlength=b)
+        val /= np.maximum(sm.count, 1)[:, None]                      # mean_j value_j
     usable &= np.all(e_sum > 0, axis=1)
     refl = np.full((b, 3), np.nan)
-    refl[usable] = gain * val_sum[usable] / e_sum[usable]
+    refl[usable] = gain * val[usable] / e_sum[usable]
     usable &= np.all(np.isfinite(refl), axis=1)
     refl[~usable] = np.nan
     vn = np.linalg.norm(v_sum, axis=1)
-    nn = np.linalg.norm(n_sum, axis=1)
-    ok = (vn > 0) & (nn > 0)
     cos_i = np.zeros(b)
-    cos_i[ok] = np.einsum("ij,ij->i", n_sum[ok], v_sum[ok]) / (vn[ok] * nn[ok])
-    return refl, np.maximum(cos_i, 0.0), cos_e, visible, lit, usable, inside, rays
+    ok = usable & (vn > 0)
+    cos_i[ok] = np.einsum("ij,ij->i", n_unit[ok], v_sum[ok]) / vn[ok]
+    return refl, np.maximum(cos_i, 0.0), lit, usable, rays
 
 
 def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, camera: Camera, lights,
@@ -353,22 +434,51 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     gain = np.asarray(gain, np.float64).reshape(3)
     bounds = _normalised_bounds(camera)
     n_tex = len(samples.index)
+    n_lights = len(lights_f)
+    j = samples.valid.shape[0]
+    n = max(int(light_rays), j)
+    n = -(-n // STRIDE) * STRIDE                                       # a multiple of the interleave
     slices = [slice(a, min(a + block, n_tex)) for a in range(0, n_tex, block)]
-    args = (samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, light_rays, offset_mm,
-            stop_mm, n_quad)
-    workers = threads or os.cpu_count() or 1
-    if workers > 1 and len(slices) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            parts = list(pool.map(lambda s: _block(s, *args), slices))
-    else:
-        parts = [_block(s, *args) for s in slices]
-    if not parts:
+    workers = max(1, min(threads or os.cpu_count() or 1, len(slices)))
+
+    def run(fn, *args):
+        if workers > 1:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                return list(pool.map(lambda s: fn(s, *args), slices))
+        return [fn(s, *args) for s in slices]
+
+    if n_tex == 0:
         z = np.zeros(0)
         return PhotoMap(np.zeros((0, 3), np.float32), z.astype(np.float32), z.astype(np.float32),
-                        z.astype(np.uint8), np.zeros((0, len(lights)), np.uint8), z.astype(bool), 0, z.astype(bool))
-    cat = [np.concatenate([p[k] for p in parts]) for k in range(7)]
-    return PhotoMap(cat[0].astype(np.float32), cat[1].astype(np.float32), cat[2].astype(np.float32), cat[3],
-                    cat[4], cat[5], int(sum(p[7] for p in parts)), cat[6])
+                        z.astype(np.uint8), np.zeros((0, n_lights), np.uint8), z.astype(bool), 0, z.astype(bool))
+    # Pass 1: camera rays; sparse shadow rays, interleaved over 2 x 2 texels (texel (r, c) takes the
+    # light points k = phase + 4 i, phase = 2 (r mod 2) + (c mod 2)).
+    row, col = np.divmod(samples.index, samples.size)
+    phase = 2 * (row % 2) + (col % 2)
+    parts = run(_pass1, samples, rot, trans, camera, bounds, lights_f, cam_f, scene, n, phase, offset_mm, stop_mm)
+    visible, inside, cos_e, clear = (np.concatenate([p[k] for p in parts]) for k in range(4))
+    rays = sum(p[4] for p in parts)
+    go = (visible == 2) & inside
+    # A (texel, light) pair is clear when every sparse ray within ``SPARSE_RADIUS`` texels (which
+    # together try all n points, each from within half a millimetre) reached the light and every
+    # texel there was traced; the others are suspect and trace all n points in pass 2.
+    size = samples.size
+    k = 2 * SPARSE_RADIUS + 1
+    import cv2
+
+    kernel = np.ones((k, k), np.uint8)
+    full = np.zeros((n_tex, n_lights), bool)
+    for li in range(n_lights):
+        bad = np.ones(size * size, np.uint8)
+        bad[samples.index] = ~(go & clear[:, li])
+        full[:, li] = go & (cv2.dilate(bad.reshape(size, size), kernel).ravel()[samples.index] == 0)
+    suspect = go[:, None] & ~full
+    parts = run(_pass2, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
+                offset_mm, stop_mm, n_quad)
+    refl, cos_i, lit, usable = (np.concatenate([p[k] for p in parts]) for k in range(4))
+    rays += sum(p[4] for p in parts)
+    return PhotoMap(refl.astype(np.float32), cos_i.astype(np.float32), cos_e.astype(np.float32), visible, lit,
+                    usable, int(rays), inside)
 
 
 def occluder_mesh(skin, eyes=(), hat_points_faces=None, hat_to_face=None) -> tuple[np.ndarray, np.ndarray]:
