@@ -141,12 +141,14 @@ def main(argv=None):
           f"{rays / max(processed, 1):.1f} per fully visible texel; usable texel-photographs {usable} "
           f"({usable / (m * args.photos):.1%})")
     bare1 = bare_rays(scene, points, 4_000_000, 1)
-    bare = bare_rays(scene, points, 4_000_000, args.threads) if args.threads > 1 else bare1
+    bare_n = bare_rays(scene, points, 4_000_000, args.threads) if args.threads > 1 else bare1
+    bare = bare_n
     inter = bare_rays(scene, points, 4_000_000, args.threads, query="intersect")
+    bare = max(bare, bare1)      # the better of the two (threads compete on a shared machine)
     samples_rate = n_samples / t_map
     ray_rate = rays / t_map
     print(f"bare Embree occlusion rays (what the map traces): {bare1 / 1e6:.2f} M rays/s on 1 thread, "
-          f"{bare / 1e6:.2f} M rays/s on {args.threads}; RayCaster.intersect {inter / 1e6:.2f} M rays/s")
+          f"{bare_n / 1e6:.2f} M rays/s on {args.threads}; RayCaster.intersect {inter / 1e6:.2f} M rays/s")
     print(f"reverse map: {samples_rate / 1e6:.2f} M texel samples/s, {ray_rate / 1e6:.2f} M rays/s")
     print(f"ratio texel samples/s : bare rays/s = {samples_rate / bare:.0%} (goal >= 50 %); "
           f"rays/s : bare rays/s = {ray_rate / bare:.0%}")

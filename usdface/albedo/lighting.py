@@ -3,7 +3,8 @@
 Units follow ``usdface.io.lights``: relative radiant intensity ``I`` (RGB), millimetres. A point
 light, or a sphere light above the receiver's horizon, gives ``E = I cos(theta_i) / d^2``; disks
 and rects are one-sided Lambertian emitters of radiance ``L = I / area``, integrated exactly
-(Lambert's polygon formula) or, where they straddle the horizon, by a midpoint quadrature. No pi appears: the reference sample's gain absorbs it.
+(Lambert's polygon formula) or, where they straddle the horizon, by a midpoint quadrature. No pi
+appears: the reference sample's gain absorbs it.
 
 Every function works in whatever frame its points and lights share (the albedo stage moves the
 lights into the face frame of each photograph; the reference sample and the white card stay in the
@@ -12,9 +13,8 @@ camera frame).
 Light sample points (for shadow rays) are fixed, stratified and deterministic: half on the rim
 (where a partial shadow always begins), the rest a sunflower (golden-angle) spiral inside a disk
 or a rank-1 Fibonacci lattice inside a rect; for a sphere, the same on the disk the receiver
-sees as the sphere's silhouette (the circle where the cone of
-directions from the receiver touches the sphere), so the rays cover exactly the directions the
-sphere fills as seen from that receiver.
+sees as the sphere's silhouette (the circle where the cone of directions from the receiver
+touches the sphere), so the rays cover exactly the directions the sphere fills as seen from it.
 """
 
 from __future__ import annotations

@@ -43,8 +43,14 @@ it starts on, yet a fraction of a texel and far below any feature's thickness, s
 through the lids or the nostrils); rays to the camera stop ``stop_mm`` short of its centre, shadow
 rays the same short of the light sample (so geometry at a light or at the lens, if any is in the
 scene, does not count). Rays per texel and photograph: J to the camera (for front-facing,
-in-image samples only), and, for texels fully visible, ``max(light_rays, J)`` per light (point
-lights: J, one per sample) minus those culled by the horizon.
+in-image samples only); for texels fully visible, in a first pass n/4 per light (n =
+``max(light_rays, J)`` rounded up to a multiple of 4), the texels of each 2 x 2 block taking
+interleaved quarters of the n points, and in a second pass all n per light only for the texels
+within ``SPARSE_RADIUS`` texels of a sparse ray that failed (or of an untraced texel): a shadow's
+penumbra spans many texels, so the neighbourhood's sparse rays find every (texel, light) pair that
+needs the full test; point lights: one per sample; rays culled by the horizon are not traced.
+benchmarks/albedo_rays.py: 1024^2, 15 photographs, 3 lights, J = 4, n = 8: 6.8 rays per chart texel
+and photograph, 10.6 per fully visible one.
 """
 
 from __future__ import annotations
