@@ -578,3 +578,36 @@ def test_a_shared_temporary_folder_is_never_an_outer_workspace(tmp_path):
         assert find_workspace(shared) == shared  # the folder itself still is, when the output is there
     finally:
         os.chmod(shared, stat.S_IRWXU)
+
+
+def test_a_failed_run_removes_the_product_folders_it_made(tmp_path):
+    """A stage that fails leaves no empty product folders behind (albedo.textures/, capture-sample's stills/,
+    ...), and keeps folders that were there before or that hold something else."""
+    from dataclasses import dataclass
+
+    from usdface.contract import Stage
+    from usdface.errors import UsdFaceError
+    from usdface.pipeline import run_stage
+
+    @dataclass
+    class NoParams:
+        pass
+
+    made = []
+
+    def run(inputs, output, params):
+        made.extend(p.parent for p in output.products.values())
+        output.temp("texture").write_text("half")
+        raise UsdFaceError("the photographs are unusable")
+
+    stage = Stage(name="failing", help="", params=NoParams, inputs={}, output="x.usda", suffixes=(".usda",), run=run,
+                  products=lambda out, params: {"texture": out.parent / "x.textures" / "deep" / "a.exr",
+                                                "other": out.parent / "keep" / "b.exr"})
+    keep = tmp_path / "keep"
+    keep.mkdir()
+    (keep / "mine.txt").write_text("not usdface's")
+    with pytest.raises(UsdFaceError, match="unusable"):
+        run_stage(stage, {}, tmp_path / "x.usda", log=lambda m: None, workspace=tmp_path)
+    assert (tmp_path / "x.textures" / "deep") in made  # the runner had made it for the stage
+    assert not (tmp_path / "x.textures").exists()
+    assert keep.is_dir() and (keep / "mine.txt").is_file() and len(list(keep.iterdir())) == 1

@@ -72,6 +72,7 @@ REGISTRY: dict[str, str] = {
     "board": "usdface.capture.stage:BOARD",
     "calibrate": "usdface.capture.stage:CALIBRATE",
     "camera": "usdface.capture.stage:CAMERA",
+    "albedo": "usdface.albedo.stage:ALBEDO",
 }
 
 STATE_DIR = ".usdface"
@@ -297,6 +298,7 @@ class Run:
     key: str
     input_hashes: dict
     input_record: dict
+    created_folders: list = field(default_factory=list)
 
 
 def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
@@ -372,9 +374,12 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
     check_output_file(output, stage.suffixes, f"the output must be a {'/'.join(stage.suffixes)} file",
                       create_folder=create_folder)
     products = stage.product_paths(output, params)
+    created = []  # the companion products' folders made here: removed again if the run fails while empty
     for name, path in products.items():
         if name != "main":
+            missing = [d for d in [path.parent, *path.parent.parents] if str(d) not in ("", ".") and not d.exists()]
             check_output_file(path, create_folder=True)
+            created += [d for d in missing if d not in created]
     in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
     for name, path in products.items():
         for p in in_files:
@@ -387,7 +392,7 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
                "inputs": hashes, "input_paths": {k: v["path"] for k, v in record.items()},
                "products": {k: p.name for k, p in products.items()}}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
-    return Run(stage, inputs, output, params, products, key, hashes, record)
+    return Run(stage, inputs, output, params, products, key, hashes, record, created)
 
 
 def is_current(run: Run, workspace: Workspace) -> bool:
@@ -477,6 +482,10 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
                 for tmp in out.temps.values():
                     with contextlib.suppress(OSError):
                         tmp.unlink()
+                # the product folders this run made, deepest first, when nothing else was put there
+                for d in sorted(run.created_folders, key=lambda d: len(d.parts), reverse=True):
+                    with contextlib.suppress(OSError):
+                        d.rmdir()
             raise
     for note in result.notes:
         log(f"{stage.name}: {note}")

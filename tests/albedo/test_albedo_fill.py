@@ -135,3 +135,27 @@ def test_push_pull_odd_sizes():
     assert out.shape == img.shape and np.isfinite(out).all()
     np.testing.assert_array_equal(out[w], img[w])
     assert out.min() >= img[w].min() - 1e-12 and out.max() <= img[w].max() + 1e-12  # convex combinations
+
+
+def test_a_hole_reaching_the_edge_stays_within_the_known_range():
+    """An accelerating ramp whose bottom rows are missing up to the chart's edge: the thin plate alone carries
+    the slope on and overshoots without bound; far from the data (beyond 2 x 16 texels) the fill is
+    push-pull's, bounded by the known values, and it changes smoothly in between."""
+    from usdface.albedo.fill import fill_holes, push_pull, solve_holes
+
+    s = 128
+    y = np.linspace(0, 1, s)[:, None] * np.ones((1, s))
+    image = (0.2 + 0.5 * y ** 2)[..., None].repeat(3, axis=2)
+    chart = np.ones((s, s), bool)
+    known = chart.copy()
+    known[-60:] = False  # the bottom rows, up to the chart's edge
+    filled, mask = fill_holes(image, known, chart)
+    assert mask[-60:].all() and not mask[:-60].any()
+    kv = image[known]
+    far = filled[-27:]  # 33 texels and more from the last known row
+    assert far.max() <= kv.max() + 1e-6 and far.min() >= kv.min() - 1e-6
+    assert np.abs(np.diff(filled[..., 0], axis=0)).max() < 0.02  # no step where the blend starts or ends
+    np.testing.assert_allclose(filled[known], image[known], atol=1e-6)
+    first = push_pull(image, known)
+    tp = solve_holes(np.where(known[..., None], image, first), ~known, chart, "biharmonic", prior=first)
+    assert tp[-1].max() > kv.max() + 0.2  # the pure thin plate does run away here: the case is a real one

@@ -16,7 +16,10 @@ Two steps, both vectorised over texels:
    sum (u_x^2 + u_y^2) instead (C0 only); ``method="pushpull"`` keeps the push-pull values alone.
    By default a little membrane energy is added to the thin plate's (:data:`TENSION`, a tension
    spline): on real, textured albedo the pure thin plate carries a border texel's gradient (a
-   freckle, noise) far into the hole; the tension lets it die out over a few texels.
+   freckle, noise) far into the hole; the tension lets it die out over a few texels. In a hole that
+   reaches the chart's edge, far from the known texels (beyond ``max(16, S / 16)`` texels, blending
+   over as many again) the fill becomes the push-pull values: there the thin plate extrapolates
+   without bound (to white, seen under the hat's band), push-pull is bounded by the data.
 2. **The gutter outside the chart**: push-pull (Gortler et al. 1996, the Lumigraph's pyramid of
    weighted averages) from the filled chart, so that bilinear lookups and mip-maps (whose coarse
    levels average whole blocks of the texture) never read black across the chart's border. Push:
@@ -241,6 +244,20 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
     else:
         inside = solve_holes(np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first), holes,
                              chart | known, method, prior=first, tension=tension)
+    # A hole reaching the chart's edge (the scalp under the hat) leaves the thin plate free to extrapolate
+    # a ramp without bound (to white, or below zero) far from any data: beyond FAR texels from the
+    # nearest known texel the fill blends, over as many again, into the push-pull values (weighted
+    # averages of known texels, bounded by them); near the data it stays the thin plate (C1 at the border).
+    if method != "pushpull" and holes.any():
+        labels, n = ndimage.label(holes, structure=np.ones((3, 3)))
+        outside = ndimage.binary_dilation(np.pad(~chart, 1, constant_values=True), structure=np.ones((3, 3)))
+        edge = np.unique(labels[holes & outside[1:-1, 1:-1]])  # beyond the texture's border is outside too
+        open_holes = np.isin(labels, edge[edge > 0])  # holes the chart's edge bounds on some side
+        if open_holes.any():
+            far = max(16.0, x.shape[0] / 16.0)
+            dist = ndimage.distance_transform_edt(~known)
+            blend = np.where(open_holes, np.clip(dist / far - 1.0, 0.0, 1.0), 0.0)[..., None]
+            inside = (1.0 - blend) * inside + blend * first
     inside = np.where(known[..., None], x, inside)
     # The gutter from the whole (filled) chart, so it continues the holes' values too.
     source = chart | known

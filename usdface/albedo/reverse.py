@@ -408,7 +408,8 @@ def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f
 
 def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, camera: Camera, lights,
                       scene: RayCaster, *, light_rays: int = 8, block: int = BLOCK, offset_mm: float = 0.02,
-                      stop_mm: float = 0.5, n_quad: int = lighting.N_QUAD, threads: int | None = None) -> PhotoMap:
+                      stop_mm: float = 0.5, n_quad: int = lighting.N_QUAD, threads: int | None = None,
+                      visibility: bool = True) -> PhotoMap:
     """One photograph's reverse map: reflectance, cosines and visibility classes per texel (see the module).
 
     Parameters
@@ -423,11 +424,16 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     light_rays : shadow-ray points per light per texel (point lights: one per sample)
     block : texels per block; blocks run on ``threads`` threads (default: the CPUs; Embree and
         numpy release the GIL)
+    visibility : False skips the occlusion tests (the visibility classes switched off, for measuring
+        what they are worth: every front-facing sample inside the image counts as seen, every light
+        above its tangent plane as reaching it)
 
     Returns
     -------
     PhotoMap over the M texels of ``samples``
     """
+    if not visibility:
+        scene = _nothing()
     image = np.asarray(image_linear, np.float32)
     w, h = camera.image_size
     if image.shape[:2] != (h, w) or image.ndim != 3 or image.shape[2] != 3:
@@ -485,6 +491,12 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     rays += sum(p[4] for p in parts)
     return PhotoMap(refl.astype(np.float32), cos_i.astype(np.float32), cos_e.astype(np.float32), visible, lit,
                     usable, int(rays), inside)
+
+
+def _nothing() -> RayCaster:
+    """A scene nothing is hidden by: one degenerate triangle far outside any face."""
+    far = np.full((3, 3), 1e9)
+    return RayCaster(far, np.array([[0, 1, 2]]))
 
 
 def occluder_mesh(skin, eyes=(), hat_points_faces=None, hat_to_face=None) -> tuple[np.ndarray, np.ndarray]:

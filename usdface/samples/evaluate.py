@@ -99,8 +99,8 @@ def albedo_errors(estimate: np.ndarray, truth: np.ndarray, count: np.ndarray, *,
                   bright: float = 0.1) -> dict:
     """An albedo map against the true one, the way issue 12 measures it.
 
-    Over the texels seen by at least ``min_count`` photographs (``count`` (S, S), the merge's
-    photographs with a positive weight): per channel, the relative error ``|est - true| / true``
+    Over the texels of the true chart (true albedo above 0) seen by at least ``min_count``
+    photographs (``count`` (S, S), the merge's photographs with a positive weight): per channel, the relative error ``|est - true| / true``
     where the true albedo is above ``bright``, and the absolute error where it is not. Returns a
     dict with ``texels`` (how many were measured), ``mean_rel`` and ``p95_rel`` (3,), ``mean_abs``
     and ``p95_abs`` (3,) (NaN for a channel with no dark texels), ``median_ratio`` (3,) (est / true:
@@ -112,7 +112,9 @@ def albedo_errors(estimate: np.ndarray, truth: np.ndarray, count: np.ndarray, *,
     tru = np.asarray(truth, np.float64)
     if est.shape != tru.shape:
         raise ValueError(f"estimate {est.shape} and truth {tru.shape} differ")
-    seen = np.asarray(count) >= min_count
+    # the truth's chart (texel centres inside it): a texel on the chart's border the estimate maps from a
+    # jittered sample inside is outside the truth's
+    seen = (np.asarray(count) >= min_count) & np.all(tru > 0, axis=-1)
     e, t = est[seen], tru[seen]  # (K, 3)
     out = {"texels": int(seen.sum()), "mean_rel": np.full(3, np.nan), "p95_rel": np.full(3, np.nan),
            "mean_abs": np.full(3, np.nan), "p95_abs": np.full(3, np.nan), "median_ratio": np.full(3, np.nan),

@@ -1,0 +1,220 @@
+"""The albedo map from calibrated photographs (paper section 5.1), on arrays: the steps in order.
+
+:func:`calibrate_photos` turns 8-bit photographs into calibrated linear ones: the inverse
+response (Debevec-Malik from a bracket, :mod:`usdface.albedo.calibrate`), the flat field from the
+white card (its photograph divided by the irradiance the lights predict on it) and one gain per
+photograph from the reference sample (its known reflectance under the predicted irradiance: the
+camera's absolute scale and the lights' drift between photographs).
+
+:func:`albedo_map` maps every texel of the skin's chart into every photograph
+(:func:`usdface.albedo.reverse.photo_reflectance`: jittered samples over the texel, visibility
+classes by rays, radiance over irradiance), merges the per-photograph maps with the weight
+``(cos theta_i cos theta_e - c)^p`` (:mod:`usdface.albedo.merge`), fills the texels no photograph
+saw (:mod:`usdface.albedo.fill`) and derives the specular scale map (:mod:`usdface.albedo.specular`).
+
+Every step can be switched off (:class:`Steps`), for the measurement that each one matters
+(``benchmarks/albedo.py``): without visibility classes every front-facing texel inside the image
+is used; with a uniform weight every usable texel counts the same; without a flat field or a
+response the photographs are used as they are (codes / 255 for no response).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdface.albedo import calibrate, fill, lighting, merge, reverse, specular
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Which of the paper's steps run (all by default)."""
+
+    visibility: bool = True
+    weights: bool = True
+    flat_field: bool = True
+    response: bool = True
+    reference: bool = True
+    fill_holes: bool = True
+
+
+@dataclass
+class Calibration:
+    """What :func:`calibrate_photos` measured.
+
+    response : (256, 3) inverse response (relative linear exposure per code, 1 at code 128), or None
+    flat : (H, W, 3) flat field (1 at the image centre), or None
+    gains : (N, 3) per-photograph gains (reflectance = gain * linear / irradiance)
+    reference_linear : (N, 3) the reference sample's linear value in each photograph (None without one)
+    notes : list of str
+    """
+
+    response: np.ndarray | None
+    flat: np.ndarray | None
+    gains: np.ndarray
+    reference_linear: np.ndarray | None = None
+    notes: list = field(default_factory=list)
+
+
+def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarray:
+    """(H, W, 3) float32 relative linear exposure of a photograph: 8-bit through the inverse response
+    (codes / 255 without one); float images (linear EXR/TIFF) pass unchanged."""
+    if image.dtype == np.uint8:
+        if response is None:
+            return image.astype(np.float32) / np.float32(255.0)
+        return calibrate.linearise(image, response)
+    return np.asarray(image, np.float32)
+
+
+def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
+                     names=None, seed: int = 0) -> Calibration:
+    """Response, flat field and per-photograph gains.
+
+    Parameters
+    ----------
+    photos : list of N (H, W, 3) uint8 (or float32 linear) photographs
+    camera : :class:`usdface.io.capture.Camera`
+    rig : :class:`usdface.io.lights.Rig` (lights; reference sample and white card when present)
+    bracket : list of P (h, w, 3) uint8 exposures of one scene, optional; bracket_times : (P,) seconds
+    card : (H, W, 3) the white card's photograph, optional
+    names : N names for messages (the photographs' files)
+
+    Returns
+    -------
+    :class:`Calibration`
+    """
+    notes = []
+    response = None
+    if bracket is not None and steps.response:
+        response = calibrate.recover_response(bracket, bracket_times, seed=seed)
+        response = np.repeat(response, 3, axis=1)[:, :3] if response.shape[1] == 1 else response
+    elif steps.response and photos and np.asarray(photos[0]).dtype == np.uint8:
+        notes.append("no bracket: the photographs' codes are used as linear (give --bracket to measure the "
+                     "camera's response)")
+    flat = None
+    if card is not None and steps.flat_field and rig.card is not None:
+        card_lin = linearise_photo(np.asarray(card), response)
+        predicted, mask = lighting.plane_irradiance(camera, rig.card, rig.lights)
+        flat = calibrate.flat_field(card_lin, predicted, mask=mask)
+    elif card is not None and rig.card is None:
+        notes.append("a white-card photograph but no white_card in lights.json: no flat field")
+    n = len(photos)
+    gains = np.ones((n, 3))
+    ref_lin = None
+    if rig.reference is not None and steps.reference:
+        mask = lighting.patch_mask(camera, rig.reference)
+        e_ref = float(np.mean(lighting.patch_irradiance(rig.reference, rig.lights)))
+        measured, clipped = [], []
+        for img in photos:
+            img = np.asarray(img)
+            lin = linearise_photo(img, response)
+            if flat is not None:
+                lin = calibrate.apply_flat_field(lin, flat)
+            px = lin[mask]
+            measured.append(px.mean(axis=0))
+            clipped.append(float(np.mean(np.any(img[mask] >= 250, axis=-1))) if img.dtype == np.uint8 else 0.0)
+        ref_lin = np.asarray(measured, np.float64)
+        gains = calibrate.reference_scale(ref_lin, rig.reference.reflectance, np.full(n, e_ref),
+                                          clipped_fraction=np.asarray(clipped), names=names)
+    elif rig.reference is None:
+        notes.append("no reference_sample in lights.json: the albedo is relative (one unknown scale)")
+    return Calibration(response, flat, gains, ref_lin, notes)
+
+
+@dataclass
+class AlbedoResult:
+    """The maps (each ``size x size``; row 0 is v = 1) and what went into them.
+
+    albedo : (S, S, 3) float32 linear reflectance (holes filled, a gutter outside the chart)
+    specular : (S, S) float32 specular scale in [0, 1]
+    confidence : (S, S) float32 the merge's sum of weights (0 where filled)
+    count : (S, S) int32 photographs with a positive weight
+    filled : (S, S) bool texels of the chart no photograph saw (filled from their surroundings)
+    chart : (S, S) bool texels inside the UV chart
+    per_photo : list of N (S, S, 3) float32 per-photograph reflectance maps (NaN where unusable), kept
+        only with ``keep_photo_maps``; weights likewise (S, S)
+    rays : int, rays traced; samples : int, texel samples mapped
+    """
+
+    albedo: np.ndarray
+    specular: np.ndarray
+    confidence: np.ndarray
+    count: np.ndarray
+    filled: np.ndarray
+    chart: np.ndarray
+    per_photo: list
+    weights: list
+    rays: int
+    samples: int
+
+
+def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size: int, gains=None,
+               n_samples: int = 4, light_rays: int = 4, c: float = 0.2, p: float = 4.0, seed: int = 0,
+               steps: Steps = Steps(), keep_photo_maps: bool = False, progress=None) -> AlbedoResult:
+    """The merged albedo and specular maps of the skin's chart.
+
+    Parameters
+    ----------
+    photos_linear : list of N (H, W, 3) float32 calibrated linear photographs (flat-fielded)
+    face_to_cam : (N, 4, 4) face frame -> camera frame of each photograph
+    camera : Camera; rig : Rig (its lights)
+    skin : dict with ``points`` (V, 3), ``faces`` (F, 3), ``uv`` (K, 2), ``uv_indices`` (F, 3) or None,
+        ``features`` (name -> vertex)
+    occluders : (points (P, 3), faces (Q, 3)) everything that casts shadows or hides the skin, in the face
+        frame (the skin itself, the eyeballs, the hat)
+    size : texels per side; gains : (N, 3) from :func:`calibrate_photos` (default 1)
+    n_samples : jittered samples per texel; light_rays : shadow rays per sample and light
+    c, p : the merge weight ``max(cos_i cos_e - c, 0)^p``
+    progress : optional callable(k, n) after each photograph
+    """
+    from usdface.geometry.query import RayCaster
+
+    n = len(photos_linear)
+    gains = np.ones((n, 3)) if gains is None else np.asarray(gains, np.float64)
+    samples = reverse.texel_samples(skin["uv"], skin.get("uv_indices"), skin["points"], skin["faces"], size,
+                                    n_samples=n_samples, seed=seed)
+    scene = RayCaster(*occluders)
+    m = len(samples.index)
+    acc = merge.Accumulator(m)
+    per_photo, weight_maps, rays = [], [], 0
+    for k in range(n):
+        pm = reverse.photo_reflectance(samples, photos_linear[k], gains[k], face_to_cam[k], camera, rig.lights,
+                                       scene, light_rays=light_rays, visibility=steps.visibility)
+        rays += int(pm.rays)
+        w = merge.merge_weights(pm.cos_i, pm.cos_e, pm.usable, c=c, p=p) if steps.weights else \
+            pm.usable.astype(np.float64)
+        acc.add(pm.reflectance, w)
+        if keep_photo_maps:
+            per_photo.append(_to_image(samples, pm.reflectance, size, np.nan))
+            weight_maps.append(_to_image(samples, w, size, 0.0))
+        if progress is not None:
+            progress(k + 1, n)
+    albedo_m, conf_m, count_m = acc.result()
+    chart = np.zeros(size * size, bool)
+    chart[samples.index] = True
+    chart = chart.reshape(size, size)
+    albedo = _to_image(samples, albedo_m, size, 0.0)
+    confidence = _to_image(samples, conf_m, size, 0.0).astype(np.float32)
+    count = _to_image(samples, count_m, size, 0).astype(np.int32)
+    known = count > 0
+    if steps.fill_holes:
+        albedo, filled = fill.fill_holes(albedo, known, chart)
+    else:
+        filled = chart & ~known
+    spec = specular.specular_map(_positions(samples, size), chart, skin["points"], skin["features"],
+                                 albedo=albedo, confidence=confidence)
+    return AlbedoResult(albedo.astype(np.float32), spec.astype(np.float32), confidence, count, filled, chart,
+                        per_photo, weight_maps, rays, int(samples.valid.sum()))
+
+
+def _to_image(samples, values, size, fill_value):
+    """Per-texel values (M, ...) -> a (size, size, ...) image (:func:`usdface.albedo.merge.scatter`)."""
+    return merge.scatter(samples.index, values, size, fill=fill_value)
+
+
+def _positions(samples, size):
+    """(size, size, 3) mean sample position of each texel (0 outside the chart)."""
+    valid = samples.valid[..., None]
+    pos = (samples.positions * valid).sum(axis=0) / np.maximum(valid.sum(axis=0), 1)
+    return _to_image(samples, pos, size, 0.0)
