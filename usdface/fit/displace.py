@@ -384,3 +384,26 @@ def smooth_displacement(displacement, valid, faces, passes: int = 1, *, points=N
         x = np.clip(r / seam_mm, 0.0, 1.0)  # inf (beyond seam_mm) clips to 1
         d = d * (3 * x ** 2 - 2 * x ** 3)
     return d
+
+
+def displace_surface(points, normals, faces, scan_points, scan_faces=None, *, bound=4.0, smooth=1,
+                     lip_pairs=None, scan_directions=None):
+    """The fit stage's displacement step: a render mesh moved along its normals onto the scan.
+
+    :func:`scalar_displacement` (consistent hits within ``bound``), then :func:`smooth_displacement`
+    (spikes dropped, ``smooth`` averaging passes, holes filled, the lips faded to meet).
+
+    Parameters
+    ----------
+    points, normals : (V, 3) float arrays, the render mesh's positions and unit normals
+    faces : (F, 3) int array; scan_points : (N, 3); scan_faces : (M, 3) or None (a point cloud)
+    lip_pairs : (L, 2) int array of control-mesh lip pairs, or None
+
+    Returns
+    -------
+    displaced : (V, 3) float64, displacement : (V,) float64, valid : (V,) bool (a consistent hit)
+    """
+    disp, valid = scalar_displacement(points, normals, scan_points, scan_faces, bound=bound,
+                                      scan_directions=scan_directions)
+    disp = smooth_displacement(disp, valid, faces, smooth, points=points, lip_pairs=lip_pairs)
+    return np.asarray(points, np.float64) + disp[:, None] * normals, disp, valid
