@@ -92,3 +92,34 @@ def test_point_cloud_displacement_and_smoothing():
     assert np.std(sm - 0.7) < 0.75 * np.std(noisy - 0.7)
     ok[3] = False
     assert smooth_displacement(np.where(ok, noisy, 0.0), ok, f, 1)[3] == 0.0  # flagged stays zero
+
+
+def test_stratified_subset_is_even_seeded_and_stable():
+    """One point per grid cell: even over the area whatever the sampling density, fewer gaps than a random
+    draw, and the same subset for the same points in another order or after rounding-level changes."""
+    from scipy.spatial import cKDTree
+
+    from usdface.fit.fitting import stratified_subset
+
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    # a surface sampled unevenly: a dense patch (x < 20, a fifth of the area, two thirds of the points)
+    dense = rng.uniform([0, 0], [20, 100], (40_000, 2))
+    sparse = rng.uniform([20, 0], [100, 100], (20_000, 2))
+    uv = np.concatenate([dense, sparse])
+    pts = np.c_[uv, 5 * np.sin(uv[:, 0] / 10)]
+    idx = stratified_subset(pts, 5000, seed=3)
+    assert 4000 < len(idx) < 7500 and len(np.unique(idx)) == len(idx) and np.all(np.diff(idx) > 0)
+    np.testing.assert_array_equal(idx, stratified_subset(pts, 5000, seed=3))
+    assert not np.array_equal(idx, stratified_subset(pts, 5000, seed=4))
+    # even over the area: about a fifth in the dense patch (a random draw would take two thirds) ...
+    assert abs(np.mean(idx < 40_000) - 0.2) < 0.04
+    # ... and the largest hole (farthest point from the subset) smaller than a random subset's
+    rand = rng.choice(len(pts), len(idx), replace=False)
+    gap = cKDTree(pts[idx]).query(pts)[0].max()
+    gap_random = cKDTree(pts[rand]).query(pts)[0].max()
+    assert gap < 0.8 * gap_random, (gap, gap_random)
+    # the choice follows the points' ids, not their order, and survives rounding-level noise
+    perm = rng.permutation(len(pts))
+    again = perm[stratified_subset(pts[perm] + rng.normal(0, 1e-9, pts.shape), 5000, seed=3, ids=perm)]
+    assert len(np.setxor1d(again, idx)) < 0.005 * len(idx)
+    np.testing.assert_array_equal(stratified_subset(pts[:100], 5000), np.arange(100))

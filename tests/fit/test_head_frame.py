@@ -85,8 +85,10 @@ def test_scan_to_head_transform_is_recorded_and_maps_the_scanner_frame(fits):
     assert fits["moved"]["metrics"]["frame"] == "head"
     # the scanner-frame fit, moved by the recorded transform (from scan millimetres), is the head-frame fit
     # the same fit up to rounding, and the fit's discrete choices (which points a_i rejects) that rounding
-    # can flip: a few hundredths of a millimetre, against a fit accurate to tenths
-    for key, tol in (("limit_points", 0.2), ("render_points", None)):
+    # can flip: a few hundredths of a millimetre, against a fit accurate to tenths (the iterations use a
+    # stratified subset of about 50k points, the same in both frames, so a flip weighs more: 0.27 mm at
+    # the worst vertex measured, 0.2 with every point)
+    for key, tol in (("limit_points", 0.35), ("render_points", None)):
         mapped = fits["scanner"][key] @ M[:3, :3].T + M[:3, 3]
         err = np.linalg.norm(mapped - fits["moved"][key], axis=1)
         print(f"{key}: scanner frame mapped vs head frame: median {np.median(err):.5f}, 99% "

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from usdface.geometry.query import RayCaster, face_normals
+from usdface.geometry.query import MeshIndex, face_normals
 
 
 def _scan_face_sides(scan_points, scan_faces, scan_directions):
@@ -69,7 +69,7 @@ def _nearest_consistent_hit(caster, tri_n, points, directions, normals, bound, m
 
 
 def scalar_displacement(points, normals, scan_points, scan_faces=None, bound=4.0, min_cos=0.3, neighbours=8, *,
-                        scan_directions=None, rounds=4):
+                        scan_directions=None, rounds=4, index=None):
     """Signed distances along the normals from the surface to the scan.
 
     Parameters
@@ -96,6 +96,11 @@ def scalar_displacement(points, normals, scan_points, scan_faces=None, bound=4.0
     rounds : int
         Rays cast per direction: a ray that meets a disagreeing sheet goes on
         past it up to ``rounds - 1`` times.
+    index : optional
+        A search structure already built over the scan's triangles, with an
+        ``intersect(origins, directions, max_distance)`` method
+        (:class:`usdface.geometry.query.MeshIndex`, :class:`~usdface.geometry.query.RayCaster`);
+        without it one is built here.
 
     Returns
     -------
@@ -107,7 +112,7 @@ def scalar_displacement(points, normals, scan_points, scan_faces=None, bound=4.0
     if scan_faces is not None and len(scan_faces):
         scan_points = np.asarray(scan_points, np.float64)
         scan_faces = np.asarray(scan_faces, np.int64)
-        caster = RayCaster(scan_points, scan_faces)
+        caster = index if index is not None else MeshIndex(scan_points, scan_faces)
         tri_n = _scan_face_sides(scan_points, scan_faces, scan_directions)
         t_out = _nearest_consistent_hit(caster, tri_n, points, normals, normals, bound, min_cos, rounds)
         t_in = _nearest_consistent_hit(caster, tri_n, points, -normals, normals, bound, min_cos, rounds)
@@ -387,7 +392,7 @@ def smooth_displacement(displacement, valid, faces, passes: int = 1, *, points=N
 
 
 def displace_surface(points, normals, faces, scan_points, scan_faces=None, *, bound=4.0, smooth=1,
-                     lip_pairs=None, scan_directions=None):
+                     lip_pairs=None, scan_directions=None, index=None):
     """The fit stage's displacement step: a render mesh moved along its normals onto the scan.
 
     :func:`scalar_displacement` (consistent hits within ``bound``), then :func:`smooth_displacement`
@@ -398,12 +403,13 @@ def displace_surface(points, normals, faces, scan_points, scan_faces=None, *, bo
     points, normals : (V, 3) float arrays, the render mesh's positions and unit normals
     faces : (F, 3) int array; scan_points : (N, 3); scan_faces : (M, 3) or None (a point cloud)
     lip_pairs : (L, 2) int array of control-mesh lip pairs, or None
+    index : a search structure over the scan's triangles shared with other queries (see :func:`scalar_displacement`)
 
     Returns
     -------
     displaced : (V, 3) float64, displacement : (V,) float64, valid : (V,) bool (a consistent hit)
     """
     disp, valid = scalar_displacement(points, normals, scan_points, scan_faces, bound=bound,
-                                      scan_directions=scan_directions)
+                                      scan_directions=scan_directions, index=index)
     disp = smooth_displacement(disp, valid, faces, smooth, points=points, lip_pairs=lip_pairs)
     return np.asarray(points, np.float64) + disp[:, None] * normals, disp, valid

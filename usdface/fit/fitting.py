@@ -175,6 +175,52 @@ def point_weights(dist, bary, face_idx, ops: SurfaceOperators, surface_points, d
     return keep
 
 
+def _mix64(x):
+    """splitmix64's finaliser on uint64 (a seeded hash of point indices: stable whatever the coordinates)."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def _cell_keys(points, h):
+    cell = np.floor(points / h).astype(np.int64)
+    cell -= cell.min(axis=0)
+    span = cell.max(axis=0) + 1
+    return cell[:, 0] + span[0] * (cell[:, 1] + span[1] * cell[:, 2])
+
+
+def stratified_subset(points, n_max: int, seed: int = 0, ids=None) -> np.ndarray:
+    """Indices (sorted, int64) of about ``n_max`` points spread evenly over space: one per grid cell.
+
+    The cell size is chosen so that about ``n_max`` cells are occupied (a surface's count grows
+    as 1/h^2; h is snapped to steps of 2^(1/8) so that a rounding-level change of the points
+    keeps it), and each cell keeps the point whose seeded hash of its id (``ids``, default the
+    row number) is smallest. The choice therefore depends on the points' positions only through
+    their cells: the same scan moved rigidly gives the same subset when ``points`` are given in
+    a frame fixed to the subject (the fit stage passes them in the head frame). All indices when
+    there are no more than ``n_max`` points.
+    """
+    points = np.asarray(points, np.float64)
+    n = len(points)
+    if n <= n_max:
+        return np.arange(n, dtype=np.int64)
+    ids = np.arange(n, dtype=np.uint64) if ids is None else np.asarray(ids).astype(np.uint64)
+    # The cell size from every k-th point (about 8 n_max of them, still denser than the cells).
+    probe = points[:: max(1, n // (8 * n_max))]
+    h = max(float(np.linalg.norm(np.ptp(points, axis=0))), 1e-9) / np.sqrt(2.0 * n_max)  # a sheet's guess
+    for _ in range(3):  # occupied cells ~ 1/h^2 on a surface: a few corrections land near n_max
+        h *= np.sqrt(len(np.unique(_cell_keys(probe, h))) / n_max)
+    h = 2.0 ** (np.round(8 * np.log2(h)) / 8)
+    # One point per cell: the smallest hash in each run of equal cell keys.
+    keys = _cell_keys(points, h)
+    order = np.argsort(keys)
+    hashed = _mix64(ids * np.uint64(2654435761) + np.uint64(seed * 0x9E3779B97F4A7C15 % 2 ** 64))[order]
+    starts = np.flatnonzero(np.r_[True, np.diff(keys[order]) != 0])
+    smallest = np.minimum.reduceat(hashed, starts)
+    counts = np.diff(np.r_[starts, n])
+    return np.sort(order[hashed == np.repeat(smallest, counts)])
+
+
 def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, schedule: Schedule | None = None,
                 ops: SurfaceOperators | None = None, log=None) -> FitResult:
     """Minimise ``E_d + lambda E_s + mu E_c`` (+ the lip term) over the control points.
@@ -222,6 +268,28 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
     Vk = M.shape[0]
 
     result = FitResult(P)
+    with _one_blas_thread():
+        _iterate(result, q, directions, schedule, ops, M, StS_s, rest, CtC, Ctl, LtL, U, P_rest, A_c, l_c, A_lip,
+                 names, pairs, n0, Vk, log)
+    return result
+
+
+def _one_blas_thread():
+    """A context in which BLAS runs on one thread: the (V, V) dense solves are far too small to share
+    (two OpenBLAS threads on a busy 2-core machine turn a 227 x 227 solve from under 1 ms into 15-200 ms)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a pinned dependency; the fit is still right without it
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _iterate(result, q, directions, schedule, ops, M, StS_s, rest, CtC, Ctl, LtL, U, P_rest, A_c, l_c, A_lip,
+             names, pairs, n0, Vk, log):
+    """The iterations of :func:`fit_surface` (fills ``result``)."""
+    P = result.points
     previous_rms = np.inf
     for it in range(schedule.iterations):
         lam, mu, d0 = schedule.values(it)
@@ -268,4 +336,3 @@ def fit_surface(face: FaceMesh, scan_points, landmarks: dict, directions=None, s
             break
         previous_rms = rms
     result.points = P
-    return result

@@ -25,14 +25,21 @@ from usdface.errors import UsdFaceError
 
 def check_overlap(scan_points, landmarks: dict, scan_path, landmarks_path):
     """Raise a one-line error when the landmarks do not lie on the scan (wrong units, wrong files)."""
-    from scipy.spatial import cKDTree
-
     lm = np.array(list(landmarks.values()), dtype=np.float64)
-    dist, _ = cKDTree(scan_points).query(lm)
+    scan_points = np.asarray(scan_points, np.float64)
+
+    def nearest(points):  # a few dozen landmarks: brute force, no tree to build over the scan
+        return np.array([np.sqrt(np.min(np.einsum("ij,ij->i", points - p, points - p))) for p in lm])
+
     lm_extent = float(np.linalg.norm(lm.max(axis=0) - lm.min(axis=0)))
-    scan_extent = float(np.linalg.norm(scan_points.max(axis=0) - scan_points.min(axis=0)))
-    if np.median(dist) <= max(10.0, 0.1 * lm_extent):
+    limit = max(10.0, 0.1 * lm_extent)
+    # Every k-th point first: its distances bound the true ones from above, so a pass there is a pass.
+    if np.median(nearest(scan_points[:: max(1, len(scan_points) // 20_000)])) <= limit:
         return
+    dist = nearest(scan_points)
+    if np.median(dist) <= limit:
+        return
+    scan_extent = float(np.linalg.norm(scan_points.max(axis=0) - scan_points.min(axis=0)))
     ratio = scan_extent / max(lm_extent, 1e-12)
     if ratio > 20 or ratio < 1 / 20:
         raise UsdFaceError(f"the scan spans {scan_extent:.4g} mm but the landmarks ({landmarks_path}) span "
@@ -100,31 +107,75 @@ def error_colors(error, top=2.0):
     return stops[lo] * (1 - frac[:, None]) + stops[lo + 1] * frac[:, None]
 
 
+#: The plot's series: history key, legend label, colour (RGB), dashed, on the right-hand axis.
+_PLOT_SERIES = (("E_d", "E_d (mm^2)", (31, 119, 180), False, False), ("E_s", "E_s (mm^2)", (255, 127, 14), False, False),
+                ("E_c", "E_c (mm^2)", (44, 160, 44), False, False), ("E", "E total", (214, 39, 40), False, False),
+                ("lam", "lambda (right)", (0, 0, 0), True, True), ("mu", "mu (right)", (110, 110, 110), True, True))
+
+
+def _log_range(values):
+    lo, hi = np.floor(np.log10(min(values))), np.ceil(np.log10(max(values)))
+    return (lo, hi) if hi > lo else (lo - 1, hi + 1)
+
+
+def _dashed(draw, xy, fill, dash=6.0):
+    """A polyline drawn in dashes of ``dash`` pixels (a loop over its few segments)."""
+    for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:]):
+        length = float(np.hypot(x1 - x0, y1 - y0))
+        for a in np.arange(0.0, length, 2 * dash):
+            b = min(a + dash, length)
+            draw.line([(x0 + (x1 - x0) * a / length, y0 + (y1 - y0) * a / length),
+                       (x0 + (x1 - x0) * b / length, y0 + (y1 - y0) * b / length)], fill=fill, width=1)
+
+
 def write_convergence_plot(history, path):
-    """The energy terms per iteration as a PNG (matplotlib, Agg) at ``path`` (the runner's temporary file)."""
-    import matplotlib
+    """The energy terms (left, log scale) and the weights lambda and mu (right, log scale) per iteration,
+    as a 660 x 396 PNG at ``path`` (the runner's temporary file).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn with Pillow's ImageDraw and its built-in font (tens of milliseconds; matplotlib's import and
+    first figure cost 1-2 s of a fit command). The same fit gives the same bytes.
+    """
+    from PIL import Image, ImageDraw, ImageFont
 
-    it = [h["iteration"] + 1 for h in history]
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
-    for key, label in (("E_d", "E_d (mm²)"), ("E_s", "E_s (mm²)"), ("E_c", "E_c (mm²)"), ("E", "E total")):
-        ax.semilogy(it, [max(h[key], 1e-12) for h in history], marker="o", ms=3, label=label)
-    ax2 = ax.twinx()
-    ax2.semilogy(it, [h["lam"] for h in history], "k--", lw=0.8, label="lambda")
-    ax2.semilogy(it, [h["mu"] for h in history], "k:", lw=0.8, label="mu")
-    ax.set_xlabel("iteration")
-    ax.set_title("usdface fit: energy terms")
-    lines = ax.get_legend_handles_labels()
-    lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=7, loc="upper right")
-    fig.tight_layout()
-    # No date or software version in the file: the same fit gives the same bytes.
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
+    width, height, left, right, top, bottom = 660, 396, 70, 590, 34, 340
+    img = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(img)
+    font = ImageFont.load_default(size=11)
+    it = np.array([h["iteration"] + 1 for h in history], np.float64)
+    x_lo, x_hi = 1.0, max(float(it.max()), 2.0)
+    sx = lambda x: left + (x - x_lo) / (x_hi - x_lo) * (right - left)  # noqa: E731
+    ranges = {}
+    for side, keys in ((False, ("E_d", "E_s", "E_c", "E")), (True, ("lam", "mu"))):
+        ranges[side] = _log_range([max(h[k], 1e-12) for h in history for k in keys])
+    sy = lambda v, side: bottom - (np.log10(max(v, 1e-12)) - ranges[side][0]) / (ranges[side][1] - ranges[side][0]) * (bottom - top)  # noqa: E731,E501
+    draw.rectangle([left, top, right, bottom], outline=(0, 0, 0))
+    for side, x_text, anchor in ((False, left - 6, "rm"), (True, right + 6, "lm")):
+        lo, hi = ranges[side]
+        for e in np.arange(lo, hi + 1):
+            y = sy(10.0 ** e, side)
+            if not side:
+                draw.line([(left, y), (right, y)], fill=(225, 225, 225))
+            draw.line([(left - 4, y), (left, y)] if not side else [(right, y), (right + 4, y)], fill=(0, 0, 0))
+            draw.text((x_text, y), f"1e{int(e)}", fill=(0, 0, 0), font=font, anchor=anchor)
+    for x in range(1, int(x_hi) + 1, max(1, int(x_hi) // 10)):
+        draw.line([(sx(x), bottom), (sx(x), bottom + 4)], fill=(0, 0, 0))
+        draw.text((sx(x), bottom + 6), str(x), fill=(0, 0, 0), font=font, anchor="mt")
+    draw.text(((left + right) / 2, bottom + 24), "iteration", fill=(0, 0, 0), font=font, anchor="mt")
+    draw.text(((left + right) / 2, 12), "usdface fit: energy terms", fill=(0, 0, 0), font=font, anchor="mt")
+    for n, (key, label, colour, dashed, side) in enumerate(_PLOT_SERIES):
+        xy = [(sx(x), sy(h[key], side)) for x, h in zip(it, history)]
+        if dashed:
+            _dashed(draw, xy, colour)
+        elif len(xy) > 1:
+            draw.line(xy, fill=colour, width=2)
+        ly = top + 10 + 14 * n  # the legend, top right inside the axes
+        if dashed:
+            _dashed(draw, [(right - 130, ly), (right - 106, ly)], colour, dash=4.0)
+        else:
+            draw.line([(right - 130, ly), (right - 106, ly)], fill=colour, width=2)
+        draw.text((right - 100, ly), label, fill=(0, 0, 0), font=font, anchor="lm")
+    img.save(path, format="PNG", optimize=False)
     return pathlib.Path(path)
-
 
 
 #: Where the output is placed: the base mesh's head frame, or the scanner's coordinates.
@@ -151,6 +202,8 @@ class Params:
                                      min=0.0, min_open=True, max=1e6, metavar=("START", "END"))
     mu: tuple[float, float] = param((0.03, 1.0), "landmark weight schedule START END", min=0.0, min_open=True,
                                     max=1e6, metavar=("START", "END"))
+    sample: int = param(50_000, "scan points the iterations use: a stratified subset of those near the face "
+                        "(0: all of them)", min=0)
     project_level: int = param(2, "subdivision level the scan is projected onto", min=1, max=4)
     min_fragment: float = param(0.05, "drop scan pieces with fewer points than this fraction of the largest",
                                 min=0.0, max=1.0)
@@ -200,10 +253,10 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     onto the scan (:mod:`usdface.fit.displace`).
     """
     from usdface.fit.clean import remove_fragments
-    from usdface.fit.displace import scalar_displacement, smooth_displacement
-    from usdface.fit.fitting import fit_surface, surface_operators
+    from usdface.fit.displace import displace_surface
+    from usdface.fit.fitting import fit_surface, stratified_subset, surface_operators
     from usdface.geometry import loop
-    from usdface.geometry.query import closest_points, vertex_normals
+    from usdface.geometry.query import MeshIndex, closest_points, vertex_normals
     from usdface.io.landmarks import read_landmarks, validate_landmarks
     from usdface.io.scan import read_scan
     from usdface.usd import basemesh
@@ -239,8 +292,23 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     reach = 3.0 * schedule.d0_start
     dist, _, _, _ = closest_points(scan.points, ops.matrix @ aligned.points, ops.faces)
     near = dist < reach
-    q = scan.points[near]
-    dirs = None if directions is None else directions[near]
+    # The iterations need only an even spread of the near points: a stratified subset of them (the error
+    # cost, measured on the ground-truth subjects, is in benchmarks/RESULTS.md); the displacement and the
+    # error map use the whole scan.
+    near_idx = np.flatnonzero(near)
+    if params.sample:
+        # chosen in the head frame by the points' file order: the same subset whatever the scanner's pose
+        to_head = rigid_to_head(alignment) if params.frame == "scan" else np.eye(4)
+        in_head = scan.points[near_idx] @ to_head[:3, :3].T + to_head[:3, 3]
+        near_idx = near_idx[stratified_subset(in_head, params.sample, ids=near_idx)]
+    q = scan.points[near_idx]
+    dirs = None if directions is None else directions[near_idx]
+    # One search structure over the scan's triangles near the face, shared by the displacement and the
+    # error map (the rest of the head lies beyond the displacement's bound and the fit's reach).
+    index, near_faces = None, None
+    if scan.faces is not None and len(scan.faces):
+        near_faces = scan.faces[near[scan.faces].any(axis=1)]
+        index = MeshIndex(scan.points, near_faces)
     t_fit = time.perf_counter()
     iteration_log = log if params.verbose else (lambda msg: None)
     try:
@@ -256,13 +324,12 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     q_fine = fine.matrix @ fitted.points
     normals = loop.limit_normals(fine.faces, q_fine, fine.sharp_edges)
     limit_points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ q_fine
-    disp, valid = scalar_displacement(limit_points, normals, scan.points, scan.faces, bound=params.bound,
-                                      scan_directions=directions)
-    disp = smooth_displacement(disp, valid, fine.faces, params.smooth, points=limit_points,
-                               lip_pairs=fitted.lip_pairs)
-    displaced = limit_points + disp[:, None] * normals
-    if scan.faces is not None and len(scan.faces):
-        fit_error = closest_points(limit_points, scan.points, scan.faces)[0]
+    displaced, disp, valid = displace_surface(limit_points, normals, fine.faces, scan.points, near_faces,
+                                              bound=params.bound, smooth=params.smooth,
+                                              lip_pairs=fitted.lip_pairs, scan_directions=directions,
+                                              index=index)
+    if index is not None:
+        fit_error = index.closest_points(limit_points)[0]
     else:
         from scipy.spatial import cKDTree
 
@@ -276,6 +343,7 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
         "iterations": len(result.history),
         "scan_points": int(len(scan.points)),
         "scan_points_near": int(near.sum()),
+        "scan_points_fit": int(len(q)),
         "points_used_last": int(h["points_used"]),
         "fit_rms_mm": float(np.sqrt(h["E_d"])),
         "landmark_rms_mm": float(np.sqrt(np.mean(feature_err ** 2))),

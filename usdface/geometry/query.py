@@ -108,6 +108,50 @@ def eyeball_distance_local(local, globe_radius, cornea_radius, cornea_offset):
     return np.minimum(d_globe, d_cornea)
 
 
+class MeshIndex:
+    """One search structure (libigl's AABB tree) over a triangle mesh, for closest points and first hits.
+
+    Built once and shared by every query on the same mesh (the fit's scan: displacement rays and
+    the error map), instead of one tree per query.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    """
+
+    def __init__(self, vertices, faces):
+        import igl
+
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        self._tree = igl.AABB()
+        self._tree.init(self.vertices, self.faces)
+
+    def closest_points(self, points):
+        """As :func:`closest_points` (dist, face, bary, closest), with this tree."""
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        sqd, face, closest = self._tree.squared_distance(self.vertices, self.faces, p)
+        face = np.asarray(face, dtype=np.int64)
+        f = self.faces[face]
+        bary = barycentric(closest, self.vertices[f[:, 0]], self.vertices[f[:, 1]], self.vertices[f[:, 2]])
+        return np.sqrt(np.maximum(sqd, 0.0)), face, bary, np.asarray(closest)
+
+    def intersect(self, origins, directions, max_distance=np.inf):
+        """First hits, as :meth:`RayCaster.intersect` (t, face, normal; ``inf`` / -1 / 0 where none)."""
+        o = np.ascontiguousarray(origins, dtype=np.float64)
+        d = np.ascontiguousarray(directions, dtype=np.float64)
+        limit = np.broadcast_to(np.asarray(max_distance, np.float64), (len(o),))
+        face, t, _ = self._tree.intersect_ray_first(self.vertices, self.faces, o, d, float(np.max(limit, initial=0.0)))
+        face = np.asarray(face, np.int64)
+        t = np.asarray(t, np.float64)
+        hit = (face >= 0) & (t <= limit)  # the first hit is the nearest: beyond a ray's own limit, no hit
+        face = np.where(hit, face, -1)
+        normal = np.zeros((len(o), 3))
+        normal[hit] = face_normals(self.vertices, self.faces[face[hit]])
+        return np.where(hit, t, np.inf), face, normal
+
+
 class RayCaster:
     """First-hit ray queries against a triangle mesh with Embree (float32, releases the GIL).
 
