@@ -290,8 +290,10 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
 
     # Points far beyond the reach of the fit (shoulders, hair, the back of the head) are dropped once here.
     reach = 3.0 * schedule.d0_start
-    dist, _, _, _ = closest_points(scan.points, ops.matrix @ aligned.points, ops.faces)
-    near = dist < reach
+    X = ops.matrix @ aligned.points
+    # Only points inside the surface's bounding box grown by the reach can be within reach of it.
+    near = np.all((scan.points >= X.min(axis=0) - reach) & (scan.points <= X.max(axis=0) + reach), axis=1)
+    near[near] = closest_points(scan.points[near], X, ops.faces)[0] < reach
     # The iterations need only an even spread of the near points: a stratified subset of them (the error
     # cost, measured on the ground-truth subjects, is in benchmarks/RESULTS.md); the displacement and the
     # error map use the whole scan.
