@@ -43,7 +43,8 @@ SCALE = int(os.environ.get("USDFACE_FUZZ_SCALE") or (20 if os.environ.get("HYPOT
 #: Examples per stage in the default (ci) profile.
 EXAMPLES = {"basemesh": 40, "subject": 8, "fit": 30, "material": 200, "compose": 200, "shot": 100, "render": 100,
             "preview": 20, "eyes": 12, "gaze": 60, "motion": 20, "hat": 20, "track": 30, "board": 30, "calibrate": 8,
-            "camera": 60, "capture-sample": 3, "motion-sample": 3, "albedo-sample": 3}
+            "camera": 60, "capture-sample": 3, "motion-sample": 3, "albedo-sample": 3,
+            "albedo": 8}
 #: Options that set a run's cost: their valid values are drawn from the cheapest ones.
 CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)},
          "render": {"spp": (1, 2), "resolution": (1, 8), "max_depth": (1, 2)},
@@ -55,7 +56,8 @@ CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)}
          "motion-sample": {"seed": (0, 0), "frames": (1, 5), "markers": (12, 20), "truth_stride": (1, 5)},
          "albedo-sample": {"seed": (0, 0), "photos": (1, 1), "width": (64, 96), "height": (64, 96),
                            "texture_size": (16, 32), "spp": (1, 1), "bracket": (0, 1), "board_photos": (0, 0),
-                           "clicks": (1, 1)}}
+                           "clicks": (1, 1)},
+         "albedo": {"size": (16, 32), "samples": (1, 2), "light_rays": (1, 2)}}
 #: Options always given (first, so that a drawn value of the same option overrides them).
 BASE_OPTIONS = {"fit": ["--iterations", "1", "--level", "1", "--project-level", "1"],
                 "render": ["--spp", "1", "--resolution", "8", "8"],
@@ -64,7 +66,8 @@ BASE_OPTIONS = {"fit": ["--iterations", "1", "--level", "1", "--project-level", 
                                    "--board-photos", "1"],
                 "motion-sample": ["--frames", "3", "--markers", "20"],
                 "albedo-sample": ["--photos", "1", "--width", "64", "--height", "64", "--texture-size", "16",
-                                  "--spp", "1", "--bracket", "0", "--board-photos", "0"]}
+                                  "--spp", "1", "--bracket", "0", "--board-photos", "0"],
+                "albedo": ["--size", "16"]}
 STATS = {"cases": 0, "by_rc": {}}
 
 
@@ -110,6 +113,24 @@ def inputs(tmp_path_factory):
     for name, img in zip(sim["names"], sim["images"]):
         cv2.imwrite(str(d / name), img)
     assert cli.main(["calibrate", *[str(d / n) for n in sim["names"]], "-o", str(d / "calibrated.json")]) == 0
+    # one small albedo photograph of the eyes layer, its rig, and a pose layer naming it (the pose is the
+    # simulator's: a hat too small to track at this size), for the albedo stage
+    (d / "asample").mkdir()
+    assert cli.main(["albedo-sample", str(d / "eyes.usda"), "-o", str(d / "asample" / "truth.json"), "--photos", "1",
+                     "--width", "96", "--height", "72", "--texture-size", "16", "--spp", "1", "--bracket", "2",
+                     "--board-photos", "0"]) == 0
+    import json
+
+    from usdface.io.capture import read_camera_dict
+    from usdface.usd import capture as usdcap
+    from usdface.usd import stage as usdstage
+
+    truth = json.loads((d / "asample" / "truth.json").read_text())
+    poses = usdstage.new_stage()
+    usdcap.write_head_motion(poses, [0.0], np.asarray(truth["head_to_cam"]), {}, 0.0, files=["photo_00.jpg"],
+                             cam_to_world=np.eye(4), head_to_hat=np.linalg.inv(np.asarray(truth["hat_to_head"])),
+                             camera=read_camera_dict(truth["camera"]))
+    poses.GetRootLayer().Export(str(d / "asample" / "poses.usda"))
     return d
 
 
@@ -134,7 +155,11 @@ def _stage_args(name: str, d: pathlib.Path) -> list[str]:
             "camera": [str(d / "calibrated.json")],
             "capture-sample": [],
             "motion-sample": [],
-            "albedo-sample": [str(d / "eyes.usda")]}[name]
+            "albedo-sample": [str(d / "eyes.usda")],
+            "albedo": [str(d / "asample" / "photos" / "photo_00.jpg"), "--face", str(d / "eyes.usda"), "--camera",
+                       str(d / "asample" / "camera_truth.json"), "--lights", str(d / "asample" / "lights.json"),
+                       "--poses", str(d / "asample" / "poses.usda"), "--bracket",
+                       *[str(d / "asample" / "bracket" / f"exposure_{k}.jpg") for k in range(2)]]}[name]
 
 
 # --------------------------------------------------------------------------- option values

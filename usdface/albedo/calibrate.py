@@ -247,6 +247,9 @@ def align_bracket(images, *, max_bits: int = 6, exclude: int = 4) -> tuple[np.nd
     p, h, w, c = stack.shape
     grey = [s[..., 0] if c == 1 else cv2.cvtColor(np.ascontiguousarray(s[..., :3]), cv2.COLOR_RGB2GRAY)
             for s in stack]
+    # A hand-held bracket moves a few pixels; the pyramid may not look further than 1/16 of the image
+    # (on a small image the coarsest levels are a few pixels wide and their "shifts" are noise)
+    max_bits = int(min(max_bits, max(0, np.floor(np.log2(max(min(h, w), 1) / 16.0)))))
     mtb = cv2.createAlignMTB(max_bits, exclude, False)
     ref = p // 2
     shifts = np.zeros((p, 2), np.int64)

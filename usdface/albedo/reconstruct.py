@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.albedo import calibrate, fill, lighting, merge, reverse, specular
+from usdface.errors import UsdFaceError
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarra
 
 
 def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
-                     names=None, seed: int = 0) -> Calibration:
+                     names=None, seed: int = 0, bracket_name=None) -> Calibration:
     """Response, flat field and per-photograph gains.
 
     Parameters
@@ -78,7 +79,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     rig : :class:`usdface.io.lights.Rig` (lights; reference sample and white card when present)
     bracket : list of P (h, w, 3) uint8 exposures of one scene, optional; bracket_times : (P,) seconds
     card : (H, W, 3) the white card's photograph, optional
-    names : N names for messages (the photographs' files)
+    names : N names for messages (the photographs' files); bracket_name : the bracket's (its first file)
 
     Returns
     -------
@@ -87,7 +88,11 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     notes = []
     response = None
     if bracket is not None and steps.response:
-        response = calibrate.recover_response(bracket, bracket_times, seed=seed)
+        try:
+            response = calibrate.recover_response(bracket, bracket_times, seed=seed)
+        except ValueError as exc:  # not one scene, too few usable pixels, ...: the user's bracket
+            raise UsdFaceError(f"the bracket cannot calibrate the camera's response: {exc}",
+                               bracket_name or "the bracket") from None
         response = np.repeat(response, 3, axis=1)[:, :3] if response.shape[1] == 1 else response
     elif steps.response and photos and np.asarray(photos[0]).dtype == np.uint8:
         notes.append("no bracket: the photographs' codes are used as linear (give --bracket to measure the "

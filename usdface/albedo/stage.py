@@ -275,7 +275,8 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     t_read = time.perf_counter() - t0
 
     cal = reconstruct.calibrate_photos(images, camera, rig, bracket=bracket, bracket_times=times, card=card,
-                                       names=[str(p) for p in photos], seed=params.seed)
+                                       names=[str(p) for p in photos], seed=params.seed,
+                                       bracket_name=inputs["bracket"][0] if inputs.get("bracket") else None)
     notes += cal.notes
     linear = []
     for img in images:
