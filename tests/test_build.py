@@ -19,7 +19,9 @@ from conftest import REPO
 
 #: Small settings, so that a whole build takes seconds; SOURCE_DATE_EPOCH fixes the EXR's DateTime.
 SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2", "gaze.frames=0:30",
-        "capture.frames=8", "capture.board_photos=8", "mocap.frames=30", "mocap.truth_stride=30"]
+        "capture.frames=8", "capture.board_photos=8", "mocap.frames=30", "mocap.truth_stride=30", "photos.photos=3",
+        "photos.width=960", "photos.height=720", "photos.texture_size=64", "photos.board_photos=8", "photos.bracket=3",
+        "albedo.size=64"]
 ENV = {**os.environ, "SOURCE_DATE_EPOCH": "0"}
 
 

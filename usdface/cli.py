@@ -123,7 +123,9 @@ def _cmd_build(args) -> int:
 def _cmd_demo(args) -> int:
     from usdface import pipeline
 
-    sets = [f"fit.level={args.level}", f"subject.seed={args.seed}", f"render.spp={args.spp}"]
+    # the capture sessions simulate the same subject: their seeds follow the subject's
+    sets = [f"fit.level={args.level}", f"render.spp={args.spp}",
+            *[f"{step}.seed={args.seed}" for step in ("subject", "capture", "mocap", "photos")]]
     out = pathlib.Path(args.output)
     if out.exists() and not out.is_dir():
         from usdface.errors import UsdFaceError
