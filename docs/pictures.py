@@ -2,7 +2,9 @@
 the eyes: a frontal view, a close-up of each eye, and a blink as a contact sheet of close-ups; the capture:
 frames of the hat video above the composed face rendered through the calibrated capture camera with the
 tracked head motion (``capture_tracking.png``); the motion: the composed shot at six time codes across a
-marker-driven take (``motion_take.png``, when the build's motion layer was driven by markers).
+marker-driven take (``motion_take.png``, when the build's motion layer was driven by markers); the
+albedo: per-photograph maps, weights and the merged map (``albedo_maps.png``) and the face with the
+measured maps next to the true albedo (``albedo_renders.png``).
 
 Usage: ``python docs/pictures.py [DEMO_DIR]`` (builds the sample recipe into DEMO_DIR first; a current
 build is skipped). Each variant is a layer over the demo's ``shot.usda`` that deactivates the portrait
@@ -211,6 +213,86 @@ def motion_pictures(work: pathlib.Path, out: pathlib.Path, n: int = 6) -> list[f
     return [float(t) for t in picks]
 
 
+def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> None:
+    """The albedo map like the paper's figure 4 and the face like its figure 5.
+
+    ``albedo_maps.png``: top row, three of the photographs (left, front, right); second row, their
+    per-photograph reflectance maps (black where the texel is not usable in that photograph); third row,
+    their merge weights ``(cos ti cos te - 0.2)^4`` (white = 1); bottom row, the merged map, the true
+    albedo and the specular scale map.
+
+    ``albedo_renders.png``: the face at rest rendered by usdface with the measured albedo and specular
+    maps (top row: the portrait shot, a side light, rim lights) and the same views with the simulator's
+    true albedo in place of the measured one (bottom row)."""
+    from pxr import Sdf
+
+    from usdface.albedo import reconstruct
+    from usdface.albedo.stage import load_inputs
+    from usdface.io import image
+    from usdface.io.image import read_exr
+    from usdface.render.frames import contact_sheet
+
+    photos = work / "photos"
+    inputs = {"photos": sorted((photos / "photos").glob("photo_*.jpg")), "face": work / "eyes.usda",
+              "camera": photos / "camera.json", "lights": photos / "lights.json", "poses": photos / "poses.usda",
+              "hat": photos / "hat.json", "bracket": sorted((photos / "bracket").glob("exposure_*.jpg")),
+              "card": photos / "card.jpg"}
+    size = 512
+    data = load_inputs(inputs, seed=0)
+    res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
+                                 data["occluders"], size=size, gains=data["calibration"].gains, keep_photo_maps=True)
+    n = len(inputs["photos"])
+    picks = [0, n // 2, n - 1]
+    tile = 256
+
+    def fit(img):
+        import cv2
+
+        return cv2.resize(np.ascontiguousarray(img, np.float32), (tile, tile), interpolation=cv2.INTER_AREA)
+
+    def photo_tile(k):
+        lin = data["linear"][k] * data["calibration"].gains[k][None, None].astype(np.float32)
+        h, w = lin.shape[:2]
+        side = min(h, w)
+        crop = lin[(h - side) // 2:(h + side) // 2, (w - side) // 2:(w + side) // 2]
+        return fit(np.clip(crop * 0.25, 0, 1))
+
+    maps = [fit(np.nan_to_num(res.per_photo[k], nan=0.0)) for k in picks]
+    weights = [fit(np.repeat(res.weights[k][..., None], 3, axis=2)) for k in picks]
+    truth, _ = read_exr(photos / "truth_albedo.exr")
+    import cv2
+
+    truth = cv2.resize(truth, (size, size), interpolation=cv2.INTER_AREA) if truth.shape[0] != size else truth
+    bottom = [fit(res.albedo), fit(truth), fit(np.repeat(res.specular[..., None], 3, axis=2))]
+    rows = [photo_tile(k) for k in picks] + maps + weights + bottom
+    image.write_png(contact_sheet([image.to_srgb8(r) for r in rows], columns=3), out / "albedo_maps.png")
+    print(f"albedo_maps.png: photographs {picks} of {n}")
+
+    # the same views with the true albedo: a layer over shot.usda pointing the skin shader's map at the truth
+    def with_truth(src: pathlib.Path) -> pathlib.Path:
+        layer = Sdf.Layer.CreateAnonymous(".usda")
+        layer.subLayerPaths = [f"./{src.name}"]
+        spec = Sdf.CreatePrimInLayer(layer, "/Face/Looks/Skin/AlbedoTexture")
+        spec.specifier = Sdf.SpecifierOver
+        attr = Sdf.AttributeSpec(spec, "inputs:file", Sdf.ValueTypeNames.Asset)
+        attr.default = Sdf.AssetPath("./photos/truth_albedo.exr")
+        return usdstage.save_atomic(layer, src.with_name(f"{src.stem}_truth.usda"))
+
+    views = [work / "shot.usda", work / "shot_side.usda", work / "shot_rim.usda"]
+    shots = []
+    small = {**settings, "resolution": (360, 360), "spp": 128}
+    for truth_too in (False, True):
+        for v in views:
+            stage_path = with_truth(v) if truth_too else v
+            r = usdface.run_stage("render", {"stage": stage_path}, work / "albedo_views" / f"{stage_path.stem}.png",
+                                  small, create_folder=True)
+            import OpenImageIO as oiio
+
+            shots.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
+    image.write_png(contact_sheet(shots, columns=3), out / "albedo_renders.png")
+    print("albedo_renders.png: measured maps (top), true albedo (bottom)")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     work = pathlib.Path(argv[0]) if argv else pathlib.Path("demo")
@@ -226,6 +308,8 @@ def main(argv=None) -> int:
     capture_pictures(work, work / "pictures")
     if motion_uses_markers(work / "motion.usdc"):  # the lids-only motion is eye_blink.png already
         motion_pictures(work, work / "pictures")
+    if (work / "albedo.usda").is_file():
+        albedo_pictures(work, work / "pictures", settings)
     for png in sorted((work / "pictures").glob("*.png")):
         shutil.copy(png, HERE / png.name)
         print(f"docs/{png.name}")

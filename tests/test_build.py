@@ -76,7 +76,9 @@ def test_rebuild_skips_what_did_not_change(reference, tmp_path):
     assert _products(out) == before and _mtimes(out) == times
     # one parameter of the fit: the fit and what depends on it rerun; the stages that do not depend on it do not
     r = _build(out, "fit.smooth=2")
-    unchanged = {"subject", "basemesh", "material", "mocap", "capture", "calibrate"}
+    # (the photographs are made again, of the new face; their board photographs are the same bytes, so the
+    # stills camera's calibration is unchanged)
+    unchanged = {"subject", "basemesh", "material", "mocap", "capture", "calibrate", "stills_camera"}
     assert f"{n - len(unchanged)} ran, {len(unchanged)} unchanged (" in r.stdout, r.stdout
     assert set(r.stdout.rsplit("unchanged (", 1)[1].split(")")[0].split(", ")) == unchanged, r.stdout
     after, times2 = _products(out), _mtimes(out)

@@ -131,11 +131,17 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     """The README's pipeline from the installed wheel alone: the repository's recipe, and the shipped one by name."""
     sets = ["--set", "render.spp=1", "--set", "render.resolution=[32, 32]", "--set", "preview.size=[32, 32]",
             "--set", "fit.level=1", "--set", "gaze.frames=0:10", "--set", "capture.frames=8",
-            "--set", "capture.board_photos=8", "--set", "mocap.frames=20", "--set", "mocap.truth_stride=20"]
+            "--set", "capture.board_photos=8", "--set", "mocap.frames=20", "--set", "mocap.truth_stride=20",
+            "--set", "photos.photos=3", "--set", "photos.width=960", "--set", "photos.height=720",
+            "--set", "photos.texture_size=64", "--set", "photos.board_photos=8", "--set", "photos.bracket=3",
+            "--set", "albedo.size=64"]
     r = run_installed(installed, "build", pathlib.Path(REPO) / "pipelines" / "sample.toml", "-o", "a", *sets,
                       cwd=outside)
     assert r.returncode == 0, r.stderr
-    assert "15 ran, 0 unchanged" in r.stdout, r.stdout  # the 15 stages of pipelines/sample.toml
+    from usdface.pipeline import load_recipe
+
+    n = len(load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
+    assert n == 19 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 19 stages of pipelines/sample.toml
     for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usda", "shaders/LafortuneSkin.usda"):
         assert (outside / "a" / name).is_file(), name
     r = run_installed(installed, "build", "sample", "-o", "b", *sets, cwd=outside)

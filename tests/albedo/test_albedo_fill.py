@@ -139,8 +139,8 @@ def test_push_pull_odd_sizes():
 
 def test_a_hole_reaching_the_edge_stays_within_the_known_range():
     """An accelerating ramp whose bottom rows are missing up to the chart's edge: the thin plate alone carries
-    the slope on and overshoots without bound; far from the data (beyond 2 x 16 texels) the fill is
-    push-pull's, bounded by the known values, and it changes smoothly in between."""
+    the slope on and overshoots without bound; far from the data (beyond 2 x 16 texels) the fill is the
+    harmonic fill's, bounded by the known values, and it changes smoothly in between."""
     from usdface.albedo.fill import fill_holes, push_pull, solve_holes
 
     s = 128

@@ -18,8 +18,8 @@ Two steps, both vectorised over texels:
    spline): on real, textured albedo the pure thin plate carries a border texel's gradient (a
    freckle, noise) far into the hole; the tension lets it die out over a few texels. In a hole that
    reaches the chart's edge, far from the known texels (beyond ``max(16, S / 16)`` texels, blending
-   over as many again) the fill becomes the push-pull values: there the thin plate extrapolates
-   without bound (to white, seen under the hat's band), push-pull is bounded by the data.
+   over as many again) the fill becomes the harmonic (membrane) fill: there the thin plate extrapolates
+   without bound (to white, seen under the hat's band), the harmonic fill is bounded by the data.
 2. **The gutter outside the chart**: push-pull (Gortler et al. 1996, the Lumigraph's pyramid of
    weighted averages) from the filled chart, so that bilinear lookups and mip-maps (whose coarse
    levels average whole blocks of the texture) never read black across the chart's border. Push:
@@ -257,7 +257,11 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
             far = max(16.0, x.shape[0] / 16.0)
             dist = ndimage.distance_transform_edt(~known)
             blend = np.where(open_holes, np.clip(dist / far - 1.0, 0.0, 1.0), 0.0)[..., None]
-            inside = (1.0 - blend) * inside + blend * first
+            # the membrane (harmonic) fill of the open holes: bounded by the data (a maximum principle)
+            # and closer to it than push-pull (measured: see tests/albedo/test_albedo_fill.py)
+            values = np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first)
+            bounded = solve_holes(values, open_holes, chart | known, "harmonic", prior=first)
+            inside = (1.0 - blend) * inside + blend * bounded
     inside = np.where(known[..., None], x, inside)
     # The gutter from the whole (filled) chart, so it continues the holes' values too.
     source = chart | known

@@ -184,7 +184,7 @@ def _check_lights(rig, face_to_cam, lights_path, names):
                                f"+Z points from the camera to the subject)", lights_path)
 
 
-def _read_bracket(paths, params):
+def _read_bracket(paths, times=None):
     """The bracket's exposures (8-bit, one size) and their times: ``--bracket-times`` as given, else each
     file's EXIF ExposureTime label rounded to the shutter's third stops (a "1/15" label is 2^-4 s)."""
     import numpy as np
@@ -193,7 +193,6 @@ def _read_bracket(paths, params):
     from usdface.errors import UsdFaceError
     from usdface.io.image import read_photo_rgb
 
-    times = params.times()
     if times is not None and len(times) != len(paths):
         raise UsdFaceError(f"--bracket-times gives {len(times)} times for {len(paths)} bracket exposures", paths[0])
     if times is None:
@@ -218,20 +217,31 @@ def _read_bracket(paths, params):
 
 # --------------------------------------------------------------------------- the stage
 
-def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
+def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None) -> dict:
+    """Everything the albedo map is made from, read, checked and calibrated (the stage's first half; the
+    benchmark and docs/pictures.py call it too).
+
+    ``inputs``: the stage's roles (``photos``, ``face``, ``camera``, ``lights``, ``poses``, ``hat``, and
+    optionally ``bracket`` and ``card``); ``bracket_times``: seconds, or None for EXIF; ``steps``:
+    :class:`usdface.albedo.reconstruct.Steps`. Returns a dict with ``photos`` (paths), ``camera``,
+    ``rig``, ``face_to_cam`` (N, 4, 4), ``skin``, ``occluders`` (points, faces; face frame),
+    ``calibration`` (:class:`usdface.albedo.reconstruct.Calibration`), ``images`` (the 8-bit photographs),
+    ``linear`` (calibrated, flat-fielded), ``bracket``, ``bracket_times``, ``card``, ``notes`` and
+    ``seconds`` (``read``, ``calibrate``)."""
     import time
 
     import numpy as np
 
     from usdface.albedo import reconstruct
+    from usdface.albedo.calibrate import apply_flat_field
+    from usdface.albedo.reverse import occluder_mesh
     from usdface.errors import UsdFaceError
     from usdface.io import capture as iocap
     from usdface.io import image as ioimage
     from usdface.io.lights import read_lights
-    from usdface.usd import albedo as usdalbedo
     from usdface.usd import capture as usdcap
-    from usdface.usd import stage as usdstage
 
+    steps = steps or reconstruct.Steps()
     t0 = time.perf_counter()
     photos = [pathlib.Path(p) for p in inputs["photos"]]
     camera = iocap.read_camera(inputs["camera"])
@@ -258,7 +268,7 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     skin, eyes_mesh = _read_skin(inputs["face"])
     bracket = times = None
     if inputs.get("bracket"):
-        bracket, times = _read_bracket([pathlib.Path(p) for p in inputs["bracket"]], params)
+        bracket, times = _read_bracket([pathlib.Path(p) for p in inputs["bracket"]], bracket_times)
     card = None
     if inputs.get("card"):
         card = ioimage.read_photo_rgb(inputs["card"])
@@ -275,32 +285,39 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     t_read = time.perf_counter() - t0
 
     cal = reconstruct.calibrate_photos(images, camera, rig, bracket=bracket, bracket_times=times, card=card,
-                                       names=[str(p) for p in photos], seed=params.seed,
+                                       names=[str(p) for p in photos], seed=seed, steps=steps,
                                        bracket_name=inputs["bracket"][0] if inputs.get("bracket") else None)
     notes += cal.notes
     linear = []
     for img in images:
         lin = reconstruct.linearise_photo(img, cal.response)
-        if cal.flat is not None:
-            from usdface.albedo.calibrate import apply_flat_field
-
-            lin = apply_flat_field(lin, cal.flat)
-        linear.append(lin)
-    del images
+        linear.append(apply_flat_field(lin, cal.flat) if cal.flat is not None else lin)
     t_cal = time.perf_counter() - t0 - t_read
+    hat_mesh = _hat_mesh(hat, head["head_to_hat"]) if head.get("head_to_hat") is not None else None
+    occluders = occluder_mesh((skin["points"], skin["faces"]), [eyes_mesh] if len(eyes_mesh[1]) else [], hat_mesh)
+    return {"photos": photos, "camera": camera, "rig": rig, "face_to_cam": face_to_cam, "skin": skin,
+            "occluders": occluders, "calibration": cal, "images": images, "linear": linear, "bracket": bracket,
+            "bracket_times": times, "card": card, "notes": notes, "seconds": {"read": t_read, "calibrate": t_cal}}
 
-    parts = [(skin["points"], skin["faces"]), eyes_mesh]
-    if head.get("head_to_hat") is not None:
-        parts.append(_hat_mesh(hat, head["head_to_hat"]))
-    occ_p, occ_f, n = [], [], 0
-    for pts, fcs in parts:
-        occ_p.append(pts)
-        occ_f.append(np.asarray(fcs, np.int64) + n)
-        n += len(pts)
-    occluders = (np.concatenate(occ_p), np.concatenate(occ_f))
-    res = reconstruct.albedo_map(linear, face_to_cam, camera, rig, skin, occluders, size=params.size,
-                                 gains=cal.gains, n_samples=params.samples, light_rays=params.light_rays,
-                                 c=params.c, p=params.p, seed=params.seed)
+
+def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
+    import time
+
+    import numpy as np
+
+    from usdface.albedo import reconstruct
+    from usdface.errors import UsdFaceError
+    from usdface.io import image as ioimage
+    from usdface.usd import albedo as usdalbedo
+    from usdface.usd import stage as usdstage
+
+    t0 = time.perf_counter()
+    data = load_inputs(inputs, seed=params.seed, bracket_times=params.times())
+    photos, cal, notes = data["photos"], data["calibration"], data["notes"]
+    t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
+    res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
+                                 data["occluders"], size=params.size, gains=cal.gains, n_samples=params.samples,
+                                 light_rays=params.light_rays, c=params.c, p=params.p, seed=params.seed)
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():
         raise UsdFaceError("no texel of the skin is usable in any photograph (check the poses, the camera and "
