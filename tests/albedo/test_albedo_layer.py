@@ -321,9 +321,10 @@ print("RESULT " + json.dumps(out))
     assert skin["colorspace"] == "sRGB", skin
 
 
-def test_make_tx_is_tiled_and_mip_mapped_and_exposure_time_round_trips(tmp_path):
+def test_make_tx_is_tiled_and_mip_mapped_and_exposure_time_round_trips(tmp_path, monkeypatch):
     from usdface.io import image
 
+    monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
     rng = np.random.default_rng(3)
     src = rng.uniform(0, 1, (100, 60, 3)).astype(np.float32)
     image.write_exr(src, tmp_path / "a.exr", timestamp=False)
@@ -333,8 +334,12 @@ def test_make_tx_is_tiled_and_mip_mapped_and_exposure_time_round_trips(tmp_path)
     assert all(lv[2] == 64 and lv[3] == 64 for lv in levels)
     assert np.array_equal(image.read_image(tmp_path / "a.tx", "raw"), src)   # level 0 is the image, float
     first = (tmp_path / "a.tx").read_bytes()
+    import time
+
+    time.sleep(1.05)  # OpenImageIO stamps the writing time to the second: a later second must not show
     image.make_tx(tmp_path / "a.exr", tmp_path / "a.tx")
-    assert (tmp_path / "a.tx").read_bytes() == first   # reproducible bytes (no write time)
+    assert (tmp_path / "a.tx").read_bytes() == first   # reproducible bytes (the time stamps are fixed)
+    assert b"1970:01:01 00:00:00" in first
     photo = rng.integers(0, 256, (40, 50, 3)).astype(np.uint8)
     for t in (1 / 4000, 1 / 60, 0.25, 2.0, 30.0):
         image.write_jpeg(photo, tmp_path / "p.jpg", 92, exif={"ExposureTime": t, "FNumber": 8.0})

@@ -292,8 +292,10 @@ def make_tx(src: str | os.PathLike, dst: str | os.PathLike, *, tile: int = 64, w
     """A tiled, mip-mapped texture (``.tx``: TIFF tiles of ``tile`` pixels, every MIP level down to 1 x 1)
     of the image ``src``, made with OpenImageIO's ``ImageBufAlgo.make_texture`` (what ``maketx`` runs),
     written atomically. Pixels are kept as stored (float EXR stays float, no colour conversion);
-    ``wrap`` is recorded as the texture's wrap modes. No write time is recorded, so the same image
-    gives the same bytes."""
+    ``wrap`` is recorded as the texture's wrap modes. The same image gives the same bytes: OpenImageIO
+    stamps the TIFF's ``DateTime`` tags and its XMP ``CreateDate`` with the time of writing whatever the
+    configuration says, so every ``YYYY:MM:DD HH:MM:SS`` stamp in the file is overwritten in place with a
+    fixed one (``SOURCE_DATE_EPOCH`` when set, else 1970-01-01; the same length, so no offset moves)."""
     import OpenImageIO as oiio
 
     src = pathlib.Path(src)
@@ -313,6 +315,16 @@ def make_tx(src: str | os.PathLike, dst: str | os.PathLike, *, tile: int = 64, w
         ok = oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, os.fspath(tmp), config)
         if not ok:
             raise UsdFaceError(f"cannot make the tiled texture: {oiio.geterror().strip()}", dst)
+        import re
+        import time
+
+        epoch = os.environ.get("SOURCE_DATE_EPOCH", "")
+        stamp = time.strftime("%Y:%m:%d %H:%M:%S", time.gmtime(int(epoch) if epoch.isdigit() else 0)).encode()
+        data = pathlib.Path(tmp).read_bytes()
+        # the stamps sit in the TIFF's ASCII tags and XMP text; a 19-byte run of this exact shape in the
+        # zip-compressed pixels is beyond unlikely (and would only change those bytes' time, not the layout)
+        pathlib.Path(tmp).write_bytes(re.sub(rb"(?<![0-9])[12][0-9]{3}:[01][0-9]:[0-3][0-9] [0-2][0-9]:[0-5][0-9]:[0-6][0-9]",
+                                             stamp, data))
     return dst
 
 
