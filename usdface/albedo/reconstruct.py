@@ -69,7 +69,7 @@ def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarra
 
 
 def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
-                     names=None, seed: int = 0, bracket_name=None) -> Calibration:
+                     names=None, seed: int = 0, bracket_name=None, smoothness: float = 10.0) -> Calibration:
     """Response, flat field and per-photograph gains.
 
     Parameters
@@ -80,6 +80,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     bracket : list of P (h, w, 3) uint8 exposures of one scene, optional; bracket_times : (P,) seconds
     card : (H, W, 3) the white card's photograph, optional
     names : N names for messages (the photographs' files); bracket_name : the bracket's (its first file)
+    smoothness : Debevec-Malik's lambda (the response's second-derivative weight)
 
     Returns
     -------
@@ -89,7 +90,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     response = None
     if bracket is not None and steps.response:
         try:
-            response = calibrate.recover_response(bracket, bracket_times, seed=seed)
+            response = calibrate.recover_response(bracket, bracket_times, seed=seed, lam=smoothness)
         except ValueError as exc:  # not one scene, too few usable pixels, ...: the user's bracket
             raise UsdFaceError(f"the bracket cannot calibrate the camera's response: {exc}",
                                bracket_name or "the bracket") from None

@@ -44,6 +44,9 @@ class AlbedoParams:
     c: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95)
     p: float = param(4.0, "merge weight exponent p", min=0.0, max=16.0)
     seed: int = param(0, "seed of the texel jitter", min=0, max=2**32 - 1)
+    smoothness: float = param(10.0, "the response curve's smoothness (Debevec-Malik lambda; 40 measured better in "
+                              "the mid-tones on the simulator's brackets, 10 in the dark codes of hand-held ones)",
+                              min=0.0, min_open=True, max=1e4)
     bracket_times: str = param("", "the bracket's exposure times in seconds, comma-separated, in the order "
                                "given (default: each file's EXIF ExposureTime)", metavar="T1,T2,...")
     tx: bool = param(True, "also write tiled, mip-mapped .tx textures (maketx) for renderers that want them")
@@ -217,7 +220,7 @@ def _read_bracket(paths, times=None):
 
 # --------------------------------------------------------------------------- the stage
 
-def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None) -> dict:
+def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, smoothness: float = 10.0) -> dict:
     """Everything the albedo map is made from, read, checked and calibrated (the stage's first half; the
     benchmark and docs/pictures.py call it too).
 
@@ -285,7 +288,7 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None) 
     t_read = time.perf_counter() - t0
 
     cal = reconstruct.calibrate_photos(images, camera, rig, bracket=bracket, bracket_times=times, card=card,
-                                       names=[str(p) for p in photos], seed=seed, steps=steps,
+                                       names=[str(p) for p in photos], seed=seed, steps=steps, smoothness=smoothness,
                                        bracket_name=inputs["bracket"][0] if inputs.get("bracket") else None)
     notes += cal.notes
     linear = []
@@ -312,7 +315,7 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     from usdface.usd import stage as usdstage
 
     t0 = time.perf_counter()
-    data = load_inputs(inputs, seed=params.seed, bracket_times=params.times())
+    data = load_inputs(inputs, seed=params.seed, bracket_times=params.times(), smoothness=params.smoothness)
     photos, cal, notes = data["photos"], data["calibration"], data["notes"]
     t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],

@@ -478,13 +478,20 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
                                  gain=exposure_scale * card_time * card_drift, **noise)
     bracket_imgs, bracket_times = [], []
     if bracket:
-        front = int(np.argmin(np.abs(np.degrees(np.arctan2(head_to_cam[:, 0, 2], -head_to_cam[:, 2, 2])))))
+        # The response is calibrated as a photographer does it: a bracket of an ordinary scene with every
+        # tone from shadow to highlight (a room, a chart), not of the photo session's black backdrop, whose
+        # few tones leave most codes unconstrained. A seeded 9-stop scene, its median mapped to 18 % at
+        # the middle exposure; the same camera (response, vignetting, noise) takes it.
+        from usdface.samples.photometry import scene_radiance
+
+        scene = scene_radiance(linear.shape[1:3], _rng(seed, 0xB4AC), stops=9.0).astype(np.float32)
+        scene_gain = 0.18 / float(np.median(scene)) / PHOTO_TIME
         for j in range(int(bracket)):  # about two stops apart, centred on the photographs' exposure
             t = _power_of_two(PHOTO_TIME * 4.0 ** (j - (int(bracket) - 1) / 2.0))
             bracket_times.append(t)
-            bracket_imgs.append(sensor.photograph(linear[front], camera, K, _rng(seed, 0xB4AC, j),
-                                                  gain=exposure_scale * t * drift[front], **noise))
-        bracket_scene = front
+            bracket_imgs.append(sensor.photograph(scene, camera, K, _rng(seed, 0xB4AC, j), gain=scene_gain * t,
+                                                  **noise))
+        bracket_scene = "scene_radiance"
     else:
         bracket_scene = None
     return {"photos": photos, "card": card_img, "bracket": bracket_imgs, "bracket_scene": bracket_scene,
