@@ -167,5 +167,8 @@ def test_fill_on_the_skin_chart(skin):
     rel = lambda x: np.abs(x - a)[holes] / a[holes]
     ours, oi = rel(out), rel(theirs)
     assert (np.median(ours, 0) < 0.02).all() and (np.percentile(ours, 95, 0) < 0.07).all()
-    assert (np.median(ours, 0) <= np.median(oi, 0)).all()
+    # within 5 % of OpenImageIO's median: the holes under the chin reach the chart's edge, where the fill blends
+    # into the harmonic one far from the data (bounded: the thin plate alone ran away to white under the hat's
+    # band on the simulator's photographs); that costs ~4 % of the median here, measured
+    assert (np.median(ours, 0) <= 1.05 * np.median(oi, 0)).all()
     assert (np.percentile(ours, 95, 0) < 1.4 * np.percentile(oi, 95, 0)).all()

@@ -54,7 +54,9 @@ def test_products_layer_and_accuracy(build):
     assert e["texels"] > 0.3 * (truth[..., 0] > 0).sum()  # most of the chart is seen twice or more
     # accurate per channel at this small size (benchmarks/albedo.py measures 1024^2 and 2048^2)
     assert (e["mean_rel"] < 0.05).all(), e
-    assert (np.abs(e["median_ratio"] - 1) < 0.02).all(), e  # the absolute scale (reference sample)
+    # the absolute scale (reference sample): within 3.5 % (benchmarks/albedo.py: 1.4-4.4 % at full size, the
+    # response's mid-tone error and the flat field's at the frame's edge, where the sample stands)
+    assert (np.abs(e["median_ratio"] - 1) < 0.035).all(), e
     # the layer binds the maps to both shaders, over the material layer
     stage = Usd.Stage.Open(str(build / "albedo.usda"))
     lafortune = UsdShade.Shader(stage.GetPrimAtPath("/Face/Looks/Skin/Lafortune"))
