@@ -358,6 +358,13 @@ def _input_name(path: pathlib.Path, folder: pathlib.Path) -> str:
         return _relative(path, folder)
 
 
+def remove_empty_folders(folders) -> None:
+    """Remove the product folders a run made (deepest first) when nothing else was put there."""
+    for d in sorted(folders, key=lambda d: len(d.parts), reverse=True):
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
 def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=None, *, where: str = "",
             create_folder: bool = False) -> Run:
     """Every check that comes before work: parameters, inputs, outputs; the stage's key."""
@@ -380,12 +387,17 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
             missing = [d for d in [path.parent, *path.parent.parents] if str(d) not in ("", ".") and not d.exists()]
             check_output_file(path, create_folder=True)
             created += [d for d in missing if d not in created]
-    in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
-    for name, path in products.items():
-        for p in in_files:
-            if path.exists() and p.exists() and os.path.samefile(path, p) or path.resolve() == p.resolve():
-                raise UsdFaceError(f"the output would overwrite the input {p} (choose another output name)", path)
-    hashes, record = _input_record(inputs, output.parent)
+    try:
+        in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
+        for name, path in products.items():
+            for p in in_files:
+                if path.exists() and p.exists() and os.path.samefile(path, p) or path.resolve() == p.resolve():
+                    raise UsdFaceError(f"the output would overwrite the input {p} (choose another output name)",
+                                       path)
+        hashes, record = _input_record(inputs, output.parent)
+    except BaseException:
+        remove_empty_folders(created)
+        raise
     # the inputs' paths too: a layer records them (a root's sublayers), so the same bytes at another path
     # make another layer
     key_doc = {"stage": stage.name, "version": __version__, "params": contract.params_record(params),
@@ -482,10 +494,7 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
                 for tmp in out.temps.values():
                     with contextlib.suppress(OSError):
                         tmp.unlink()
-                # the product folders this run made, deepest first, when nothing else was put there
-                for d in sorted(run.created_folders, key=lambda d: len(d.parts), reverse=True):
-                    with contextlib.suppress(OSError):
-                        d.rmdir()
+                remove_empty_folders(run.created_folders)
             raise
     for note in result.notes:
         log(f"{stage.name}: {note}")

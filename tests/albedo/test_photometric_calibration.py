@@ -131,3 +131,21 @@ def test_overexposed_reference_is_a_one_line_error():
                             names=["IMG_0001.JPG", "IMG_0002.JPG"])
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith("IMG_0002.JPG: ") and "overexposed" in msg
+
+
+def test_reference_gain_is_per_channel_under_tinted_lights():
+    """A tinted rig: the reverse mapping divides each channel by its own irradiance, so the reference gain
+    must use the sample's per-channel irradiance too (a channel mean would tint every albedo by the rig's
+    tint: reflectance = gain * m / E_c recovers rho only with E_c itself)."""
+    rho = np.array([0.36, 0.36, 0.35])
+    tint = np.array([1.02, 1.0, 0.97])
+    e = np.tile(2.5 * tint, (3, 1))                 # (N, 3) irradiance at the sample
+    k = np.array([0.8, 1.1, 0.95])[:, None]          # per-photograph camera scale and drift
+    m = rho * e / k                                  # what the camera records of the sample
+    gains = cal.reference_scale(m, rho, e)
+    # a skin texel of known reflectance under the same tinted light comes back exactly
+    skin = np.array([0.55, 0.33, 0.25])
+    np.testing.assert_allclose(gains * (skin * e / k) / e, np.tile(skin, (3, 1)), rtol=1e-12)
+    # the channel-mean irradiance (the old behaviour) tints it by the rig's tint
+    wrong = cal.reference_scale(m, rho, e.mean(axis=1))
+    assert np.abs(wrong * (skin * e / k) / e / skin - 1).max() > 0.015

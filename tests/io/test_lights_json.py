@@ -67,6 +67,8 @@ def test_round_trip(tmp_path):
     (lambda d: d["reference_sample"].update(chart="Munsell"), "unknown chart 'Munsell'"),
     (lambda d: d["reference_sample"].update(corners=[[0, 0, 1]] * 4), "do not span a patch"),
     (lambda d: d["white_card"].update(reflectance=1.5), "must lie in (0, 1]"),
+    (lambda d: d["white_card"].update(corners=[[-900, -700, -5], [900, -700, 850], [900, 700, 850],
+                                               [-900, 700, 850]]), "not in front of the camera"),
     (lambda d: d["white_card"].pop("reflectance"), "give its 'reflectance' or a ColorChecker 'patch'"),
 ])
 def test_bad_fields_name_the_file_and_the_field(tmp_path, edit, message):

@@ -450,14 +450,17 @@ def reference_scale(measured_patch_rgb: np.ndarray, known_reflectance: np.ndarra
     unknown absolute scale of photograph n (camera gain, white balance, and the lights' intensity
     drift between photographs). The gain k_n = rho E_n / m_n per channel, so that
     reflectance = gain_n * image_n / irradiance_n anywhere in photograph n.
-    ``measured_patch_rgb`` (N, 3) linear, ``known_reflectance`` (3,), ``irradiance_at_patch`` (N,)
-    the light model's irradiance at the sample (relative units as elsewhere). ``clipped_fraction``
+    ``measured_patch_rgb`` (N, 3) linear, ``known_reflectance`` (3,), ``irradiance_at_patch`` (N,) or
+    (N, 3) the light model's irradiance at the sample (relative units as elsewhere; per channel when the
+    lights are tinted, as the reverse mapping divides by each channel's own). ``clipped_fraction``
     (N,) (from :func:`measure_patch`) above ``max_clipped``, or a non-positive measurement, is a
     UsdFaceError naming the photograph (``names`` (N,), default its index)."""
     m = np.asarray(measured_patch_rgb, dtype=np.float64)
     rho = np.asarray(known_reflectance, dtype=np.float64)
     e = np.asarray(irradiance_at_patch, dtype=np.float64)
-    if m.ndim != 2 or e.shape != (m.shape[0],) or rho.shape != (m.shape[1],):
+    if e.ndim == 1:
+        e = e[:, None]  # one irradiance for every channel
+    if m.ndim != 2 or e.shape[0] != m.shape[0] or e.shape[1] not in (1, m.shape[1]) or rho.shape != (m.shape[1],):
         raise ValueError(f"shapes: measured {m.shape}, reflectance {rho.shape}, irradiance {e.shape}")
     names = [f"photograph {n}" for n in range(m.shape[0])] if names is None else [str(s) for s in names]
     if clipped_fraction is not None:
@@ -467,7 +470,7 @@ def reference_scale(measured_patch_rgb: np.ndarray, known_reflectance: np.ndarra
             n = bad[0]
             raise UsdFaceError(f"the reference sample is overexposed ({100 * frac[n]:.0f} % of its pixels clipped); "
                                "shorten the exposure or move the sample", names[n])
-    bad = np.flatnonzero(~np.all(np.isfinite(m) & (m > 0), axis=1) | ~(e > 0))
+    bad = np.flatnonzero(~np.all(np.isfinite(m) & (m > 0), axis=1) | ~np.all(e > 0, axis=1))
     if bad.size:
         raise UsdFaceError("the reference sample is black or unlit in this photograph", names[bad[0]])
-    return rho[None, :] * e[:, None] / m
+    return rho[None, :] * e / m

@@ -28,6 +28,10 @@ from usdface.albedo import calibrate, fill, lighting, merge, reverse, specular
 from usdface.errors import UsdFaceError
 
 
+#: The largest diffuse reflectance taken as a measurement (skin is below 0.7; white paper 0.9).
+MAX_REFLECTANCE = 1.0
+
+
 @dataclass(frozen=True)
 class Steps:
     """Which of the paper's steps run (all by default)."""
@@ -69,7 +73,8 @@ def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarra
 
 
 def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
-                     names=None, seed: int = 0, bracket_name=None, smoothness: float = 10.0) -> Calibration:
+                     names=None, seed: int = 0, bracket_name=None, smoothness: float = 10.0, lights_name=None,
+                     card_name=None) -> Calibration:
     """Response, flat field and per-photograph gains.
 
     Parameters
@@ -81,6 +86,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     card : (H, W, 3) the white card's photograph, optional
     names : N names for messages (the photographs' files); bracket_name : the bracket's (its first file)
     smoothness : Debevec-Malik's lambda (the response's second-derivative weight)
+    lights_name, card_name : the files for messages
 
     Returns
     -------
@@ -101,16 +107,27 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     flat = None
     if card is not None and steps.flat_field and rig.card is not None:
         card_lin = linearise_photo(np.asarray(card), response)
-        predicted, mask = lighting.plane_irradiance(camera, rig.card, rig.lights)
-        flat = calibrate.flat_field(card_lin, predicted, mask=mask)
+        try:
+            predicted, mask = lighting.plane_irradiance(camera, rig.card, rig.lights)
+            flat = calibrate.flat_field(card_lin, predicted, mask=mask)
+        except ValueError as exc:  # the card behind the camera, out of the frame, ...
+            raise UsdFaceError(f"the white card's photograph cannot give the flat field ({exc}); check white_card "
+                               "in lights.json", card_name or "the card photograph") from None
     elif card is not None and rig.card is None:
         notes.append("a white-card photograph but no white_card in lights.json: no flat field")
     n = len(photos)
     gains = np.ones((n, 3))
     ref_lin = None
     if rig.reference is not None and steps.reference:
-        mask = lighting.patch_mask(camera, rig.reference)
-        e_ref = float(np.mean(lighting.patch_irradiance(rig.reference, rig.lights)))
+        try:
+            mask = lighting.patch_mask(camera, rig.reference)
+        except ValueError as exc:
+            raise UsdFaceError(f"reference_sample: {exc}", lights_name or "lights.json") from None
+        if not mask.any():
+            raise UsdFaceError("reference_sample: its corners project outside the photographs (or to no whole "
+                               "pixel): check them (camera frame, mm)", lights_name or "lights.json")
+        # per channel: the lights may be tinted, and the reverse mapping divides each channel by its own
+        e_ref = np.asarray(lighting.patch_irradiance(rig.reference, rig.lights), np.float64).reshape(3)
         measured, clipped = [], []
         for img in photos:
             img = np.asarray(img)
@@ -121,7 +138,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
             measured.append(px.mean(axis=0))
             clipped.append(float(np.mean(np.any(img[mask] >= 250, axis=-1))) if img.dtype == np.uint8 else 0.0)
         ref_lin = np.asarray(measured, np.float64)
-        gains = calibrate.reference_scale(ref_lin, rig.reference.reflectance, np.full(n, e_ref),
+        gains = calibrate.reference_scale(ref_lin, rig.reference.reflectance, np.tile(e_ref, (n, 1)),
                                           clipped_fraction=np.asarray(clipped), names=names)
     elif rig.reference is None:
         notes.append("no reference_sample in lights.json: the albedo is relative (one unknown scale)")
@@ -170,7 +187,8 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     occluders : (points (P, 3), faces (Q, 3)) everything that casts shadows or hides the skin, in the face
         frame (the skin itself, the eyeballs, the hat)
     size : texels per side; gains : (N, 3) from :func:`calibrate_photos` (default 1)
-    n_samples : jittered samples per texel; light_rays : shadow rays per sample and light
+    n_samples : jittered samples per texel; light_rays : points per light each texel's shadow rays test
+        (shared among its samples; at least ``n_samples``, rounded up to a multiple of 4)
     c, p : the merge weight ``max(cos_i cos_e - c, 0)^p``
     progress : optional callable(k, n) after each photograph
     """
@@ -188,6 +206,10 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
         pm = reverse.photo_reflectance(samples, photos_linear[k], gains[k], face_to_cam[k], camera, rig.lights,
                                        scene, light_rays=light_rays, visibility=steps.visibility)
         rays += int(pm.rays)
+        # a diffuse reflectance outside [0, 1] is a measurement that failed (a sliver of a white plate, a
+        # specular glint the polarisers let through, a misregistered edge): not used
+        bad = ~np.all((pm.reflectance >= 0.0) & (pm.reflectance <= MAX_REFLECTANCE), axis=1)
+        pm = pm._replace(reflectance=np.where(bad[:, None], np.nan, pm.reflectance), usable=pm.usable & ~bad)
         w = merge.merge_weights(pm.cos_i, pm.cos_e, pm.usable, c=c, p=p) if steps.weights else \
             pm.usable.astype(np.float64)
         acc.add(pm.reflectance, w)
@@ -206,8 +228,11 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     known = count > 0
     if steps.fill_holes:
         albedo, filled = fill.fill_holes(albedo, known, chart)
+        albedo = np.clip(albedo, 0.0, MAX_REFLECTANCE)  # the thin plate may overshoot near dark brows
+        filled &= chart  # the texels of the chart the fill made (the gutter outside is not flagged)
     else:
         filled = chart & ~known
+    reverse.release_cache()
     spec = specular.specular_map(_positions(samples, size), chart, skin["points"], skin["features"],
                                  albedo=albedo, confidence=confidence)
     return AlbedoResult(albedo.astype(np.float32), spec.astype(np.float32), confidence, count, filled, chart,

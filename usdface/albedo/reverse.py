@@ -493,6 +493,11 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
                     usable, int(rays), inside)
 
 
+def release_cache() -> None:
+    """Forget the cached texel-major sample layout (hundreds of MB at 2048^2) once a map is done."""
+    _FLAT.clear()
+
+
 def _nothing() -> RayCaster:
     """A scene nothing is hidden by: one degenerate triangle far outside any face."""
     far = np.full((3, 3), 1e9)

@@ -40,7 +40,8 @@ class AlbedoParams:
     size: int = param(2048, "texture size, texels per side (a power of two)", units="texels", min=16,
                       max=MAX_SIZE, soft_max=8192)
     samples: int = param(4, "jittered samples per texel over its footprint", min=1, max=64)
-    light_rays: int = param(4, "shadow rays per sample and light (the visibility classes)", min=1, max=64)
+    light_rays: int = param(4, "points per light each texel's shadow rays test, shared among its samples (at least "
+                            "--samples, a multiple of 4)", min=1, max=64)
     c: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95)
     p: float = param(4.0, "merge weight exponent p", min=0.0, max=16.0)
     seed: int = param(0, "seed of the texel jitter", min=0, max=2**32 - 1)
@@ -109,7 +110,10 @@ def _read_skin(face_path):
     structure = usdmesh.read_face_structure(prim, face_path)
     features = structure[0] if structure else {}
     xf = UsdGeom.XformCache(Usd.TimeCode.Default())
-    to_world = np.array(xf.GetLocalToWorldTransform(prim), np.float64).T
+    # the face frame is /Face's own: a /Face transform (a composed root's head motion) is the pose layer's
+    face_from_world = np.linalg.inv(np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath(usdstage.FACE)),
+                                             np.float64).T)
+    to_world = face_from_world @ np.array(xf.GetLocalToWorldTransform(prim), np.float64).T
     points = points @ to_world[:3, :3].T + to_world[:3, 3]
     others_p, others_f, n = [], [], 0
     eyes = stage.GetPrimAtPath(usdstage.EYES)
@@ -118,7 +122,7 @@ def _read_skin(face_path):
             continue
         pts, counts, indices = usdmesh.read_polygons(UsdGeom.Mesh(p), Usd.TimeCode.Default(), face_path)
         tris, _ = fan_triangulate(counts, indices)
-        m = np.array(xf.GetLocalToWorldTransform(p), np.float64).T
+        m = face_from_world @ np.array(xf.GetLocalToWorldTransform(p), np.float64).T
         others_p.append(pts @ m[:3, :3].T + m[:3, 3])
         others_f.append(tris.reshape(-1, 3) + n)
         n += len(pts)
@@ -160,8 +164,11 @@ def _hat_mesh(hat, head_to_hat):
 
     to_hats = np.array([t.to_hat for t in hat.targets], np.float64)
     sizes = np.array([t.board.size_mm for t in hat.targets], np.float64)
-    bp, bf = strap_mesh(to_hats, sizes)
-    qp, qf = plate_quads(to_hats, sizes, margin_mm=max(0.5 * max(t.board.square_mm for t in hat.targets), 4.0) + 2.0)
+    # Erring on the large side (the paper's footnote, for the lights; the same holds for the hat): the
+    # registration is good to a millimetre or two, and a texel that sees a sliver of a white plate or of the
+    # band's edge is a bright or dark outlier, so the band, the strap and the plates are grown by ~5 mm.
+    bp, bf = strap_mesh(to_hats, sizes, band_mm=40.0, thickness_mm=6.0, strap_mm=30.0)
+    qp, qf = plate_quads(to_hats, sizes, margin_mm=max(0.5 * max(t.board.square_mm for t in hat.targets), 4.0) + 6.0)
     pts = np.concatenate([bp, qp])
     faces = np.concatenate([bf, qf + len(bp)])
     hat_to_face = np.linalg.inv(head_to_hat)
@@ -289,6 +296,7 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
 
     cal = reconstruct.calibrate_photos(images, camera, rig, bracket=bracket, bracket_times=times, card=card,
                                        names=[str(p) for p in photos], seed=seed, steps=steps, smoothness=smoothness,
+                                       lights_name=inputs["lights"], card_name=inputs.get("card"),
                                        bracket_name=inputs["bracket"][0] if inputs.get("bracket") else None)
     notes += cal.notes
     linear = []

@@ -261,6 +261,9 @@ def patch_from_dict(entry, path=None, key: str = "reference_sample") -> Patch:
     if (not isinstance(corners, list) or len(corners) != 4):
         raise UsdFaceError(f"{where}'corners' must be a list of four [x, y, z] points", path)
     c = np.stack([_vector({"c": p}, "c", path, f"{where}corners: ") for p in corners])
+    if np.any(c[:, 2] <= 0):
+        raise UsdFaceError(f"{where}a corner is not in front of the camera (z <= 0; the frame is the camera's, "
+                           "+Z forward)", path)
     n = np.cross(c[2] - c[0], c[3] - c[1])
     if np.linalg.norm(n) < 1e-6 * max(1.0, float(np.abs(c).max())) ** 2:
         raise UsdFaceError(f"{where}the corners do not span a patch", path)
