@@ -52,6 +52,7 @@ class Calibration:
     flat : (H, W, 3) flat field (1 at the image centre), or None
     gains : (N, 3) per-photograph gains (reflectance = gain * linear / irradiance)
     reference_linear : (N, 3) the reference sample's linear value in each photograph (None without one)
+    linear : N (H, W, 3) float32 photographs linearised and flat-fielded (what the reverse mapping reads)
     notes : list of str
     """
 
@@ -59,6 +60,7 @@ class Calibration:
     flat: np.ndarray | None
     gains: np.ndarray
     reference_linear: np.ndarray | None = None
+    linear: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
 
@@ -116,6 +118,10 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     elif card is not None and rig.card is None:
         notes.append("a white-card photograph but no white_card in lights.json: no flat field")
     n = len(photos)
+    linear = []
+    for img in photos:  # a loop over photographs: each linearised and flat-fielded once, here
+        lin = linearise_photo(np.asarray(img), response)
+        linear.append(calibrate.apply_flat_field(lin, flat) if flat is not None else lin)
     gains = np.ones((n, 3))
     ref_lin = None
     if rig.reference is not None and steps.reference:
@@ -129,20 +135,16 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
         # per channel: the lights may be tinted, and the reverse mapping divides each channel by its own
         e_ref = np.asarray(lighting.patch_irradiance(rig.reference, rig.lights), np.float64).reshape(3)
         measured, clipped = [], []
-        for img in photos:
+        for img, lin in zip(photos, linear):
             img = np.asarray(img)
-            lin = linearise_photo(img, response)
-            if flat is not None:
-                lin = calibrate.apply_flat_field(lin, flat)
-            px = lin[mask]
-            measured.append(px.mean(axis=0))
+            measured.append(lin[mask].mean(axis=0))
             clipped.append(float(np.mean(np.any(img[mask] >= 250, axis=-1))) if img.dtype == np.uint8 else 0.0)
         ref_lin = np.asarray(measured, np.float64)
         gains = calibrate.reference_scale(ref_lin, rig.reference.reflectance, np.tile(e_ref, (n, 1)),
                                           clipped_fraction=np.asarray(clipped), names=names)
     elif rig.reference is None:
         notes.append("no reference_sample in lights.json: the albedo is relative (one unknown scale)")
-    return Calibration(response, flat, gains, ref_lin, notes)
+    return Calibration(response, flat, gains, ref_lin, linear, notes)
 
 
 @dataclass

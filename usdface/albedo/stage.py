@@ -89,48 +89,6 @@ def _products(out, params) -> dict:
 
 # --------------------------------------------------------------------------- reading
 
-def _read_skin(face_path):
-    """The rest asset's stitched skin (points, faces, st, features) and every other mesh under /Face/Eyes
-    (world-space triangles, for the occlusion tests)."""
-    import numpy as np
-    from pxr import Usd, UsdGeom
-
-    from usdface.errors import UsdFaceError
-    from usdface.io.common import fan_triangulate
-    from usdface.usd import mesh as usdmesh
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.open_stage(face_path)
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError(f"has no skin mesh at {usdstage.RENDER}: give the rest asset (fit + eyes)", face_path)
-    points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
-    if uv is None:
-        raise UsdFaceError(f"{usdstage.RENDER} has no primvars:st (the albedo map lives in its UV chart)", face_path)
-    structure = usdmesh.read_face_structure(prim, face_path)
-    features = structure[0] if structure else {}
-    xf = UsdGeom.XformCache(Usd.TimeCode.Default())
-    # the face frame is /Face's own: a /Face transform (a composed root's head motion) is the pose layer's
-    face_from_world = np.linalg.inv(np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath(usdstage.FACE)),
-                                             np.float64).T)
-    to_world = face_from_world @ np.array(xf.GetLocalToWorldTransform(prim), np.float64).T
-    points = points @ to_world[:3, :3].T + to_world[:3, 3]
-    others_p, others_f, n = [], [], 0
-    eyes = stage.GetPrimAtPath(usdstage.EYES)
-    for p in (Usd.PrimRange(eyes) if eyes else []):
-        if not p.IsA(UsdGeom.Mesh) or UsdGeom.Imageable(p).ComputeVisibility() == UsdGeom.Tokens.invisible:
-            continue
-        pts, counts, indices = usdmesh.read_polygons(UsdGeom.Mesh(p), Usd.TimeCode.Default(), face_path)
-        tris, _ = fan_triangulate(counts, indices)
-        m = face_from_world @ np.array(xf.GetLocalToWorldTransform(p), np.float64).T
-        others_p.append(pts @ m[:3, :3].T + m[:3, 3])
-        others_f.append(tris.reshape(-1, 3) + n)
-        n += len(pts)
-    eyes_mesh = (np.concatenate(others_p), np.concatenate(others_f)) if others_p else (np.zeros((0, 3)),
-                                                                                      np.zeros((0, 3), np.int64))
-    return {"points": points, "faces": faces, "uv": uv, "uv_indices": uv_indices, "features": features}, eyes_mesh
-
-
 def _match_photos(photos, head, poses_path):
     """Each photograph's time code in the pose layer (its ``usdface:capture:files``), by relative path
     suffix or file name; a photograph without one is an error naming it."""
@@ -201,25 +159,12 @@ def _read_bracket(paths, times=None):
 
     from usdface.albedo.calibrate import shutter_times
     from usdface.errors import UsdFaceError
-    from usdface.io.image import read_photo_rgb
+    from usdface.io.image import read_bracket
 
     if times is not None and len(times) != len(paths):
         raise UsdFaceError(f"--bracket-times gives {len(times)} times for {len(paths)} bracket exposures", paths[0])
-    if times is None:
-        from usdface.io.image import read_bracket
-
-        images, labels = read_bracket(paths)
-        times = shutter_times(labels)
-    else:
-        images = []
-        for path in paths:
-            img = read_photo_rgb(path)
-            if img.dtype != np.uint8:
-                raise UsdFaceError("a bracket exposure must hold 8-bit codes (the response maps codes)", path)
-            if images and img.shape != images[0].shape:
-                raise UsdFaceError(f"is {img.shape[1]} x {img.shape[0]}, the bracket's first exposure "
-                                   f"{images[0].shape[1]} x {images[0].shape[0]}", path)
-            images.append(img)
+    images, labels = read_bracket(paths, times)
+    times = labels if times is not None else shutter_times(labels)
     if len(set(np.round(np.log2(np.asarray(times, np.float64)), 3))) < 2:
         raise UsdFaceError("the bracket's exposures all have the same time: it needs different exposures", paths[0])
     return images, list(np.asarray(times, np.float64))
@@ -243,13 +188,13 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     import numpy as np
 
     from usdface.albedo import reconstruct
-    from usdface.albedo.calibrate import apply_flat_field
     from usdface.albedo.reverse import occluder_mesh
     from usdface.errors import UsdFaceError
     from usdface.io import capture as iocap
     from usdface.io import image as ioimage
     from usdface.io.lights import read_lights
     from usdface.usd import capture as usdcap
+    from usdface.usd.mesh import read_rest_skin
 
     steps = steps or reconstruct.Steps()
     t0 = time.perf_counter()
@@ -275,7 +220,7 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     notes = []
     if head.get("head_to_hat") is None:
         notes.append("the pose layer has no hat-to-head registration: the hat is not masked")
-    skin, eyes_mesh = _read_skin(inputs["face"])
+    skin, eyes = read_rest_skin(inputs["face"])
     bracket = times = None
     if inputs.get("bracket"):
         bracket, times = _read_bracket([pathlib.Path(p) for p in inputs["bracket"]], bracket_times)
@@ -299,13 +244,10 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
                                        lights_name=inputs["lights"], card_name=inputs.get("card"),
                                        bracket_name=inputs["bracket"][0] if inputs.get("bracket") else None)
     notes += cal.notes
-    linear = []
-    for img in images:
-        lin = reconstruct.linearise_photo(img, cal.response)
-        linear.append(apply_flat_field(lin, cal.flat) if cal.flat is not None else lin)
+    linear = cal.linear
     t_cal = time.perf_counter() - t0 - t_read
     hat_mesh = _hat_mesh(hat, head["head_to_hat"]) if head.get("head_to_hat") is not None else None
-    occluders = occluder_mesh((skin["points"], skin["faces"]), [eyes_mesh] if len(eyes_mesh[1]) else [], hat_mesh)
+    occluders = occluder_mesh((skin["points"], skin["faces"]), eyes, hat_mesh)
     return {"photos": photos, "camera": camera, "rig": rig, "face_to_cam": face_to_cam, "skin": skin,
             "occluders": occluders, "calibration": cal, "images": images, "linear": linear, "bracket": bracket,
             "bracket_times": times, "card": card, "notes": notes, "seconds": {"read": t_read, "calibrate": t_cal}}

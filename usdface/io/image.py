@@ -227,6 +227,23 @@ def _open_photo(path):
     return inp, spec, spec.get_int_attribute("Orientation", 1)
 
 
+def _read_pixels(inp, spec, nch: int, fmt, path) -> np.ndarray:
+    """The first ``nch`` channels of an opened photograph (``_open_photo``) as (H, W, nch) in ``fmt``;
+    closes it. A truncated or corrupt file is a UsdFaceError naming it."""
+    import OpenImageIO as oiio
+
+    try:
+        with _quiet_stderr():  # libpng prints its own complaint about a truncated file; OIIO's error says it too
+            data = inp.read_image(0, 0, 0, nch, fmt)
+        err = inp.geterror().strip()
+    finally:
+        inp.close()
+    if data is None or err:
+        line = (err or oiio.geterror().strip() or "unreadable pixels").splitlines()[0]
+        raise UsdFaceError(f"the photograph is corrupt or truncated ({line[:160]})", path)
+    return np.asarray(data).reshape(spec.height, spec.width, nch)
+
+
 def photo_size(path: str | os.PathLike) -> tuple[int, int]:
     """Width and height of a photograph as displayed (after its EXIF orientation), read from its header."""
     inp, spec, orientation = _open_photo(path)
@@ -257,17 +274,8 @@ def read_photo_gray(path: str | os.PathLike) -> np.ndarray:
     inp, spec, orientation = _open_photo(path)
     floating = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     nch = min(spec.nchannels, 3)
-    try:
-        with _quiet_stderr():  # libpng prints its own complaint about a truncated file; OIIO's error says it too
-            data = inp.read_image(0, 0, 0, nch, oiio.FLOAT if floating or spec.format.basetype != oiio.UINT8
-                                  else oiio.UINT8)
-        err = inp.geterror().strip()
-    finally:
-        inp.close()
-    if data is None or err:
-        line = (err or oiio.geterror().strip() or "unreadable pixels").splitlines()[0]
-        raise UsdFaceError(f"the photograph is corrupt or truncated ({line[:160]})", path)
-    img = np.asarray(data).reshape(spec.height, spec.width, nch)
+    img = _read_pixels(inp, spec, nch, oiio.FLOAT if floating or spec.format.basetype != oiio.UINT8 else oiio.UINT8,
+                       path)
     if floating:
         rgb = np.nan_to_num(img.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         lum = rgb[..., 0] if nch < 3 else rgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
@@ -376,17 +384,8 @@ def read_photo_rgb(path: str | os.PathLike) -> np.ndarray:
     inp, spec, orientation = _open_photo(path)
     floating = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     nch = min(spec.nchannels, 3)
-    try:
-        with _quiet_stderr():
-            data = inp.read_image(0, 0, 0, nch, oiio.FLOAT if floating else
-                                  (oiio.UINT8 if spec.format.basetype == oiio.UINT8 else oiio.UINT16))
-        err = inp.geterror().strip()
-    finally:
-        inp.close()
-    if data is None or err:
-        line = (err or oiio.geterror().strip() or "unreadable pixels").splitlines()[0]
-        raise UsdFaceError(f"the photograph is corrupt or truncated ({line[:160]})", path)
-    img = np.asarray(data).reshape(spec.height, spec.width, nch)
+    img = _read_pixels(inp, spec, nch, oiio.FLOAT if floating else
+                       (oiio.UINT8 if spec.format.basetype == oiio.UINT8 else oiio.UINT16), path)
     if floating:
         img = img.astype(np.float32)
         if not np.isfinite(img).all():
@@ -418,13 +417,14 @@ def write_jpeg(image: np.ndarray, path, quality: int = 95, exif: dict | None = N
     return _write_image(path, img, spec, None, "JPEG")
 
 
-def read_bracket(paths) -> tuple[list[np.ndarray], np.ndarray]:
-    """The exposures of a bracket: P (H, W, 3) uint8 photographs (:func:`read_photo_rgb`) and their EXIF
-    ``ExposureTime`` labels (P,) in seconds. A photograph without one, or of another size than the
-    first, is a UsdFaceError naming it."""
-    images, times = [], []
-    for p in paths:
-        t = exposure_time(p)
+def read_bracket(paths, times=None) -> tuple[list[np.ndarray], np.ndarray]:
+    """The exposures of a bracket: P (H, W, 3) uint8 photographs (:func:`read_photo_rgb`) and their
+    exposure times (P,) in seconds: ``times`` when given, else each file's EXIF ``ExposureTime`` label.
+    A photograph without one (when ``times`` is None), not 8-bit, or of another size than the first,
+    is a UsdFaceError naming it."""
+    images, labels = [], []
+    for k, p in enumerate(paths):
+        t = exposure_time(p) if times is None else float(times[k])
         if t is None:
             raise UsdFaceError("the bracket's photograph records no EXIF ExposureTime", p)
         img = read_photo_rgb(p)
@@ -435,7 +435,7 @@ def read_bracket(paths) -> tuple[list[np.ndarray], np.ndarray]:
             raise UsdFaceError(f"is {img.shape[1]} x {img.shape[0]} pixels, the bracket's first photograph "
                                f"{images[0].shape[1]} x {images[0].shape[0]}", p)
         images.append(img)
-        times.append(t)
+        labels.append(t)
     if len(images) < 2:
         raise UsdFaceError("a bracket needs at least two photographs", paths[0] if paths else "bracket")
-    return images, np.asarray(times, np.float64)
+    return images, np.asarray(labels, np.float64)

@@ -54,10 +54,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdface.errors import UsdFaceError
-from usdface.files import atomic_path, read_bytes
 
 SHAPES = ("point", "sphere", "disk", "rect")
-MAX_JSON_BYTES = 4 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -333,20 +331,13 @@ def rig_from_dict(data: dict, path=None) -> Rig:
 
 def read_lights(path: str | os.PathLike) -> Rig:
     """Read and check ``lights.json`` (one-line UsdFaceError naming the file and the field)."""
-    raw = read_bytes(path, MAX_JSON_BYTES)
-    try:
-        data = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise UsdFaceError("is not a lights JSON file (not UTF-8 text)", path) from None
-    except json.JSONDecodeError as exc:
-        raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})", path) from None
-    return rig_from_dict(data, path)
+    from usdface.io.capture import _load_json
+
+    return rig_from_dict(_load_json(path, "lights"), path)
 
 
 def write_lights(rig: Rig, path: str | os.PathLike) -> pathlib.Path:
     """Write ``lights.json`` atomically."""
-    path = pathlib.Path(path)
-    text = json.dumps(rig.to_dict(), indent=2, allow_nan=False) + "\n"
-    with atomic_path(path) as tmp:
-        pathlib.Path(tmp).write_text(text, encoding="utf-8")
-    return path
+    from usdface.io.capture import write_json
+
+    return write_json(rig.to_dict(), path)

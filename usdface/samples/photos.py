@@ -369,32 +369,11 @@ def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None
 
 def skin_arrays(face_path) -> dict:
     """The rest asset's stitched skin (points, faces, uv, uv_indices, features) and its eyeball meshes
-    (list of (points, faces) in the face frame, corneas excluded)."""
-    from pxr import Usd, UsdGeom
+    (``eyes``: list of (points, faces) in the face frame, corneas excluded): :func:`usdface.usd.mesh.read_rest_skin`."""
+    from usdface.usd.mesh import read_rest_skin
 
-    from usdface.errors import UsdFaceError
-    from usdface.usd import mesh as usdmesh
-
-    stage = Usd.Stage.Open(str(face_path))
-    prim = stage.GetPrimAtPath("/Face/Skin/Mesh")
-    if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError("has no /Face/Skin/Mesh (the eyes stage's stitched skin): give the rest asset", face_path)
-    points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim))
-    if uv is None:
-        raise UsdFaceError("/Face/Skin/Mesh has no primvars:st (the UV chart the albedo maps)", face_path)
-    features, _ = usdmesh.read_face_structure(prim)
-    eyes = []
-    cache = UsdGeom.XformCache()
-    eyes_prim = stage.GetPrimAtPath("/Face/Eyes")
-    face_inv = np.linalg.inv(np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath("/Face")), np.float64).T)
-    if eyes_prim:
-        for p in Usd.PrimRange(eyes_prim):
-            if p.IsA(UsdGeom.Mesh) and "cornea" not in p.GetName().lower():
-                ep, ef = usdmesh.read_mesh_arrays(UsdGeom.Mesh(p))[:2]
-                m = face_inv @ np.array(cache.GetLocalToWorldTransform(p), np.float64).T
-                eyes.append((ep @ m[:3, :3].T + m[:3, 3], ef))
-    return {"points": points, "faces": faces, "uv": uv, "uv_indices": uv_indices, "features": features,
-            "eyes": eyes}
+    skin, eyes = read_rest_skin(face_path, corneas=False)
+    return {**skin, "eyes": eyes}
 
 
 def padded_albedo(albedo: np.ndarray, mask: np.ndarray) -> np.ndarray:
