@@ -3,7 +3,8 @@
 Every registered stage (:data:`usdface.pipeline.REGISTRY`) is a sub-command whose options come
 from its ``Params`` dataclass and whose files come from its declared inputs, so a new stage gets
 its command, its help and its recipe entry by being registered. ``build`` runs recipes,
-``check`` validates files, ``subdivide`` pre-tessellates Loop meshes, ``demo`` builds the sample.
+``check`` validates files, ``subdivide`` pre-tessellates Loop meshes, ``package`` writes a usdz,
+``demo`` builds the sample.
 
 Errors a user can cause (:class:`usdface.errors.UsdFaceError`) are printed as one line on
 standard error with exit status 1; an interrupt (SIGINT, SIGTERM) exits 130. Outputs are
@@ -111,6 +112,15 @@ def _cmd_subdivide(args) -> int:
     return 0
 
 
+def _cmd_package(args) -> int:
+    from usdface.usd import package
+
+    result = package.package(args.input, args.output, arkit=args.arkit, log=lambda m: print(f"note: {m}"))
+    print(f"wrote {args.output}: {len(result['entries'])} files, {result['bytes']} bytes"
+          + (" (ARKit profile)" if args.arkit else ""))
+    return 0
+
+
 def _cmd_build(args) -> int:
     from usdface import pipeline
 
@@ -138,7 +148,7 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser: one sub-command per registered stage plus build, check, subdivide, demo."""
+    """The argument parser: one sub-command per registered stage plus build, check, subdivide, package, demo."""
     import usdface
     from usdface import pipeline
 
@@ -174,6 +184,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-triangles", type=int, default=20_000_000, metavar="N",
                    help="refuse a refinement with more triangles than this, all meshes together (default 20000000)")
     p.set_defaults(func=_cmd_subdivide)
+
+    p = sub.add_parser("package", help="pack an asset and every file it uses into one .usdz (validated)")
+    p.add_argument("input", metavar="ROOT.usda", help="the asset's root layer (e.g. face.usda)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.usdz")
+    p.add_argument("--arkit", action="store_true",
+                   help="ARKit/RealityKit profile: one flattened .usdc, preview material and PNG/JPEG textures only")
+    p.set_defaults(func=_cmd_package)
 
     p = sub.add_parser("demo", help="build the sample recipe (pipelines/sample.toml) on the shipped sample")
     p.add_argument("-o", "--output", default="demo", metavar="DIR", help="output folder (default ./demo)")

@@ -199,7 +199,11 @@ class MaterialResolver:
             v = np.asarray(fb.Get(self.time) if fb and fb.Get(self.time) is not None else (0, 0, 0, 1), np.float64)
             return _pick_const(v * gain, output, channels)
         path = value.resolvedPath
-        if not path or not os.path.isfile(path):
+        from pxr import Ar
+
+        # a file inside a .usdz (package.usdz[textures/a.exr]) is read through Ar (see local_file below)
+        if not path or not (os.path.isfile(path) or (Ar.IsPackageRelativePath(path)
+                                                     and Ar.GetResolver().OpenAsset(Ar.ResolvedPath(path)))):
             layer = fattr.GetAttr().GetPropertyStack(self.time)
             origin = layer[0].layer.realPath or layer[0].layer.identifier if layer else "?"
             raise UsdFaceError(f"texture file not found (inputs:file of {where}, authored in {origin})",
@@ -217,7 +221,10 @@ class MaterialResolver:
         scale, bias = scale * np.float32(gain), bias * np.float32(gain)
         key = (path, cs, tuple(scale), tuple(bias), output, channels)
         if key not in self.bitmaps:
-            img = read_image(path, cs)
+            from usdface.usd.package import local_file
+
+            with local_file(path) as real:
+                img = read_image(real, cs)
             c = img.shape[2]
             full = np.concatenate([img, np.ones_like(img[..., :1])], axis=2) if c in (1, 3) else img
             if c == 1:

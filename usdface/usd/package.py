@@ -1,0 +1,328 @@
+"""``usdface package``: an asset and everything it uses as one ``.usdz`` file.
+
+The dependencies are USD's own (:func:`pxr.UsdUtils.ComputeAllDependencies`: sublayers, references,
+payloads, every variant's asset paths, the shader definition named by ``info:usdface:sourceAsset``);
+each is stored once, at its path relative to the root layer's folder, the root layer first (the usdz
+rule: the first layer is the package's root), through :class:`pxr.Sdf.ZipFileWriter` (uncompressed,
+64-byte aligned). The package is written to a temporary file, validated with USD's usdz validators
+(``usdUtilsValidators:*``: package encapsulation, file types, missing references, root package) and
+only then renamed onto the output, so an existing package survives any failure.
+
+Why not ``UsdUtils.CreateNewUsdzPackage``: it warns and goes on when a dependency is missing (the package
+then lacks it), it packs ``.tx`` files, which are not a usdz file type (the package fails the
+``UnsupportedFileExtensionInPackage`` check), it moves a dependency outside the root's folder (or named by
+a search path, ``shaders/X.usda``) to ``0/X.usda``, and it is not atomic. Earlier releases also rewrote
+the shader definition's own ``@./LafortuneSkin.usda@`` relative to the root (``shaders/LafortuneSkin.usda``
+inside ``shaders/``: a doubled ``shaders/shaders/`` path); usd-core 26.11 keeps it, and this module never
+rewrites a relative path, so no path can double.
+
+What is changed in the packaged copies of the layers (the sources are never written):
+
+- absolute asset paths to files inside the root's folder become relative to their layer;
+- a variant whose files are not a usdz file type (the albedo layer's ``textureFormat = tx``) is removed,
+  with its files; the selection falls back to the set's first remaining variant.
+
+``arkit=True`` writes the ARKit / RealityKit profile instead (the rules of ``usdchecker --arkit``, which
+usd-core 26.11 no longer ships): one flattened ``.usdc`` layer (no composition arcs, no variants), textures
+PNG/JPEG only, shaders only ``UsdPreviewSurface`` / ``UsdUVTexture`` / ``UsdPrimvarReader_float2`` /
+``UsdTransform2d`` (the Lafortune shader, its render context and the EXR texture nodes are removed), no
+applied schemas outside core USD (``FaceMeshAPI`` removed). What it loses is usdface's own: the measured
+skin shader, the linear maps, the variants and the schema.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import tempfile
+
+from usdface import files
+from usdface.errors import UsdFaceError
+
+#: File types a usdz package may hold (UsdUtils' FileExtensionValidator).
+USDZ_TYPES = frozenset({".usda", ".usdc", ".usd", ".png", ".jpg", ".jpeg", ".exr", ".avif", ".m4a", ".mp3",
+                        ".wav"})
+ARKIT_TEXTURES = frozenset({".png", ".jpg", ".jpeg"})
+ARKIT_SHADERS = frozenset({"UsdPreviewSurface", "UsdUVTexture", "UsdPrimvarReader_float2", "UsdTransform2d"})
+LAYER_TYPES = frozenset({".usda", ".usdc", ".usd"})
+INPUT_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
+def _real(p) -> pathlib.Path:
+    return pathlib.Path(os.path.realpath(os.fspath(p)))
+
+
+def dependencies(root) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
+    """The layers (root first) and other files (textures) that ``root`` uses, as real paths.
+
+    Raises UsdFaceError naming the first dependency that does not resolve (a missing sublayer,
+    payload, reference, texture or shader definition)."""
+    from pxr import Sdf, UsdUtils
+
+    from usdface.usd import reading
+
+    root = _real(root)
+    with reading.guarded(root, "cannot read its dependencies"):
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(os.fspath(root)))
+    if unresolved:
+        raise UsdFaceError(f"missing dependency {unresolved[0]}"
+                           + (f" (and {len(unresolved) - 1} more)" if len(unresolved) > 1 else ""), root)
+    paths = [_real(layer.realPath or layer.identifier) for layer in layers]
+    paths = [root] + [p for p in dict.fromkeys(paths) if p != root]
+    others = [p for p in dict.fromkeys(_real(a) for a in assets) if p not in paths]
+    for p in paths + others:
+        if not p.is_file():
+            raise UsdFaceError(f"missing dependency {p}", root)
+    return paths, others
+
+
+def _asset_values(value):
+    from pxr import Sdf
+
+    if isinstance(value, Sdf.AssetPath):
+        return [value.path]
+    if hasattr(value, "__len__") and len(value) and isinstance(value[0], Sdf.AssetPath):
+        return [v.path for v in value]
+    return []
+
+
+def _spec_assets(prim_spec) -> list[str]:
+    """Every asset path authored on ``prim_spec`` and below (attribute defaults and time samples)."""
+    out = []
+    for attr in prim_spec.attributes:
+        out += _asset_values(attr.default)
+        for t in prim_spec.layer.ListTimeSamplesForPath(attr.path):
+            out += _asset_values(prim_spec.layer.QueryTimeSample(attr.path, t))
+    for child in prim_spec.nameChildren:
+        out += _spec_assets(child)
+    return out
+
+
+def _drop_variants(layer, bad) -> list[str]:
+    """Remove from ``layer`` each variant that authors an asset path ``bad(path)`` says cannot be packed;
+    returns their names (``/Prim{set=variant}``)."""
+    dropped = []
+
+    def visit(spec):
+        for vs_name, vs in list(spec.variantSets.items()):
+            for v in list(vs.variants.values()):
+                if any(bad(p) for p in _spec_assets(v.primSpec)):
+                    dropped.append(f"{spec.path}{{{vs_name}={v.name}}}")
+                    vs.RemoveVariant(v)
+            remaining = list(vs.variants.keys())
+            if spec.variantSelections.get(vs_name) not in remaining and remaining:
+                spec.variantSelections[vs_name] = remaining[0]
+        for child in spec.nameChildren:
+            visit(child)
+
+    for spec in layer.rootPrims:
+        visit(spec)
+    return dropped
+
+
+def _packed_layer(path: pathlib.Path, folder: pathlib.Path, scratch: pathlib.Path, notes: list[str]):
+    """The file to store for layer ``path``: itself, or an edited copy in ``scratch`` (absolute paths made
+    relative, variants whose files cannot be packed removed)."""
+    from pxr import Sdf, UsdUtils
+
+    copy = Sdf.Layer.OpenAsAnonymous(os.fspath(path))
+    if copy is None:
+        raise UsdFaceError("cannot open as USD", path)
+    authored = []
+    UsdUtils.ModifyAssetPaths(copy, lambda p: authored.append(p) or p)
+
+    def unsupported(p):
+        return pathlib.PurePosixPath(p.split("[")[0]).suffix.lower() not in USDZ_TYPES
+
+    absolute = [p for p in authored if os.path.isabs(p)]
+    if not absolute and not any(unsupported(p) for p in authored):
+        return path
+    dropped = _drop_variants(copy, unsupported)
+    notes += [f"{path.name}: variant {d} left out (its files are not a usdz file type)" for d in dropped]
+
+    def fix(p):
+        if os.path.isabs(p) and _real(p).is_relative_to(folder):
+            return "./" + os.path.relpath(_real(p), path.parent).replace(os.sep, "/")
+        return p
+
+    UsdUtils.ModifyAssetPaths(copy, fix)
+    out = scratch / path.relative_to(folder)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not copy.Export(os.fspath(out)):
+        raise UsdFaceError("cannot write a packaged copy of the layer", path)
+    return out
+
+
+def _entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]) -> list[tuple[pathlib.Path, str]]:
+    """``(file to store, name in the archive)`` for the package of ``root``, the root first."""
+    layers, assets = dependencies(root)
+    folder = root.parent
+    for p in layers + assets:
+        if not p.is_relative_to(folder):
+            raise UsdFaceError(f"dependency {p} is outside the asset's folder {folder}; a package keeps every "
+                               "file at its place relative to the root layer", root)
+    entries = [(_packed_layer(p, folder, scratch, notes), p.relative_to(folder).as_posix()) for p in layers]
+    kept = []
+    for p in assets:
+        if p.suffix.lower() not in USDZ_TYPES:
+            notes.append(f"{p.relative_to(folder).as_posix()} left out (not a usdz file type)")
+            continue
+        kept.append((p, p.relative_to(folder).as_posix()))
+    return entries + kept
+
+
+def _arkit_entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]):
+    """The ARKit profile: one flattened ``.usdc`` root (preview material only, no custom schemas) and its
+    PNG/JPEG textures."""
+    from pxr import Sdf, Usd, UsdShade, UsdUtils
+
+    from usdface.usd import reading
+
+    dependencies(root)  # every dependency present (one-line error otherwise)
+    folder = root.parent
+    with reading.guarded(root, "cannot flatten"):
+        stage = Usd.Stage.Open(os.fspath(root))
+        layer = stage.Flatten()
+    flat = Usd.Stage.Open(layer)
+    removed = set()
+    for prim in list(flat.Traverse()):
+        if not prim.IsValid():
+            continue
+        if prim.IsA(UsdShade.Shader):
+            sid = UsdShade.Shader(prim).GetIdAttr().Get()
+            if sid not in ARKIT_SHADERS:
+                removed.add(str(prim.GetPath()))
+                continue
+            f = UsdShade.Shader(prim).GetInput("file")
+            v = f.Get() if f else None
+            if v is not None and pathlib.PurePosixPath(v.path).suffix.lower() not in ARKIT_TEXTURES:
+                removed.add(str(prim.GetPath()))
+        if prim.IsA(UsdShade.Material):
+            for prop in list(prim.GetAuthoredProperties()):
+                if prop.GetName().startswith("outputs:") and prop.GetName() != "outputs:surface" and \
+                        prop.GetName() not in ("outputs:displacement", "outputs:volume"):
+                    prim.RemoveProperty(prop.GetName())
+        schemas = prim.GetAppliedSchemas()
+        core = [s for s in schemas if not s.startswith(("FaceMeshAPI", "LafortuneSkinAPI", "UsdFace"))]
+        if core != list(schemas):
+            prim.ClearMetadata("apiSchemas")
+            for s in core:
+                prim.AddAppliedSchema(s)
+    for path in sorted(removed, key=len, reverse=True):
+        flat.RemovePrim(path)
+    for prim in flat.Traverse():  # connections to removed shaders
+        for attr in prim.GetAttributes():
+            conns = attr.GetConnections()
+            keep = [c for c in conns if str(c.GetPrimPath()) not in removed]
+            if keep != list(conns):
+                attr.SetConnections(keep) if keep else attr.ClearConnections()
+    if removed:
+        notes.append("ARKit: removed " + ", ".join(sorted(removed)))
+    textures = {}
+
+    def localize(p):
+        src = _real(p if os.path.isabs(p) else root.parent / p)
+        if src.suffix.lower() in ARKIT_TEXTURES and src.is_file() and src.is_relative_to(folder):
+            name = src.relative_to(folder).as_posix()
+            textures[name] = src
+            return "./" + name
+        return ""  # not an ARKit texture (the confidence EXR): USD removes the path
+
+    UsdUtils.ModifyAssetPaths(layer, localize)
+    out = scratch / (root.stem + ".usdc")
+    if not layer.Export(os.fspath(out)):
+        raise UsdFaceError("cannot write the flattened layer", root)
+    return [(out, out.name)] + [(src, name) for name, src in sorted(textures.items())]
+
+
+def usdz_problems(path) -> list[str]:
+    """USD's usdz validators (``usdUtilsValidators:*``) on the package at ``path``: error messages."""
+    from pxr import Usd, UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    names = [m.name for m in registry.GetAllValidatorMetadata() if str(m.name).startswith("usdUtilsValidators:")]
+    stage = Usd.Stage.Open(os.fspath(path))
+    errors = UsdValidation.ValidationContext(registry.GetOrLoadValidatorsByName(names)).Validate(stage)
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors
+            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+def arkit_problems(path) -> list[str]:
+    """The ARKit profile's rules (see the module docstring) checked on the package at ``path``."""
+    import zipfile
+
+    from pxr import Usd, UsdShade
+
+    problems = []
+    names = zipfile.ZipFile(path).namelist()
+    layers = [n for n in names if pathlib.PurePosixPath(n).suffix.lower() in LAYER_TYPES]
+    if layers != [names[0]] or not names[0].endswith(".usdc"):
+        problems.append(f"ARKit: one .usdc layer, first in the package (has {layers})")
+    problems += [f"ARKit: texture {n} is not PNG/JPEG" for n in names[1:]
+                 if pathlib.PurePosixPath(n).suffix.lower() not in ARKIT_TEXTURES]
+    stage = Usd.Stage.Open(os.fspath(path))
+    for prim in stage.Traverse():
+        if prim.IsA(UsdShade.Shader) and UsdShade.Shader(prim).GetIdAttr().Get() not in ARKIT_SHADERS:
+            problems.append(f"ARKit: shader {prim.GetPath()} is not a preview shader")
+        bad = [s for s in prim.GetAppliedSchemas() if s.startswith(("FaceMeshAPI", "LafortuneSkinAPI"))]
+        if bad:
+            problems.append(f"ARKit: {prim.GetPath()} applies custom schemas {bad}")
+        if prim.GetVariantSets().GetNames():
+            problems.append(f"ARKit: {prim.GetPath()} has variant sets")
+    return problems
+
+
+def package(root, output, arkit: bool = False, log=None) -> dict:
+    """Write the usdz package of the asset ``root`` (a ``.usda``/``.usdc`` root layer) to ``output``.
+
+    Returns a dict: ``entries`` (names in the archive, in order), ``notes`` (what was left out or
+    changed), ``bytes`` (the package's size). Raises UsdFaceError (one line) for a bad input, a missing
+    dependency or a package that fails USD's usdz validators; ``output`` is then left as it was.
+    """
+    from pxr import Sdf
+
+    root = pathlib.Path(root)
+    files.check_input_file(root, suffixes=INPUT_SUFFIXES)
+    output = files.check_output_file(output, suffixes=(".usdz",))
+    root = _real(root)
+    notes: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="usdface-package-") as scratch:
+        entries = (_arkit_entries if arkit else _entries)(root, pathlib.Path(scratch), notes)
+        with files.atomic_path(output) as tmp:
+            writer = Sdf.ZipFileWriter.CreateNew(os.fspath(tmp))
+            for src, name in entries:
+                if not writer.AddFile(os.fspath(src), name):
+                    writer.Discard()
+                    raise UsdFaceError(f"cannot add {name} to the package", src)
+            writer.Save()
+            problems = usdz_problems(tmp) + (arkit_problems(tmp) if arkit else [])
+            if problems:
+                raise UsdFaceError(f"the package fails validation: {problems[0]}"
+                                   + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""), root)
+    for n in notes:
+        (log or (lambda m: None))(n)
+    return {"entries": [name for _, name in entries], "notes": notes, "bytes": output.stat().st_size}
+
+
+@contextlib.contextmanager
+def local_file(resolved_path: str):
+    """A real file holding the asset ``resolved_path`` resolves to: the path itself for a plain file; for a
+    file inside a package (``face.usdz[textures/albedo.exr]``) its bytes, read through Ar, in a temporary
+    file of the same suffix (removed on exit), for readers that need a file (OpenImageIO)."""
+    from pxr import Ar
+
+    if os.path.isfile(resolved_path) or not Ar.IsPackageRelativePath(resolved_path):
+        yield resolved_path
+        return
+    asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved_path))
+    if asset is None:
+        raise UsdFaceError("cannot read from its package", resolved_path)
+    inner = Ar.SplitPackageRelativePathInner(resolved_path)[1]
+    fd, tmp = tempfile.mkstemp(prefix="usdface-", suffix=pathlib.PurePosixPath(inner).suffix)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(bytes(asset.GetBuffer()))
+        yield tmp
+    finally:
+        os.unlink(tmp)
