@@ -179,6 +179,9 @@ def test_arkit_profile(asset, tmp_path):
     names = zipfile.ZipFile(out).namelist()
     assert names == ["face.usdc", "textures/albedo_c.png", "textures/specular_c.png"], names
     assert package.usdz_problems(out) == [] and package.arkit_problems(out) == []
+    from usdface.usd import validate
+
+    assert not [p for p in validate.check_file(out) if p.severity == validate.ERROR]
     st = Usd.Stage.Open(str(out))
     assert st.GetPrimAtPath("/Face/Skin/Mesh")    # the payload's geometry is flattened in
     mat = UsdShade.Material(st.GetPrimAtPath("/Face/Looks/Skin"))
@@ -220,3 +223,45 @@ print("RESULT " + json.dumps(out))
     assert got["base"] == "TEX_IMAGE", got
     png = [v for k, v in got["images"].items() if "albedo_c" in k]
     assert png and png[0]["size"] == [4, 4], got
+
+
+def test_absolute_paths_inside_become_relative_outside_is_refused(asset, tmp_path):
+    import shutil
+
+    from pxr import Sdf
+
+    from usdface.errors import UsdFaceError
+    from usdface.usd import material, package
+
+    folder = tmp_path / "abs"
+    shutil.copytree(asset["folder"], folder, ignore=shutil.ignore_patterns(".usdface", "*.usdz"))
+    text = (folder / "material.usda").read_text()
+    (folder / "material.usda").write_text(text.replace("@./shaders/", f"@{folder}/shaders/"))
+    package.package(folder / "face.usda", folder / "face.usdz")
+    packed = Sdf.Layer.FindOrOpen(f"{folder / 'face.usdz'}[material.usda]")
+    assert packed.GetAttributeAtPath("/Face/Looks/Skin/Lafortune.info:usdface:sourceAsset").default.path == \
+        "./shaders/LafortuneSkin.usda"
+    assert f"@{folder}/shaders/" in (folder / "material.usda").read_text()  # the source layer is left as it was
+    # the installed package's shader definition (write_skin_material's default) is outside the asset's folder
+    (folder / "material.usda").write_text(text.replace("@./shaders/LafortuneSkin.usda@",
+                                                       f"@{material.shader_definition_path()}@"))
+    before = (folder / "face.usdz").read_bytes()
+    with pytest.raises(UsdFaceError, match="outside the asset's folder"):
+        package.package(folder / "face.usda", folder / "face.usdz")
+    assert (folder / "face.usdz").read_bytes() == before
+
+
+def test_cli_package_check_shot_render(asset, tmp_path):
+    import shutil
+
+    folder = tmp_path / "cli"
+    shutil.copytree(asset["folder"], folder, ignore=shutil.ignore_patterns("*.usdz"))
+    r = run_cli("package", "face.usda", "-o", "face.usdz", cwd=folder)
+    assert r.returncode == 0 and "wrote face.usdz: 11 files" in r.stdout and "textureFormat=tx" in r.stdout, r
+    r = run_cli("check", "face.usdz", cwd=folder)
+    assert r.returncode == 0 and "0 errors, 0 warnings" in r.stdout, r.stdout + r.stderr
+    pytest.importorskip("mitsuba")
+    r = run_cli("shot", "face.usdz", "-o", "shot_of_usdz.usda", cwd=folder)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("render", "shot_of_usdz.usda", "-o", "frame.png", "--spp", "2", "--resolution", "32", "32", cwd=folder)
+    assert r.returncode == 0 and (folder / "frame.png").is_file(), r.stderr

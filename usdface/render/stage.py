@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
+USD_SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
 #: Size limits against typing mistakes (--spp 1000000000) that would run for days or fail deep inside
 #: Mitsuba; USDFACE_ALLOW_LARGE=1 lifts them (usdface.contract.param's soft_max). The image's memory is
 #: bounded too: width * height at most USDFACE_MAX_PIXELS (default 2**25 pixels, about 2 GiB of film at

@@ -8,13 +8,17 @@ rule: the first layer is the package's root), through :class:`pxr.Sdf.ZipFileWri
 (``usdUtilsValidators:*``: package encapsulation, file types, missing references, root package) and
 only then renamed onto the output, so an existing package survives any failure.
 
-Why not ``UsdUtils.CreateNewUsdzPackage``: it warns and goes on when a dependency is missing (the package
-then lacks it), it packs ``.tx`` files, which are not a usdz file type (the package fails the
-``UnsupportedFileExtensionInPackage`` check), it moves a dependency outside the root's folder (or named by
-a search path, ``shaders/X.usda``) to ``0/X.usda``, and it is not atomic. Earlier releases also rewrote
-the shader definition's own ``@./LafortuneSkin.usda@`` relative to the root (``shaders/LafortuneSkin.usda``
-inside ``shaders/``: a doubled ``shaders/shaders/`` path); usd-core 26.11 keeps it, and this module never
-rewrites a relative path, so no path can double.
+Why not ``UsdUtils.CreateNewUsdzPackage`` (measured with usd-core 26.11): it warns and goes on when a
+dependency is missing (the package then lacks it); it packs the ``.tx`` files of the albedo layer's ``tx``
+variant, which are not a usdz file type (the package fails ``UnsupportedFileExtensionInPackage``); it moves
+a dependency outside the root's folder, or one named by a search path (``shaders/X.usda``), to ``0/X.usda``;
+and it is not atomic. ``CreateNewARKitUsdzPackage`` flattens, puts the textures in ``0/`` and the shader
+definition in the package's top folder while the flattened layer points at ``1/LafortuneSkin.usda``
+(``UnresolvableDependency``). The doubled ``shaders/shaders/`` of the issue is the shader definition's own
+``@./LafortuneSkin.usda@`` (the definition names itself) remapped relative to the root instead of to its
+own layer, which resolves, inside ``shaders/``, to ``shaders/shaders/``; 26.11 did not do it on usdface's
+layouts here, and this module never rewrites a relative path, so no path can double (the tests check that
+every asset path of every packaged layer resolves inside the package).
 
 What is changed in the packaged copies of the layers (the sources are never written):
 
@@ -45,6 +49,8 @@ USDZ_TYPES = frozenset({".usda", ".usdc", ".usd", ".png", ".jpg", ".jpeg", ".exr
                         ".wav"})
 ARKIT_TEXTURES = frozenset({".png", ".jpg", ".jpeg"})
 ARKIT_SHADERS = frozenset({"UsdPreviewSurface", "UsdUVTexture", "UsdPrimvarReader_float2", "UsdTransform2d"})
+#: Prefixes of usdface's own applied schemas (not core USD: the ARKit profile removes them).
+CUSTOM_SCHEMAS = ("FaceMeshAPI", "LafortuneSkinAPI", "UsdFace")
 LAYER_TYPES = frozenset({".usda", ".usdc", ".usd"})
 INPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 
@@ -172,62 +178,87 @@ def _entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]) -> lis
     return entries + kept
 
 
+def _connected_sources(stage) -> set[str]:
+    """Prim paths of the shaders some remaining property connects to."""
+    out = set()
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            out |= {str(c.GetPrimPath()) for c in attr.GetConnections()}
+    return out
+
+
 def _arkit_entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]):
     """The ARKit profile: one flattened ``.usdc`` root (preview material only, no custom schemas) and its
-    PNG/JPEG textures."""
+    PNG/JPEG textures (an EXR that a preview network reads becomes an 8-bit sRGB PNG)."""
     from pxr import Sdf, Usd, UsdShade, UsdUtils
 
+    from usdface.io import image
     from usdface.usd import reading
 
     dependencies(root)  # every dependency present (one-line error otherwise)
     folder = root.parent
     with reading.guarded(root, "cannot flatten"):
-        stage = Usd.Stage.Open(os.fspath(root))
-        layer = stage.Flatten()
+        layer = Usd.Stage.Open(os.fspath(root)).Flatten()
     flat = Usd.Stage.Open(layer)
     removed = set()
-    for prim in list(flat.Traverse()):
-        if not prim.IsValid():
-            continue
-        if prim.IsA(UsdShade.Shader):
-            sid = UsdShade.Shader(prim).GetIdAttr().Get()
-            if sid not in ARKIT_SHADERS:
-                removed.add(str(prim.GetPath()))
-                continue
-            f = UsdShade.Shader(prim).GetInput("file")
-            v = f.Get() if f else None
-            if v is not None and pathlib.PurePosixPath(v.path).suffix.lower() not in ARKIT_TEXTURES:
-                removed.add(str(prim.GetPath()))
-        if prim.IsA(UsdShade.Material):
-            for prop in list(prim.GetAuthoredProperties()):
-                if prop.GetName().startswith("outputs:") and prop.GetName() != "outputs:surface" and \
-                        prop.GetName() not in ("outputs:displacement", "outputs:volume"):
+    for prim in flat.Traverse():
+        if prim.IsA(UsdShade.Shader) and UsdShade.Shader(prim).GetIdAttr().Get() not in ARKIT_SHADERS:
+            removed.add(str(prim.GetPath()))
+        if prim.IsA(UsdShade.Material):  # render-context outputs (outputs:usdface:surface)
+            for prop in prim.GetAuthoredProperties():
+                if prop.GetName().startswith("outputs:") and prop.GetName().count(":") > 1:
                     prim.RemoveProperty(prop.GetName())
-        schemas = prim.GetAppliedSchemas()
-        core = [s for s in schemas if not s.startswith(("FaceMeshAPI", "LafortuneSkinAPI", "UsdFace"))]
-        if core != list(schemas):
+        schemas = list(prim.GetAppliedSchemas())
+        core = [x for x in schemas if not x.startswith(CUSTOM_SCHEMAS)]
+        if core != schemas:
             prim.ClearMetadata("apiSchemas")
-            for s in core:
-                prim.AddAppliedSchema(s)
+            for x in core:
+                prim.AddAppliedSchema(x)
     for path in sorted(removed, key=len, reverse=True):
         flat.RemovePrim(path)
-    for prim in flat.Traverse():  # connections to removed shaders
+    # texture nodes that fed only the removed shaders (the skin shader's linear maps)
+    used = _connected_sources(flat)
+    orphans = [str(p.GetPath()) for p in flat.Traverse() if p.IsA(UsdShade.Shader)
+               and UsdShade.Shader(p).GetIdAttr().Get() == "UsdUVTexture" and str(p.GetPath()) not in used]
+    for path in orphans:
+        flat.RemovePrim(path)
+    removed |= set(orphans)
+    for prim in flat.Traverse():  # connections to what was removed
         for attr in prim.GetAttributes():
-            conns = attr.GetConnections()
+            conns = list(attr.GetConnections())
             keep = [c for c in conns if str(c.GetPrimPath()) not in removed]
-            if keep != list(conns):
+            if keep != conns:
                 attr.SetConnections(keep) if keep else attr.ClearConnections()
     if removed:
         notes.append("ARKit: removed " + ", ".join(sorted(removed)))
-    textures = {}
+    textures: dict[str, pathlib.Path] = {}
+    for prim in flat.Traverse():  # the remaining textures: PNG/JPEG, or converted to PNG
+        shader = UsdShade.Shader(prim)
+        f = shader.GetInput("file") if prim.IsA(UsdShade.Shader) else None
+        v = f.Get() if f else None
+        if v is None or not v.resolvedPath:
+            continue
+        src = _real(v.resolvedPath)
+        if not src.is_relative_to(folder):
+            raise UsdFaceError(f"texture {src} is outside the asset's folder {folder}", root)
+        name = src.relative_to(folder).as_posix()
+        if src.suffix.lower() not in ARKIT_TEXTURES:
+            cs = shader.GetInput("sourceColorSpace")
+            name = name.rsplit(".", 1)[0] + ".png"
+            out = scratch / name
+            if name not in textures:
+                linear = image.read_image(src, cs.Get() if cs and cs.Get() else "auto")
+                out.parent.mkdir(parents=True, exist_ok=True)
+                # sRGB 8-bit keeps the dark end of colour textures; the node decodes it back to linear
+                image.write_png(linear[..., :3] if linear.shape[2] >= 3 else linear[..., 0], out)
+                notes.append(f"ARKit: {src.relative_to(folder).as_posix()} converted to {name}")
+            shader.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+            src = out
+        textures[name] = src
+        f.Set(Sdf.AssetPath("./" + name))
 
     def localize(p):
-        src = _real(p if os.path.isabs(p) else root.parent / p)
-        if src.suffix.lower() in ARKIT_TEXTURES and src.is_file() and src.is_relative_to(folder):
-            name = src.relative_to(folder).as_posix()
-            textures[name] = src
-            return "./" + name
-        return ""  # not an ARKit texture (the confidence EXR): USD removes the path
+        return p if p.startswith("./") and p[2:] in textures else ""  # the rest (confidence map): removed
 
     UsdUtils.ModifyAssetPaths(layer, localize)
     out = scratch / (root.stem + ".usdc")
@@ -265,7 +296,7 @@ def arkit_problems(path) -> list[str]:
     for prim in stage.Traverse():
         if prim.IsA(UsdShade.Shader) and UsdShade.Shader(prim).GetIdAttr().Get() not in ARKIT_SHADERS:
             problems.append(f"ARKit: shader {prim.GetPath()} is not a preview shader")
-        bad = [s for s in prim.GetAppliedSchemas() if s.startswith(("FaceMeshAPI", "LafortuneSkinAPI"))]
+        bad = [s for s in prim.GetAppliedSchemas() if s.startswith(CUSTOM_SCHEMAS)]
         if bad:
             problems.append(f"ARKit: {prim.GetPath()} applies custom schemas {bad}")
         if prim.GetVariantSets().GetNames():
