@@ -132,6 +132,9 @@ def test_atomic_write_and_one_line_errors(asset, tmp_path):
     assert r.returncode == 1 and "geometry.usda" in r.stderr, r.stderr
     r = run_cli("package", folder / "shot.usda", "-o", folder / "x.zip")
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    (folder / "garbage.usda").write_text("not a layer")
+    r = run_cli("package", folder / "garbage.usda", "-o", out)
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "garbage.usda" in r.stderr, r.stderr
     r = run_cli("package", folder / "nothere.usda", "-o", out)
     assert r.returncode == 1 and "nothere.usda" in r.stderr, r.stderr
     assert out.read_bytes() == b"the old package"
@@ -265,3 +268,34 @@ def test_cli_package_check_shot_render(asset, tmp_path):
     assert r.returncode == 0, r.stderr
     r = run_cli("render", "shot_of_usdz.usda", "-o", "frame.png", "--spp", "2", "--resolution", "32", "32", cwd=folder)
     assert r.returncode == 0 and (folder / "frame.png").is_file(), r.stderr
+
+
+def test_value_clips_behind_the_payload_are_packed(asset, tmp_path):
+    import shutil
+
+    from pxr import Sdf, Usd, UsdGeom
+
+    from usdface.usd import motion as usdmotion
+    from usdface.usd import package
+    from usdface.usd import stage as usdstage
+
+    folder = tmp_path / "clips"
+    shutil.copytree(asset["folder"], folder, ignore=shutil.ignore_patterns("*.usdz"))
+    geometry = Usd.Stage.Open(str(folder / "geometry.usda"))
+    pts = np.asarray(UsdGeom.Mesh(geometry.GetPrimAtPath("/Face/Skin/Mesh")).GetPointsAttr().Get(), np.float32)
+    F = 25
+    wave = pts[None] + np.arange(F, dtype=np.float32)[:, None, None] * np.float32([0, 0, 0.5])
+    normals = np.broadcast_to(np.float32([0, 0, 1]), wave.shape).copy()
+    layer, made = usdmotion.build_motion(folder / "motion.usdc", np.arange(float(F)), [(wave, normals)], 24.0, 10)
+    usdstage.save_atomic(layer, folder / "motion.usdc")
+    payload = Sdf.Layer.FindOrOpen(str(folder / "face.payload.usda"))
+    payload.subLayerPaths.insert(0, "./motion.usdc")
+    payload.Save()
+    result = package.package(folder / "face.usda", folder / "face.usdz")
+    for p in made.values():
+        assert p.relative_to(folder).as_posix() in result["entries"], (p, result["entries"])
+    plain, packed = (Usd.Stage.Open(str(folder / n)) for n in ("face.usda", "face.usdz"))
+    for t in (3.0, 15.0, 24.0):
+        a, b = (np.asarray(UsdGeom.Mesh(s.GetPrimAtPath("/Face/Skin/Mesh")).GetPointsAttr().Get(t)) for s in
+                (plain, packed))
+        assert np.array_equal(a, b) and np.allclose(a[:, 2], pts[:, 2] + 0.5 * t), t
