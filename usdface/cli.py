@@ -3,7 +3,7 @@
 Every registered stage (:data:`usdface.pipeline.REGISTRY`) is a sub-command whose options come
 from its ``Params`` dataclass and whose files come from its declared inputs, so a new stage gets
 its command, its help and its recipe entry by being registered. ``build`` runs recipes,
-``check`` validates files, ``subdivide`` pre-tessellates Loop meshes, ``demo`` builds the sample.
+``check`` validates files, ``env`` prints the schema plug-in path to set, ``subdivide`` pre-tessellates Loop meshes, ``demo`` builds the sample.
 
 Errors a user can cause (:class:`usdface.errors.UsdFaceError`) are printed as one line on
 standard error with exit status 1; an interrupt (SIGINT, SIGTERM) exits 130. Outputs are
@@ -100,6 +100,22 @@ def _cmd_check(args) -> int:
     return status
 
 
+def _cmd_env(args) -> int:
+    import os
+    import shlex
+
+    from usdface.usd import schema
+
+    # USD reads PXR_PLUGINPATH_NAME (os.pathsep-separated) when its plug-in registry starts:
+    # keep what is already there after usdface's folder.
+    folder = str(schema.PLUGIN_DIR)
+    if args.shell == "fish":
+        print(f"set -gx PXR_PLUGINPATH_NAME {shlex.quote(folder)} $PXR_PLUGINPATH_NAME")
+    else:
+        print(f"export PXR_PLUGINPATH_NAME={shlex.quote(folder)}${{PXR_PLUGINPATH_NAME:+{os.pathsep}$PXR_PLUGINPATH_NAME}}")
+    return 0
+
+
 def _cmd_subdivide(args) -> int:
     from usdface.usd import subdivide
 
@@ -165,6 +181,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("-v", "--verbose", action="store_true", help="also print informational findings")
     p.set_defaults(func=_cmd_check)
+
+    p = sub.add_parser("env", help="print the shell line that lets usdview and plain pxr scripts see usdface's "
+                                   "schema (eval \"$(usdface env)\")")
+    p.add_argument("--shell", choices=("sh", "fish"), default="sh", help="shell syntax (default sh: bash, zsh)")
+    p.set_defaults(func=_cmd_env)
 
     p = sub.add_parser("subdivide", help="pre-tessellate every Loop mesh of a layer with usdface's operators")
     p.add_argument("input", metavar="IN.usda")

@@ -97,6 +97,116 @@ def usdface_checks(stage) -> list[Problem]:
             problems += [Problem(WARNING, str(prim.GetPath()), str(w.message).split(": ", 1)[-1]
                                  if str(w.message).startswith(str(prim.GetPath())) else str(w.message))
                          for w in caught]
+    problems += face_problems(stage)
+    return problems
+
+
+#: Mesh names usdface gives the skin's meshes, by role (a DCC re-export keeps the names, not the paths:
+#: Blender writes /root/Face/Skin/Control/Control for /Face/Skin/Control).
+FACE_MESH_NAMES = {"Control": "control", "Mesh": "render"}
+#: Primvars only usdface's render mesh carries.
+FACE_PRIMVARS = ("primvars:fitError", "primvars:displacement")
+
+
+def _face_role(prim, base) -> str | None:
+    """``"control"`` or ``"render"`` when ``prim`` (a Mesh) is recognisably one of usdface's skin meshes:
+    FaceMeshAPI's role, else its name under a ``Skin`` prim (within two levels), else usdface's
+    primvars, else the base mesh's topology (the control mesh of every fit); None otherwise."""
+    from pxr import UsdGeom
+
+    from usdface.usd import schema
+
+    if prim.HasAPI(schema.FACE_MESH_API):
+        return prim.GetAttribute("usdface:meshRole").Get() or "control"
+    name = prim.GetName()
+    ancestors = [prim.GetParent(), prim.GetParent().GetParent()]
+    if name in FACE_MESH_NAMES and any(a and a.GetName() == "Skin" for a in ancestors):
+        return FACE_MESH_NAMES[name]
+    if any(prim.HasAttribute(a) for a in FACE_PRIMVARS):
+        return "render"
+    mesh = UsdGeom.Mesh(prim)
+    indices = mesh.GetFaceVertexIndicesAttr().Get()
+    if indices is not None and len(indices) == base.faces.size:
+        if np.array_equal(np.asarray(indices).reshape(-1, 3), base.faces):
+            return "control"
+    return None
+
+
+def face_problems(stage) -> list[Problem]:
+    """What a face layer has lost that makes it a usdface face (warnings): after a re-export by a DCC
+    tool (Blender 5.0 drops all of it), or an edit by hand.
+
+    A stage is a face layer when a mesh is recognisably usdface's skin (:func:`_face_role`). For
+    each such mesh: ``FaceMeshAPI``; for the control mesh the ``loop`` scheme, the crease chains
+    (not split into 2-vertex creases) and ``purpose = guide``; the control mesh beside a render
+    mesh; for the render mesh's material (or the stage's materials) the ``usdface`` render
+    context, a surface output connected to the ``LafortuneSkin`` shader.
+    """
+    from pxr import Usd, UsdGeom, UsdShade
+
+    from usdface.usd import basemesh, material, schema
+
+    base = basemesh.load_base_mesh()
+    roles = {}
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            role = _face_role(prim, base)
+            if role:
+                roles[prim] = role
+    problems = []
+
+    def warn(prim, message):
+        problems.append(Problem(WARNING, str(prim.GetPath()) if isinstance(prim, Usd.Prim) else prim, message))
+
+    for prim, role in roles.items():
+        mesh = UsdGeom.Mesh(prim)
+        if not prim.HasAPI(schema.FACE_MESH_API):
+            warn(prim, f"has lost {schema.FACE_MESH_API} (the face structure: feature vertices, lip pairs, mesh "
+                       f"role): not a usdface face for fit, eyes and motion; layer an edit over the usdface layers "
+                       f"instead (usdface edit)")
+        if role != "control":
+            continue
+        scheme = mesh.GetSubdivisionSchemeAttr().Get()
+        if scheme != UsdGeom.Tokens.loop and not prim.HasAPI(schema.FACE_MESH_API):  # else an error above
+            warn(prim, f"subdivisionScheme is {scheme}, not loop: usdface's control mesh is a Loop surface")
+        lengths = np.asarray(mesh.GetCreaseLengthsAttr().Get() or [], np.int64)
+        indices = np.asarray(mesh.GetCreaseIndicesAttr().Get() or [], np.int64)
+        if len(lengths) > 1 and (lengths == 2).all() and len(indices) == 2 * len(lengths):
+            from usdface.usd.mesh import sharp_chains
+
+            chains = len(sharp_chains(indices.reshape(-1, 2)))
+            if chains < len(lengths):
+                warn(prim, f"its creases are split into {len(lengths)} 2-vertex creases (usdface authors them "
+                           f"as {chains} crease chains)")
+        elif not len(lengths) and len(base.sharp_edges) and len(mesh.GetPointsAttr().Get() or []) == len(base.points):
+            warn(prim, f"has no creases (the base mesh's {len(base.sharp_edges)} sharp edges are lost)")
+        purpose = UsdGeom.Imageable(prim).ComputePurpose()
+        if purpose != UsdGeom.Tokens.guide:
+            warn(prim, f"purpose is {purpose}, not guide: viewers and renderers would show the control cage")
+    renders = [p for p, r in roles.items() if r == "render"]
+    if renders and "control" not in roles.values():
+        warn(renders[0], "no Loop control mesh beside it (usdface's /Face/Skin/Control, purpose guide, is lost; "
+                         "Blender imports guide meshes only with import_guide)")
+
+    def lafortune(mat) -> bool:
+        out = mat.GetSurfaceOutput(material.RENDER_CONTEXT)
+        if not out or not out.HasConnectedSource():
+            return False
+        src = out.GetConnectedSource()[0]
+        shader = UsdShade.Shader(src.GetPrim())
+        return bool(shader) and shader.GetSourceAssetSubIdentifier(material.SOURCE_TYPE) == material.SUB_IDENTIFIER
+
+    materials = [UsdShade.Material(p) for p in stage.Traverse() if p.IsA(UsdShade.Material)]
+    for prim in renders:
+        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(material.RENDER_CONTEXT)[0]
+        if bound and not lafortune(bound):
+            warn(prim, f"its material {bound.GetPath()} has no {material.SUB_IDENTIFIER} shader in the "
+                       f"'{material.RENDER_CONTEXT}' render context (outputs:{material.RENDER_CONTEXT}:surface): "
+                       f"usdface would render the preview surface, not the measured skin")
+    if roles and materials and not any(lafortune(m) for m in materials) and not any(
+            UsdShade.MaterialBindingAPI(p).ComputeBoundMaterial(material.RENDER_CONTEXT)[0] for p in renders):
+        warn("stage", f"none of its materials has the {material.SUB_IDENTIFIER} shader in the "
+                      f"'{material.RENDER_CONTEXT}' render context")
     return problems
 
 
