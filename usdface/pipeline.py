@@ -73,6 +73,7 @@ REGISTRY: dict[str, str] = {
     "calibrate": "usdface.capture.stage:CALIBRATE",
     "camera": "usdface.capture.stage:CAMERA",
     "albedo": "usdface.albedo.stage:ALBEDO",
+    "edit": "usdface.edit.stage:STAGE",
 }
 
 STATE_DIR = ".usdface"

@@ -6,6 +6,7 @@ prim it concerns and a message.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import warnings
@@ -104,11 +105,13 @@ def usdface_checks(stage) -> list[Problem]:
 #: Mesh names usdface gives the skin's meshes, by role (a DCC re-export keeps the names, not the paths:
 #: Blender writes /root/Face/Skin/Control/Control for /Face/Skin/Control).
 FACE_MESH_NAMES = {"Control": "control", "Mesh": "render"}
+#: The shipped base mesh's size (checked against it by _base_topology's test): a cheap first filter.
+_BASE_VERTICES, _BASE_FACES = 227, 416
 #: Primvars only usdface's render mesh carries.
 FACE_PRIMVARS = ("primvars:fitError", "primvars:displacement")
 
 
-def _face_role(prim, base) -> str | None:
+def _face_role(prim) -> str | None:
     """``"control"`` or ``"render"`` when ``prim`` (a Mesh) is recognisably one of usdface's skin meshes:
     FaceMeshAPI's role, else its name under a ``Skin`` prim (within two levels), else usdface's
     primvars, else the base mesh's topology (the control mesh of every fit); None otherwise."""
@@ -126,10 +129,22 @@ def _face_role(prim, base) -> str | None:
         return "render"
     mesh = UsdGeom.Mesh(prim)
     indices = mesh.GetFaceVertexIndicesAttr().Get()
-    if indices is not None and len(indices) == base.faces.size:
-        if np.array_equal(np.asarray(indices).reshape(-1, 3), base.faces):
+    if indices is not None and len(indices) % 3 == 0 and len(indices) // 3 == _BASE_FACES:
+        if np.array_equal(np.asarray(indices).reshape(-1, 3), _base_topology()[0]):
             return "control"
     return None
+
+
+@functools.lru_cache(maxsize=1)
+def _base_topology() -> tuple[np.ndarray, int, int]:
+    """The shipped base mesh's faces (F, 3), vertex count and sharp-edge count (read once, when a mesh's
+    size asks for the comparison: every fitted control mesh has this topology)."""
+    from usdface.usd import basemesh
+
+    base = basemesh.load_base_mesh()
+    faces = np.asarray(base.faces, np.int64)
+    faces.flags.writeable = False
+    return faces, len(base.points), len(base.sharp_edges)
 
 
 def face_problems(stage) -> list[Problem]:
@@ -144,13 +159,12 @@ def face_problems(stage) -> list[Problem]:
     """
     from pxr import Usd, UsdGeom, UsdShade
 
-    from usdface.usd import basemesh, material, schema
+    from usdface.usd import material, schema
 
-    base = basemesh.load_base_mesh()
     roles = {}
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
-            role = _face_role(prim, base)
+            role = _face_role(prim)
             if role:
                 roles[prim] = role
     problems = []
@@ -178,14 +192,16 @@ def face_problems(stage) -> list[Problem]:
             if chains < len(lengths):
                 warn(prim, f"its creases are split into {len(lengths)} 2-vertex creases (usdface authors them "
                            f"as {chains} crease chains)")
-        elif not len(lengths) and len(base.sharp_edges) and len(mesh.GetPointsAttr().Get() or []) == len(base.points):
-            warn(prim, f"has no creases (the base mesh's {len(base.sharp_edges)} sharp edges are lost)")
+        elif not len(lengths) and len(mesh.GetPointsAttr().Get() or []) == _BASE_VERTICES and _base_topology()[2]:
+            warn(prim, f"has no creases (the base mesh's {_base_topology()[2]} sharp edges are lost)")
         purpose = UsdGeom.Imageable(prim).ComputePurpose()
         if purpose != UsdGeom.Tokens.guide:
             warn(prim, f"purpose is {purpose}, not guide: viewers and renderers would show the control cage")
     renders = [p for p, r in roles.items() if r == "render"]
-    if renders and "control" not in roles.values():
-        warn(renders[0], "no Loop control mesh beside it (usdface's /Face/Skin/Control, purpose guide, is lost; "
+    # A layer may hold the render mesh alone (the eyes layer's stitched skin): lost only with the schema.
+    lost = [p for p in renders if not p.HasAPI(schema.FACE_MESH_API)]
+    if lost and "control" not in roles.values():
+        warn(lost[0], "no Loop control mesh beside it (usdface's /Face/Skin/Control, purpose guide, is lost; "
                          "Blender imports guide meshes only with import_guide)")
 
     def lafortune(mat) -> bool:
@@ -196,17 +212,12 @@ def face_problems(stage) -> list[Problem]:
         shader = UsdShade.Shader(src.GetPrim())
         return bool(shader) and shader.GetSourceAssetSubIdentifier(material.SOURCE_TYPE) == material.SUB_IDENTIFIER
 
-    materials = [UsdShade.Material(p) for p in stage.Traverse() if p.IsA(UsdShade.Material)]
     for prim in renders:
         bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(material.RENDER_CONTEXT)[0]
         if bound and not lafortune(bound):
             warn(prim, f"its material {bound.GetPath()} has no {material.SUB_IDENTIFIER} shader in the "
                        f"'{material.RENDER_CONTEXT}' render context (outputs:{material.RENDER_CONTEXT}:surface): "
                        f"usdface would render the preview surface, not the measured skin")
-    if roles and materials and not any(lafortune(m) for m in materials) and not any(
-            UsdShade.MaterialBindingAPI(p).ComputeBoundMaterial(material.RENDER_CONTEXT)[0] for p in renders):
-        warn("stage", f"none of its materials has the {material.SUB_IDENTIFIER} shader in the "
-                      f"'{material.RENDER_CONTEXT}' render context")
     return problems
 
 

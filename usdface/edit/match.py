@@ -1,0 +1,77 @@
+"""Matching a DCC tool's re-export to usdface's meshes and finding what an edit changed (pure numpy).
+
+Blender 5.0 (``bpy.ops.wm.usd_export``) writes every object under its own root prim, as an Xform
+named after the object holding a Mesh named after the object's data
+(``/root/Face/Skin/Mesh/Mesh`` for usdface's ``/Face/Skin/Mesh``), in metres and Z up with the
+import's conversion (a 0.001 scale and a 90 degree turn about X) on the top Xform. It keeps the
+vertex order, the faces and the face-vertex order of the meshes it imported (measured on
+triangle meshes, with ``triangulate_meshes`` off). So the points of a re-exported mesh, carried
+into usdface's frame, compare vertex by vertex with usdface's own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Blender's export of a Z-up stage to usdface's Y-up frame (row vectors: p_y = p_z @ Z_UP_TO_Y_UP).
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def path_candidates(path: str, root: str | None) -> list[str]:
+    """usdface prim paths a re-exported mesh at ``path`` may stand for, most likely first.
+
+    ``root`` is the export's own top prim (Blender's ``/root``), dropped; a Mesh named like its
+    parent Xform (an object and its data) stands for the parent's path.
+
+    Example: ``/root/Face/Skin/Mesh/Mesh`` -> ``["/Face/Skin/Mesh", "/Face/Skin/Mesh/Mesh"]``.
+    """
+    parts = [p for p in path.split("/") if p]
+    if root and len(parts) > 1 and parts[0] == root:
+        parts = parts[1:]
+    out = []
+    if len(parts) > 1 and parts[-1] == parts[-2]:
+        out.append("/" + "/".join(parts[:-1]))
+    out.append("/" + "/".join(parts))
+    return out
+
+
+def transform_points(points, matrix) -> np.ndarray:
+    """Points (N, 3) times a 4x4 row-vector matrix (USD's convention: p' = [p 1] M)."""
+    p = np.asarray(points, np.float64)
+    m = np.asarray(matrix, np.float64)
+    return p @ m[:3, :3] + m[3, :3]
+
+
+def transform_normals(normals, matrix) -> np.ndarray:
+    """Unit normals (N, 3) under a 4x4 row-vector matrix: times the inverse transpose of its linear part."""
+    lin = np.linalg.inv(np.asarray(matrix, np.float64)[:3, :3]).T
+    n = np.asarray(normals, np.float64) @ lin
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def corners_to_vertices(values, corners, n_vertices: int) -> np.ndarray:
+    """Per-vertex unit means (V, 3) of face-varying normals (C, 3) whose corners name vertices ``corners`` (C,)."""
+    v = np.asarray(values, np.float64)
+    c = np.asarray(corners, np.int64)
+    out = np.stack([np.bincount(c, v[:, k], minlength=n_vertices) for k in range(v.shape[1])], axis=1)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+def merge_changes(old, new, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """``old`` (N, k) with the rows where ``new`` differs by more than ``tolerance`` (max norm) replaced.
+
+    Rows within the tolerance keep their old values bit for bit, so a re-export's rounding
+    (float32 through Blender's unit conversion) is not mistaken for an edit.
+
+    Returns
+    -------
+    (values (N, k) float64, changed (M,) int64 row indices)
+    """
+    old = np.asarray(old, np.float64)
+    new = np.asarray(new, np.float64)
+    changed = np.flatnonzero(np.abs(new - old).max(axis=1) > tolerance)
+    values = old.copy()
+    values[changed] = new[changed]
+    return values, changed
