@@ -44,7 +44,7 @@ SCALE = int(os.environ.get("USDFACE_FUZZ_SCALE") or (20 if os.environ.get("HYPOT
 EXAMPLES = {"basemesh": 40, "subject": 8, "fit": 30, "material": 200, "compose": 200, "shot": 100, "render": 100,
             "preview": 20, "eyes": 12, "gaze": 60, "motion": 20, "hat": 20, "track": 30, "board": 30, "calibrate": 8,
             "camera": 60, "capture-sample": 3, "motion-sample": 3, "albedo-sample": 3,
-            "albedo": 8}
+            "albedo": 8, "edit": 40}
 #: Options that set a run's cost: their valid values are drawn from the cheapest ones.
 CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)},
          "render": {"spp": (1, 2), "resolution": (1, 8), "max_depth": (1, 2)},
@@ -156,6 +156,7 @@ def _stage_args(name: str, d: pathlib.Path) -> list[str]:
             "capture-sample": [],
             "motion-sample": [],
             "albedo-sample": [str(d / "eyes.usda")],
+            "edit": [str(d / "geometry.usda"), "--asset", str(d / "geometry.usda")],
             "albedo": [str(d / "asample" / "photos" / "photo_00.jpg"), "--face", str(d / "eyes.usda"), "--camera",
                        str(d / "asample" / "camera_truth.json"), "--lights", str(d / "asample" / "lights.json"),
                        "--poses", str(d / "asample" / "poses.usda"), "--bracket",

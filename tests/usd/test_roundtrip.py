@@ -209,3 +209,56 @@ def test_base_size_filter_matches_the_shipped_base_mesh():
 
     faces, n_vertices, n_sharp = validate._base_topology()
     assert (n_vertices, len(faces)) == (validate._BASE_VERTICES, validate._BASE_FACES) and n_sharp == 12
+
+
+def test_path_candidates_and_merge():
+    from usdface.edit import match
+
+    assert match.path_candidates("/root/Face/Skin/Mesh/Mesh", "root") == ["/Face/Skin/Mesh", "/Face/Skin/Mesh/Mesh"]
+    assert match.path_candidates("/Face/Skin/Control", None) == ["/Face/Skin/Control"]
+    old = np.zeros((4, 3))
+    new = old + [[0, 0, 1e-4], [0, 2, 0], [0, 0, 0], [-3, 0, 0]]
+    values, changed = match.merge_changes(old, new, 1e-3)
+    np.testing.assert_array_equal(changed, [1, 3])
+    np.testing.assert_array_equal(values, [[0, 0, 0], [0, 2, 0], [0, 0, 0], [-3, 0, 0]])  # noise kept out
+
+
+def _blender_like(path, points, faces, mpu=1.0):
+    """A stage shaped like Blender's export without Blender: metres, Z up, /root, the conversion on /root/Face."""
+    from pxr import Gf, Vt
+
+    st = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageMetersPerUnit(st, mpu)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
+    st.SetDefaultPrim(UsdGeom.Xform.Define(st, "/root").GetPrim())
+    face = UsdGeom.Xform.Define(st, "/root/Face")
+    face.AddRotateXYZOp().Set(Gf.Vec3f(90, 0, 0))
+    face.AddScaleOp().Set(Gf.Vec3f(0.001 / mpu))
+    UsdGeom.Xform.Define(st, "/root/Face/Skin")
+    UsdGeom.Xform.Define(st, "/root/Face/Skin/Mesh")
+    m = UsdGeom.Mesh.Define(st, "/root/Face/Skin/Mesh/Mesh")
+    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32)))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(faces, np.int32).ravel()))
+    st.GetRootLayer().Export(str(path))
+
+
+def test_edit_unit_and_axis_conversion_without_blender(asset, tmp_path):
+    stage = Usd.Stage.Open(str(asset / "geometry.usda"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(S.RENDER))
+    points = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    moved = points.copy()
+    moved[[3, 400]] += [[1.0, 2.0, 3.0], [0.0, -4.0, 0.0]]
+    _blender_like(tmp_path / "cm.usda", moved, faces, mpu=0.01)  # centimetres this time: the scale differs
+    r = run_cli("edit", tmp_path / "cm.usda", "--asset", asset / "geometry.usda", "-o", tmp_path / "edit.usda")
+    assert r.returncode == 0, r.stderr
+    root = S.compose_root(tmp_path / "face.usda", [tmp_path / "edit.usda", asset / "geometry.usda"])
+    after = _points(root, S.RENDER)
+    np.testing.assert_allclose(after, moved, atol=2e-4)
+    np.testing.assert_array_equal(np.flatnonzero(np.abs(after - points).max(axis=1) > 0), [3, 400])
+    # the same vertex count with other faces: refused in one line, nothing written
+    _blender_like(tmp_path / "flip.usda", moved, faces[:, [0, 2, 1]])
+    r = run_cli("edit", tmp_path / "flip.usda", "--asset", asset / "geometry.usda", "-o", tmp_path / "e2.usda")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "faces differ" in r.stderr, r.stderr
+    assert not (tmp_path / "e2.usda").exists()
