@@ -127,8 +127,8 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
             raise UsdFaceError(f"{where}: its faces differ from {apath}'s (re-triangulated or reordered; export "
                                f"with triangulate_meshes off and move vertices only)", export_path)
         if amesh.GetPointsAttr().GetNumTimeSamples():
-            raise UsdFaceError(f"{apath}'s points are time-sampled in the asset: an edit of its rest shape cannot "
-                               f"be layered over them (edit the layer below the motion)", asset_path)
+            raise UsdFaceError(f"{apath}'s points are time-sampled (motion): the edit's points would hold them "
+                               f"still; give --asset the rest asset (its layers without the motion layer)", asset_path)
         # export mesh local -> export world -> asset world -> asset mesh local
         m = _matrix(eprim) @ to_asset @ np.linalg.inv(_matrix(aprim))
         # Blender's import and export conversions cancel to within float precision (0.0009999999 * 1000):
