@@ -262,3 +262,19 @@ def test_edit_unit_and_axis_conversion_without_blender(asset, tmp_path):
     r = run_cli("edit", tmp_path / "flip.usda", "--asset", asset / "geometry.usda", "-o", tmp_path / "e2.usda")
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "faces differ" in r.stderr, r.stderr
     assert not (tmp_path / "e2.usda").exists()
+
+
+def test_edit_refuses_time_sampled_points(asset, tmp_path):
+    from pxr import Vt
+
+    stage = Usd.Stage.Open(str(asset / "geometry.usda"))
+    points = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(S.RENDER)).GetPointsAttr().Get(), np.float32)
+    motion = Usd.Stage.CreateInMemory()
+    S.set_stage_metadata(motion)
+    attr = UsdGeom.Mesh(motion.OverridePrim(S.RENDER)).CreatePointsAttr()
+    for t in (0.0, 1.0):
+        attr.Set(Vt.Vec3fArray.FromNumpy(points + t), t)
+    motion.GetRootLayer().Export(str(tmp_path / "motion.usda"))
+    root = S.compose_root(tmp_path / "face.usda", [tmp_path / "motion.usda", asset / "geometry.usda"])
+    r = run_cli("edit", asset / "geometry.usda", "--asset", root, "-o", tmp_path / "edit.usda")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "time-sampled" in r.stderr, r.stderr
