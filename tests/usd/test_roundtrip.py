@@ -278,3 +278,21 @@ def test_edit_refuses_time_sampled_points(asset, tmp_path):
     root = S.compose_root(tmp_path / "face.usda", [tmp_path / "motion.usda", asset / "geometry.usda"])
     r = run_cli("edit", asset / "geometry.usda", "--asset", root, "-o", tmp_path / "edit.usda")
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "time-sampled" in r.stderr, r.stderr
+
+
+def test_round_trip_losses_are_warnings_exit_zero(asset, tmp_path):
+    # usdface's own units and paths, but the schema and the guide purpose gone: warnings, exit status 0
+    layer = Sdf.Layer.FindOrOpen(str(asset / "geometry.usda"))
+    copy = Sdf.Layer.CreateNew(str(tmp_path / "g.usda"))
+    copy.TransferContent(layer)
+    for path in (S.CONTROL, S.RENDER):
+        spec = copy.GetPrimAtPath(Sdf.Path(path))
+        spec.ClearInfo("apiSchemas")
+        for name in [n for n in spec.properties.keys() if n.startswith("usdface:") or n == "purpose"]:
+            spec.RemoveProperty(spec.properties[name])
+    copy.Save()
+    r = run_cli("check", tmp_path / "g.usda")
+    assert r.returncode == 0, r.stdout + r.stderr
+    warns = _warnings(r)
+    assert sum("lost FaceMeshAPI" in w for w in warns) == 2 and any("not guide" in w for w in warns), warns
+    assert len(warns) == 3 and r.stdout.strip().endswith("0 errors, 3 warnings"), r.stdout

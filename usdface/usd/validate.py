@@ -111,6 +111,16 @@ _BASE_VERTICES, _BASE_FACES = 227, 416
 FACE_PRIMVARS = ("primvars:fitError", "primvars:displacement")
 
 
+def _value(attr):
+    """An attribute's authored value, None when absent or of the wrong type (mesh_problems reports that)."""
+    from usdface.usd import mesh as usdmesh
+
+    try:
+        return usdmesh.authored_value(attr)
+    except UsdFaceError:
+        return None
+
+
 def _face_role(prim) -> str | None:
     """``"control"`` or ``"render"`` when ``prim`` (a Mesh) is recognisably one of usdface's skin meshes:
     FaceMeshAPI's role, else its name under a ``Skin`` prim (within two levels), else usdface's
@@ -120,7 +130,8 @@ def _face_role(prim) -> str | None:
     from usdface.usd import schema
 
     if prim.HasAPI(schema.FACE_MESH_API):
-        return prim.GetAttribute("usdface:meshRole").Get() or "control"
+        role = _value(prim.GetAttribute("usdface:meshRole"))
+        return "render" if role == "render" else "control"
     name = prim.GetName()
     ancestors = [prim.GetParent(), prim.GetParent().GetParent()]
     if name in FACE_MESH_NAMES and any(a and a.GetName() == "Skin" for a in ancestors):
@@ -128,7 +139,7 @@ def _face_role(prim) -> str | None:
     if any(prim.HasAttribute(a) for a in FACE_PRIMVARS):
         return "render"
     mesh = UsdGeom.Mesh(prim)
-    indices = mesh.GetFaceVertexIndicesAttr().Get()
+    indices = _value(mesh.GetFaceVertexIndicesAttr())
     if indices is not None and len(indices) % 3 == 0 and len(indices) // 3 == _BASE_FACES:
         if np.array_equal(np.asarray(indices).reshape(-1, 3), _base_topology()[0]):
             return "control"
@@ -180,11 +191,11 @@ def face_problems(stage) -> list[Problem]:
                        f"instead (usdface edit)")
         if role != "control":
             continue
-        scheme = mesh.GetSubdivisionSchemeAttr().Get()
+        scheme = _value(mesh.GetSubdivisionSchemeAttr()) or UsdGeom.Tokens.catmullClark  # USD's fallback
         if scheme != UsdGeom.Tokens.loop and not prim.HasAPI(schema.FACE_MESH_API):  # else an error above
             warn(prim, f"subdivisionScheme is {scheme}, not loop: usdface's control mesh is a Loop surface")
-        lengths = np.asarray(mesh.GetCreaseLengthsAttr().Get() or [], np.int64)
-        indices = np.asarray(mesh.GetCreaseIndicesAttr().Get() or [], np.int64)
+        lengths = np.asarray(_value(mesh.GetCreaseLengthsAttr()) or [], np.int64)
+        indices = np.asarray(_value(mesh.GetCreaseIndicesAttr()) or [], np.int64)
         if len(lengths) > 1 and (lengths == 2).all() and len(indices) == 2 * len(lengths):
             from usdface.usd.mesh import sharp_chains
 
@@ -192,7 +203,7 @@ def face_problems(stage) -> list[Problem]:
             if chains < len(lengths):
                 warn(prim, f"its creases are split into {len(lengths)} 2-vertex creases (usdface authors them "
                            f"as {chains} crease chains)")
-        elif not len(lengths) and len(mesh.GetPointsAttr().Get() or []) == _BASE_VERTICES and _base_topology()[2]:
+        elif not len(lengths) and len(_value(mesh.GetPointsAttr()) or []) == _BASE_VERTICES and _base_topology()[2]:
             warn(prim, f"has no creases (the base mesh's {_base_topology()[2]} sharp edges are lost)")
         purpose = UsdGeom.Imageable(prim).ComputePurpose()
         if purpose != UsdGeom.Tokens.guide:
