@@ -196,12 +196,14 @@ def test_layer_validates_over_the_material_layer(scene):
     assert src("Lafortune", "albedo")[0].GetPath().name == "AlbedoTexture" and src("Lafortune", "albedo")[1] == "rgb"
     assert src("Lafortune", "specular")[0].GetPath().name == "SpecularTexture" and src("Lafortune", "specular")[1] == "r"
     assert src("Preview", "diffuseColor")[0].GetPath().name == "PreviewAlbedoTexture"
-    assert src("Preview", "specularColor")[0].GetPath().name == "PreviewSpecularTexture"
+    # The preview's F0 is the material layer's ior 1.4 (metallic workflow): no specularColor connection,
+    # which Blender would read as a Specular Tint over it (usdface.usd.albedo's docstring).
+    assert not UsdShade.Shader(st.GetPrimAtPath("/Face/Looks/Skin/Preview")).GetInput("specularColor")
     tex = lambda name, inp: UsdShade.Shader(st.GetPrimAtPath(f"/Face/Looks/Skin/{name}")).GetInput(inp).Get()  # noqa: E731
     assert tex("AlbedoTexture", "sourceColorSpace") == "raw" and tex("SpecularTexture", "sourceColorSpace") == "raw"
     assert tex("PreviewAlbedoTexture", "sourceColorSpace") == "sRGB"
     assert tex("PreviewSpecularTexture", "sourceColorSpace") == "raw"
-    assert tex("PreviewSpecularTexture", "scale")[0] == pytest.approx(0.028)
+    assert tex("PreviewSpecularTexture", "scale")[0] == pytest.approx(0.028, rel=0.01)  # F0 of n = 1.4: 0.0278
     # The material layer's own opinions stay (it owns the network); the albedo layer wins where both speak.
     assert tex("Preview", "roughness") == pytest.approx(0.45)
     assert tex("AlbedoTexture", "file").resolvedPath.endswith("albedo_colour.exr")
@@ -227,9 +229,15 @@ def test_missing_texture_key_is_a_one_line_error():
 def test_renders_put_each_texel_where_texel_positions_says(scene, preview):
     """Rendered over a white-albedo render (the light cancels), each texel centre's pixel shows that texel's
     colour; a v flip (row 0 = v = 0) or a transposed map would not."""
-    colour = _open(scene["roots"]["colour"], preview)
+    colour, white = _open(scene["roots"]["colour"], preview), _open(scene["roots"]["white"], preview)
+    if preview:  # the preview's specular lobe (ior 1.4) adds light independent of the albedo: turn it off
+        from pxr import Usd, UsdShade
+
+        for st in (colour, white):
+            with Usd.EditContext(st, st.GetSessionLayer()):
+                UsdShade.Shader(st.GetPrimAtPath("/Face/Looks/Skin/Preview")).GetInput("ior").Set(1.0)
     img_c, build = _render(colour)
-    img_w, _ = _render(_open(scene["roots"]["white"], preview))
+    img_w, _ = _render(white)
     assert set(build.materials.values()) == {"preview" if preview else "lafortune"}
     px = _texel_pixels(colour)
     ratio = _at(img_c, px) / np.maximum(_at(img_w, px), 1e-9)
@@ -251,41 +259,39 @@ def test_the_tx_variant_renders_the_same(scene):
     assert np.abs(_at(tx, px) / _at(exr, px) - 1).max() < 0.01
 
 
-@pytest.mark.parametrize("preview", [False, True], ids=["lafortune", "preview"])
-def test_the_specular_map_scales_the_specular_lobes_only(scene, preview):
+def test_the_specular_map_scales_the_specular_lobes_only(scene, preview=False):
     """A checkerboard specular map (1 on even texels, 0 on odd): over the same albedo with specular 0
-    everywhere, even texels gain the lobes' light and odd ones gain nothing."""
+    everywhere, even texels gain the lobes' light and odd ones gain nothing. The skin shader only: the
+    preview's F0 is a constant (usdface.usd.albedo's docstring)."""
     gloss, _ = _render(_open(scene["roots"]["gloss"], preview))
     matte, _ = _render(_open(scene["roots"]["matte"], preview))
     full, _ = _render(_open(scene["roots"]["full"], preview))
     px = _texel_pixels(_open(scene["roots"]["gloss"]))
     g, m, f = (_at(im, px).mean(-1) for im in (gloss, matte, full))
     on, off = scene["checker"] > 0, scene["checker"] == 0
-    # Measured: the lobes add 11-14 % (Lafortune) and 18-32 % (preview) on; off is render noise (16 spp).
+    # Measured: the lobes add 11-14 % (Lafortune) on; off is render noise (16 spp).
     assert np.all(g[on] > m[on] * 1.08)
     assert np.abs(g[off] / m[off] - 1).max() < 0.025
     # Where the map is 1, the lobes are the shader's own (a map of ones everywhere gives the same light).
     assert np.abs(g[on] / f[on] - 1).max() < 0.025
 
 
-def test_preview_specular_texture_is_the_f0_the_constant_gives(scene):
-    """The preview's specularColor fed by the map (PNG 255 x scale 0.028) renders as the material layer's
-    constant 0.028 does: the adapter divides a textured specularColor by the Fresnel F0 as it does a constant."""
+def test_preview_keeps_the_material_layers_f0(scene):
+    """Over the albedo layer the preview is still the metallic workflow with ior 1.4 (F0 0.028): the adapter
+    renders it as ``principled`` with a specular lobe, brighter than the same surface without one."""
     from pxr import Usd, UsdShade
 
-    textured, _ = _render(_open(scene["roots"]["full"], preview=True))
     st = _open(scene["roots"]["full"], preview=True)
-    with Usd.EditContext(st, st.GetSessionLayer()):
-        inp = UsdShade.Shader(st.GetPrimAtPath("/Face/Looks/Skin/Preview")).GetInput("specularColor")
-        inp.GetAttr().SetConnections([])
-        inp.Set((0.028, 0.028, 0.028))
-    constant, build = _render(st)
+    sh = UsdShade.Shader(st.GetPrimAtPath("/Face/Looks/Skin/Preview"))
+    assert sh.GetInput("useSpecularWorkflow").Get() == 0 and sh.GetInput("ior").Get() == pytest.approx(1.4)
+    lit, build = _render(st)
     assert build.materials["/Face/Looks/Skin"] == "preview"
-    matte, _ = _render(_open(scene["roots"]["matte"], preview=True))
+    with Usd.EditContext(st, st.GetSessionLayer()):
+        sh.GetInput("ior").Set(1.0)   # no specular lobe: the adapter's diffuse
+    matte, _ = _render(st)
     px = _texel_pixels(st)
-    t, c, m = (_at(im, px).mean(-1) for im in (textured, constant, matte))
-    assert np.abs(t / c - 1).max() < 0.01
-    assert (t - m).max() > 0.02 * m.max()   # and the lobe is there at all
+    t, m = (_at(im, px).mean(-1) for im in (lit, matte))
+    assert (t - m).max() > 0.02 * m.max()
 
 
 def test_blender_imports_the_png_on_the_base_colour(scene):

@@ -20,10 +20,22 @@ units, i.e. metres after the importer's ``metersPerUnit`` scale, where UsdLux
 divides by the area in scene units: a millimetre stage's normalized light is
 ``(1 / metersPerUnit)^2 = 10^6`` times brighter in Cycles. The second test
 measures that factor and compares after dividing it out.
+
+The portrait shot (``usdface shot``: camera, key/fill/rim ``RectLight``s with
+``normalize = 0`` and their radiance as intensity, a constant dome) over an
+ellipsoid head wearing the skin's preview material (``write_skin_material``
+with its usdface render context removed: the same ``UsdPreviewSurface`` on
+both sides, metallic workflow, ``ior`` 1.4, roughness 0.45), one light at a
+time (the others deactivated, so that neither renderer sees them). Blender's
+scene gets a world before the import (the importer puts the dome light into
+``scene.world``; the factory-empty scene has none) whose background is black
+unless the dome sets it. Each renderer renders each light with two seeds:
+their difference is the noise. Blender runs all eight renders in one process.
 """
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import textwrap
@@ -88,6 +100,203 @@ def blender():
         return img, light
 
     return render
+
+
+PORTRAIT_RES = 64
+PORTRAIT_SPP = 128
+LIGHTS = ("Key", "Fill", "Rim", "Dome")
+
+PORTRAIT_SCRIPT = textwrap.dedent("""
+    import json, math, sys, bpy
+    jobs, spp, w, h = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    report = {}
+    for usd, out, seed in jobs:  # a loop over renders
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        sc = bpy.context.scene
+        sc.world = bpy.data.worlds.new("World")  # the importer puts the dome light into the scene's world
+        for node in sc.world.node_tree.nodes:  # black unless a dome light sets it (a new world is 0.05 grey)
+            if node.bl_idname == 'ShaderNodeBackground':
+                node.inputs['Strength'].default_value = 0.0
+        bpy.ops.wm.usd_import(filepath=usd)
+        rep = {"lights": {}, "world": None, "materials": {}}
+        for o in bpy.data.objects:
+            if o.type == 'CAMERA':
+                sc.camera = o
+            if o.type == 'LIGHT':
+                rep["lights"][o.name] = {"type": o.data.type, "energy": o.data.energy,
+                                         "normalize": o.data.normalize, "size": [o.data.size, o.data.size_y]}
+        for node in sc.world.node_tree.nodes:
+            if node.bl_idname == 'ShaderNodeBackground':
+                rep["world"] = {"color": list(node.inputs['Color'].default_value)[:3],
+                                "strength": node.inputs['Strength'].default_value}
+        for m in bpy.data.materials:
+            for node in (m.node_tree.nodes if m.node_tree else []):
+                if node.bl_idname == 'ShaderNodeBsdfPrincipled':
+                    val = lambda n: (list(node.inputs[n].default_value)[:3]
+                                     if hasattr(node.inputs[n].default_value, '__len__')
+                                     else node.inputs[n].default_value)
+                    rep["materials"][m.name] = {n: val(n) for n in ("Base Color", "Metallic", "Roughness", "IOR",
+                                                                    "Specular IOR Level", "Specular Tint", "Coat Weight")}
+        report[out] = rep
+        sc.render.engine = 'CYCLES'
+        sc.cycles.device = 'CPU'
+        sc.cycles.samples = spp
+        sc.cycles.use_denoising = False
+        sc.cycles.use_adaptive_sampling = False
+        sc.cycles.max_bounces = 0
+        sc.cycles.seed = seed
+        sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
+        sc.view_settings.view_transform = 'Standard'
+        sc.view_settings.look = 'None'
+        sc.view_settings.exposure = 0.0
+        sc.view_settings.gamma = 1.0
+        sc.render.image_settings.file_format = 'OPEN_EXR'
+        sc.render.image_settings.color_depth = '32'
+        sc.render.filepath = out
+        bpy.ops.render.render(write_still=True)
+    print("REPORT " + json.dumps(report))
+""")
+
+
+def ellipsoid_head(path):
+    """A polygonal ellipsoid 'head' (semi-axes 90, 120, 100 mm; exact normals, st) with the skin's preview
+    material only (its usdface render context removed), saved to ``path``."""
+    from pxr import UsdGeom
+
+    from usdface.usd import material, mesh as usdmesh, stage as st
+
+    nu, nv = 48, 24
+    T, P = np.meshgrid(np.linspace(0, np.pi, nv + 1), np.linspace(0, 2 * np.pi, nu + 1), indexing="ij")
+    d = np.stack([np.sin(T) * np.sin(P), np.cos(T), np.sin(T) * np.cos(P)], -1).reshape(-1, 3)
+    axes = np.array([90.0, 120.0, 100.0])
+    normals = d / axes
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    idx = np.arange((nv + 1) * (nu + 1)).reshape(nv + 1, nu + 1)
+    a, b, c, e = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)])
+    uv = np.stack([P.ravel() / (2 * np.pi), 1 - T.ravel() / np.pi], 1)
+    s = st.new_stage()
+    UsdGeom.Scope.Define(s, "/Face/Skin")
+    m = usdmesh.write_render_mesh(s, "/Face/Skin/Head", d * axes, faces, uv=uv, normals=normals)
+    mat = material.write_skin_material(s)
+    mat.GetPrim().RemoveProperty("outputs:usdface:surface")
+    material.bind_material(m, mat)
+    return st.save_atomic(s, path)
+
+
+def one_light_roots(shot_path, folder):
+    """``{light: root}``: a root layer per light sublayering the shot, the other lights deactivated."""
+    from pxr import Sdf, Usd
+
+    roots = {}
+    for name in LIGHTS:
+        layer = Sdf.Layer.CreateNew(str(folder / f"only_{name}.usda"))
+        layer.subLayerPaths = [f"./{shot_path.name}"]
+        s = Usd.Stage.Open(layer)
+        for other in LIGHTS:
+            if other != name:
+                s.OverridePrim(f"/Shot/Lights/{other}").SetActive(False)
+        layer.Save()
+        roots[name] = folder / layer.identifier.rsplit("/", 1)[-1]
+    return roots
+
+
+def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP):
+    """Both renderers, each light, two seeds: ``{"usdface": {light: (img1, img2)}, "cycles": ..., "blender": report}``."""
+    import json
+
+    import OpenImageIO as oiio
+
+    from usdface.render import adapter, shot
+    from usdface.usd import stage as st
+
+    head = ellipsoid_head(folder / "head.usda")
+    shot_path = shot.make_shot(head, folder / "shot.usda")
+    roots = one_light_roots(shot_path, folder)
+    jobs = [[str(roots[n]), str(folder / f"cycles_{n}_{seed}.exr"), seed] for n in LIGHTS for seed in (1, 2)]
+    script = folder / "cycles_portrait.py"
+    script.write_text(PORTRAIT_SCRIPT)
+    proc = subprocess.run([sys.executable, str(script), json.dumps(jobs), str(spp), str(res), str(res)],
+                          capture_output=True, text=True, timeout=400, cwd=str(folder))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads([l for l in proc.stdout.splitlines() if l.startswith("REPORT ")][-1][7:])
+    read = lambda p: np.asarray(oiio.ImageBuf(str(p)).get_pixels(oiio.FLOAT), np.float32)[..., :3]  # noqa: E731
+    out = {"usdface": {}, "cycles": {}, "blender": report, "roots": roots}
+    for n in LIGHTS:
+        stage = st.open_stage(roots[n])
+        out["usdface"][n] = tuple(adapter.render_stage(stage, resolution=(res, res), spp=spp, seed=seed)[0]
+                                  for seed in (1, 2))
+        out["cycles"][n] = tuple(read(folder / f"cycles_{n}_{seed}.exr") for seed in (1, 2))
+    return out
+
+
+def interior(dome):
+    """The head's pixels one pixel away from its silhouette, from usdface's dome-only render (the background
+    shows the dome's radiance, 0.03; the head is darker). Silhouette pixels measure the two films' pixel
+    filters (Mitsuba's Gaussian, Cycles' Blackman-Harris), not the lights: measured, they raise the rim's
+    mean relative difference from 4.6 % to 7.4 % at equal means."""
+    from scipy import ndimage
+
+    head = np.abs(dome.mean(axis=2) - 0.03) > 0.003
+    return ndimage.binary_erosion(head, np.ones((3, 3), bool))
+
+
+def compare_light(mine, cycles, inside):
+    """Per-light figures on lit pixels (inside the head, usdface's first render above 5 % of its mean): the
+    mean relative difference of the two seeds' means, the ratio of means, each renderer's seed-to-seed
+    difference and the noise expected of the comparison, ``sqrt(n_usdface^2 + n_cycles^2) / 2`` (seed
+    means: each image's noise is 1/sqrt(2) of a seed pair's difference, which is sqrt(2) of one render's)."""
+    lit = _lit(mine[0]) & inside
+    a, b = (mine[0] + mine[1]) / 2, (cycles[0] + cycles[1]) / 2
+    mrd = lambda x, y: float(np.abs(x[lit] - y[lit]).mean() / y[lit].mean())  # noqa: E731
+    n_mine, n_cy = mrd(*mine), mrd(*cycles)
+    return {"mrd": mrd(a, b), "ratio": float(a[lit].mean() / b[lit].mean()), "noise_usdface": n_mine,
+            "noise_cycles": n_cy, "noise": float(np.hypot(n_mine, n_cy) / 2), "lit": float(lit.mean())}
+
+
+@pytest.fixture(scope="module")
+def portrait(tmp_path_factory, blender):
+    return render_portrait(tmp_path_factory.mktemp("portrait"))
+
+
+def test_portrait_lights_and_material_arrive_in_blender(portrait):
+    """Blender reads the shot's lights as unnormalized area lights of power pi * radiance (Cycles then
+    emits the radiance), the dome as the world's background, the preview as a Principled BSDF with
+    F0 = ((ior - 1) / (ior + 1))^2 = 0.028 and the skin's roughness."""
+    from pxr import UsdLux
+
+    from usdface.usd import stage as st
+
+    stage = st.open_stage(portrait["roots"]["Key"].parent / "shot.usda")
+    key = portrait["blender"][[k for k in portrait["blender"] if "Key" in k][0]]
+    light = key["lights"]["Key"]
+    usd = UsdLux.RectLight(stage.GetPrimAtPath("/Shot/Lights/Key"))
+    assert not usd.GetNormalizeAttr().Get()
+    assert light["normalize"] is False and light["type"] == "AREA"
+    assert light["energy"] == pytest.approx(math.pi * usd.GetIntensityAttr().Get(), rel=1e-5)
+    assert light["energy"] < 100  # watts, not the 1.9 MW of a normalized millimetre light
+    assert key["world"]["strength"] == 0.0  # no dome: black
+    dome = portrait["blender"][[k for k in portrait["blender"] if "Dome" in k][0]]["world"]
+    assert dome["strength"] == pytest.approx(0.03, rel=1e-5) and dome["color"] == pytest.approx([1, 1, 1])
+    bsdf = key["materials"]["Skin"]
+    f0 = ((bsdf["IOR"] - 1) / (bsdf["IOR"] + 1)) ** 2 * 2 * bsdf["Specular IOR Level"] * bsdf["Specular Tint"][0]
+    print(f"Blender: Key {light['energy']:.3f} W (normalize {light['normalize']}), dome {dome}, skin {bsdf}, "
+          f"F0 {f0:.4f}")
+    assert f0 == pytest.approx(0.028, rel=0.01)
+    assert bsdf["Roughness"] == pytest.approx(0.45, rel=1e-5) and bsdf["Metallic"] == 0 and bsdf["Coat Weight"] == 0
+
+
+@pytest.mark.parametrize("name", LIGHTS)
+def test_cycles_matches_the_portrait_per_light(portrait, name):
+    """usdface's render of the preview material and Cycles' agree per light, on lit pixels, within 5 %
+    mean relative difference or the comparison's noise, whichever is larger; the means within 5 %."""
+    inside = interior(portrait["usdface"]["Dome"][0])
+    r = compare_light(portrait["usdface"][name], portrait["cycles"][name], inside if name != "Dome" else
+                      np.ones(inside.shape, bool))
+    print(f"{name}: " + ", ".join(f"{k} {v:.4f}" for k, v in r.items()))
+    assert r["lit"] > 0.03
+    assert r["mrd"] < max(0.05, 1.2 * r["noise"])
+    assert abs(r["ratio"] - 1) < max(0.05, 3 * r["noise"] / math.sqrt(r["lit"] * PORTRAIT_RES ** 2))
 
 
 def _compare(tmp_path, blender, stage, name):

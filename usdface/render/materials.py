@@ -12,8 +12,20 @@ A material's surface is looked up in this order:
 
    - no specular lobe (metallic workflow with ``metallic = 0`` and ``ior = 1``,
      or specular workflow with ``specularColor = 0``): ``diffuse``;
-   - metallic workflow: ``principled`` (``base_color``, ``roughness``,
-     ``metallic``, ``specular = F0(ior) / 0.08``, ``clearcoat``);
+   - metallic workflow, a dielectric (``metallic = 0``, no ``clearcoat``; the
+     usdface skin's preview, ``ior = 1.4``): the layering of Blender/Cycles'
+     Principled BSDF (what the preview becomes there): a GGX reflection lobe
+     (``alpha = roughness^2``) with the dielectric Fresnel of ``ior``, over a
+     Lambertian ``diffuseColor`` scaled by ``1 - E``, ``E`` the lobe's
+     cosine-averaged albedo (:func:`dielectric_ggx_albedo`; Cycles scales by
+     the albedo at the view direction); built as a ``blendbsdf`` of weight 0.5
+     of ``diffuse`` (reflectance ``2 (1 - E) diffuseColor``) and
+     ``roughplastic`` without its diffuse part (specular scale 2). Measured
+     against Cycles (tests/render/test_cycles.py): mean ratios 0.99-1.00 per
+     light, where Mitsuba's ``principled`` (Disney diffuse, retro-reflection)
+     is 6 % brighter;
+   - metallic workflow otherwise: ``principled`` (``base_color``,
+     ``roughness``, ``metallic``, ``specular = F0(ior) / 0.08``, ``clearcoat``);
    - specular workflow: ``roughplastic`` (``diffuse_reflectance``,
      ``alpha = roughness^2``, ``int_ior = ior``, specular scaled so that its
      normal-incidence reflectance is ``specularColor``, a constant or a texture
@@ -41,6 +53,7 @@ bitmap's ``to_uv``.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import warnings
@@ -336,6 +349,19 @@ class MaterialResolver:
                     and float(clearcoat) == 0:
                 bsdf = {"type": "diffuse", "reflectance": _tex(diffuse, 3)}
                 kind = "diffuse"
+            elif _is_const(metallic) and float(metallic) == 0 and _is_const(clearcoat) and float(clearcoat) == 0:
+                # A dielectric: Blender/Cycles' Principled BSDF layering (see the module docstring).
+                r = _scalar(roughness, 0.5, f"{shader.GetPath()}.roughness", self)
+                alpha = max(r * r, 1e-3)
+                gain = 2.0 * (1.0 - dielectric_ggx_albedo(ior_v, alpha))
+                base = _tex(np.asarray(diffuse) * gain, 3) if _is_const(diffuse) else \
+                    self._input(shader, "diffuseColor", 3, gain=gain)
+                bsdf = {"type": "blendbsdf", "weight": 0.5,
+                        "bsdf_0": {"type": "diffuse", "reflectance": base},
+                        "bsdf_1": {"type": "roughplastic", "diffuse_reflectance": _rgb([0.0] * 3),
+                                   "specular_reflectance": 2.0, "alpha": alpha, "int_ior": ior_v,
+                                   "distribution": "ggx", "nonlinear": False}}
+                kind = "preview"
             else:
                 f0 = ((ior_v - 1) / (ior_v + 1)) ** 2
                 bsdf = {"type": "principled", "base_color": _tex(diffuse, 3), "roughness": _tex(roughness, 1),
@@ -349,6 +375,46 @@ class MaterialResolver:
         if not (_is_const(emissive) and np.allclose(emissive, 0)):
             emission = {"type": "area", "radiance": _tex(emissive, 3)}
         return MaterialInfo(name, kind, bsdf, emission)
+
+
+def _fresnel_dielectric(cos_i, eta):
+    """Unpolarised Fresnel reflectance of a dielectric of relative index ``eta`` > 1 (arrays of cosines)."""
+    g = np.sqrt(np.maximum(eta * eta - 1 + cos_i * cos_i, 0.0))
+    a = (g - cos_i) / (g + cos_i)
+    b = (cos_i * (g + cos_i) - 1) / (cos_i * (g - cos_i) + 1)
+    return 0.5 * a * a * (1 + b * b)
+
+
+@functools.lru_cache(maxsize=64)
+def dielectric_ggx_albedo(eta: float, alpha: float, n: int = 64) -> float:
+    """Cosine-weighted hemispherical average ``2 int E(mu_o) mu_o dmu_o`` of the directional albedo
+    ``E(mu_o) = int F(wi.h) D(h) G(wi, wo) / (4 mu_o) dwi`` of a single-scattering GGX reflection lobe
+    (Trowbridge-Reitz D of roughness ``alpha``, Smith G) with the dielectric Fresnel of ``eta``.
+
+    Integrated over the half vector, distributed as ``D(h) cos(theta_h)`` (``cos^2 theta_h =
+    (1 - u) / (1 + (alpha^2 - 1) u)``, u uniform), where the integrand ``F G (wo.h) / (mu_o cos theta_h)``
+    is smooth: Gauss-Legendre in (mu_o, u, phi), ``n`` nodes each; 0 for ``eta <= 1``. Measured: 0.0511
+    for skin's preview (eta 1.4, alpha 0.45^2; 128 nodes agree to 1e-6); 0.0768 as alpha -> 0 (the
+    mirror's cosine-averaged Fresnel).
+    """
+    if eta <= 1.0:
+        return 0.0
+    x, w = np.polynomial.legendre.leggauss(n)
+    t, wt = 0.5 * (x + 1), 0.5 * w                  # nodes on [0, 1]
+    mo, u, ph = np.meshgrid(t, t, 2 * np.pi * t, indexing="ij")  # (n, n, n): mu_o, u, phi
+    a2 = alpha * alpha
+    ch = np.sqrt((1 - u) / (1 + (a2 - 1) * u))
+    sh = np.sqrt(1 - ch * ch)
+    so = np.sqrt(1 - mo * mo)
+    oh = so * sh * np.cos(ph) + mo * ch              # wo . h
+    mi_ = 2 * oh * ch - mo                           # wi = 2 (wo.h) h - wo, its cosine
+    lam = lambda c: (np.sqrt(1 + a2 * (1 - c * c) / (c * c)) - 1) / 2  # noqa: E731  (Smith's Lambda)
+    ok = (mi_ > 1e-9) & (oh > 0)
+    mi_ = np.where(ok, mi_, 1.0)
+    g = 1 / (1 + lam(mi_) + lam(mo))
+    f = np.where(ok, _fresnel_dielectric(np.maximum(oh, 0), eta) * g * oh / (mo * ch), 0.0)
+    e_mu = np.einsum("oup,u,p->o", f, wt, wt)        # E(mu_o): the phi nodes' weights sum to 1 (2 pi / 2 pi)
+    return float(np.sum(2 * e_mu * t * wt))
 
 
 def _as_shader(connectable):

@@ -8,13 +8,27 @@ asset (relative path) and adds:
   millimetre stage), looking at the centre of the renderable meshes' box from
   a slight three-quarter view (``DEFAULT_VIEW_DIR``; the face looks along +Z),
   at the distance where the box's bounding sphere fills the frame;
-- ``/Shot/Lights/{Key,Fill,Rim}``: soft ``RectLight``s (``normalize`` on, so
-  the intensity is the light's power-like total and the irradiance at the face
-  is about ``intensity / distance^2``): the key 45 degrees to camera left and
-  30 degrees up (irradiance 2), the fill opposite and low (0.5, a 4:1 ratio),
-  the rim behind on the fill side (1.5);
-- ``/Shot/Lights/Dome``: a dim constant ``DomeLight`` (radiance 0.03) so that
-  nothing is pitch black.
+- ``/Shot/Lights/{Key,Fill,Rim}``: soft ``RectLight``s, ``normalize = 0`` with
+  ``intensity`` the emitted radiance (nits when the lights' colour is white):
+  ``L = E d^2 / (w h)`` for an irradiance ``E`` at the face from a light of
+  area ``w h`` at distance ``d`` (independent of the stage's units): the key
+  45 degrees to camera left and 30 degrees up (irradiance 2), the fill opposite
+  and low (0.5, a 4:1 ratio), the rim behind on the fill side (1.5);
+- ``/Shot/Lights/Dome``: a dim constant ``DomeLight`` (radiance 0.03, ``color``
+  authored white) so that nothing is pitch black.
+
+Why unnormalized radiance: it is the one convention other renderers read the
+same way. Blender 5.0's importer sets an area light's power to
+``pi * intensity`` and, for ``normalize = 0``, its *unnormalized* flag, so
+Cycles emits radiance ``intensity`` whatever ``metersPerUnit`` is; with
+``normalize = 1`` Cycles divides by the area in metres^2 (the importer's unit
+scale) where UsdLux divides by scene units^2, so a millimetre stage's light
+arrives ``10^6`` times too bright (measured, ``tests/render/test_cycles.py``).
+The importer turns the first dome light into the world's ``Background``
+(strength ``intensity``, colour ``inputs:color``, or the world's horizon colour
+when none is authored: hence the explicit white); it needs a scene with a
+world (Blender's default scene has one; ``read_factory_settings(use_empty=True)``
+has none).
 """
 
 from __future__ import annotations
@@ -128,11 +142,12 @@ def shot_layer(asset_path, out_path, view_dir=None, time=None):
         UsdGeom.Xformable(light).AddTransformOp().Set(_to_gf(m))
         light.CreateWidthAttr(w * radius)
         light.CreateHeightAttr(h * radius)
-        light.CreateNormalizeAttr(True)
-        light.CreateIntensityAttr(float(irradiance * (dist * radius) ** 2))
+        light.CreateNormalizeAttr(False)
+        light.CreateIntensityAttr(float(irradiance * dist ** 2 / (w * h)))  # radiance: E d^2 / area
         lights[name] = [float(x) for x in pos]
     dome = UsdLux.DomeLight.Define(stage, "/Shot/Lights/Dome")
     dome.CreateIntensityAttr(DOME_RADIANCE)
+    dome.CreateColorAttr((1.0, 1.0, 1.0))  # Blender's importer takes the world's horizon colour otherwise
     metrics = {"view_dir": [float(x) for x in view], "focal_mm": cammod.PORTRAIT_FOCAL_MM,
                "gate_mm": cammod.PORTRAIT_GATE_MM, "bbox_min": [float(x) for x in lo],
                "bbox_max": [float(x) for x in hi],

@@ -11,13 +11,20 @@ node (``UsdUVTexture``)    file                          ``sourceColorSpace``   
 ``AlbedoTexture``          linear EXR (or ``.tx``)        ``raw``                ``Lafortune.inputs:albedo`` (rgb)
 ``SpecularTexture``        EXR (or ``.tx``), scalar       ``raw``                ``Lafortune.inputs:specular`` (r)
 ``PreviewAlbedoTexture``   8-bit sRGB PNG                 ``sRGB``               ``Preview.inputs:diffuseColor``
-``PreviewSpecularTexture`` 8-bit PNG, scale 0.028         ``raw``                ``Preview.inputs:specularColor``
+``PreviewSpecularTexture`` 8-bit PNG, scale 0.028         ``raw``                (not connected)
 ========================== ============================= ====================== ==============================
 
-So viewers and DCC tools (usdview, Blender) read the PNGs through the preview surface, with the
-specular map scaling the preview's F0 of 0.028 (skin's n = 1.4), and usdface's renderer reads the
-linear maps through the skin shader: the diffuse lobe is the albedo map, the specular lobes are scaled
-by the specular map (paper section 5).
+So viewers and DCC tools (usdview, Blender) read the albedo PNG through the preview surface, and
+usdface's renderer reads the linear maps through the skin shader: the diffuse lobe is the albedo map,
+the specular lobes are scaled by the specular map (paper section 5).
+
+The preview's specular lobe is the material layer's: metallic workflow, ``ior = 1.4`` (F0 = 0.028), the
+workflow whose F0 Blender's importer carries over (see :mod:`usdface.usd.material`). UsdPreviewSurface's
+metallic workflow has no per-texel F0 input (``specularColor`` is ignored there by the spec, and Hydra
+ignores it), while Blender's importer connects ``specularColor`` to the Principled BSDF's *Specular
+Tint* in either workflow (measured with bpy 5.0.1: a 0.028-scaled map would give F0 = 0.028^2). The two
+would disagree, so ``PreviewSpecularTexture`` (the PNG, F0 values: the map x 0.028) is authored for
+tools that want it but connected to nothing.
 
 **The .tx choice.** The skin shader's two files are authored only inside the variant set
 ``textureFormat`` of the material: ``exr`` (the default selection) points them at the EXRs, ``tx`` at
@@ -136,11 +143,10 @@ def write_albedo_layer(stage, textures: dict, material_path: str = SKIN_MATERIAL
     a_out = albedo.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
     s_out = specular.CreateOutput("r", Sdf.ValueTypeNames.Float)
     pa_out = p_albedo.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-    ps_out = p_spec.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    p_spec.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)  # not connected: see the module docstring
 
     preview = UsdShade.Shader(stage.OverridePrim(mp.AppendChild("Preview")))
     preview.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(pa_out)
-    preview.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(ps_out)
     skin = UsdShade.Shader(stage.OverridePrim(mp.AppendChild("Lafortune")))
     skin.CreateInput("albedo", Sdf.ValueTypeNames.Color3f).ConnectToSource(a_out)
     skin.CreateInput("specular", Sdf.ValueTypeNames.Float).ConnectToSource(s_out)

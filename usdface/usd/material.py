@@ -3,11 +3,16 @@
 ``/Face/Looks/Skin`` (a ``UsdShade.Material``) has two surface outputs fed by
 the same textures:
 
-- ``outputs:surface`` -> ``Preview`` (``UsdPreviewSurface``, specular workflow,
-  roughness 0.45, specularColor 0.028 = F0 of skin's refractive index 1.4),
-  with ``diffuseColor`` from ``AlbedoTexture`` (``UsdUVTexture`` reading
-  ``primvars:st`` through ``stReader``) or the measured rho_d: what usdview and
-  DCC tools show;
+- ``outputs:surface`` -> ``Preview`` (``UsdPreviewSurface``, metallic workflow:
+  ``useSpecularWorkflow = 0``, ``metallic = 0``, ``ior = 1.4``, so F0 =
+  ((n - 1) / (n + 1))^2 = 0.028, skin's normal-incidence reflectance;
+  roughness 0.45), with ``diffuseColor`` from ``AlbedoTexture``
+  (``UsdUVTexture`` reading ``primvars:st`` through ``stReader``) or the
+  measured rho_d: what usdview and DCC tools show. The metallic workflow is the
+  one that carries over: Blender 5.0's importer maps ``ior`` to the Principled
+  BSDF's IOR (F0 = 0.028 measured on the imported node tree), while the
+  specular workflow's ``specularColor`` 0.028 becomes its *Specular Tint* over
+  the default IOR 1.5 (F0 = 0.04 x 0.028 = 0.001, 25x too weak);
 - ``outputs:usdface:surface`` (render context ``usdface``) -> ``Lafortune``,
   the usdface skin shader: inputs ``albedo`` (color3f, the same texture),
   ``specular`` (float, ``SpecularTexture``'s red channel, default 1),
@@ -47,8 +52,10 @@ SKIN_MATERIAL = "/Face/Looks/Skin"
 RENDER_CONTEXT = "usdface"
 SOURCE_TYPE = "usdface"
 SUB_IDENTIFIER = "LafortuneSkin"
-#: UsdPreviewSurface stand-in for viewers: skin's normal-incidence reflectance (n = 1.4) and a soft lobe.
-PREVIEW_SPECULAR = 0.028
+#: UsdPreviewSurface stand-in for viewers: skin's refractive index, its normal-incidence reflectance
+#: ((n - 1) / (n + 1))^2 = 0.028, and a soft lobe.
+PREVIEW_IOR = 1.4
+PREVIEW_SPECULAR = ((PREVIEW_IOR - 1) / (PREVIEW_IOR + 1)) ** 2
 PREVIEW_ROUGHNESS = 0.45
 
 _DEFINITION = files.resource_path("shaders", "LafortuneSkin.usda")
@@ -148,8 +155,9 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
         diffuse.ConnectToSource(albedo_out)
     else:
         diffuse.Set(rho)
-    preview.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-    preview.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set((PREVIEW_SPECULAR,) * 3)
+    preview.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(0)
+    preview.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    preview.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(PREVIEW_IOR)
     preview.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(PREVIEW_ROUGHNESS)
     material.CreateSurfaceOutput().ConnectToSource(preview.CreateOutput("surface", Sdf.ValueTypeNames.Token))
 
