@@ -238,7 +238,7 @@ def test_renders_put_each_texel_where_texel_positions_says(scene, preview):
                 UsdShade.Shader(st.GetPrimAtPath("/Face/Looks/Skin/Preview")).GetInput("ior").Set(1.0)
     img_c, build = _render(colour)
     img_w, _ = _render(white)
-    assert set(build.materials.values()) == {"preview" if preview else "lafortune"}
+    assert set(build.materials.values()) == {"diffuse" if preview else "lafortune"}  # preview: ior 1 (above)
     px = _texel_pixels(colour)
     ratio = _at(img_c, px) / np.maximum(_at(img_w, px), 1e-9)
     truth = scene["colours"]
