@@ -4,7 +4,9 @@ frames of the hat video above the composed face rendered through the calibrated 
 tracked head motion (``capture_tracking.png``); the motion: the composed shot at six time codes across a
 marker-driven take (``motion_take.png``, when the build's motion layer was driven by markers); the
 albedo: per-photograph maps, weights and the merged map (``albedo_maps.png``) and the face with the
-measured maps next to the true albedo (``albedo_renders.png``).
+measured maps next to the true albedo (``albedo_renders.png``); the shot imported into Blender and
+rendered by Cycles beside usdface's render of the same preview material, one light at a time
+(``cycles_shot.png``; ``python docs/pictures.py --cycles DEMO_DIR`` renders only it, from a built demo).
 
 Usage: ``python docs/pictures.py [DEMO_DIR]`` (builds the sample recipe into DEMO_DIR first; a current
 build is skipped). Each variant is a layer over the demo's ``shot.usda`` that deactivates the portrait
@@ -293,8 +295,110 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     print("albedo_renders.png: measured maps (top), true albedo (bottom)")
 
 
+#: Blender (bpy, in a subprocess): each job imports a USD file into a scene with a black world (the
+#: importer puts the dome light there) and renders it with Cycles, direct light only, linear EXR.
+CYCLES_SCRIPT = """
+import json, sys, bpy
+jobs, spp, w, h = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+for usd, out, frame in jobs:  # a loop over renders
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    sc.world = bpy.data.worlds.new("World")
+    for node in sc.world.node_tree.nodes:
+        if node.bl_idname == 'ShaderNodeBackground':
+            node.inputs['Strength'].default_value = 0.0
+    bpy.ops.wm.usd_import(filepath=usd)
+    sc.camera = [o for o in bpy.data.objects if o.type == 'CAMERA'][0]
+    sc.frame_set(frame)
+    sc.render.engine = 'CYCLES'
+    sc.cycles.device = 'CPU'
+    sc.cycles.samples = spp
+    sc.cycles.use_denoising = False
+    sc.cycles.use_adaptive_sampling = False
+    sc.cycles.max_bounces = 0
+    sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
+    sc.view_settings.view_transform = 'Standard'
+    sc.view_settings.look = 'None'
+    sc.render.image_settings.file_format = 'OPEN_EXR'
+    sc.render.image_settings.color_depth = '32'
+    sc.render.filepath = out
+    bpy.ops.render.render(write_still=True)
+"""
+SHOT_LIGHTS = ("Key", "Fill", "Rim", "Dome")
+
+
+def preview_layer(shot: pathlib.Path, out: pathlib.Path, light: str | None) -> pathlib.Path:
+    """A layer over ``shot`` that leaves only ``light`` on (all lights for None) and shows the skin's preview
+    material to both renderers: the usdface render context disconnected, and the preview authored as the
+    material layer now writes it (metallic workflow, ior 1.4, no specularColor), for builds made before."""
+    from pxr import Sdf, Usd, UsdShade
+
+    layer = Sdf.Layer.CreateNew(str(out))
+    layer.subLayerPaths = [f"./{shot.name}"]
+    stage = Usd.Stage.Open(layer)
+    for other in SHOT_LIGHTS:
+        if light is not None and other != light:
+            stage.OverridePrim(f"/Shot/Lights/{other}").SetActive(False)
+    mat = UsdShade.Material(stage.GetPrimAtPath("/Face/Looks/Skin"))
+    mat.GetSurfaceOutput("usdface").GetAttr().SetConnections([])
+    preview = UsdShade.Shader(stage.GetPrimAtPath("/Face/Looks/Skin/Preview"))
+    preview.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(0)
+    preview.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    preview.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.4)
+    preview.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).GetAttr().SetConnections([])
+    layer.Save()
+    return out
+
+
+def cycles_pictures(work: pathlib.Path, out: pathlib.Path, size: int = 320, spp: int = 64) -> list[dict]:
+    """``cycles_shot.png``: the demo's shot (its camera, each light alone: key, fill, rim, dome, then all) with
+    the skin's preview material, usdface's render (left) beside Cycles' (right), at the face's rest time; one
+    exposure per row (the brighter render's 99th percentile to 0.9). Returns the per-light figures on lit
+    pixels (mean relative difference, ratio of means)."""
+    import json
+    import subprocess
+
+    import OpenImageIO as oiio
+
+    from usdface.io import image
+    from usdface.render import adapter
+    from usdface.render.frames import contact_sheet
+
+    shot = work / "shot.usda"
+    frame = int(round(rest_time(shot)))
+    names = [*SHOT_LIGHTS, "all"]
+    roots = {n: preview_layer(shot, work / f"shot_cycles_{n.lower()}.usda", None if n == "all" else n)
+             for n in names}
+    jobs = [[str(roots[n]), str(work / "pictures" / f"cycles_{n.lower()}.exr"), frame] for n in names]
+    script = work / "cycles_pictures.py"
+    script.write_text(CYCLES_SCRIPT)
+    subprocess.run([sys.executable, str(script), json.dumps(jobs), str(spp), str(size), str(size)], check=True,
+                   capture_output=True, text=True, cwd=str(work))
+    tiles, figures = [], []
+    for n, (_, exr, _) in zip(names, jobs):  # a loop over lights
+        mine = adapter.render_stage(usdstage.open_stage(roots[n]), float(frame), resolution=(size, size),
+                                    spp=spp, seed=1)[0]
+        cy = np.asarray(oiio.ImageBuf(exr).get_pixels(oiio.FLOAT), np.float32)[..., :3]
+        lit = mine.mean(axis=2) > 0.05 * mine.mean()
+        figures.append({"light": n, "mrd": float(np.abs(mine[lit] - cy[lit]).mean() / cy[lit].mean()),
+                        "ratio": float(mine[lit].mean() / cy[lit].mean())})
+        scale = 0.9 / max(float(np.percentile(np.maximum(mine, cy), 99)), 1e-6)
+        tiles += [image.to_srgb8(mine * scale), image.to_srgb8(cy * scale)]
+        print(f"cycles_shot.png {n}: usdface / Cycles on lit pixels: mean |diff| / mean "
+              f"{figures[-1]['mrd']:.3f}, ratio of means {figures[-1]['ratio']:.3f}")
+    image.write_png(contact_sheet(tiles, columns=2), out / "cycles_shot.png")
+    return figures
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--cycles":
+        work = pathlib.Path(argv[1]) if len(argv) > 1 else pathlib.Path("demo")
+        (work / "pictures").mkdir(exist_ok=True)
+        cycles_pictures(work, work / "pictures")
+        shutil.copy(work / "pictures" / "cycles_shot.png", HERE / "cycles_shot.png")
+        print("docs/cycles_shot.png")
+        return 0
     work = pathlib.Path(argv[0]) if argv else pathlib.Path("demo")
     usdface.build("sample", work)
     (work / "pictures").mkdir(exist_ok=True)
@@ -310,6 +414,7 @@ def main(argv=None) -> int:
         motion_pictures(work, work / "pictures")
     if (work / "albedo.usda").is_file():
         albedo_pictures(work, work / "pictures", settings)
+    cycles_pictures(work, work / "pictures")
     for png in sorted((work / "pictures").glob("*.png")):
         shutil.copy(png, HERE / png.name)
         print(f"docs/{png.name}")

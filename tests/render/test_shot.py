@@ -96,6 +96,35 @@ def test_shot_layer_frames_and_lights_the_face(tmp_path):
     assert 0.05 < float(np.median(g[face])) < 1.0  # exposed sensibly
 
 
+def test_shot_lights_are_unnormalized_radiance_that_both_conventions_read_alike(tmp_path):
+    """The portrait lights are authored as radiance (``normalize = 0``, ``L = E d^2 / (w h)``, the same
+    number in any scene unit); the adapter reads the normalized form of the same light (intensity times
+    the area in scene units) as the same radiance."""
+    from pxr import Usd, UsdLux
+
+    from usdface.render import lights, shot
+    from usdface.usd import stage as st
+
+    asset = _head_asset(tmp_path / "face.usda")
+    s = st.open_stage(shot.make_shot(asset, tmp_path / "shot.usda"))
+    centre = np.zeros(3)
+    for name, _, _, dist, (w, h), irradiance in shot.PORTRAIT_LIGHTS:
+        prim = s.GetPrimAtPath(f"/Shot/Lights/{name}")
+        light = UsdLux.RectLight(prim)
+        assert light.GetNormalizeAttr().Get() is False
+        assert light.GetIntensityAttr().Get() == pytest.approx(irradiance * dist ** 2 / (w * h), rel=1e-6)
+        info = lights.read_light(prim, Usd.TimeCode.Default())
+        assert info.radiance == pytest.approx([light.GetIntensityAttr().Get()] * 3, rel=1e-6)
+        # the light's solid angle at the head's centre times its radiance is about the irradiance asked for
+        d = np.linalg.norm(info.to_world[:3, 3] - centre)
+        assert info.radiance[0] * info.area / d ** 2 == pytest.approx(irradiance, rel=0.1)
+        light.GetNormalizeAttr().Set(True)
+        light.GetIntensityAttr().Set(float(info.radiance[0] * info.area))
+        assert lights.read_light(prim, Usd.TimeCode.Default()).radiance == pytest.approx(info.radiance, rel=1e-6)
+    dome = UsdLux.DomeLight(s.GetPrimAtPath("/Shot/Lights/Dome"))
+    assert tuple(dome.GetColorAttr().Get()) == (1.0, 1.0, 1.0) and "inputs:color" in dome.GetPrim().GetPropertyNames()
+
+
 def test_frame_range_names(tmp_path):
     from usdface.render import shot
 
