@@ -55,10 +55,11 @@ def variant_layer(shot: pathlib.Path, out: pathlib.Path, lights) -> pathlib.Path
         pos = centre + d * dist
         light = UsdLux.RectLight.Define(stage, f"/Shot/Lights/Variant{i}")
         UsdGeom.Xformable(light).AddTransformOp().Set(Gf.Matrix4d(look_at(pos, centre).T.tolist()))
-        light.CreateWidthAttr(0.8 * radius)
-        light.CreateHeightAttr(1.6 * radius)
-        light.CreateNormalizeAttr(True)
-        light.CreateIntensityAttr(float(irradiance * dist ** 2))
+        w, h = 0.8 * radius, 1.6 * radius
+        light.CreateWidthAttr(w)
+        light.CreateHeightAttr(h)
+        light.CreateNormalizeAttr(False)  # radiance, as the shot's lights (carries over to other renderers)
+        light.CreateIntensityAttr(float(irradiance * dist ** 2 / (w * h)))
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.TransferContent(stage.GetRootLayer())
     layer.subLayerPaths = [f"./{shot.name}"]
