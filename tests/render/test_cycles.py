@@ -30,7 +30,13 @@ time (the others deactivated, so that neither renderer sees them). Blender's
 scene gets a world before the import (the importer puts the dome light into
 ``scene.world``; the factory-empty scene has none) whose background is black
 unless the dome sets it. Each renderer renders each light with two seeds:
-their difference is the noise. Blender runs all eight renders in one process.
+their difference is the noise. Blender runs all eight renders in one process. The area lights are
+compared on lit pixels inside the head (one pixel in from its silhouette, where the films' pixel filters
+differ), the dome on the whole picture. Measured (64 px, 128 spp): means within 1.3 % per light
+(key 0.987, fill 0.987, rim 0.993, dome 1.000), mean relative differences 1.9 %, 2.2 %, 3.5 %, 0.3 %
+(noise of the comparison 1.0 %, 1.2 %, 3.6 %, 0.1 %). Mitsuba's ``principled`` (Disney diffuse) was
+6 % brighter than Cycles on the key and fill; the adapter's layering (``usdface.render.materials``)
+fixed that.
 """
 
 from __future__ import annotations

@@ -8,7 +8,11 @@ Radiance of an area light (UsdLux's light quantities)::
 sphere ``4 pi r^2``, times the transform's area scale). Rect and disk lights
 emit from one side, along their local -Z; Mitsuba's ``rectangle`` and ``disk``
 emit along +Z, so their transform gets a half turn about X. Scene units stay as
-authored (usdface stages are in millimetres; Mitsuba is unitless).
+authored (usdface stages are in millimetres; Mitsuba is unitless). Both
+conventions are read: ``normalize = 0`` (the intensity is the radiance: what
+usdface's shot writes, and what Blender's importer carries over unchanged, see
+:mod:`usdface.render.shot`) and ``normalize = 1`` (divided by the area in scene
+units, as UsdLux says; Blender divides by metres^2 instead).
 
 - ``DistantLight``: Mitsuba ``directional`` (a delta light) with irradiance at
   normal incidence ``E = intensity * 2**exposure * color`` when ``normalize``
