@@ -4,6 +4,10 @@ The shot stage writes a layer (camera, portrait lights) that sublayers the asset
 stage path-traces a composed stage (:mod:`usdface.render.adapter`) at one time code or over a
 frame range, writing a linear EXR and an sRGB PNG per frame. Every frame of a range is committed
 together when the last one is done: a failure leaves all earlier pictures as they were.
+
+A range renders serially in this process, or with ``--workers N`` / ``--scheduler ADDRESS`` as one
+Dask task per frame (:mod:`usdface.render.distribute`): :func:`render_frame` is the same function
+either way, so a frame's pixels do not depend on where it was rendered.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ USD_SUFFIXES = (".usda", ".usdc", ".usd")
 MAX_SPP = 1 << 16
 MAX_SIDE = 16384
 MAX_FRAMES = 100_000
+#: More local worker processes than this is a typing mistake on one machine (USDFACE_ALLOW_LARGE=1 lifts it).
+MAX_WORKERS = 256
 
 
 @dataclass
@@ -58,12 +64,22 @@ class RenderParams:
     integrator: str = param("direct", "direct lighting with MIS, as the paper, or full path tracing",
                             choices=("direct", "path"))
     max_depth: int = param(8, "path depth for --integrator path", min=1, max=64)
+    workers: int = param(0, "render the frames on a local Dask cluster of N worker processes (0: serially, "
+                         "in this process)", min=0, max=4096, soft_max=MAX_WORKERS, metavar="N")
+    scheduler: str = param("", "render the frames on the Dask cluster whose scheduler is at ADDRESS "
+                           "(e.g. tcp://host:8786; its workers must see the output folder at the same path)",
+                           metavar="ADDRESS")
 
     def check(self):
         from usdface.errors import UsdFaceError
 
         if self.time is not None and self.frames:
             raise UsdFaceError("give either --time or --frames, not both")
+        if self.workers and self.scheduler:
+            raise UsdFaceError(f"give either --workers {self.workers} or --scheduler {self.scheduler}, not both")
+        if self.scheduler and ("://" not in self.scheduler and ":" not in self.scheduler):
+            raise UsdFaceError(f"--scheduler {self.scheduler!r}: give the scheduler's address, e.g. "
+                               "tcp://host:8786")
         w, h = self.resolution
         if (w == 0) != (h == 0):
             raise UsdFaceError(f"--resolution {w} {h}: give both sides (or 0 0 for the default)")
@@ -102,55 +118,143 @@ def _render_products(out: pathlib.Path, params: RenderParams) -> dict:
     return products
 
 
-def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResult:
-    import sys
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame of a render: what a worker (or the serial loop) needs to render it and write its files.
 
-    from usdface.version import __version__
+    ``outputs`` are (temporary path, ``"exr"`` or ``"png"``) pairs, the paths the runner gave the stage.
+    Small and picklable: it travels to Dask workers (:mod:`usdface.render.distribute`).
+    """
+
+    source: str
+    time: float | None
+    camera: str
+    resolution: tuple | None
+    spp: int
+    integrator: str
+    max_depth: int
+    outputs: tuple
+    first: bool = False
+    threads: int = 0
+
+
+#: The stage and mesh reader a process opened, kept for its next frames: {(path, mtime, size): (stage, reader)}.
+_OPENED: dict = {}
+
+
+def _opened(source: str):
+    """The composed stage at ``source`` and a :class:`MeshReader` for it, opened once per process."""
+    import os
+
     from usdface.render import adapter
-    from usdface.io import image as images
     from usdface.usd import stage as usdstage
 
-    source = inputs["stage"]
-    usd = usdstage.open_stage(source)
-    times = params.times()
+    st = os.stat(source)
+    key = (os.path.abspath(source), st.st_mtime_ns, st.st_size)
+    if key not in _OPENED:
+        _OPENED.clear()  # one stage at a time
+        _OPENED[key] = (usdstage.open_stage(source), adapter.MeshReader(adapter.DEFAULT_LOOP_LEVEL, source))
+    return _OPENED[key]
+
+
+def render_frame(job: FrameJob) -> dict:
+    """Render one frame and write its pictures to ``job.outputs``; returns its figures.
+
+    Each file is written under a temporary name of its own (with this process's id) and renamed onto
+    its output path, so that a killed attempt leaves no partial file there. Returns ``seconds`` (the
+    render), ``warnings`` (the scene build's), ``worker`` and, for the first frame, ``width``, ``height``
+    and ``mean`` (of the linear RGB).
+    """
+    import os
+
+    from usdface.files import temp_name
+    from usdface.io import image as images
+    from usdface.render import adapter
+    from usdface.render.distribute import worker_name
+    from usdface.version import __version__
+
+    if job.threads:  # several workers on one machine: share its cores instead of each taking all of them
+        import drjit as dr
+
+        dr.set_thread_count(job.threads)
+    usd, reader = _opened(job.source)
     mi = adapter.mitsuba()
-    reader = adapter.MeshReader(adapter.DEFAULT_LOOP_LEVEL, source)
+    build = adapter.build_scene(usd, job.time, camera=job.camera or None, resolution=job.resolution, spp=job.spp,
+                                integrator=job.integrator, max_depth=job.max_depth, source=job.source,
+                                reader=reader)
+    img, seconds = adapter.render(build)
+    meta = build.metadata()
+    # Only what the picture depends on: no timings, no absolute paths (same inputs, same bytes).
+    meta.update(stage=pathlib.Path(job.source).name, variant=mi.variant(), version=f"usdface {__version__}",
+                maxDepth=job.max_depth if job.integrator == "path" else "")
+    for path, kind in job.outputs:
+        part = temp_name(path)
+        try:
+            (images.write_exr if kind == "exr" else images.write_png)(img, part, meta)
+            os.replace(part, path)
+        finally:
+            if os.path.exists(part):
+                os.remove(part)
+    out = {"seconds": seconds, "warnings": list(build.warnings), "worker": worker_name()}
+    if job.first:
+        import numpy as np
+
+        out.update(width=int(img.shape[1]), height=int(img.shape[0]), mean=float(np.mean(img[..., :3])))
+    return out
+
+
+def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResult:
+    import os
+    import sys
+
+    distributed = bool(params.workers or params.scheduler)
+    # Workers of --scheduler run in folders of their own: they get absolute paths.
+    here = os.path.abspath if distributed else os.fspath
+    source = here(inputs["stage"])
+    times = params.times()
     resolution = tuple(params.resolution) if params.resolution[0] else None
+    threads = max(1, (os.cpu_count() or 1) // params.workers) if params.workers else 0
+    jobs, labels = [], []
+    for i, t in enumerate(times):
+        key, png = ("main", "png") if i == 0 else (f"frame{i}", f"png{i}")
+        kind = "exr" if output.products[key].suffix.lower() == ".exr" else "png"
+        outputs = [(here(output.temp(key)), kind)]
+        if png in output.products:
+            outputs.append((here(output.temp(png)), "png"))
+        jobs.append(FrameJob(source, t, params.camera, resolution, params.spp, params.integrator, params.max_depth,
+                             tuple(outputs), first=i == 0, threads=threads))
+        labels.append(f"frame {t:g}" if t is not None else "the frame")
+    if not distributed:
+        _opened(source)  # open errors before any progress bar
     bar = None
     if len(times) > 1:
         from tqdm import tqdm
 
         bar = tqdm(total=len(times), desc="render", unit="frame", file=sys.stderr, disable=None)
-    timings = {"render_seconds": 0.0}
-    metrics = {"frames": len(times), "spp": params.spp, "integrator": params.integrator}
     try:
-        for i, t in enumerate(times):
-            build = adapter.build_scene(usd, t, camera=params.camera or None, resolution=resolution, spp=params.spp,
-                                        integrator=params.integrator, max_depth=params.max_depth, source=source,
-                                        reader=reader)
-            img, seconds = adapter.render(build)
-            timings["render_seconds"] += seconds
-            meta = build.metadata()
-            # Only what the picture depends on: no timings, no absolute paths (same inputs, same bytes).
-            meta.update(stage=pathlib.Path(source).name, variant=mi.variant(), version=f"usdface {__version__}",
-                        maxDepth=params.max_depth if params.integrator == "path" else "")
-            key = "main" if i == 0 else f"frame{i}"
-            images.write_exr(img, output.temp(key), meta) if output.products[key].suffix.lower() == ".exr" else \
-                images.write_png(img, output.temp(key), meta)
-            png = "png" if i == 0 else f"png{i}"
-            if png in output.products:
-                images.write_png(img, output.temp(png), meta)
-            if i == 0:
-                import numpy as np
+        if distributed:
+            from usdface.render import distribute
 
-                metrics.update(width=int(img.shape[1]), height=int(img.shape[0]),
-                               mean=float(np.mean(img[..., :3])))
-            if bar is not None:
-                bar.update(1)
+            results = distribute.run(render_frame, jobs, labels, workers=params.workers, scheduler=params.scheduler,
+                                     log=output.log, progress=None if bar is None else lambda: bar.update(1))
+            import warnings
+
+            for text in dict.fromkeys(w for r in results for w in r["warnings"]):  # once each, in order
+                warnings.warn(text)
+        else:
+            results = []
+            for job in jobs:
+                results.append(render_frame(job))
+                if bar is not None:
+                    bar.update(1)
     finally:
         if bar is not None:
             bar.close()
-    return StageResult(metrics=metrics, timings=timings)
+        _OPENED.clear()
+    first = results[0]
+    metrics = {"frames": len(times), "spp": params.spp, "integrator": params.integrator,
+               "width": first["width"], "height": first["height"], "mean": first["mean"]}
+    return StageResult(metrics=metrics, timings={"render_seconds": sum(r["seconds"] for r in results)})
 
 
 RENDER = Stage(
