@@ -620,7 +620,10 @@ def render(build: SceneBuild, seed=0) -> tuple[np.ndarray, float]:
     """
     mi = mitsuba()
     t0 = _time.perf_counter()
-    scene = mi.load_dict(build.scene)
+    # optimize=False: Mitsuba's object merging orders the scene's shapes (and so its area lights, which
+    # light sampling picks by index) differently from load to load (about 1 load in 10 here), which
+    # changes the picture for the same seed; without it they keep the dict's order (measured).
+    scene = mi.load_dict(build.scene, optimize=False)
     w, h = build.resolution
     per_pass = max(1, min(build.spp, MAX_SAMPLES_PER_PASS // max(1, w * h)))
     total, done, k = None, 0, 0

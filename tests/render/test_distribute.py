@@ -1,0 +1,171 @@
+"""Frame ranges on Dask (``usdface render --workers / --scheduler``): the same pictures as a serial render,
+every frame even when a worker dies mid-run, one-line errors, and no Dask in a serial render.
+
+Serial determinism, checked first (Mitsuba 3.9.1, llvm_ad_rgb, 2 cores): two renders of a frame with the
+same seed differ only by float rounding (up to 7e-8 of a 0.77 pixel: the Gaussian film's atomic splats add
+in thread order) since the adapter loads scenes with ``optimize=False``; with Mitsuba's default about 1
+load in 10 ordered the area lights differently and rendered another picture (0.13 at a pixel, 2 % of the
+mean), with any BSDF. So the frames are compared to 1e-5.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+import threading
+
+from conftest import run_stage
+
+import numpy as np
+import pytest
+
+from usdface.errors import UsdFaceError
+
+pytest.importorskip("mitsuba")
+distributed = pytest.importorskip("distributed")
+
+FRAMES = "1:24"
+N = 24
+RES = (24, 24)
+SPP = 2
+
+
+def _animated_head(path):
+    """The octahedron head of test_shot (skin material), turning 180 degrees about Y and moving 60 mm over
+    frames 1..24."""
+    from pxr import UsdGeom
+
+    from tests.conftest import octahedron
+    from usdface.usd import material, mesh as usdmesh, stage as st
+
+    p, f = octahedron()
+    s = st.new_stage()
+    UsdGeom.Scope.Define(s, "/Face/Skin")
+    m = usdmesh.write_loop_mesh(s, "/Face/Skin/Head", p * [90.0, 120.0, 60.0], f)
+    s.SetStartTimeCode(1)
+    s.SetEndTimeCode(N)
+    xf = UsdGeom.Xformable(s.GetPrimAtPath("/Face"))
+    move, turn = xf.AddTranslateOp(), xf.AddRotateYOp()
+    move.Set((-30.0, 0.0, 0.0), 1)
+    move.Set((30.0, 0.0, 0.0), N)
+    turn.Set(0.0, 1)
+    turn.Set(180.0, N)
+    material.bind_material(m, material.write_skin_material(s))
+    st.save_atomic(s, path)
+    return path
+
+
+def _frames(folder, stem):
+    from usdface.io import image
+
+    return [image.read_exr(folder / f"{stem}.{t:04d}.exr")[0][..., :3] for t in range(1, N + 1)]
+
+
+@pytest.fixture(scope="module")
+def shot(tmp_path_factory):
+    """(shot layer, its serial render's frames)."""
+    from usdface.render import shot as shotmod
+
+    tmp = tmp_path_factory.mktemp("dask")
+    out = shotmod.make_shot(_animated_head(tmp / "head.usda"), tmp / "shot.usda")
+    run_stage("render", {"stage": out}, tmp / "serial.exr", frames=FRAMES, spp=SPP, resolution=RES)
+    return out, _frames(tmp, "serial")
+
+
+def _assert_same(frames, serial):
+    """Each frame equals its serial frame to float rounding (module doc), and the frames differ from each other."""
+    assert len(frames) == len(serial) == N
+    worst = [float(np.abs(a - b).max()) for a, b in zip(frames, serial)]
+    assert max(worst) < 1e-5, f"frames {[i + 1 for i, w in enumerate(worst) if w >= 1e-5]} differ: {max(worst):.3g}"
+    step = min(float(np.abs(a - b).max()) for a, b in zip(serial, serial[1:]))
+    assert step > 1e-2  # a frame in the wrong place would show
+
+
+def test_local_cluster_equals_serial(shot, tmp_path):
+    out, serial = shot
+    logs = []
+    from usdface import pipeline
+
+    pipeline.run_stage("render", {"stage": out}, tmp_path / "d.exr", dict(frames=FRAMES, spp=SPP, resolution=RES,
+                                                                          workers=2), log=logs.append)
+    _assert_same(_frames(tmp_path, "d"), serial)
+    done = [line for line in logs if " done (" in line]
+    assert len(done) == N  # one progress line per finished frame
+    assert len({line.rsplit(", ", 1)[1] for line in done}) == 2  # both workers rendered frames
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".d")]  # no temporary file left
+
+
+class KillOnce(distributed.WorkerPlugin):
+    """A Dask worker plugin: the first worker to start the task ``*suffix`` dies 0.05 s into it (once: a marker
+    file); every start of that task is logged to ``marker.attempts``."""
+
+    name = "usdface-test-kill-once"
+
+    def __init__(self, suffix, marker):
+        self.suffix, self.marker = suffix, marker
+
+    def setup(self, worker):
+        self.worker = worker
+
+    def transition(self, key, start, finish, **kwargs):
+        if finish == "executing" and str(key).endswith(self.suffix):
+            with open(self.marker + ".attempts", "a") as f:
+                f.write(f"{os.getpid()}\n")
+            if not os.path.exists(self.marker):
+                pathlib.Path(self.marker).write_text(str(os.getpid()))
+                threading.Timer(0.05, os._exit, (1,)).start()  # mid-render, as a crash would
+
+
+def test_worker_killed_mid_run_still_completes(shot, tmp_path):
+    import cloudpickle
+    from distributed import Client, LocalCluster
+
+    out, serial = shot
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+    marker = tmp_path / "killed"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        client.register_plugin(KillOnce("-12", str(marker)))
+        pids = set(client.run(os.getpid).values())
+        run_stage("render", {"stage": out}, tmp_path / "k.exr", frames=FRAMES, spp=SPP, resolution=RES,
+                  scheduler=cluster.scheduler_address)
+        killed = int(marker.read_text())
+        assert killed in pids  # a worker of the cluster really died on frame 13 ...
+        assert killed not in set(client.run(os.getpid).values())  # ... and its nanny started a new process
+    attempts = (tmp_path / "killed.attempts").read_text().split()
+    assert len(attempts) == 2 and attempts[0] == str(killed) != attempts[1]  # frame 13 ran again, elsewhere
+    _assert_same(_frames(tmp_path, "k"), serial)  # ... and every frame is there, the same
+
+
+def test_errors_are_one_line(shot, tmp_path, monkeypatch):
+    from usdface.render import distribute
+
+    out, _ = shot
+    monkeypatch.setattr(distribute, "CONNECT_TIMEOUT", 1)
+    with pytest.raises(UsdFaceError, match=r"--scheduler tcp://127.0.0.1:9: no Dask scheduler answered") as e:
+        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", spp=1, resolution=(8, 8),
+                  scheduler="tcp://127.0.0.1:9")
+    assert "\n" not in str(e.value)
+    with pytest.raises(UsdFaceError, match="not both"):
+        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=2, scheduler="tcp://h:1")
+    with pytest.raises(UsdFaceError, match="scheduler's address"):
+        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", scheduler="nowhere")
+    with pytest.raises(UsdFaceError, match="workers"):
+        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=-1)
+    with pytest.raises(UsdFaceError, match="workers"):
+        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=100000)
+    assert not list(tmp_path.glob("x*"))
+
+
+def test_serial_render_imports_no_dask(shot, tmp_path):
+    out, _ = shot
+    code = ("import sys; sys.path.insert(0, 'tests'); from conftest import run_stage; "
+            f"run_stage('render', {{'stage': {str(out)!r}}}, {str(tmp_path / 's.exr')!r}, frames='1:2', spp=1, "
+            "resolution=(8, 8)); "
+            "assert not [m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')], 'dask imported'")
+    root = pathlib.Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+                   timeout=120)
+    assert (tmp_path / "s.0002.exr").exists()
