@@ -139,6 +139,24 @@ def test_worker_killed_mid_run_still_completes(shot, tmp_path):
     _assert_same(_frames(tmp_path, "k"), serial)  # ... and every frame is there, the same
 
 
+def test_worker_deaths_beyond_allowed_failures_are_one_line(shot, tmp_path):
+    import cloudpickle
+    import dask
+    from distributed import Client, LocalCluster
+
+    out, _ = shot
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        client.register_plugin(KillOnce("-1", str(tmp_path / "killed")))
+        with pytest.raises(UsdFaceError, match=r"frame [23]: its Dask workers died while rendering it") as e:
+            run_stage("render", {"stage": out}, tmp_path / "y.exr", frames="1:3", spp=1, resolution=(8, 8),
+                      scheduler=cluster.scheduler_address)
+    assert "\n" not in str(e.value)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith((".y", "y"))]  # nothing written
+
+
 def test_errors_are_one_line(shot, tmp_path, monkeypatch):
     from usdface.render import distribute
 
