@@ -34,7 +34,8 @@ ALLOW_LARGE_ENV = "USDFACE_ALLOW_LARGE"
 
 
 def param(default, help: str, *, units: str = "", min=None, max=None, min_open: bool = False, soft_max=None,
-          choices=None, flag: str | None = None, metavar=None, finite: bool = True, cli: bool = True):
+          choices=None, flag: str | None = None, metavar=None, finite: bool = True, cli: bool = True,
+          output: bool = True):
     """A ``Params`` field with its help text, units and the range the runner enforces.
 
     Parameters
@@ -49,9 +50,12 @@ def param(default, help: str, *, units: str = "", min=None, max=None, min_open: 
     flag : the command-line flag when it is not ``--name-with-dashes``
     finite : numbers must be finite (the default)
     cli : whether the sub-command exposes it
+    output : whether it can change the products; ``False`` for how a stage runs, not what it makes
+        (``render --workers``): left out of provenance and of the runner's key, so changing it
+        neither re-runs a current stage nor changes a byte it writes
     """
     meta = dict(help=help, units=units, min=min, max=max, min_open=min_open, soft_max=soft_max, choices=choices,
-                flag=flag, metavar=metavar, finite=finite, cli=cli)
+                flag=flag, metavar=metavar, finite=finite, cli=cli, output=output)
     if isinstance(default, (list, dict, set)):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -343,9 +347,12 @@ def check_params(params, where: str = ""):
 
 
 def params_record(params) -> dict:
-    """The parameters as plain JSON-able values (tuples become lists), for provenance and keys."""
+    """The parameters that can change the products as plain JSON-able values (tuples become lists), for
+    provenance and keys (a ``param(..., output=False)`` is left out)."""
     out = {}
     for f in param_fields(type(params)):
+        if not f.metadata.get("output", True):
+            continue
         v = getattr(params, f.name)
         out[f.name] = list(v) if isinstance(v, tuple) else v
     return out

@@ -187,3 +187,20 @@ def test_serial_render_imports_no_dask(shot, tmp_path):
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
                    timeout=120)
     assert (tmp_path / "s.0002.exr").exists()
+
+
+def test_how_frames_are_distributed_is_not_part_of_the_key(shot, tmp_path):
+    """--workers and --scheduler change how a range runs, not what it makes (``param(output=False)``): the
+    runner's key and the provenance leave them out, so a build does not re-render when only they change,
+    while a parameter that does change the pictures (spp) changes the key."""
+    from usdface import pipeline
+
+    out, _ = shot
+    render = pipeline.get_stage("render")
+    base = dict(frames=FRAMES, spp=SPP, resolution=RES)
+    keys = {name: pipeline.prepare(render, {"stage": out}, tmp_path / "f.exr", {**base, **extra}).key
+            for name, extra in {"serial": {}, "workers": {"workers": 2},
+                                "scheduler": {"scheduler": "tcp://127.0.0.1:8786"},
+                                "spp": {"spp": SPP + 1}}.items()}
+    assert keys["serial"] == keys["workers"] == keys["scheduler"]
+    assert keys["spp"] != keys["serial"]

@@ -65,10 +65,11 @@ class RenderParams:
                             choices=("direct", "path"))
     max_depth: int = param(8, "path depth for --integrator path", min=1, max=64)
     workers: int = param(0, "render the frames on a local Dask cluster of N worker processes (0: serially, "
-                         "in this process)", min=0, max=4096, soft_max=MAX_WORKERS, metavar="N")
+                         "in this process)", min=0, max=4096, soft_max=MAX_WORKERS, metavar="N",
+                         output=False)
     scheduler: str = param("", "render the frames on the Dask cluster whose scheduler is at ADDRESS "
                            "(e.g. tcp://host:8786; its workers must see the output folder at the same path)",
-                           metavar="ADDRESS")
+                           metavar="ADDRESS", output=False)
 
     def check(self):
         from usdface.errors import UsdFaceError
