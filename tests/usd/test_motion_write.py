@@ -72,3 +72,21 @@ def test_wrong_frame_counts_are_refused(tmp_path):
             usdmotion.build_motion(tmp_path / "m.usdc", np.arange(float(F)), _chunks(P, N, 5), 30.0, clip_frames)
     with pytest.raises(ValueError, match="increasing"):
         usdmotion.build_motion(tmp_path / "m.usdc", np.zeros(12), _chunks(P, N, 5), 30.0)
+
+
+@pytest.mark.parametrize("F,clip_frames", [(9, 10), (25, 10)])
+def test_two_meshes_inline_and_in_clips(tmp_path, F, clip_frames):
+    """The render mesh and the proxy (another vertex count) animated together, inline and as value clips."""
+    P, N = _take(F)
+    Q, M = _take(F, V=5, seed=1)
+    chunks = (((P[a:a + 4], N[a:a + 4]), (Q[a:a + 4], M[a:a + 4])) for a in range(0, F, 4))
+    usdmotion.write_motion(tmp_path / "motion.usdc", np.arange(float(F)), chunks, 30.0, clip_frames,
+                           meshes=("/Face/Skin/Mesh", "/Face/Skin/Proxy"))
+    assert not [p for p in validate.check_file(tmp_path / "motion.usdc") if p.severity == validate.ERROR]
+    stage = Usd.Stage.Open(str(tmp_path / "motion.usdc"))
+    for path, want, want_n in (("/Face/Skin/Mesh", P, N), ("/Face/Skin/Proxy", Q, M)):
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
+        for i in range(F):
+            np.testing.assert_array_equal(np.array(mesh.GetPointsAttr().Get(float(i))), want[i])
+            np.testing.assert_array_equal(np.array(mesh.GetNormalsAttr().Get(float(i))), want_n[i])
+            np.testing.assert_array_equal(np.array(mesh.GetExtentAttr().Get(float(i))), [want[i].min(0), want[i].max(0)])

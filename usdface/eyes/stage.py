@@ -151,7 +151,8 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
 
     t0 = time.perf_counter()
     source = inputs["geometry"]
-    face = read_face(usdstage.open_stage(source), source)
+    geometry = usdstage.open_stage(source)
+    face = read_face(geometry, source)
     model = eyemodel.EyeModel(pupil_diameter=params.pupil)
     result = stitch_eyes(face, model)
     t_stitch = time.perf_counter() - t0
@@ -184,9 +185,11 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
     primvars.update(lidUpper=m["lid_upper"], lidLower=m["lid_lower"], taper=m["taper"])
     skin = usdmesh.write_render_mesh(stage, usdstage.RENDER, m["points"], m["faces"], m["uv"], m["uv_indices"],
                                      normals=vertex_normals(m["points"], m["faces"]), primvars=primvars)
-    if "displayColor" in m["primvars"]:
-        skin.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(
-            Vt.Vec3fArray.FromNumpy(np.asarray(m["primvars"]["displayColor"], np.float32)))
+    # the displayColor variants for the stitched skin's own vertex count: the skin colour, the fit-error heat map
+    usdmesh.write_display_color_variants(
+        skin, usdmesh.error_colors(m["primvars"]["fitError"]) if "fitError" in m["primvars"] else None)
+    # the geometry layer's proxy and the lod variants beside the re-authored skin (the motion stage reads both)
+    usdmesh.copy_proxy(geometry, stage, source)
     prim = skin.GetPrim()
     from types import SimpleNamespace
 

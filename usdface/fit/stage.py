@@ -98,13 +98,10 @@ def _scan_directions(scan, log):
 
 
 def error_colors(error, top=2.0):
-    """Per-vertex colours (V, 3) for an error in mm: blue (0) through green and yellow to red (>= top)."""
-    x = np.clip(np.asarray(error, np.float64) / top, 0.0, 1.0)[:, None]
-    stops = np.array([[0.1, 0.2, 0.8], [0.1, 0.7, 0.3], [0.95, 0.85, 0.2], [0.85, 0.1, 0.1]])
-    pos = x * (len(stops) - 1)
-    lo = np.clip(np.floor(pos).astype(int), 0, len(stops) - 2)[:, 0]
-    frac = pos[:, 0] - lo
-    return stops[lo] * (1 - frac[:, None]) + stops[lo + 1] * frac[:, None]
+    """Per-vertex colours (V, 3) for an error in mm (:func:`usdface.usd.mesh.error_colors`)."""
+    from usdface.usd.mesh import error_colors as colors
+
+    return colors(error, top)
 
 
 #: The plot's series: history key, legend label, colour (RGB), dashed, on the right-hand axis.
@@ -188,6 +185,8 @@ class Params:
     """Parameters of the fit stage (paper section 3.1); distances in millimetres."""
 
     level: int = param(3, "render mesh subdivision level (level 4: 106k triangles)", min=1, max=6, soft_max=4)
+    proxy_level: int = param(1, "subdivision level of the proxy mesh /Face/Skin/Proxy (purpose proxy; below "
+                             "--level)", min=0, max=5)
     frame: str = param("head", "output coordinates: head (the base mesh's head frame: origin between the eyes, "
                        "Y up, looking down +Z) or scan (the scanner's)", choices=FRAMES)
     units: str = param("", "units of the scan (mm, cm, dm, m, in; default: from the file, else mm)",
@@ -210,6 +209,10 @@ class Params:
     max_landmark_error: float = param(25.0, "largest landmark residual after the initial similarity before the "
                                       "landmarks are called wrong", units="mm", min=0.0, min_open=True)
     verbose: bool = param(False, "print every iteration", flag="--verbose", cli=True)
+
+    def check(self):
+        if self.proxy_level >= self.level:
+            raise UsdFaceError(f"--proxy-level {self.proxy_level} must be below --level {self.level}")
 
     def schedule(self):
         """The :class:`usdface.fit.fitting.Schedule` these parameters describe."""
@@ -358,6 +361,7 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
         "direction_source": direction_source,
         "render_vertices": int(fine.n_vertices),
         "render_faces": int(len(fine.faces)),
+        "proxy_level": params.proxy_level,
         "frame": params.frame,
         # Row-major 4x4, column vectors: head = M @ scan (scan in millimetres, after the units change).
         "scan_to_head": [float(x) for x in scan_to_head.ravel()],
@@ -367,7 +371,8 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     usdmesh.write_skin(stage, fitted, params.level, points_fine=displaced,
                        primvars={"displacement": disp, "fitError": fit_error,
                                  "displacementValid": valid.astype(np.float32)},
-                       normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error))
+                       normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error),
+                       proxy_level=params.proxy_level)
     metrics["history"] = {f"{h['iteration']:02d}": {k: v for k, v in h.items() if k != "iteration"}
                           for h in result.history}
     write_convergence_plot(result.history, output.temp("plot"))

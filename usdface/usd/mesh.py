@@ -460,7 +460,7 @@ def loop_meshes(stage):
 
 
 def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: dict | None = None,
-               normals_fine=None, display_color=None) -> dict:
+               normals_fine=None, display_color=None, proxy_level: int | None = None) -> dict:
     """Author ``/Face/Skin/Control`` (Loop control mesh, guide purpose) and ``/Face/Skin/Mesh`` (render mesh).
 
     The render mesh is the control mesh refined ``level`` times and moved to
@@ -481,12 +481,18 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     normals_fine : (V_level, 3) float array, optional
         Normals of the render mesh; default: the exact limit normals.
     display_color : (V_level, 3) float array, optional
-        Per-vertex ``primvars:displayColor`` (what usdview shows without materials).
+        The fit-error heat map per vertex: the ``fitError`` variant of the ``displayColor`` variant set
+        (:func:`write_display_color_variants`; the default ``skin`` variant is the constant skin colour).
+    proxy_level : int, optional
+        With a level ``k`` (0 <= k < ``level``): ``/Face/Skin/Proxy`` (:func:`write_proxy`), the control mesh
+        refined k times with the first V_k render points (limit positions plus the displacement sampled
+        there) and the first V_k entries of each primvar and of ``display_color``, and the ``lod``
+        variant set (:func:`write_lod_variants`).
 
     Returns
     -------
     dict with ``levels`` (the loop.Level list), ``limit_points`` (None when ``points_fine`` was given)
-    and ``normals`` of the render mesh.
+    and ``normals`` of the render mesh, ``proxy`` (the proxy's level, or None).
     """
     from pxr import Sdf, UsdGeom
 
@@ -508,13 +514,21 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     render = write_render_mesh(stage, usdstage.RENDER, limit_points if points_fine is None else points_fine,
                                fine.faces, fine.uv, fine.uv_indices, normals, primvars)
     apply_face_api(render, face, role="render", level=level)
-    if display_color is not None:
-        from pxr import Vt
-
-        pv = UsdGeom.PrimvarsAPI(render).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
-                                                       UsdGeom.Tokens.vertex)
-        pv.Set(Vt.Vec3fArray.FromNumpy(np.asarray(display_color, np.float32)))
-    return {"levels": levels, "limit_points": limit_points, "normals": normals}
+    write_display_color_variants(render, display_color)
+    proxy = None
+    if proxy_level is not None:
+        if not 0 <= proxy_level < level:
+            raise ValueError(f"proxy level {proxy_level} must lie in 0..{level - 1}")
+        proxy = levels[proxy_level - 1] if proxy_level else loop.Level(
+            faces=face.faces, n_vertices=len(face.points), sharp_edges=face.sharp_edges, matrix=None, step=None,
+            uv=face.uv, uv_indices=None)
+        n = proxy.n_vertices
+        pts = np.asarray(limit_points if points_fine is None else points_fine)[:n]
+        write_proxy(stage, face, proxy, proxy_level, pts,
+                    primvars={k: np.asarray(v)[:n] for k, v in (primvars or {}).items()},
+                    fit_error_colors=None if display_color is None else np.asarray(display_color)[:n])
+        write_lod_variants(stage)
+    return {"levels": levels, "limit_points": limit_points, "normals": normals, "proxy": proxy}
 
 
 def read_rest_skin(face_path, *, corneas: bool = True) -> tuple[dict, list]:
@@ -562,3 +576,157 @@ def read_rest_skin(face_path, *, corneas: bool = True) -> tuple[dict, list]:
         tris, _ = fan_triangulate(counts, indices)
         eyes.append((in_face(p, pts), tris.reshape(-1, 3)))
     return skin, eyes
+
+
+#: The level-of-detail variant set on ``/Face/Skin`` and its variants (the first is the default).
+LOD_SET, LOD_VARIANTS = "lod", ("full", "proxy")
+#: The ``displayColor`` variant set on the skin's meshes and its variants (the first is the default).
+DISPLAY_SET, DISPLAY_VARIANTS = "displayColor", ("skin", "fitError")
+
+
+def error_colors(error, top=2.0):
+    """Per-vertex colours (V, 3) for an error in mm: blue (0) through green and yellow to red (>= top)."""
+    x = np.clip(np.asarray(error, np.float64) / top, 0.0, 1.0)[:, None]
+    stops = np.array([[0.1, 0.2, 0.8], [0.1, 0.7, 0.3], [0.95, 0.85, 0.2], [0.85, 0.1, 0.1]])
+    pos = x * (len(stops) - 1)
+    lo = np.clip(np.floor(pos).astype(int), 0, len(stops) - 2)[:, 0]
+    frac = pos[:, 0] - lo
+    return stops[lo] * (1 - frac[:, None]) + stops[lo + 1] * frac[:, None]
+
+
+def skin_display_color():
+    """The constant skin colour (3,) of ``displayColor``'s ``skin`` variant before an albedo layer exists:
+    usdface's measured skin diffuse reflectance rho_d (linear RGB, :data:`usdface.shading.skin.SKIN_RHO_D`)."""
+    from usdface.shading.skin import SKIN_RHO_D
+
+    return np.asarray(SKIN_RHO_D, np.float64)
+
+
+def _set_display_color(mesh, colors, indices=None):
+    """Author ``primvars:displayColor``: (3,) constant, (V, 3) per vertex, or (N, 3) face-varying with
+    ``indices`` (F*3,) into it."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    colors = np.asarray(colors, np.float32)
+    interp = (UsdGeom.Tokens.constant if colors.ndim == 1 else
+              UsdGeom.Tokens.faceVarying if indices is not None else UsdGeom.Tokens.vertex)
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, interp)
+    pv.Set(Vt.Vec3fArray.FromNumpy(colors.reshape(-1, 3)))
+    if indices is not None:
+        pv.SetIndices(Vt.IntArray.FromNumpy(np.asarray(indices, np.int32).ravel()))
+
+
+def write_display_color_variants(mesh, fit_error_colors=None, skin_colors=None, skin_indices=None,
+                                 select: bool = True) -> None:
+    """The ``displayColor`` variant set on ``mesh`` (its ``primvars:displayColor`` only inside the variants,
+    so a stronger layer's variant opinion can replace either):
+
+    - ``skin`` (selected): ``skin_colors`` (default: the constant :func:`skin_display_color`; (V, 3) per
+      vertex; (N, 3) face-varying with ``skin_indices``);
+    - ``fitError``: ``fit_error_colors`` (V, 3), the fit-error heat map (none authored when None).
+
+    ``primvars:fitError`` stays a primvar of its own, outside the variant set. With ``select`` False the
+    selection is left to weaker layers (an albedo layer authors only inside ``skin``).
+    """
+    vset = mesh.GetPrim().GetVariantSets().AddVariantSet(DISPLAY_SET)
+    for name in DISPLAY_VARIANTS:
+        vset.AddVariant(name)
+    if skin_colors is not None or select:
+        vset.SetVariantSelection("skin")
+        with vset.GetVariantEditContext():
+            _set_display_color(mesh, skin_display_color() if skin_colors is None else skin_colors, skin_indices)
+    if fit_error_colors is not None:
+        vset.SetVariantSelection("fitError")
+        with vset.GetVariantEditContext():
+            _set_display_color(mesh, fit_error_colors)
+    if select:
+        vset.SetVariantSelection(DISPLAY_VARIANTS[0])
+    else:  # SetVariantSelection authored a selection while editing: a layer that does not select clears it
+        vset.ClearVariantSelection()
+
+
+def write_lod_variants(stage) -> None:
+    """The ``lod`` variant set on ``/Face/Skin`` and ``/Face/Skin/Mesh.proxyPrim`` -> ``/Face/Skin/Proxy``.
+
+    ``full`` (selected): Mesh ``purpose = render``, Proxy ``purpose = proxy``; ``proxy``: Mesh
+    ``visibility = invisible``, Proxy ``purpose = render``. Purposes and visibility of the two meshes are
+    authored only inside the variants: a local opinion (LIVRPS) would beat every variant.
+    """
+    from pxr import Sdf, UsdGeom
+
+    from usdface.usd import stage as usdstage
+
+    skin = stage.GetPrimAtPath(usdstage.SKIN)
+    UsdGeom.Imageable(stage.GetPrimAtPath(usdstage.RENDER)).CreateProxyPrimRel().SetTargets(
+        [Sdf.Path(usdstage.PROXY)])
+    vset = skin.GetVariantSets().AddVariantSet(LOD_SET)
+    for name in LOD_VARIANTS:
+        vset.AddVariant(name)
+    for name, mesh_purpose, mesh_vis, proxy_purpose in (
+            ("full", UsdGeom.Tokens.render, None, UsdGeom.Tokens.proxy),
+            ("proxy", None, UsdGeom.Tokens.invisible, UsdGeom.Tokens.render)):
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            mesh = UsdGeom.Imageable(stage.GetPrimAtPath(usdstage.RENDER))
+            proxy = UsdGeom.Imageable(stage.GetPrimAtPath(usdstage.PROXY))
+            if mesh_purpose:
+                mesh.CreatePurposeAttr(mesh_purpose)
+            if mesh_vis:
+                mesh.CreateVisibilityAttr(mesh_vis)
+            proxy.CreatePurposeAttr(proxy_purpose)
+    vset.SetVariantSelection(LOD_VARIANTS[0])
+
+
+def write_proxy(stage, face: FaceMesh, fine, level: int, points, normals=None, primvars: dict | None = None,
+                fit_error_colors=None):
+    """Author ``/Face/Skin/Proxy``: the control mesh refined to ``fine`` (a :class:`usdface.geometry.loop.Level`,
+    the proxy level ``level``), with ``points`` (V_k, 3) (the limit positions plus the displacement at those vertices:
+    the first V_k vertices of the render mesh, since a refinement keeps its parents' indices), ``normals``
+    (default: area-weighted vertex normals of ``points``), face-varying ``primvars:st``, extra vertex
+    ``primvars``, ``FaceMeshAPI`` (role ``render``, its level) and the ``displayColor`` variants. Its purpose
+    is authored only by :func:`write_lod_variants`."""
+    from usdface.geometry.query import vertex_normals
+    from usdface.usd import stage as usdstage
+
+    points = np.asarray(points, np.float64)
+    normals = vertex_normals(points, fine.faces) if normals is None else normals
+    proxy = write_render_mesh(stage, usdstage.PROXY, points, fine.faces, fine.uv, fine.uv_indices, normals,
+                              primvars)
+    apply_face_api(proxy, face, role="render", level=level)
+    write_display_color_variants(proxy, fit_error_colors)
+    return proxy
+
+
+def copy_proxy(source_stage, stage, source=None) -> bool:
+    """Author ``source_stage``'s ``/Face/Skin/Proxy`` (points, topology, UVs, normals, vertex primvars,
+    ``FaceMeshAPI``, the ``displayColor`` variants for its own vertex count, the fit-error heat map from its
+    ``primvars:fitError``) and the ``lod`` variant set into ``stage``: a layer that re-authors the skin
+    (the eyes' stitched skin) keeps the proxy beside it, and its purposes in the variants. Returns False
+    (nothing written) when the source has no proxy."""
+    from types import SimpleNamespace
+
+    from pxr import UsdGeom
+
+    from usdface.usd import stage as usdstage
+
+    prim = source_stage.GetPrimAtPath(usdstage.PROXY)
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        return False
+    mesh = UsdGeom.Mesh(prim)
+    points, faces, uv, uv_indices = read_mesh_arrays(mesh, source=source)
+    normals = authored_value(mesh.GetNormalsAttr(), source=source)
+    primvars = {}
+    for pv in UsdGeom.PrimvarsAPI(mesh).GetPrimvars():
+        if pv.GetPrimvarName() in ("st", "displayColor") or pv.GetInterpolation() != UsdGeom.Tokens.vertex:
+            continue
+        values = np.asarray(pv.ComputeFlattened(), np.float64)
+        if len(values) == len(points):
+            primvars[pv.GetPrimvarName()] = values
+    structure = read_face_structure(prim, source) or ({}, np.zeros((0, 2), np.int64))
+    level = int(prim.GetAttribute("usdface:subdivisionLevel").Get() or 0)
+    write_proxy(stage, SimpleNamespace(features=structure[0], lip_pairs=structure[1]),
+                SimpleNamespace(faces=faces, uv=uv, uv_indices=uv_indices), level, points,
+                None if normals is None else np.asarray(normals, np.float64), primvars,
+                error_colors(primvars["fitError"]) if "fitError" in primvars else None)
+    write_lod_variants(stage)
+    return True

@@ -1,6 +1,6 @@
 """The skin's time-sampled points as USD: inline time samples for short takes, value clips for long ones.
 
-:func:`build_motion` authors ``/Face/Skin/Mesh``'s ``points``, ``normals`` (``vertex``
+:func:`build_motion` authors ``/Face/Skin/Mesh``'s (and ``/Face/Skin/Proxy``'s, when asked) ``points``, ``normals`` (``vertex``
 interpolation) and ``extent`` at every frame of a take, streamed from an iterator of frame chunks:
 
 - a take of at most ``clip_frames`` frames is written inline in the motion layer;
@@ -66,11 +66,11 @@ def _new_layer(where, fps, start, end, anonymous=False):
     return layer
 
 
-def _mesh_spec(layer):
-    """``over /Face/Skin/Mesh`` and its three animated attributes' specs."""
+def _mesh_spec(layer, prim_path=usdstage.RENDER):
+    """``over`` ``prim_path`` (a mesh under ``/Face/Skin``) and its three animated attributes' specs."""
     from pxr import Sdf
 
-    spec = Sdf.CreatePrimInLayer(layer, usdstage.RENDER)
+    spec = Sdf.CreatePrimInLayer(layer, prim_path)
     for s in (spec, spec.nameParent, spec.nameParent.nameParent):
         s.specifier = Sdf.SpecifierOver
     pts = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
@@ -78,6 +78,11 @@ def _mesh_spec(layer):
     nrm.SetInfo("interpolation", "vertex")
     ext = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
     return spec, pts.path, nrm.path, ext.path
+
+
+def _mesh_specs(layer, meshes):
+    """The animated attributes' paths of each mesh of ``meshes`` in ``layer``: a list of (points, normals, extent)."""
+    return [tuple(_mesh_spec(layer, m)[1:]) for m in meshes]
 
 
 def _write_samples(layer, paths, times, points, normals) -> None:
@@ -94,32 +99,45 @@ def _write_samples(layer, paths, times, points, normals) -> None:
         layer.SetTimeSample(e_path, t, Vt.Vec3fArray.FromNumpy(np.stack([lo[k], hi[k]])))
 
 
-def _pieces(chunks: Iterable, size: int):
-    """``(block, points, normals)``: the frames of ``chunks`` (iterator of ``(points (f, V, 3), normals (f, V,
-    3))``) cut where blocks of ``size`` frames begin, so a writer can stream each piece into its block's
-    layer without holding the block (block = frame index // size)."""
+def _pieces(chunks: Iterable, size: int, n_meshes: int = 1):
+    """``(block, [(points, normals), ...])``: the frames of ``chunks`` cut where blocks of ``size`` frames
+    begin, so a writer can stream each piece into its block's layer without holding the block (block = frame
+    index // size). A chunk is ``(points (f, V, 3), normals (f, V, 3))`` for one mesh, or a sequence of
+    ``n_meshes`` such pairs (one per mesh, the same f)."""
     done = 0
-    for p, n in chunks:
-        p, n = np.asarray(p, np.float32), np.asarray(n, np.float32)
-        if p.ndim != 3 or p.shape[-1] != 3 or n.shape != p.shape:
-            raise ValueError(f"a chunk must be points and normals (f, V, 3) of one shape, got {p.shape}, {n.shape}")
-        while len(p):
-            take = min(size - done % size, len(p))
-            yield done // size, p[:take], n[:take]
+    for chunk in chunks:
+        pairs = [chunk] if n_meshes == 1 else list(chunk)
+        if len(pairs) != n_meshes:
+            raise ValueError(f"a chunk must hold points and normals of {n_meshes} meshes, got {len(pairs)}")
+        pairs = [(np.asarray(p, np.float32), np.asarray(n, np.float32)) for p, n in pairs]
+        for p, n in pairs:
+            if p.ndim != 3 or p.shape[-1] != 3 or n.shape != p.shape or len(p) != len(pairs[0][0]):
+                raise ValueError(f"a chunk must be points and normals (f, V, 3) of one shape, got {p.shape}, "
+                                 f"{n.shape}")
+        f = len(pairs[0][0])
+        at = 0
+        while at < f:
+            take = min(size - done % size, f - at)
+            yield done // size, [(p[at:at + take], n[at:at + take]) for p, n in pairs]
             done += take
-            p, n = p[take:], n[take:]
+            at += take
 
 
 def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_frames: int = CLIP_FRAMES,
-                 place: Callable[[str, pathlib.Path], os.PathLike] | None = None):
+                 place: Callable[[str, pathlib.Path], os.PathLike] | None = None,
+                 meshes: tuple[str, ...] = (usdstage.RENDER,)):
     """Author the skin's animation for ``times`` from ``chunks``; returns ``(layer, files)``.
+
+    ``meshes`` names the animated meshes (default the render mesh; ``(RENDER, PROXY)`` animates the proxy
+    too): with more than one, each chunk is a sequence of ``(points, normals)`` pairs, one per mesh, and each
+    clip layer holds every mesh's samples (each mesh has its own clip set, of the same clip layers).
 
     Parameters
     ----------
     path : final path of the motion layer (the clip set's asset paths are relative to its folder)
     times : (F,) increasing time codes, one per frame
     chunks : iterable of ``(points (f, V, 3), normals (f, V, 3))`` float arrays (mm; unit normals), in
-        frame order, ``sum f = F``; any chunk sizes
+        frame order, ``sum f = F``; any chunk sizes (several meshes: a sequence of such pairs per chunk)
     rate : time codes per second (``timeCodesPerSecond`` and ``framesPerSecond``)
     clip_frames : most frames inline, and frames per clip layer beyond that
     place : ``place(product_name, final_path) -> path to write`` (default: the final path itself)
@@ -141,14 +159,17 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
         raise ValueError("clip_frames must be >= 1")
     F = len(times)
     layer = _new_layer(None, float(rate), times[0], times[-1], anonymous=True)
+    meshes = tuple(meshes)
     if F <= clip_frames:
-        _, *paths = _mesh_spec(layer)
+        specs = _mesh_specs(layer, meshes)
         done = 0
-        for _, p, n in _pieces(chunks, F):
-            if done + len(p) > F:
+        for _, pairs in _pieces(chunks, F, len(meshes)):
+            f = len(pairs[0][0])
+            if done + f > F:
                 raise ValueError(f"the chunks hold more frames than the {F} times")
-            _write_samples(layer, paths, times[done:done + len(p)], p, n)
-            done += len(p)
+            for paths, (p, n) in zip(specs, pairs):
+                _write_samples(layer, paths, times[done:done + f], p, n)
+            done += f
         if done != F:
             raise ValueError(f"the chunks hold {done} frames, not the {F} times")
         return layer, {}
@@ -162,8 +183,9 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
             raise OSError(f"USD could not write {where}")
         written.append(os.fspath(where))
 
-    for i, p, n in _pieces(chunks, clip_frames):
-        if i >= len(clip_names) or done + len(p) > F:
+    for i, pairs in _pieces(chunks, clip_frames, len(meshes)):
+        f = len(pairs[0][0])
+        if i >= len(clip_names) or done + f > F:
             raise ValueError(f"the chunks hold more frames than the {F} times")
         if i == len(written) + 1:  # a new clip begins: the last one is saved and released first
             close()
@@ -174,9 +196,10 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
             where = pathlib.Path(place(clip_names[i], final))
             a, b = i * clip_frames, min((i + 1) * clip_frames, F) - 1
             clip = _new_layer(where, float(rate), times[a], times[b])
-            _, *paths = _mesh_spec(clip)
-        _write_samples(clip, paths, times[done:done + len(p)], p, n)
-        done += len(p)
+            specs = _mesh_specs(clip, meshes)
+        for paths, (p, n) in zip(specs, pairs):
+            _write_samples(clip, paths, times[done:done + f], p, n)
+        done += f
     if clip is not None:
         close()
         clip = None
@@ -193,7 +216,9 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
     topology.Save()
     man_where = pathlib.Path(place("manifest", finals["manifest"]))
     manifest = Sdf.Layer.CreateNew(os.fspath(man_where))
-    if not UsdUtils.StitchClipsManifest(manifest, topology, written, Sdf.Path(usdstage.RENDER)):
+    # one manifest for every animated mesh: stitched at their common parent when there are several
+    clip_root = meshes[0] if len(meshes) == 1 else usdstage.SKIN
+    if not UsdUtils.StitchClipsManifest(manifest, topology, written, Sdf.Path(clip_root)):
         raise OSError(f"UsdUtils could not write the clips' manifest {man_where}")
     manifest.Save()
     del topology, manifest
@@ -202,30 +227,32 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
         return "./" + os.path.relpath(p, path.parent).replace(os.sep, "/")
 
     layer.subLayerPaths.append(rel(finals["topology"]))
-    spec = Sdf.CreatePrimInLayer(layer, usdstage.RENDER)
-    for s in (spec, spec.nameParent, spec.nameParent.nameParent):
-        s.specifier = Sdf.SpecifierOver
     starts = np.arange(0, F, clip_frames)
     clip_times = []
     for a in starts:  # identity clip times: stage time = clip time over each clip's frames
         b = min(a + clip_frames, F) - 1
         clip_times += [(float(times[a]), float(times[a])), (float(times[b]), float(times[b]))]
-    spec.SetInfo("clips", {CLIP_SET: {
-        "assetPaths": Sdf.AssetPathArray([rel(finals[k]) for k in clip_names]),
-        "primPath": usdstage.RENDER,
-        "active": Vt.Vec2dArray([(float(times[a]), float(i)) for i, a in enumerate(starts)]),
-        "times": Vt.Vec2dArray(clip_times),
-        "manifestAssetPath": Sdf.AssetPath(rel(finals["manifest"])),
-        "interpolateMissingClipValues": False}})
+    for mesh_path in meshes:
+        spec = Sdf.CreatePrimInLayer(layer, mesh_path)
+        for s in (spec, spec.nameParent, spec.nameParent.nameParent):
+            s.specifier = Sdf.SpecifierOver
+        spec.SetInfo("clips", {CLIP_SET: {
+            "assetPaths": Sdf.AssetPathArray([rel(finals[k]) for k in clip_names]),
+            "primPath": mesh_path,
+            "active": Vt.Vec2dArray([(float(times[a]), float(i)) for i, a in enumerate(starts)]),
+            "times": Vt.Vec2dArray(clip_times),
+            "manifestAssetPath": Sdf.AssetPath(rel(finals["manifest"])),
+            "interpolateMissingClipValues": False}})
     return layer, finals
 
 
 def write_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_frames: int = CLIP_FRAMES,
-                 place: Callable[[str, pathlib.Path], os.PathLike] | None = None) -> list[pathlib.Path]:
+                 place: Callable[[str, pathlib.Path], os.PathLike] | None = None,
+                 meshes: tuple[str, ...] = (usdstage.RENDER,)) -> list[pathlib.Path]:
     """:func:`build_motion` and save the motion layer at ``place("main", path)``; returns every file
     written (final paths, the motion layer first)."""
     path = pathlib.Path(path)
-    layer, files = build_motion(path, times, chunks, rate, clip_frames, place)
+    layer, files = build_motion(path, times, chunks, rate, clip_frames, place, meshes)
     where = (place or (lambda name, final: final))("main", path)
     if not layer.Export(os.fspath(where)):
         raise OSError(f"USD could not write {where}")

@@ -26,6 +26,7 @@ FACE = "/Face"
 SKIN = "/Face/Skin"
 CONTROL = "/Face/Skin/Control"
 RENDER = "/Face/Skin/Mesh"
+PROXY = "/Face/Skin/Proxy"
 EYES = "/Face/Eyes"
 LOOKS = "/Face/Looks"
 
