@@ -296,6 +296,8 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     folder = f"./{output.path.stem}.textures/"
     textures = {k: folder + output.products[k].name for k in output.products if k != "main"}
     usdalbedo.write_albedo_layer(stage, textures)
+    # displayColor's skin variant: the map's colours at the skin's and the proxy's UVs (viewers without materials)
+    usdalbedo.write_display_colors(stage, res.albedo, usdalbedo.skin_uv_sets(inputs["face"]))
     chart = res.chart
     seen = res.count[chart]
     metrics = {"photos": len(photos), "size": params.size, "texels": int(chart.sum()),

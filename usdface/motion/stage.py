@@ -147,6 +147,31 @@ def _turn_lids(frames, base, weights, poses, moving, angles, sel, gap, lowest):
         lowest[side] = min(lowest[side], float(_eyeball_clearance(frames[:, idx], pose).min()))
 
 
+def _read_proxy(path, points):
+    """The rest face's ``/Face/Skin/Proxy`` (the geometry layer's, re-authored by the eyes layer) or None: ``points``
+    (P, 3), ``faces`` (T, 3), and ``nearest`` (P,): each proxy vertex's nearest vertex of the stitched skin
+    ``points`` (V, 3), through which the proxy takes the skin's per-vertex maps (side tags, taper, lid weights;
+    a proxy vertex the stitch kept is the same point as its skin vertex, so it gets exactly the skin's values)."""
+    from pxr import UsdGeom
+    from scipy.spatial import cKDTree
+
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    prim = usdstage.open_stage(path).GetPrimAtPath(usdstage.PROXY)
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        return None
+    pp, pf, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=path)
+    return {"points": pp, "faces": np.asarray(pf, np.int64).reshape(-1, 3),
+            "nearest": cKDTree(points).query(pp)[1]}
+
+
+def _proxy_lids(proxy, weights, poses):
+    """The proxy's lid weights (the nearest skin vertex's) and, per eye, the lid vertices they move."""
+    w = {k: v[proxy["nearest"]] for k, v in weights.items()}
+    return w, _lid_vertices(proxy["points"], w, poses)
+
+
 def _with_normals(frames, faces):
     """``(frames, normals)`` float32 (f, V, 3): the area-weighted vertex normals recomputed on every frame (the
     rest normals must not shade a deformed face), as one bincount over the chunk's frames."""
@@ -157,9 +182,10 @@ def _with_normals(frames, faces):
     return frames.astype(np.float32), normals.reshape(T, V, 3).astype(np.float32)
 
 
-def _write(output: Output, times, fps, chunks, params: MotionParams):
+def _write(output: Output, times, fps, chunks, params: MotionParams, meshes=None):
     """The motion layer through :func:`usdface.usd.motion.build_motion`: inline up to ``--max-frames`` frames, else
-    value clips of that many frames, each a product registered at run time."""
+    value clips of that many frames, each a product registered at run time; ``meshes`` the animated prims (default
+    the render mesh; with the proxy, each chunk holds both meshes' (points, normals))."""
     from usdface.usd import motion as usdmotion
 
     def place(name, final):
@@ -172,11 +198,18 @@ def _write(output: Output, times, fps, chunks, params: MotionParams):
 
     try:
         layer, files = usdmotion.build_motion(output.path, times, chunks, fps, clip_frames=params.max_frames,
-                                              place=place)
+                                              place=place, **({"meshes": meshes} if meshes else {}))
     except (OSError, Tf.ErrorException) as exc:  # a full disk, a folder not writable: one line, not a traceback
         msg = getattr(exc, "strerror", None) or str(exc).strip().splitlines()[-1][:200]
         raise UsdFaceError(f"cannot write the motion layer's files ({msg})", output.path) from None
     return layer, sum(1 for k in files if k.startswith("clip_"))
+
+
+def _meshes(proxy):
+    """The animated prims: the render mesh, and the proxy when the rest face has one."""
+    from usdface.usd import stage as usdstage
+
+    return None if proxy is None else (usdstage.RENDER, usdstage.PROXY)
 
 
 def _keep(times, params: MotionParams, source):
@@ -217,19 +250,30 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     times = times[keep]
     moving = _lid_vertices(points, weights, poses)
     lowest = {side: np.inf for side, _ in SIDES}
+    proxy = _read_proxy(inputs["eyes"], points)
+    if proxy is not None:
+        p_weights, p_moving = _proxy_lids(proxy, weights, poses)
+        p_lowest = dict(lowest)
 
     def chunks():
         for start in range(0, len(times), CHUNK):
             f = min(CHUNK, len(times) - start)
+            sel = slice(first + start, first + start + f)
             frames = np.broadcast_to(points, (f,) + points.shape).copy()
-            _turn_lids(frames, points, weights, poses, moving, angles, slice(first + start, first + start + f),
-                       params.gap, lowest)
-            yield _with_normals(frames, faces)
+            _turn_lids(frames, points, weights, poses, moving, angles, sel, params.gap, lowest)
+            if proxy is None:
+                yield _with_normals(frames, faces)
+                continue
+            pts = proxy["points"]
+            p_frames = np.broadcast_to(pts, (f,) + pts.shape).copy()
+            _turn_lids(p_frames, pts, p_weights, poses, p_moving, angles, sel, params.gap, p_lowest)
+            yield _with_normals(frames, faces), _with_normals(p_frames, proxy["faces"])
 
-    layer, n_clips = _write(output, times, fps, chunks(), params)
+    layer, n_clips = _write(output, times, fps, chunks(), params, _meshes(proxy))
     metrics = {"frames": int(len(times)), "fps": fps, "skin_vertices": int(len(points)),
                "lid_vertices": int(sum(len(v) for v in moving.values())),
-               "lowest_lid_clearance_mm": float(min(lowest.values())), "clips": n_clips}
+               "lowest_lid_clearance_mm": float(min(lowest.values())), "clips": n_clips,
+               "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
     output.log(f"motion: lids of {metrics['lid_vertices']} vertices over {len(times)} frames"
                + (f" ({n_clips} value clips)" if n_clips else "") + "; lowest clearance "
                f"from the eyeballs {metrics['lowest_lid_clearance_mm']:.3f} mm")
@@ -321,6 +365,14 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     A = deform.sample_matrix(samples, params.radius, side_s)
     Ainv = deform.clamped_inverse(A, params.clamp)
     deformer = deform.Deformer(W, Ainv, A=A, M=params.clamp)
+    # the proxy: the same controls q_t = A^-1 p_t, the weights evaluated at its own rest points (side tags and
+    # taper taken from the nearest skin vertex, so a vertex both meshes share moves alike in both)
+    proxy = _read_proxy(inputs["face"], points)
+    if proxy is not None:
+        nn = proxy["nearest"]
+        W_p = deform.control_weights(proxy["points"], samples, params.radius, (side_v[0][nn], side_v[1][nn]),
+                                     side_s, rest["taper"][nn])
+        proxy["deformer"] = deform.Deformer(W_p, Ainv, A=A, M=params.clamp)
     lids = None
     if inputs.get("gaze") is not None:
         _, _, weights, poses, angles, gaze_fps = _read(inputs["face"], inputs["gaze"])
@@ -334,6 +386,8 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                          f"angles there")
         angles = {k: (at, np.interp(at, g_t, g_v)) for k, (g_t, g_v) in angles.items()}
         lids = (weights, poses, angles, _lid_vertices(points, weights, poses), {side: np.inf for side, _ in SIDES})
+        if proxy is not None:
+            proxy["lids"] = (*_proxy_lids(proxy, weights, poses), {side: np.inf for side, _ in SIDES})
     inv = np.linalg.inv(heads)
     marker_res = [0.0, 0, 0.0, 0]  # sum of squares, count, max, gaps of |surface - marker| over the take
 
@@ -358,14 +412,21 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
             marker_res[1] += int(ok.sum())
             marker_res[2] = max(marker_res[2], float(r[ok].max(initial=0.0)))
             marker_res[3] += int((~ok).sum())
+            sel = slice(done, done + len(pos))
             if lids is not None:
                 w, poses, angles, moving, lowest = lids
-                _turn_lids(frames, frames.copy(), w, poses, moving, angles, slice(done, done + len(pos)),
-                           params.gap, lowest)
+                _turn_lids(frames, frames.copy(), w, poses, moving, angles, sel, params.gap, lowest)
             done += len(pos)
-            yield _with_normals(frames, faces)
+            if proxy is None:
+                yield _with_normals(frames, faces)
+                continue
+            p_frames = proxy["points"][None] + proxy["deformer"].displace(disp.astype(np.float32))
+            if lids is not None:
+                p_w, p_moving, p_lowest = proxy["lids"]
+                _turn_lids(p_frames, p_frames.copy(), p_w, lids[1], p_moving, lids[2], sel, params.gap, p_lowest)
+            yield _with_normals(frames, faces), _with_normals(p_frames, proxy["faces"])
 
-    layer, n_clips = _write(output, times[keep], take.rate, chunks(), params)
+    layer, n_clips = _write(output, times[keep], take.rate, chunks(), params, _meshes(proxy))
     _write_head(output, times[keep], heads, s, R, t, rms, n_used, take.rate)
     metrics = {"frames": int(keep.sum()), "fps": float(take.rate), "skin_vertices": int(len(points)),
                "markers": len(used), "stabilisers": len(stab), "clips": n_clips, "scale": float(s),
@@ -375,7 +436,8 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                "stabilise_rms_max_mm": float(np.max(rms)), "stabilisers_used_min": int(n_used.min()),
                "gaps": marker_res[3], "clamp": float(params.clamp),
                "marker_residual_rms_mm": float(np.sqrt(marker_res[0] / max(marker_res[1], 1))),
-               "marker_residual_max_mm": marker_res[2]}
+               "marker_residual_max_mm": marker_res[2],
+               "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
     if lids is not None:
         metrics["lowest_lid_clearance_mm"] = float(min(lids[4].values()))
     output.log(f"motion: {len(used)} markers drove {len(points)} vertices over {metrics['frames']} frames"

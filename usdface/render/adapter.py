@@ -166,20 +166,27 @@ def _check_time(stage, time, attrs, source):
 
 # -- meshes --------------------------------------------------------------------------------------------
 def renderable_prims(stage, time):
-    """Mesh prims with purpose default/render that are visible at ``time`` (instance proxies included)."""
+    """Mesh prims whose computed purpose is default/render and that are visible at ``time`` (instance proxies
+    included).
+
+    Both are USD's computed values: visibility is inherited (an invisible prim hides its subtree), the purpose is
+    the prim's own authored one, else its nearest ancestor's (``UsdGeomImageable.ComputePurposeInfo``), so a
+    ``render`` child of a ``proxy`` parent renders, and a variant (``lod``) that authors them is followed."""
     from pxr import Usd, UsdGeom
 
     out, skipped = [], []
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
+    purposes = {}  # prim path -> its computed PurposeInfo, so each prim asks only its parent's
     for prim in it:
         if prim.IsA(UsdGeom.Imageable):
             img = UsdGeom.Imageable(prim)
-            purpose = img.GetPurposeAttr().Get()
-            if purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-                it.PruneChildren()
-                continue
             if img.GetVisibilityAttr().Get(time) == UsdGeom.Tokens.invisible:
                 it.PruneChildren()
+                continue
+            parent = purposes.get(prim.GetParent().GetPath())
+            info = img.ComputePurposeInfo(parent) if parent is not None else img.ComputePurposeInfo()
+            purposes[prim.GetPath()] = info
+            if info.purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
                 continue
         if prim.IsA(UsdGeom.Mesh):
             out.append(prim)

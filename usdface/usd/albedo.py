@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from usdface.errors import UsdFaceError
 from usdface.usd.material import PREVIEW_SPECULAR, SKIN_MATERIAL
 
@@ -151,3 +153,57 @@ def write_albedo_layer(stage, textures: dict, material_path: str = SKIN_MATERIAL
     return {"albedo": str(albedo.GetPath()), "specular": str(specular.GetPath()),
             "preview_albedo": str(p_albedo.GetPath()), "preview_specular": str(p_spec.GetPath()),
             "variants": list(variants)}
+
+
+def sample_map(image, uv):
+    """Bilinear samples (N, C) of ``image`` (H, W, C) at texture coordinates ``uv`` (N, 2), in the chart's
+    convention (:mod:`usdface.geometry.texels`: column ``u W - 1/2``, row ``(1 - v) H - 1/2``, row 0 the top),
+    clamped at the image's edges."""
+    image = np.asarray(image, np.float64)
+    H, W = image.shape[:2]
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    x = np.clip(uv[:, 0] * W - 0.5, 0.0, W - 1.0)
+    y = np.clip((1.0 - uv[:, 1]) * H - 0.5, 0.0, H - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), W - 2 if W > 1 else 0)
+    y0 = np.minimum(np.floor(y).astype(np.int64), H - 2 if H > 1 else 0)
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    img = image.reshape(H, W, -1)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def skin_uv_sets(face_path) -> dict:
+    """The UVs of the rest asset's skin meshes: prim path -> (uv (K, 2), uv_indices (F, 3) or None), for
+    ``/Face/Skin/Mesh`` and ``/Face/Skin/Proxy`` where they exist with ``primvars:st``."""
+    from pxr import UsdGeom
+
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    stage = usdstage.open_stage(face_path)
+    out = {}
+    for path in (usdstage.RENDER, usdstage.PROXY):
+        prim = stage.GetPrimAtPath(path)
+        if prim and prim.IsA(UsdGeom.Mesh):
+            _, _, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
+            if uv is not None:
+                out[path] = (uv, uv_indices)
+    return out
+
+
+def write_display_colors(stage, albedo, uv_sets: dict) -> None:
+    """The skin colour the viewers show: ``primvars:displayColor`` of each mesh of ``uv_sets`` (prim path ->
+    (uv, uv_indices)) sampled from the ``albedo`` map (H, W, 3, linear) at its UVs (:func:`sample_map`),
+    face-varying with the UVs' indices (per vertex when ``uv_indices`` is None), authored only inside the
+    ``skin`` variant of the mesh's ``displayColor`` variant set (the selection stays the weaker layers')."""
+    from pxr import UsdGeom
+
+    from usdface.usd import mesh as usdmesh
+
+    for path, (uv, uv_indices) in uv_sets.items():
+        colors = np.clip(sample_map(albedo, uv)[:, :3], 0.0, 1.0)
+        usdmesh.write_display_color_variants(UsdGeom.Mesh(stage.OverridePrim(path)), skin_colors=colors,
+                                             skin_indices=None if uv_indices is None else np.asarray(uv_indices),
+                                             select=False)
