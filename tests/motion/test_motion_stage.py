@@ -253,3 +253,55 @@ def test_a_real_style_take_with_only_its_map(take, cli, tmp_path):
     head = Usd.Stage.Open(str(tmp_path / "motion.head.usda"))
     m = np.array(head.GetPrimAtPath("/Face").GetAttribute("xformOp:translate").Get(1201))
     assert np.linalg.norm(m) < 1e-6
+
+
+def _composed(tmp_path, motion, face, lod):
+    """A root over the motion layer and the rest face (its geometry layer too), ``lod`` selected."""
+    from pxr import Sdf
+
+    root = Sdf.Layer.CreateNew(str(pathlib.Path(motion).with_name(f"root_{lod}.usda")))
+    root.subLayerPaths = [str(motion), str(face), str(pathlib.Path(face).with_name("geometry.usda"))]
+    root.timeCodesPerSecond = root.framesPerSecond = RATE  # the take's rate: its time codes unscaled
+    root.Save()
+    stage = Usd.Stage.Open(root.identifier)
+    stage.GetPrimAtPath("/Face/Skin").GetVariantSet("lod").SetVariantSelection(lod)
+    return stage
+
+
+def test_the_proxy_moves_with_the_skin_under_lod_proxy_inline_and_in_clips(take, tmp_path):
+    """lod=proxy on the composed animated asset shows the proxy moving; every proxy vertex the stitch kept
+    (fromFace) moves exactly as its skin vertex (the same controls q_t, the same weights: an independent check
+    through the render mesh, tested against the truth above); value clips give the same proxy points."""
+    from usdface.render import adapter
+
+    inline = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
+                       tmp_path / "a" / "motion.usdc", frames="0:11")
+    clipped = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
+                        tmp_path / "b" / "motion.usdc", frames="0:11", max_frames=5)
+    assert inline.metrics["proxy_vertices"] > 0 and clipped.metrics["clips"] == 3
+    got, times = {}, None
+    for name, res in (("inline", inline), ("clips", clipped)):
+        stage = _composed(tmp_path, res.path, take["face"], "proxy")
+        proxy = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Proxy"))
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+        if times is None:  # the inline layer's samples (a clip set adds its clips' boundaries)
+            times = proxy.GetPointsAttr().GetTimeSamples()
+            assert len(times) == res.metrics["frames"] >= 10
+        got[name] = np.array([np.array(proxy.GetPointsAttr().Get(t)) for t in times])
+        skin = np.array([np.array(mesh.GetPointsAttr().Get(t)) for t in times])
+        prims, _ = adapter.renderable_prims(stage, times[6])
+        assert [str(p.GetPath()) for p in prims if "Skin" in str(p.GetPath())] == ["/Face/Skin/Proxy"]
+    np.testing.assert_array_equal(got["inline"], got["clips"])
+    face = Usd.Stage.Open(str(take["face"]))
+    rest = np.array(UsdGeom.Mesh(face.GetPrimAtPath("/Face/Skin/Proxy")).GetPointsAttr().Get())
+    move = np.linalg.norm(got["inline"] - rest[None], axis=2)
+    print(f"proxy: {rest.shape[0]} vertices, largest motion {move.max():.2f} mm, mean {move.mean():.3f} mm")
+    assert move.max() > 1.0  # it moves (speech and jaw motion)
+    from_face = np.array(UsdGeom.PrimvarsAPI(face.GetPrimAtPath("/Face/Skin/Mesh")).GetPrimvar("fromFace").Get())
+    kept = np.flatnonzero((from_face >= 0) & (from_face < len(rest)))
+    assert len(kept) > 0.8 * len(rest)
+    np.testing.assert_allclose(rest[from_face[kept]], _rest(take["face"])[0][kept], atol=1e-5)
+    np.testing.assert_allclose(got["inline"][:, from_face[kept]], skin[:, kept], atol=1e-4)
+    # the vertices the stitch cut (inside the eyes' ellipsoids) follow their nearest skin vertex
+    cut = np.setdiff1d(np.arange(len(rest)), from_face[kept])
+    print(f"proxy: {len(cut)} vertices cut by the stitch")

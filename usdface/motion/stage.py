@@ -158,7 +158,8 @@ def _read_proxy(path, points):
     from usdface.usd import mesh as usdmesh
     from usdface.usd import stage as usdstage
 
-    prim = usdstage.open_stage(path).GetPrimAtPath(usdstage.PROXY)
+    stage = usdstage.open_stage(path)  # held: a prim of a released stage is expired
+    prim = stage.GetPrimAtPath(usdstage.PROXY)
     if not prim or not prim.IsA(UsdGeom.Mesh):
         return None
     pp, pf, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=path)
