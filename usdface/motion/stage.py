@@ -8,7 +8,9 @@ The one owner of the skin's animated points. Two ways in:
   stabilised (the rigid head motion goes to the ``head.usda`` product), drive the rest face through
   the raised-cosine weights and the clamped inverse (section 4.1), the gaze layer's lids turned after.
 
-Either way the points, their recomputed normals and the extent are written per frame through
+The rest face's proxy (``/Face/Skin/Proxy``) moves too: the same controls, its weights evaluated at its own rest
+points (side tags, taper and lid weights from the nearest skin vertex). Either way the points, their recomputed
+normals and the extent of both meshes are written per frame through
 :func:`usdface.usd.motion.build_motion`: inline up to ``--max-frames`` frames, else as value clips
 (``motion.clips/clip_NNNN.usdc``, products registered at run time), streamed chunk by chunk.
 """
