@@ -168,3 +168,37 @@ def test_a_take_longer_than_max_frames_goes_to_value_clips_and_a_shorter_rerun_r
                    frames="0:500")
     assert r2.metrics["clips"] == 2
     assert sorted(p.name for p in (out.parent / "motion.clips").iterdir()) == ["clip_0000.usdc", "clip_0001.usdc"]
+
+
+def test_the_eyes_layer_keeps_the_proxy_and_its_lids_blink_with_the_skin(built):
+    """The eyes layer re-authors the geometry layer's proxy and the lod variants; its stitched skin has the
+    displayColor variants for its own vertex count; the lids-only motion turns the proxy's lids as the skin's
+    (a vertex the stitch kept moves exactly as its skin vertex), everything else stays at rest."""
+    d = built["dir"]
+    eyes, geo = Usd.Stage.Open(str(d / "eyes.usda")), Usd.Stage.Open(str(d / "geometry.usda"))
+    rest = np.array(UsdGeom.Mesh(eyes.GetPrimAtPath("/Face/Skin/Proxy")).GetPointsAttr().Get())
+    np.testing.assert_array_equal(rest, np.array(UsdGeom.Mesh(geo.GetPrimAtPath("/Face/Skin/Proxy"))
+                                                 .GetPointsAttr().Get()))
+    assert eyes.GetPrimAtPath("/Face/Skin").GetVariantSet("lod").GetVariantNames() == ["full", "proxy"]
+    skin = eyes.GetPrimAtPath("/Face/Skin/Mesh")
+    n_skin = len(UsdGeom.Mesh(skin).GetPointsAttr().Get())
+    skin.GetVariantSet("displayColor").SetVariantSelection("fitError")
+    assert len(UsdGeom.PrimvarsAPI(skin).GetPrimvar("displayColor").Get()) == n_skin
+    from_face = np.array(UsdGeom.PrimvarsAPI(skin).GetPrimvar("fromFace").Get())
+    kept = np.flatnonzero((from_face >= 0) & (from_face < len(rest)))
+    layer = Sdf.Layer.FindOrOpen(str(d / "gaze.usdc"))
+    path = Sdf.Path("/Face/Eyes/Left.usdface:lidUpper")
+    times = np.array(layer.ListTimeSamplesForPath(path))
+    closed = float(times[np.argmin([layer.QueryTimeSample(path, t) for t in times])])
+    motion = Usd.Stage.Open(str(d / "motion.usdc"))
+    proxy_pts = UsdGeom.Mesh(motion.GetPrimAtPath("/Face/Skin/Proxy")).GetPointsAttr()
+    assert len(proxy_pts.GetTimeSamples()) == built["motion"].metrics["frames"]
+    shut = np.array(proxy_pts.Get(closed))
+    skin_shut = np.array(UsdGeom.Mesh(motion.GetPrimAtPath("/Face/Skin/Mesh")).GetPointsAttr().Get(closed))
+    np.testing.assert_allclose(shut[from_face[kept]], skin_shut[kept], atol=1e-4)
+    move = np.linalg.norm(shut - rest, axis=1)
+    print(f"proxy at the blink: {int((move > 0.5).sum())} of {len(rest)} vertices move, at most {move.max():.2f} mm")
+    assert move.max() > 2.0  # the lids close
+    far = np.min([np.linalg.norm(rest - built["eyes"].extra["poses"][s].center, axis=1) for s in ("left", "right")],
+                 axis=0) > 30.0
+    assert far.any() and move[far].max() < 1e-6  # no marker motion here: only the lids move
