@@ -143,3 +143,32 @@ def test_overexposed_reference_sample(build, tmp_path):
     out = tmp_path / "albedo.usda"
     msg = _fails({**good, "photos": photos}, out, "overexposed")
     assert photos[3].name in msg
+
+
+def test_display_color_skin_variant_holds_the_albedo_at_the_skin_and_proxy_uvs(build):
+    """Over the rest asset, the albedo layer's displayColor (variant ``skin``) is the measured map at each mesh's
+    UVs, close to the true albedo there; the ``fitError`` variant still shows the heat map."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    from usdface.io.image import read_exr
+    from usdface.usd.albedo import sample_map
+
+    truth, _ = read_exr(build / "photos" / "truth_albedo.exr")
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [str(build / "albedo.usda"), str(build / "eyes.usda")]
+    stage = Usd.Stage.Open(root)
+    for path in ("/Face/Skin/Mesh", "/Face/Skin/Proxy"):
+        prim = stage.GetPrimAtPath(path)
+        st = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
+        dc = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
+        assert dc.GetInterpolation() == UsdGeom.Tokens.faceVarying
+        colours = np.array(dc.ComputeFlattened())
+        uv = np.array(st.ComputeFlattened())
+        assert colours.shape == (len(uv), 3)
+        want = sample_map(truth, uv)
+        inside = (want > 0.05).all(axis=1)  # away from the chart's edge (the truth is 0 outside it)
+        rel = np.abs(colours[inside] - want[inside]) / want[inside]
+        print(f"{path}: displayColor vs the true albedo, median relative error {np.median(rel):.4f}")
+        assert inside.mean() > 0.8 and np.median(rel) < 0.05
+        prim.GetVariantSet("displayColor").SetVariantSelection("fitError")
+        assert UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor").GetInterpolation() == UsdGeom.Tokens.vertex
