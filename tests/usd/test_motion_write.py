@@ -89,4 +89,5 @@ def test_two_meshes_inline_and_in_clips(tmp_path, F, clip_frames):
         for i in range(F):
             np.testing.assert_array_equal(np.array(mesh.GetPointsAttr().Get(float(i))), want[i])
             np.testing.assert_array_equal(np.array(mesh.GetNormalsAttr().Get(float(i))), want_n[i])
-            np.testing.assert_array_equal(np.array(mesh.GetExtentAttr().Get(float(i))), [want[i].min(0), want[i].max(0)])
+            np.testing.assert_array_equal(np.array(mesh.GetExtentAttr().Get(float(i))),
+                                          [want[i].min(0), want[i].max(0)])

@@ -6,7 +6,8 @@ iterated least-squares fit (:mod:`usdface.fit.fitting`), subdivision of the
 fitted surface to the render level, displacement onto the scan
 (:mod:`usdface.fit.displace`). Output: the geometry layer (control mesh with
 ``FaceMeshAPI``, render mesh with ``primvars:displacement``, displaced points,
-UVs, per-vertex ``fitError``, the ``displayColor`` variants; the proxy mesh and the ``lod`` variants), its provenance and metrics, and a convergence
+UVs, per-vertex ``fitError``, the ``displayColor`` variants; the proxy mesh and the ``lod``
+variants), its provenance and metrics, and a convergence
 plot beside it. Every check on the inputs happens before anything is written.
 """
 

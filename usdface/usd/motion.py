@@ -1,6 +1,7 @@
 """The skin's time-sampled points as USD: inline time samples for short takes, value clips for long ones.
 
-:func:`build_motion` authors ``/Face/Skin/Mesh``'s (and ``/Face/Skin/Proxy``'s, when asked) ``points``, ``normals`` (``vertex``
+:func:`build_motion` authors ``/Face/Skin/Mesh``'s (and ``/Face/Skin/Proxy``'s, when asked)
+``points``, ``normals`` (``vertex``
 interpolation) and ``extent`` at every frame of a take, streamed from an iterator of frame chunks:
 
 - a take of at most ``clip_frames`` frames is written inline in the motion layer;
