@@ -6,7 +6,8 @@ iterated least-squares fit (:mod:`usdface.fit.fitting`), subdivision of the
 fitted surface to the render level, displacement onto the scan
 (:mod:`usdface.fit.displace`). Output: the geometry layer (control mesh with
 ``FaceMeshAPI``, render mesh with ``primvars:displacement``, displaced points,
-UVs, per-vertex ``fitError``), its provenance and metrics, and a convergence
+UVs, per-vertex ``fitError``, the ``displayColor`` variants; the proxy mesh and the ``lod``
+variants), its provenance and metrics, and a convergence
 plot beside it. Every check on the inputs happens before anything is written.
 """
 
@@ -98,13 +99,10 @@ def _scan_directions(scan, log):
 
 
 def error_colors(error, top=2.0):
-    """Per-vertex colours (V, 3) for an error in mm: blue (0) through green and yellow to red (>= top)."""
-    x = np.clip(np.asarray(error, np.float64) / top, 0.0, 1.0)[:, None]
-    stops = np.array([[0.1, 0.2, 0.8], [0.1, 0.7, 0.3], [0.95, 0.85, 0.2], [0.85, 0.1, 0.1]])
-    pos = x * (len(stops) - 1)
-    lo = np.clip(np.floor(pos).astype(int), 0, len(stops) - 2)[:, 0]
-    frac = pos[:, 0] - lo
-    return stops[lo] * (1 - frac[:, None]) + stops[lo + 1] * frac[:, None]
+    """Per-vertex colours (V, 3) for an error in mm (:func:`usdface.usd.mesh.error_colors`)."""
+    from usdface.usd.mesh import error_colors as colors
+
+    return colors(error, top)
 
 
 #: The plot's series: history key, legend label, colour (RGB), dashed, on the right-hand axis.
@@ -188,6 +186,8 @@ class Params:
     """Parameters of the fit stage (paper section 3.1); distances in millimetres."""
 
     level: int = param(3, "render mesh subdivision level (level 4: 106k triangles)", min=1, max=6, soft_max=4)
+    proxy_level: int = param(1, "subdivision level of the proxy mesh /Face/Skin/Proxy (purpose proxy; at most "
+                             "--level - 1)", min=0, max=5)
     frame: str = param("head", "output coordinates: head (the base mesh's head frame: origin between the eyes, "
                        "Y up, looking down +Z) or scan (the scanner's)", choices=FRAMES)
     units: str = param("", "units of the scan (mm, cm, dm, m, in; default: from the file, else mm)",
@@ -358,6 +358,7 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
         "direction_source": direction_source,
         "render_vertices": int(fine.n_vertices),
         "render_faces": int(len(fine.faces)),
+        "proxy_level": min(params.proxy_level, params.level - 1),
         "frame": params.frame,
         # Row-major 4x4, column vectors: head = M @ scan (scan in millimetres, after the units change).
         "scan_to_head": [float(x) for x in scan_to_head.ravel()],
@@ -367,7 +368,8 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     usdmesh.write_skin(stage, fitted, params.level, points_fine=displaced,
                        primvars={"displacement": disp, "fitError": fit_error,
                                  "displacementValid": valid.astype(np.float32)},
-                       normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error))
+                       normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error),
+                       proxy_level=min(params.proxy_level, params.level - 1))
     metrics["history"] = {f"{h['iteration']:02d}": {k: v for k, v in h.items() if k != "iteration"}
                           for h in result.history}
     write_convergence_plot(result.history, output.temp("plot"))
