@@ -54,14 +54,34 @@ def reference(tmp_path_factory):
 
 def test_reference_build_is_complete_and_valid(reference):
     names = set(_products(reference))
-    for name in ("base.usda", "subject/truth.usda", "subject/scan.ply", "subject/landmarks.json", "geometry.usda",
-                 "geometry.convergence.png", "material.usda", "shaders/LafortuneSkin.usda", "face.usda", "shot.usda",
+    for name in ("base.usda", "subject/truth.usda", "subject/scan.ply", "subject/landmarks.json", "geometry.usdc",
+                 "geometry.convergence.png", "material.usda", "shaders/LafortuneSkin.usda", "face.usda",
+                 "face.payload.usda", "shot.usda",
                  "frame.exr", "frame.png", "preview.png"):
         assert name in names, name
-    for layer in ("base.usda", "geometry.usda", "material.usda", "face.usda", "shot.usda"):
+    for layer in ("base.usda", "geometry.usdc", "eyes.usdc", "material.usda", "face.usda", "shot.usda"):
         assert not [p for p in validate.check_file(reference / layer) if p.severity == validate.ERROR], layer
-    text = "".join((reference / n).read_text() for n in ("geometry.usda", "face.usda", "shot.usda", "material.usda"))
+    from pxr import Sdf
+
+    text = "".join(Sdf.Layer.FindOrOpen(str(reference / n)).ExportToString()
+                   for n in ("geometry.usdc", "face.usda", "face.payload.usda", "shot.usda", "material.usda"))
     assert str(reference) not in text and REPO not in text  # provenance holds relative paths only
+
+
+def test_the_root_with_its_payload_composes_as_every_layer_sublayered(reference, tmp_path):
+    """The demo-like asset: every attribute value and time sample (the motion's skin, the head's transform,
+    /Capture/Camera, the albedo's overs) with the payload loaded equals the composition of the same layers,
+    in the same order and with the same offsets, all sublayers of the root; unloaded, no mesh is composed."""
+    from pxr import Kind, Usd, UsdGeom
+
+    from composition import assert_same_composition
+
+    values = assert_same_composition(reference / "face.usda", tmp_path)
+    assert len(values["/Face/Skin/Mesh.points"]) == 30 and "/Capture/Camera.focalLength" in values
+    stage = Usd.Stage.Open(str(reference / "face.usda"), Usd.Stage.LoadNone)
+    assert [p.GetPath() for p in stage.Traverse(Usd.PrimIsModel)] == ["/Face"]
+    assert Usd.ModelAPI(stage.GetPrimAtPath("/Face")).GetKind() == Kind.Tokens.component
+    assert not [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
 
 
 def test_rebuild_skips_what_did_not_change(reference, tmp_path):
@@ -85,7 +105,7 @@ def test_rebuild_skips_what_did_not_change(reference, tmp_path):
     for name in ("base.usda", "subject/truth.usda", "subject/scan.ply", "subject/landmarks.json", "material.usda",
                  "shaders/LafortuneSkin.usda"):
         assert after[name] == before[name] and times2[name] == times[name], name
-    assert after["geometry.usda"] != before["geometry.usda"]
+    assert after["geometry.usdc"] != before["geometry.usdc"]
 
 
 def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp_path):

@@ -585,6 +585,9 @@ class ComposeParams:
     offsets: str = contract.param("", "start of takes in seconds, as LAYER=SECONDS[,LAYER=SECONDS...] "
                                   "(LAYER is the file name of a sublayer)", metavar="NAME=S,...")
     name: str = contract.param("", "asset name for /Face's assetInfo (default: the root layer's file stem)")
+    version: str = contract.param("", "asset version for /Face's assetInfo (default: usdface's version)")
+    payload: bool = contract.param(True, "put the heavy layers (meshes, animated points) and every weaker one behind "
+                                   "a payload on /Face, in the layer <root stem>.payload.usda beside the root")
 
     def offset_map(self) -> dict[str, float]:
         out = {}
@@ -606,8 +609,12 @@ class ComposeParams:
 def _run_compose(inputs, output, params: ComposeParams) -> StageResult:
     from usdface.usd import stage as usdstage
 
-    layer, metrics = usdstage.root_layer(output.path, inputs["layers"], fps=params.fps or None,
-                                         offsets=params.offset_map(), asset_name=params.name or None)
+    layer, payload, metrics = usdstage.root_layers(output.path, inputs["layers"], fps=params.fps or None,
+                                                   offsets=params.offset_map(), asset_name=params.name or None,
+                                                   version=params.version or None, payload=params.payload)
+    if payload is not None:
+        final = output.add_product("payload", output.path.with_name(usdstage.payload_name(output.path)))
+        usdstage.export_layer(payload, output.temp("payload"), final)
     return StageResult(layer=layer, metrics=metrics)
 
 

@@ -4,7 +4,7 @@ The eyes stage (paper section 3.2) reads the geometry layer, places an anatomica
 each palpebral opening (:mod:`usdface.eyes.place`, :mod:`usdface.eyes.model`), builds the orbit
 surface around it (:mod:`usdface.eyes.orbit`), warps the face and the orbit onto each other, cuts
 them with two ellipsoids and stitches them into one mesh (:mod:`usdface.eyes.stitch`), and writes
-``eyes.usda``: the eyeballs under ``/Face/Eyes/{Left,Right}`` with their materials and textures,
+``eyes.usdc``: the eyeballs under ``/Face/Eyes/{Left,Right}`` with their materials and textures,
 and the stitched skin over ``/Face/Skin/Mesh`` with the lid weights and the taper map.
 
 The gaze stage (paper section 4.2) writes ``gaze.usdc``: time samples of each eyeball's gaze
@@ -231,7 +231,7 @@ EYES = Stage(
                 "and the taper map).",
     params=EyesParams,
     inputs={"geometry": Input("the fit stage's geometry layer", USD_SUFFIXES, positional=True)},
-    output="eyes.usda", suffixes=USD_SUFFIXES, run=_run_eyes, products=_texture_products)
+    output="eyes.usdc", suffixes=USD_SUFFIXES, run=_run_eyes, products=_texture_products)
 
 
 # --------------------------------------------------------------------------- gaze

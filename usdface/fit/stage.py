@@ -1,4 +1,4 @@
-"""``usdface fit``: the fit stage from files to ``geometry.usda``.
+"""``usdface fit``: the fit stage from files to ``geometry.usdc``.
 
 Inputs: a scan (PLY/OBJ), landmarks (JSON), the base mesh. Steps, as in the
 paper's section 3.1: initial similarity alignment from the landmarks, the
@@ -399,5 +399,5 @@ STAGE = Stage(
             "landmarks": Input("named landmarks on the scan (JSON)", (".json",)),
             "base": Input("base mesh layer (default: the shipped one)", (".usda", ".usdc", ".usd"),
                           default="resource:base.usda")},
-    output="geometry.usda", suffixes=(".usda", ".usdc", ".usd"), run=run,
+    output="geometry.usdc", suffixes=(".usda", ".usdc", ".usd"), run=run,
     products=lambda out, params: {"plot": out.with_name(out.stem + ".convergence.png")})

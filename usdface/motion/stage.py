@@ -2,7 +2,7 @@
 
 The one owner of the skin's animated points. Two ways in:
 
-- lids only (``usdface motion eyes.usda --gaze gaze.usdc``): the gaze layer's lid angles turn the eyes
+- lids only (``usdface motion eyes.usdc --gaze gaze.usdc``): the gaze layer's lid angles turn the eyes
   layer's stitched skin by its lid weights (paper section 4.2, :mod:`usdface.motion.lids`);
 - markers (``usdface motion MARKERS --face REST --map map.json [--gaze gaze.usdc]``): the markers,
   stabilised (the rigid head motion goes to the ``head.usda`` product), drive the rest face through

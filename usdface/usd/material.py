@@ -106,7 +106,7 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
     -------
     pxr.UsdShade.Material
     """
-    from pxr import Sdf, UsdShade
+    from pxr import Sdf, UsdGeom, UsdShade
 
     from usdface.shading.skin import SKIN_CXY, SKIN_CZ, SKIN_N, SKIN_RHO_D
 
@@ -124,6 +124,7 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
         raise UsdFaceError(f"lobes: cxy, cz and n have {len(cxy)}, {len(cz)}, {len(n)} rows")
     rho = tuple(float(x) for x in (SKIN_RHO_D if albedo is None else np.broadcast_to(albedo, (3,))))
 
+    UsdGeom.Scope.Define(stage, Sdf.Path(material_path).GetParentPath())  # Looks: a Scope (asset structure)
     material = UsdShade.Material.Define(stage, material_path)
     mp = material.GetPath()
     reader = UsdShade.Shader.Define(stage, mp.AppendChild("stReader"))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import pathlib
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -213,21 +214,83 @@ def take_placement(takes: Sequence[dict | None], fps: float | None, offsets_s: S
     return rate, min(starts), max(ends), offsets
 
 
-def root_layer(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fps: float | None = None,
-               offsets: Mapping[str, float] | None = None, asset_name: str | None = None):
-    """The root layer that sublayers ``layers`` (strongest first) on one time base.
+#: Prim types whose prims make a layer heavy (geometry a viewer must load to draw).
+HEAVY_TYPES = frozenset({"Mesh", "BasisCurves", "Points", "NurbsPatch", "NurbsCurves", "TetMesh"})
+
+
+def is_heavy(layer) -> bool:
+    """Whether a layer belongs behind the root's payload: it has a prim spec of a geometry type
+    (:data:`HEAVY_TYPES`: the fit's and the eyes' meshes), time samples of ``points`` (the motion
+    layer's skin) or value clips. Materials, overs of textures, transforms and eye rotations are light."""
+    from pxr import Sdf
+
+    found = []
+
+    def visit(path):
+        if found:
+            return
+        if path.IsPrimPath():
+            spec = layer.GetPrimAtPath(path)
+            if spec is not None and (spec.typeName in HEAVY_TYPES or spec.HasInfo("clips")):
+                found.append(path)
+        elif path.IsPropertyPath() and path.name == "points" and layer.GetNumTimeSamplesForPath(path):
+            found.append(path)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return bool(found)
+
+
+def payload_name(path: str | os.PathLike) -> str:
+    """File name of the payload layer beside the root ``path``: ``<root stem>.payload.usda``."""
+    return f"{pathlib.Path(path).stem}.payload.usda"
+
+
+class RootLayers(NamedTuple):
+    """The root layer, its payload layer (None when no layer is heavy) and the metrics."""
+
+    root: object
+    payload: object
+    metrics: dict
+
+
+def _new_layer(suffix: str, rate: float):
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateAnonymous(suffix)
+    layer.defaultPrim = DEFAULT_PRIM
+    layer.pseudoRoot.SetInfo("metersPerUnit", METERS_PER_UNIT)
+    layer.pseudoRoot.SetInfo("upAxis", UP_AXIS)
+    layer.timeCodesPerSecond = rate
+    return layer
+
+
+def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fps: float | None = None,
+                offsets: Mapping[str, float] | None = None, asset_name: str | None = None,
+                version: str | None = None, payload: bool = True) -> RootLayers:
+    """The root layer that composes ``layers`` (strongest first) on one time base, heavy ones behind a payload.
 
     Sublayer paths are relative to the root's folder (an asset folder moves as a whole). The root
     authors usdface's metadata, ``timeCodesPerSecond`` and the range over every animated take
     (:func:`take_placement`); ``offsets`` maps a sublayer's file name to its start in seconds.
-    ``/Face`` is a ``component`` model with ``assetInfo`` (name: ``asset_name``, else the root's file
-    stem; identifier: the root layer).
+    ``/Face`` is a ``def Xform``, a ``component`` model with ``assetInfo`` (name: ``asset_name``, else the
+    root's file stem; version: ``version``, else usdface's; identifier: the root layer).
+
+    The payload (``payload=True``): the layers from the first heavy one (:func:`is_heavy`) on go, in their
+    order and with their time offsets, into the sublayers of a small text layer ``<root stem>.payload.usda``
+    beside the root, which ``/Face`` names in ``payload``; the light layers stronger than every heavy one
+    stay sublayers of the root. A payload is weaker than the root's local opinions, so a light layer weaker
+    than a heavy one goes into the payload too: the strength order of ``layers`` is kept exactly. Root prims
+    of the payload's layers other than ``/Face`` (the head layer's ``/Capture``) get an ``over`` of their own
+    with a payload to the same prim of the payload layer. ``payload=False`` sublayers every layer.
 
     Returns
     -------
-    (pxr.Sdf.Layer, dict) : the anonymous layer to save at ``path`` and its metrics.
+    RootLayers : ``(root, payload, metrics)``, anonymous layers to save at ``path`` and beside it
+    (``payload`` None when no layer is heavy).
     """
     from pxr import Kind, Sdf
+
+    from usdface.version import __version__
 
     path = pathlib.Path(path)
     offsets = dict(offsets or {})
@@ -239,39 +302,69 @@ def root_layer(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fps
         open_stage(layer_path)  # each layer composes and reads (its own sublayers too), named if not
     takes = [layer_time_range(p) for p in layers]
     rate, start, end, offs = take_placement(takes, fps, [offsets.get(n, 0.0) for n in names])
-    root = Sdf.Layer.CreateAnonymous(path.suffix or ".usda")
+    heavy = [is_heavy(Sdf.Layer.FindOrOpen(os.fspath(p))) for p in layers] if payload else [False] * len(layers)
+    split = heavy.index(True) if any(heavy) else len(layers)
     subs = []
     for layer_path in layers:
         rel = os.path.relpath(pathlib.Path(layer_path).resolve(), path.resolve().parent).replace(os.sep, "/")
         subs.append(rel if rel.startswith("../") else f"./{rel}")
-    root.subLayerPaths = subs
-    for i, o in enumerate(offs):
-        if o:
-            root.subLayerOffsets[i] = Sdf.LayerOffset(o, 1.0)
-    root.defaultPrim = DEFAULT_PRIM
-    root.pseudoRoot.SetInfo("metersPerUnit", METERS_PER_UNIT)
-    root.pseudoRoot.SetInfo("upAxis", UP_AXIS)
-    root.timeCodesPerSecond = rate
+    root = _new_layer(path.suffix or ".usda", rate)
     if start is not None:
         root.startTimeCode, root.endTimeCode = start, end
+    root.subLayerPaths = subs[:split]
+    for i, o in enumerate(offs[:split]):
+        if o:
+            root.subLayerOffsets[i] = Sdf.LayerOffset(o, 1.0)
     face = Sdf.CreatePrimInLayer(root, FACE)
-    face.specifier = Sdf.SpecifierOver
+    face.specifier = Sdf.SpecifierDef
+    face.typeName = "Xform"
     face.SetInfo("kind", Kind.Tokens.component)
-    face.assetInfo = {"name": asset_name or path.stem, "identifier": Sdf.AssetPath(f"./{path.name}")}
-    metrics = {"layers": len(subs), "fps": rate, "animated_takes": sum(t is not None for t in takes)}
+    face.assetInfo = {"name": asset_name or path.stem, "version": version or __version__,
+                      "identifier": Sdf.AssetPath(f"./{path.name}")}
+    payload_layer = None
+    if split < len(layers):
+        payload_layer = _new_layer(".usda", rate)
+        payload_layer.comment = (f"the heavy layers of {path.name} (and every layer weaker than one), loaded with "
+                                 f"the payload of its /Face")
+        payload_layer.subLayerPaths = subs[split:]
+        for i, o in enumerate(offs[split:]):
+            if o:
+                payload_layer.subLayerOffsets[i] = Sdf.LayerOffset(o, 1.0)
+        target = f"./{payload_name(path)}"
+        face.payloadList.explicitItems = [Sdf.Payload(target)]
+        outside = []
+        for layer_path in layers[split:]:
+            layer = Sdf.Layer.FindOrOpen(os.fspath(layer_path))
+            outside += [p.name for p in layer.rootPrims if p.name != DEFAULT_PRIM and p.name not in outside]
+        for name in outside:  # e.g. /Capture/Camera of the head layer, which shot and render read through the root
+            spec = Sdf.CreatePrimInLayer(root, f"/{name}")
+            spec.specifier = Sdf.SpecifierOver
+            spec.payloadList.explicitItems = [Sdf.Payload(target, Sdf.Path(f"/{name}"))]
+    metrics = {"layers": len(subs), "payload_layers": len(subs) - split, "fps": rate,
+               "animated_takes": sum(t is not None for t in takes)}
     if start is not None:
         metrics.update(start=start, end=end)
+    return RootLayers(root, payload_layer, metrics)
+
+
+def root_layer(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fps: float | None = None,
+               offsets: Mapping[str, float] | None = None, asset_name: str | None = None):
+    """The root of :func:`root_layers` without a payload (every layer a sublayer), as ``(layer, metrics)``;
+    kept for callers of the old interface."""
+    root, _, metrics = root_layers(path, layers, fps, offsets, asset_name, payload=False)
     return root, metrics
 
 
 def compose_root(path: str | os.PathLike, layers: Sequence[str | os.PathLike], **time_base) -> pathlib.Path:
-    """Write the root layer of :func:`root_layer` to ``path`` atomically (for scripts and tests;
-    ``usdface compose`` runs the same through the stage runner)."""
+    """Write the root layer of :func:`root_layers` to ``path`` (and its payload layer beside it) atomically
+    (for scripts and tests; ``usdface compose`` runs the same through the stage runner)."""
     path = check_output_path(path)
     for layer_path in layers:
         if not pathlib.Path(layer_path).is_file():
             raise UsdFaceError("stage layer does not exist", layer_path)
-    root, _ = root_layer(path, layers, **time_base)
+    root, payload, _ = root_layers(path, layers, **time_base)
+    if payload is not None:
+        save_atomic(payload, path.with_name(payload_name(path)))
     return save_atomic(root, path)
 
 

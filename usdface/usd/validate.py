@@ -88,6 +88,11 @@ def usdface_checks(stage) -> list[Problem]:
         prim = stage.GetPrimAtPath(path)
         if prim and prim.GetTypeName() and not prim.IsA(UsdGeom.Mesh):
             problems.append(Problem(ERROR, path, f"is a {prim.GetTypeName()}; usdface's {path} must be a Mesh"))
+    looks = stage.GetPrimAtPath(usdstage.LOOKS)
+    if looks and looks.IsDefined() and not looks.IsA(UsdGeom.Scope):  # asset structure: materials in a Scope
+        problems.append(Problem(ERROR if looks.GetTypeName() else WARNING, usdstage.LOOKS,
+                                f"is {'a ' + str(looks.GetTypeName()) if looks.GetTypeName() else 'typeless'}; "
+                                f"{usdstage.LOOKS} must be a Scope"))
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             # What the readers warn about (semi-sharp creases, st interpolation) is a finding here.

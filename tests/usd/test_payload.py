@@ -1,0 +1,170 @@
+"""The root's model structure: /Face a component model with assetInfo, heavy layers behind a payload in
+``<stem>.payload.usda`` with the strength order and time offsets kept, an assembly that references the face
+twice, and payload layers checked like sublayers (a corrupt one is a one-line error)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Kind, Sdf, Usd, UsdGeom
+
+from composition import assert_same_composition
+from conftest import octahedron, run_stage
+from usdface.errors import UsdFaceError
+from usdface.usd import reading
+from usdface.usd import stage as S
+from usdface.usd import validate
+from usdface.version import __version__
+
+
+def _layer(path, build):
+    stage = S.new_stage()
+    build(stage)
+    S.save_atomic(stage, path)
+    return path
+
+
+def _material(stage):
+    UsdGeom.Scope.Define(stage, "/Face/Looks")
+    stage.DefinePrim("/Face/Looks/Skin", "Material").CreateAttribute("who", Sdf.ValueTypeNames.String).Set("mat")
+    stage.OverridePrim("/Face/Thing").CreateAttribute("who", Sdf.ValueTypeNames.String).Set("material")
+
+
+def _geometry(stage):
+    p, f = octahedron()
+    mesh = UsdGeom.Mesh.Define(stage, "/Face/Skin/Mesh")
+    mesh.CreatePointsAttr(p.tolist())
+    mesh.CreateFaceVertexCountsAttr([3] * len(f))
+    mesh.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    thing = UsdGeom.Xform.Define(stage, "/Face/Thing").GetPrim()
+    thing.CreateAttribute("who", Sdf.ValueTypeNames.String).Set("geometry")
+    thing.CreateAttribute("depth", Sdf.ValueTypeNames.Double).Set(1.0)
+
+
+def _motion(stage):  # time-sampled points of the mesh (its own take: 30 fps, frames 0..4)
+    p, _ = octahedron()
+    attr = UsdGeom.Mesh(stage.OverridePrim("/Face/Skin/Mesh")).CreatePointsAttr()
+    for t in range(5):
+        attr.Set((p * (1 + 0.1 * t)).tolist(), t)
+    stage.GetRootLayer().timeCodesPerSecond = 30
+    stage.GetRootLayer().startTimeCode, stage.GetRootLayer().endTimeCode = 0, 4
+
+
+def _head(stage):  # light, with a prim outside /Face and an animated /Face transform (60 fps)
+    op = UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddTranslateOp()
+    for t in range(3):
+        op.Set((float(t), 0.0, 0.0), t)
+    cam = UsdGeom.Camera.Define(stage, "/Capture/Camera")
+    cam.CreateFocalLengthAttr(350.0)
+    cam.AddTranslateOp().Set((0.0, 0.0, 500.0))
+    stage.OverridePrim("/Face/Thing").CreateAttribute("depth", Sdf.ValueTypeNames.Double).Set(2.0)
+    stage.GetRootLayer().timeCodesPerSecond = 60
+    stage.GetRootLayer().startTimeCode, stage.GetRootLayer().endTimeCode = 0, 2
+
+
+@pytest.fixture
+def layers(tmp_path):
+    d = tmp_path / "asset"
+    d.mkdir()
+    return [_layer(d / "material.usda", _material), _layer(d / "motion.usdc", _motion),
+            _layer(d / "head.usda", _head), _layer(d / "geometry.usdc", _geometry)]
+
+
+def test_heavy_layers_go_behind_a_payload_in_their_order(layers, tmp_path):
+    d = layers[0].parent
+    assert [S.is_heavy(Sdf.Layer.FindOrOpen(str(p))) for p in layers] == [False, True, False, True]
+    # the head layer starts 0.5 s later: its offset must travel with it into the payload layer
+    root_path = S.compose_root(d / "face.usda", layers, offsets={"head.usda": 0.5})
+    root = Sdf.Layer.FindOrOpen(str(root_path))
+    payload = Sdf.Layer.FindOrOpen(str(d / "face.payload.usda"))
+    assert list(root.subLayerPaths) == ["./material.usda"]
+    # the light head layer is weaker than the heavy motion layer: it goes into the payload too
+    assert list(payload.subLayerPaths) == ["./motion.usdc", "./head.usda", "./geometry.usdc"]
+    assert payload.subLayerOffsets[1].offset == pytest.approx(0.5 * 60)
+    assert payload.timeCodesPerSecond == root.timeCodesPerSecond == 60
+    face = root.GetPrimAtPath("/Face")
+    assert face.specifier == Sdf.SpecifierDef and face.typeName == "Xform"
+    assert face.GetInfo("kind") == Kind.Tokens.component
+    assert dict(face.assetInfo) == {"name": "face", "version": __version__,
+                                    "identifier": Sdf.AssetPath("./face.usda")}
+    assert list(face.payloadList.explicitItems) == [Sdf.Payload("./face.payload.usda")]
+    assert list(root.GetPrimAtPath("/Capture").payloadList.explicitItems) == \
+        [Sdf.Payload("./face.payload.usda", "/Capture")]
+    values = assert_same_composition(root_path, tmp_path)
+    assert values["/Face/Thing.who"] == [(None, "material")] and values["/Face/Thing.depth"] == [(None, 2.0)]
+    assert len(values["/Face/Skin/Mesh.points"]) == 5  # motion's 5 samples at 30 fps, now at 60 fps
+    assert values["/Face/Skin/Mesh.points"][1][0] == pytest.approx(2.0)
+    assert values["/Face.xformOp:translate"][0][0] == pytest.approx(30.0)  # the head's take, 0.5 s later
+    assert "/Capture/Camera.focalLength" in values
+    stage = S.open_stage(root_path)
+    assert [p for p in validate.check_stage(stage) if p.severity == validate.ERROR] == []
+    # unloaded: the model and the light layers' opinions; no mesh, no camera, no head motion
+    stage = Usd.Stage.Open(str(root_path), Usd.Stage.LoadNone)
+    assert Usd.ModelAPI(stage.GetPrimAtPath("/Face")).GetKind() == Kind.Tokens.component
+    assert not [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)] and not stage.GetPrimAtPath("/Capture/Camera")
+    assert stage.GetPrimAtPath("/Face/Looks").IsA(UsdGeom.Scope)
+
+
+def test_no_heavy_layer_no_payload_and_all_heavy_no_sublayer(layers, tmp_path):
+    d = layers[0].parent
+    r, p, m = S.root_layers(d / "light.usda", [layers[0], layers[2]], asset_name="alice", version="2.1")
+    assert p is None and len(r.subLayerPaths) == 2 and not r.GetPrimAtPath("/Face").hasPayloads
+    assert dict(r.GetPrimAtPath("/Face").assetInfo)["version"] == "2.1" and m["payload_layers"] == 0
+    r, p, m = S.root_layers(d / "heavy.usda", [layers[3], layers[0]])
+    assert len(r.subLayerPaths) == 0 and list(p.subLayerPaths) == ["./geometry.usdc", "./material.usda"]
+    r, p, _ = S.root_layers(d / "old.usda", layers, payload=False)
+    assert p is None and len(r.subLayerPaths) == 4
+    old, _ = S.root_layer(d / "old.usda", layers)  # the old interface: every layer a sublayer
+    assert len(old.subLayerPaths) == 4
+
+
+def test_compose_stage_commits_the_payload_layer_and_validates(layers, tmp_path):
+    d = layers[0].parent
+    r = run_stage("compose", {"layers": layers}, d / "face.usda", version="3")
+    assert r.products["payload"] == d / "face.payload.usda" and (d / "face.payload.usda").is_file()
+    assert not list(d.glob("*.tmp*")) and r.metrics["payload_layers"] == 3
+    stage = S.open_stage(d / "face.usda")
+    assert stage.GetPrimAtPath("/Face").GetAssetInfo()["version"] == "3"
+    assert stage.GetPrimAtPath("/Face/Skin/Mesh").IsA(UsdGeom.Mesh)
+    # a second compose without heavy layers removes the old payload layer (it is this output's stale product)
+    run_stage("compose", {"layers": [layers[0]]}, d / "face.usda")
+    assert not (d / "face.payload.usda").exists()
+
+
+def test_assembly_of_two_faces_finds_two_component_models_and_loads_meshes_on_demand(layers, tmp_path):
+    d = layers[0].parent
+    S.compose_root(d / "face.usda", layers)
+    scene = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"), Usd.Stage.LoadNone)
+    UsdGeom.SetStageMetersPerUnit(scene, 0.001)
+    world = UsdGeom.Xform.Define(scene, "/World")
+    Usd.ModelAPI(world.GetPrim()).SetKind(Kind.Tokens.assembly)
+    for name, x in (("Alice", -200.0), ("Bob", 200.0)):
+        face = UsdGeom.Xform.Define(scene, f"/World/{name}")
+        face.GetPrim().GetReferences().AddReference("./asset/face.usda")
+        face.AddTranslateOp().Set((x, 0.0, 0.0))
+    scene.GetRootLayer().Save()
+    stage = Usd.Stage.Open(str(tmp_path / "scene.usda"), Usd.Stage.LoadNone)
+    models = [p for p in stage.Traverse(Usd.PrimIsModel) if Usd.ModelAPI(p).GetKind() == Kind.Tokens.component]
+    assert [str(p.GetPath()) for p in models] == ["/World/Alice", "/World/Bob"]
+    assert all(p.GetAssetInfo()["name"] == "face" for p in models)
+    meshes = lambda: [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]  # noqa: E731
+    assert meshes() == [] and all(p.HasPayload() for p in models)
+    stage.Load("/World/Alice")
+    assert meshes() == ["/World/Alice/Skin/Mesh"]
+    stage.Load()
+    assert meshes() == ["/World/Alice/Skin/Mesh", "/World/Bob/Skin/Mesh"]
+    assert len(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Bob/Skin/Mesh")).GetPointsAttr().GetTimeSamples()) == 5
+
+
+@pytest.mark.parametrize("which", ["face.payload.usda", "geometry.usdc"])
+def test_a_corrupt_payload_layer_is_a_one_line_error(layers, which):
+    d = layers[0].parent
+    S.compose_root(d / "face.usda", layers)
+    data = (d / which).read_bytes()
+    (d / which).write_bytes(data[:len(data) // 2] + b"\0garbage(" * 8)
+    with pytest.raises(UsdFaceError) as info:
+        S.open_stage(d / "face.usda")
+    assert which in str(info.value) and "\n" not in str(info.value)
+    stage, findings = reading.open_checked(d / "face.usda") if which == "face.payload.usda" else (None, [])
+    if stage is not None:
+        assert [f for f in findings if f.severity == reading.ERROR]
