@@ -68,7 +68,7 @@ def main(argv=None):
     print(f"folder: {folder}; the chain up to albedo built in {time.perf_counter() - t:.0f} s "
           f"({args.photos} photographs {args.width} x {args.height}, seed {args.seed})")
     d = folder / "photos"
-    inputs = {"photos": sorted((d / "photos").glob("photo_*.jpg")), "face": folder / "eyes.usda",
+    inputs = {"photos": sorted((d / "photos").glob("photo_*.jpg")), "face": folder / "eyes.usdc",
               "camera": d / "camera.json", "lights": d / "lights.json", "poses": d / "poses.usda", "hat": d / "hat.json",
               "bracket": sorted((d / "bracket").glob("exposure_*.jpg")), "card": d / "card.jpg"}
     data = load_inputs(inputs)

@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     sim = usdface.run_stage("subject", {}, out / "subject" / "truth.usda", {"seed": a.seed}, create_folder=True,
                             log=lambda m: None, skip_current=True)
     fit = usdface.run_stage("fit", {"scan": sim.products["scan"], "landmarks": sim.products["landmarks"]},
-                            out / "geometry.usda", {"level": 2}, log=lambda m: None, skip_current=True)
+                            out / "geometry.usdc", {"level": 2}, log=lambda m: None, skip_current=True)
     from pxr import UsdGeom
 
     from usdface.usd import mesh as umesh

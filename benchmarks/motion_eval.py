@@ -4,7 +4,7 @@ At the array level (no motion stage): the simulator's take (usdface.samples.moti
 unseen seed) is stabilised on its stabilisers (usdface.motion.register.stabilise), its rest frame aligned
 to the rest face by the similarity from the mapped features (align_to_face), the markers projected onto
 the face (project_to_surface): sample points p_j and displacements P_t. The rest face is the sample
-subject's fitted, stitched skin (``usdface build sample -o DIR --only eyes``: DIR/eyes.usda's
+subject's fitted, stitched skin (``usdface build sample -o DIR --only eyes``: DIR/eyes.usdc's
 /Face/Skin/Mesh with its features, lip pairs and taper).
 
 Ground truth per vertex: the face is registered rigidly to the rest truth surface (ICP from the features'
@@ -46,20 +46,20 @@ METHODS = ("clamped", "none", "unclamped", "rbf")
 # --------------------------------------------------------------------------- inputs
 
 def read_face(directory):
-    """The rest face of ``DIR/eyes.usda`` (stitched skin) and ``DIR/geometry.usda`` (fitted mesh, for the
+    """The rest face of ``DIR/eyes.usdc`` (stitched skin) and ``DIR/geometry.usdc`` (fitted mesh, for the
     correspondence between faces): dict points (V,3), faces (T,3), features {name: vertex}, pairs (P,2),
     taper (V,), from_face (V,) fitted-mesh vertex or -1, fit_points (N,3), fit_faces."""
     from pxr import Usd, UsdGeom
 
     from usdface.usd import mesh as um
 
-    stage = Usd.Stage.Open(f"{directory}/eyes.usda")  # held: a prim needs its stage alive
+    stage = Usd.Stage.Open(f"{directory}/eyes.usdc")  # held: a prim needs its stage alive
     prim = stage.GetPrimAtPath("/Face/Skin/Mesh")
     points, faces, _, _ = um.read_mesh_arrays(UsdGeom.Mesh(prim))
     features, pairs = um.read_face_structure(prim)
     api = UsdGeom.PrimvarsAPI(prim)
     taper = np.asarray(api.GetPrimvar("taper").Get(), np.float64)
-    fit_stage = Usd.Stage.Open(f"{directory}/geometry.usda")
+    fit_stage = Usd.Stage.Open(f"{directory}/geometry.usdc")
     fit = fit_stage.GetPrimAtPath("/Face/Skin/Mesh")
     fp, ff, _, _ = um.read_mesh_arrays(UsdGeom.Mesh(fit))
     return dict(points=points, faces=faces, features=features, pairs=pairs, taper=taper, fit_points=fp,

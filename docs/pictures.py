@@ -233,7 +233,7 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     from usdface.render.frames import contact_sheet
 
     photos = work / "photos"
-    inputs = {"photos": sorted((photos / "photos").glob("photo_*.jpg")), "face": work / "eyes.usda",
+    inputs = {"photos": sorted((photos / "photos").glob("photo_*.jpg")), "face": work / "eyes.usdc",
               "camera": photos / "camera.json", "lights": photos / "lights.json", "poses": photos / "poses.usda",
               "hat": photos / "hat.json", "bracket": sorted((photos / "bracket").glob("exposure_*.jpg")),
               "card": photos / "card.jpg"}

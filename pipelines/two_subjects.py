@@ -25,7 +25,7 @@ def fit_subject(folder: pathlib.Path, seed: int, log=print) -> pathlib.Path:
     truth = usdface.run_stage("subject", {}, folder / "subject" / "truth.usda", {"seed": seed}, log=log,
                               create_folder=True)
     geometry = usdface.run_stage("fit", {"scan": truth.products["scan"], "landmarks": truth.products["landmarks"]},
-                                 folder / "geometry.usda", {"level": 2}, log=log)
+                                 folder / "geometry.usdc", {"level": 2}, log=log)
     material = usdface.run_stage("material", {}, folder / "material.usda", log=log)
     root = usdface.run_stage("compose", {"layers": [material.path, geometry.path]}, folder / "face.usda",
                              {"name": f"subject_{seed}"}, log=log)
@@ -33,14 +33,16 @@ def fit_subject(folder: pathlib.Path, seed: int, log=print) -> pathlib.Path:
 
 
 def scene_layer(path: pathlib.Path, assets: list[pathlib.Path], spacing_mm: float = 180.0) -> pathlib.Path:
-    """A layer that references each asset under ``/Face/Subject_<i>``, side by side along X."""
+    """A layer that references each asset under ``/Face/Subject_<i>`` (``/Face`` an assembly), side by side along X."""
     import os
 
-    from pxr import Sdf, UsdGeom
+    from pxr import Kind, Sdf, Usd, UsdGeom
 
     from usdface.usd import stage as usdstage
 
     stage = usdstage.new_stage()
+    # an assembly of component models: pipelines walking the model hierarchy find each subject
+    Usd.ModelAPI(stage.GetPrimAtPath(usdstage.FACE)).SetKind(Kind.Tokens.assembly)
     for i, asset in enumerate(assets):
         prim = UsdGeom.Xform.Define(stage, f"/Face/Subject_{i}")
         UsdGeom.Xformable(prim).AddTranslateOp().Set(((i - (len(assets) - 1) / 2) * spacing_mm, 0.0, 0.0))

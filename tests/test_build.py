@@ -170,11 +170,13 @@ def test_python_example_builds_a_layered_asset(tmp_path):
     assert r.returncode == 0, r.stderr
     from pxr import Usd, UsdGeom
 
-    for layer in ("scene.usda", "shot.usda", "subject_3/face.usda", "subject_4/geometry.usda"):
+    for layer in ("scene.usda", "shot.usda", "subject_3/face.usda", "subject_4/geometry.usdc"):
         assert not [p for p in validate.check_file(out / layer) if p.severity == validate.ERROR], layer
     stage = Usd.Stage.Open(str(out / "shot.usda"))
     meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and p.GetName() == "Mesh"]
     assert len(meshes) == 2  # both subjects' render meshes, composed through references
+    models = [str(p.GetPath()) for p in stage.Traverse(Usd.PrimIsModel) if Usd.ModelAPI(p).GetKind() == "component"]
+    assert models == ["/Face/Subject_0", "/Face/Subject_1"]  # the scene is an assembly of the two face models
     assert (out / "pair.exr").is_file() and (out / "pair.png").is_file()
 
 

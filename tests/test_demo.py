@@ -11,18 +11,18 @@ def test_demo(tmp_path, cli):
     out = tmp_path / "demo"
     r = cli("demo", "-o", out, "--spp", "4")
     assert r.returncode == 0, r.stderr
-    for name in ("base.usda", "geometry.usda", "eyes.usda", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
+    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
                  "shot.usda", "frame.exr", "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply",
                  "textures/eyes_left_iris.exr", "textures/eyes_sclera.exr"):
         assert (out / name).is_file(), name
-    for name in ("base.usda", "geometry.usda", "eyes.usda", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
+    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
                  "shot.usda"):
         assert [p for p in validate.check_file(out / name) if p.severity == validate.ERROR] == [], name
     stage = Usd.Stage.Open(str(out / "face.usda"))
     render = stage.GetPrimAtPath("/Face/Skin/Mesh")
     # the eyes layer's stitched skin (the geometry layer's 13,464 vertices, 227 control vertices refined three
     # times, less those cut inside the ellipsoids, plus the two orbits), animated by the motion layer
-    geometry = Usd.Stage.Open(str(out / "geometry.usda"))
+    geometry = Usd.Stage.Open(str(out / "geometry.usdc"))
     assert len(UsdGeom.Mesh(geometry.GetPrimAtPath("/Face/Skin/Mesh")).GetPointsAttr().Get()) == 13464
     skin = UsdGeom.Mesh(render)
     assert skin.GetPrim().GetAttribute("usdface:stitched").Get() and len(skin.GetPointsAttr().Get()) > 13464

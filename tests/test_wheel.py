@@ -142,7 +142,8 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
 
     n = len(load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
     assert n == 19 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 19 stages of pipelines/sample.toml
-    for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usda", "shaders/LafortuneSkin.usda"):
+    for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usdc", "face.payload.usda",
+                 "shaders/LafortuneSkin.usda"):
         assert (outside / "a" / name).is_file(), name
     r = run_installed(installed, "build", "sample", "-o", "b", *sets, cwd=outside)
     assert r.returncode == 0, r.stderr
