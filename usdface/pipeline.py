@@ -586,8 +586,9 @@ class ComposeParams:
                                   "(LAYER is the file name of a sublayer)", metavar="NAME=S,...")
     name: str = contract.param("", "asset name for /Face's assetInfo (default: the root layer's file stem)")
     version: str = contract.param("", "asset version for /Face's assetInfo (default: usdface's version)")
-    payload: bool = contract.param(True, "put the heavy layers (meshes, animated points) and every weaker one behind "
-                                   "a payload on /Face, in the layer <root stem>.payload.usda beside the root")
+    no_payload: bool = contract.param(False, "sublayer every layer in the root (by default the heavy layers, meshes "
+                                      "and animated points, and every weaker one are behind a payload on /Face, in "
+                                      "the layer <root stem>.payload.usda beside the root)", flag="--no-payload")
 
     def offset_map(self) -> dict[str, float]:
         out = {}
@@ -611,7 +612,7 @@ def _run_compose(inputs, output, params: ComposeParams) -> StageResult:
 
     layer, payload, metrics = usdstage.root_layers(output.path, inputs["layers"], fps=params.fps or None,
                                                    offsets=params.offset_map(), asset_name=params.name or None,
-                                                   version=params.version or None, payload=params.payload)
+                                                   version=params.version or None, payload=not params.no_payload)
     if payload is not None:
         final = output.add_product("payload", output.path.with_name(usdstage.payload_name(output.path)))
         usdstage.export_layer(payload, output.temp("payload"), final)

@@ -126,9 +126,21 @@ def test_compose_stage_commits_the_payload_layer_and_validates(layers, tmp_path)
     stage = S.open_stage(d / "face.usda")
     assert stage.GetPrimAtPath("/Face").GetAssetInfo()["version"] == "3"
     assert stage.GetPrimAtPath("/Face/Skin/Mesh").IsA(UsdGeom.Mesh)
-    # a second compose without heavy layers removes the old payload layer (it is this output's stale product)
-    run_stage("compose", {"layers": [layers[0]]}, d / "face.usda")
-    assert not (d / "face.payload.usda").exists()
+    # a second compose without a payload removes the old payload layer (it is this output's stale product)
+    r = run_stage("compose", {"layers": layers}, d / "face.usda", no_payload=True)
+    assert "payload" not in r.products and not (d / "face.payload.usda").exists()
+    assert len(Sdf.Layer.OpenAsAnonymous(str(d / "face.usda")).subLayerPaths) == 4
+
+
+def test_check_says_when_looks_is_not_a_scope(tmp_path, cli):
+    for kind, want in (("Xform", "error"), ("", "warning")):
+        stage = S.new_stage()
+        stage.DefinePrim("/Face/Looks", kind)
+        path = S.save_atomic(stage, tmp_path / f"looks{kind}.usda")
+        found = [p for p in validate.check_file(path) if p.where == "/Face/Looks"]
+        assert [(p.severity, "must be a Scope" in p.message) for p in found] == [(want, True)]
+    r = cli("check", tmp_path / "looksXform.usda")
+    assert r.returncode != 0 and "/Face/Looks" in r.stdout + r.stderr
 
 
 def test_assembly_of_two_faces_finds_two_component_models_and_loads_meshes_on_demand(layers, tmp_path):

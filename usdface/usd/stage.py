@@ -298,11 +298,11 @@ def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fp
     unknown = sorted(set(offsets) - set(names))
     if unknown:
         raise UsdFaceError(f"offsets name {unknown[0]!r}, which is not one of the layers ({', '.join(names)})")
-    for layer_path in layers:
-        open_stage(layer_path)  # each layer composes and reads (its own sublayers too), named if not
+    # each layer composes and reads (its own sublayers too), named if not; held while the root is made
+    opened = [open_stage(layer_path).GetRootLayer() for layer_path in layers]
     takes = [layer_time_range(p) for p in layers]
     rate, start, end, offs = take_placement(takes, fps, [offsets.get(n, 0.0) for n in names])
-    heavy = [is_heavy(Sdf.Layer.FindOrOpen(os.fspath(p))) for p in layers] if payload else [False] * len(layers)
+    heavy = [is_heavy(layer) for layer in opened] if payload else [False] * len(layers)
     split = heavy.index(True) if any(heavy) else len(layers)
     subs = []
     for layer_path in layers:
@@ -333,8 +333,7 @@ def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fp
         target = f"./{payload_name(path)}"
         face.payloadList.explicitItems = [Sdf.Payload(target)]
         outside = []
-        for layer_path in layers[split:]:
-            layer = Sdf.Layer.FindOrOpen(os.fspath(layer_path))
+        for layer in opened[split:]:
             outside += [p.name for p in layer.rootPrims if p.name != DEFAULT_PRIM and p.name not in outside]
         for name in outside:  # e.g. /Capture/Camera of the head layer, which shot and render read through the root
             spec = Sdf.CreatePrimInLayer(root, f"/{name}")
