@@ -299,7 +299,8 @@ def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fp
     if unknown:
         raise UsdFaceError(f"offsets name {unknown[0]!r}, which is not one of the layers ({', '.join(names)})")
     # each layer composes and reads (its own sublayers too), named if not; held while the root is made
-    opened = [open_stage(layer_path).GetRootLayer() for layer_path in layers]
+    stages = [open_stage(layer_path) for layer_path in layers]
+    opened = [st.GetRootLayer() for st in stages]  # handles: valid while their stages are held
     takes = [layer_time_range(p) for p in layers]
     rate, start, end, offs = take_placement(takes, fps, [offsets.get(n, 0.0) for n in names])
     heavy = [is_heavy(layer) for layer in opened] if payload else [False] * len(layers)
