@@ -4,14 +4,12 @@ twice, and payload layers checked like sublayers (a corrupt one is a one-line er
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from pxr import Kind, Sdf, Usd, UsdGeom
 
 from composition import assert_same_composition
 from conftest import octahedron, run_stage
 from usdface.errors import UsdFaceError
-from usdface.usd import reading
 from usdface.usd import stage as S
 from usdface.usd import validate
 from usdface.version import __version__
@@ -169,7 +167,7 @@ def test_assembly_of_two_faces_finds_two_component_models_and_loads_meshes_on_de
 
 
 @pytest.mark.parametrize("which", ["face.payload.usda", "geometry.usdc"])
-def test_a_corrupt_payload_layer_is_a_one_line_error(layers, which):
+def test_a_corrupt_payload_layer_is_a_one_line_error(layers, which, cli):
     d = layers[0].parent
     S.compose_root(d / "face.usda", layers)
     data = (d / which).read_bytes()
@@ -177,6 +175,5 @@ def test_a_corrupt_payload_layer_is_a_one_line_error(layers, which):
     with pytest.raises(UsdFaceError) as info:
         S.open_stage(d / "face.usda")
     assert which in str(info.value) and "\n" not in str(info.value)
-    stage, findings = reading.open_checked(d / "face.usda") if which == "face.payload.usda" else (None, [])
-    if stage is not None:
-        assert [f for f in findings if f.severity == reading.ERROR]
+    r = cli("check", d / "face.usda")  # usdface check reads the payload's layers too
+    assert r.returncode == 1 and which in r.stdout + r.stderr and "Traceback" not in r.stderr
