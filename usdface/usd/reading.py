@@ -328,7 +328,8 @@ def type_findings(stage) -> list[Finding]:
 
 
 def open_checked(path: str | os.PathLike):
-    """Open a USD file as a stage, read every value it uses once, and collect what is wrong.
+    """Open a USD file as a stage (payloads loaded), read every value of every layer it uses once (sublayers,
+    references, payload layers), and collect what is wrong.
 
     Returns
     -------
@@ -349,7 +350,8 @@ def open_checked(path: str | os.PathLike):
     findings: list[Finding] = []
     check_crate_layout(path)
     with guarded(path, "cannot open as USD") as notes:
-        stage = Usd.Stage.Open(os.fspath(path))
+        # payloads loaded: the layers behind the root's payload are read and checked like its sublayers
+        stage = Usd.Stage.Open(os.fspath(path), Usd.Stage.LoadAll)
         if stage is None:
             raise UsdFaceError("cannot open as USD", path)
     root = os.path.realpath(path)
