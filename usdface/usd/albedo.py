@@ -148,6 +148,10 @@ def write_albedo_layer(stage, textures: dict, material_path: str = SKIN_MATERIAL
     if textures.get("confidence_exr"):
         material.GetPrim().CreateAttribute(CONFIDENCE_ATTR, Sdf.ValueTypeNames.Asset, custom=True).Set(
             Sdf.AssetPath(os.fspath(textures["confidence_exr"])))
+    for path in (mp, mp.GetParentPath()):  # Shader.Define made the material and Looks typeless defs: overs again
+        spec = stage.GetRootLayer().GetPrimAtPath(path)
+        if spec is not None and not spec.typeName:
+            spec.specifier = Sdf.SpecifierOver
     return {"albedo": str(albedo.GetPath()), "specular": str(specular.GetPath()),
             "preview_albedo": str(p_albedo.GetPath()), "preview_specular": str(p_spec.GetPath()),
             "variants": list(variants)}
