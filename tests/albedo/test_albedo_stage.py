@@ -31,7 +31,7 @@ def build(tmp_path_factory):
 
 def _inputs(d):
     p = d / "photos"
-    return {"photos": sorted((p / "photos").glob("photo_*.jpg")), "face": d / "eyes.usda",
+    return {"photos": sorted((p / "photos").glob("photo_*.jpg")), "face": d / "eyes.usdc",
             "camera": p / "camera.json", "lights": p / "lights.json", "poses": p / "poses.usda",
             "hat": p / "hat.json", "bracket": sorted((p / "bracket").glob("exposure_*.jpg")), "card": p / "card.jpg"}
 
@@ -155,7 +155,7 @@ def test_display_color_skin_variant_holds_the_albedo_at_the_skin_and_proxy_uvs(b
 
     truth, _ = read_exr(build / "photos" / "truth_albedo.exr")
     root = Sdf.Layer.CreateAnonymous(".usda")
-    root.subLayerPaths = [str(build / "albedo.usda"), str(build / "eyes.usda")]
+    root.subLayerPaths = [str(build / "albedo.usda"), str(build / "eyes.usdc")]
     stage = Usd.Stage.Open(root)
     for path in ("/Face/Skin/Mesh", "/Face/Skin/Proxy"):
         prim = stage.GetPrimAtPath(path)

@@ -180,7 +180,8 @@ def test_arkit_profile(asset, tmp_path):
     out = tmp_path / "face_arkit.usdz"
     result = package.package(asset["root"], out, arkit=True)
     names = zipfile.ZipFile(out).namelist()
-    assert names == ["face.usdc", "textures/albedo_c.png", "textures/specular_c.png"], names
+    # the preview's specular map feeds nothing (the metallic workflow has no per-texel F0): not packed
+    assert names == ["face.usdc", "textures/albedo_c.png"], names
     assert package.usdz_problems(out) == [] and package.arkit_problems(out) == []
     from usdface.usd import validate
 
@@ -261,8 +262,17 @@ def test_cli_package_check_shot_render(asset, tmp_path):
     shutil.copytree(asset["folder"], folder, ignore=shutil.ignore_patterns("*.usdz"))
     r = run_cli("package", "face.usda", "-o", "face.usdz", cwd=folder)
     assert r.returncode == 0 and "wrote face.usdz: 11 files" in r.stdout and "textureFormat=tx" in r.stdout, r
+    # the package adds no finding of its own: check says of it what it says of the folder (the hand-made
+    # test mesh has no FaceMeshAPI and no control mesh, which check warns about in both)
     r = run_cli("check", "face.usdz", cwd=folder)
-    assert r.returncode == 0 and "0 errors, 0 warnings" in r.stdout, r.stdout + r.stderr
+    plain = run_cli("check", "face.usda", cwd=folder)
+    assert r.returncode == 0 and "0 errors" in r.stdout, r.stdout + r.stderr
+
+    def findings(text, name):
+        return sorted(line.replace(name, "ROOT", 1) for line in text.splitlines() if line.startswith(name + ":"))
+
+    packed = findings(r.stdout + r.stderr, "face.usdz")
+    assert packed and packed == findings(plain.stdout + plain.stderr, "face.usda"), (packed, plain.stdout)
     pytest.importorskip("mitsuba")
     r = run_cli("shot", "face.usdz", "-o", "shot_of_usdz.usda", cwd=folder)
     assert r.returncode == 0, r.stderr
