@@ -301,7 +301,7 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
 CYCLES_SCRIPT = """
 import json, sys, bpy
 jobs, spp, w, h = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-for usd, out, frame in jobs:  # a loop over renders
+for usd, out, frame, seed in jobs:  # a loop over renders
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     sc.world = bpy.data.worlds.new("World")
@@ -317,6 +317,7 @@ for usd, out, frame in jobs:  # a loop over renders
     sc.cycles.use_denoising = False
     sc.cycles.use_adaptive_sampling = False
     sc.cycles.max_bounces = 0
+    sc.cycles.seed = seed
     sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
     sc.view_settings.view_transform = 'Standard'
     sc.view_settings.look = 'None'
@@ -346,16 +347,28 @@ def preview_layer(shot: pathlib.Path, out: pathlib.Path, light: str | None) -> p
     preview.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(0)
     preview.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     preview.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.4)
-    preview.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).GetAttr().SetConnections([])
+    # an older build's specularColor (0.028, or the albedo layer's texture) must go, value and connection:
+    # Blender's importer maps it to Specular Tint in either workflow (Cycles' specular would be 0.028 x F0)
+    spec = preview.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).GetAttr()
+    spec.SetConnections([])
+    spec.Block()
     layer.Save()
     return out
 
 
-def cycles_pictures(work: pathlib.Path, out: pathlib.Path, size: int = 320, spp: int = 64) -> list[dict]:
+#: Samples per pixel of each light's renders relative to ``spp``: the rim light grazes the face, where
+#: Mitsuba's area sampling of a rectangle (uniform in area) is noisier than Cycles' (uniform in solid angle).
+SPP_FACTOR = {"Rim": 4}
+
+
+def cycles_pictures(work: pathlib.Path, out: pathlib.Path, size: int = 320, spp: int = 256) -> list[dict]:
     """``cycles_shot.png``: the demo's shot (its camera, each light alone: key, fill, rim, dome, then all) with
     the skin's preview material, usdface's render (left) beside Cycles' (right), at the face's rest time; one
-    exposure per row (the brighter render's 99th percentile to 0.9). Returns the per-light figures on lit
-    pixels (mean relative difference, ratio of means)."""
+    exposure per row (the brighter render's 99th percentile to 0.9). Each side renders each light with two
+    seeds (``spp`` samples per pixel, times :data:`SPP_FACTOR`); the pictures are the seeds' means. Returns the
+    per-light figures on lit pixels (usdface's first render above 5 % of its mean): the mean relative
+    difference of the means, their ratio, each side's seed-to-seed difference and the comparison's noise
+    ``sqrt(n_usdface^2 + n_cycles^2) / 2`` (as tests/render/test_cycles.py)."""
     import json
     import subprocess
 
@@ -370,23 +383,32 @@ def cycles_pictures(work: pathlib.Path, out: pathlib.Path, size: int = 320, spp:
     names = [*SHOT_LIGHTS, "all"]
     roots = {n: preview_layer(shot, work / f"shot_cycles_{n.lower()}.usda", None if n == "all" else n)
              for n in names}
-    jobs = [[str(roots[n]), str(work / "pictures" / f"cycles_{n.lower()}.exr"), frame] for n in names]
+    spps = {n: spp * SPP_FACTOR.get(n, 1) for n in names}
+    exr = lambda n, seed: str(work / "pictures" / f"cycles_{n.lower()}_{seed}.exr")  # noqa: E731
     script = work / "cycles_pictures.py"
     script.write_text(CYCLES_SCRIPT)
-    subprocess.run([sys.executable, str(script), json.dumps(jobs), str(spp), str(size), str(size)], check=True,
-                   capture_output=True, text=True, cwd=str(work))
+    for count in sorted(set(spps.values())):  # a Blender process per sample count
+        jobs = [[str(roots[n]), exr(n, seed), frame, seed] for n in names if spps[n] == count for seed in (1, 2)]
+        subprocess.run([sys.executable, str(script), json.dumps(jobs), str(count), str(size), str(size)],
+                       check=True, capture_output=True, text=True, cwd=str(work))
     tiles, figures = [], []
-    for n, (_, exr, _) in zip(names, jobs):  # a loop over lights
-        mine = adapter.render_stage(usdstage.open_stage(roots[n]), float(frame), resolution=(size, size),
-                                    spp=spp, seed=1)[0]
-        cy = np.asarray(oiio.ImageBuf(exr).get_pixels(oiio.FLOAT), np.float32)[..., :3]
-        lit = mine.mean(axis=2) > 0.05 * mine.mean()
-        figures.append({"light": n, "mrd": float(np.abs(mine[lit] - cy[lit]).mean() / cy[lit].mean()),
-                        "ratio": float(mine[lit].mean() / cy[lit].mean())})
-        scale = 0.9 / max(float(np.percentile(np.maximum(mine, cy), 99)), 1e-6)
-        tiles += [image.to_srgb8(mine * scale), image.to_srgb8(cy * scale)]
-        print(f"cycles_shot.png {n}: usdface / Cycles on lit pixels: mean |diff| / mean "
-              f"{figures[-1]['mrd']:.3f}, ratio of means {figures[-1]['ratio']:.3f}")
+    for n in names:  # a loop over lights
+        stage = usdstage.open_stage(roots[n])
+        mine = [adapter.render_stage(stage, float(frame), resolution=(size, size), spp=spps[n], seed=seed)[0]
+                for seed in (1, 2)]
+        cy = [np.asarray(oiio.ImageBuf(exr(n, seed)).get_pixels(oiio.FLOAT), np.float32)[..., :3] for seed in (1, 2)]
+        lit = mine[0].mean(axis=2) > 0.05 * mine[0].mean()
+        a, b = (mine[0] + mine[1]) / 2, (cy[0] + cy[1]) / 2
+        mrd = lambda x, y: float(np.abs(x[lit] - y[lit]).mean() / y[lit].mean())  # noqa: E731
+        n_mine, n_cy = mrd(*mine), mrd(*cy)
+        figures.append({"light": n, "spp": spps[n], "mrd": mrd(a, b), "ratio": float(a[lit].mean() / b[lit].mean()),
+                        "noise_usdface": n_mine, "noise_cycles": n_cy, "noise": float(np.hypot(n_mine, n_cy) / 2)})
+        scale = 0.9 / max(float(np.percentile(np.maximum(a, b), 99)), 1e-6)
+        tiles += [image.to_srgb8(a * scale), image.to_srgb8(b * scale)]
+        f = figures[-1]
+        print(f"cycles_shot.png {n} ({f['spp']} spp x 2 seeds): usdface / Cycles on lit pixels: mean |diff| / "
+              f"mean {f['mrd']:.3f} (noise {f['noise']:.3f}; seed to seed: usdface {n_mine:.3f}, Cycles "
+              f"{n_cy:.3f}), ratio of means {f['ratio']:.3f}")
     image.write_png(contact_sheet(tiles, columns=2), out / "cycles_shot.png")
     return figures
 

@@ -190,9 +190,11 @@ def ellipsoid_head(path):
     return st.save_atomic(s, path)
 
 
-def one_light_roots(shot_path, folder):
-    """``{light: root}``: a root layer per light sublayering the shot, the other lights deactivated."""
-    from pxr import Sdf, Usd
+def one_light_roots(shot_path, folder, preview_only=False):
+    """``{light: root}``: a root layer per light sublayering the shot, the other lights deactivated; with
+    ``preview_only`` the skin material's usdface render context is disconnected (both renderers see its
+    ``UsdPreviewSurface``)."""
+    from pxr import Sdf, Usd, UsdShade
 
     roots = {}
     for name in LIGHTS:
@@ -202,13 +204,17 @@ def one_light_roots(shot_path, folder):
         for other in LIGHTS:
             if other != name:
                 s.OverridePrim(f"/Shot/Lights/{other}").SetActive(False)
+        if preview_only:
+            UsdShade.Material(s.GetPrimAtPath("/Face/Looks/Skin")).GetSurfaceOutput("usdface").GetAttr() \
+                .SetConnections([])
         layer.Save()
         roots[name] = folder / layer.identifier.rsplit("/", 1)[-1]
     return roots
 
 
-def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP):
-    """Both renderers, each light, two seeds: ``{"usdface": {light: (img1, img2)}, "cycles": ..., "blender": report}``."""
+def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP, shot_path=None):
+    """Both renderers, each light, two seeds: ``{"usdface": {light: (img1, img2)}, "cycles": ..., "blender": report}``;
+    the ellipsoid head's shot, or ``shot_path`` (a usdface shot, shown with the skin's preview material)."""
     import json
 
     import OpenImageIO as oiio
@@ -216,9 +222,11 @@ def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP):
     from usdface.render import adapter, shot
     from usdface.usd import stage as st
 
-    head = ellipsoid_head(folder / "head.usda")
-    shot_path = shot.make_shot(head, folder / "shot.usda")
-    roots = one_light_roots(shot_path, folder)
+    preview_only = shot_path is not None
+    if shot_path is None:
+        head = ellipsoid_head(folder / "head.usda")
+        shot_path = shot.make_shot(head, folder / "shot.usda")
+    roots = one_light_roots(shot_path, folder, preview_only)
     jobs = [[str(roots[n]), str(folder / f"cycles_{n}_{seed}.exr"), seed] for n in LIGHTS for seed in (1, 2)]
     script = folder / "cycles_portrait.py"
     script.write_text(PORTRAIT_SCRIPT)
@@ -303,6 +311,48 @@ def test_cycles_matches_the_portrait_per_light(portrait, name):
     assert r["lit"] > 0.03
     assert r["mrd"] < max(0.05, 1.2 * r["noise"])
     assert abs(r["ratio"] - 1) < max(0.05, 3 * r["noise"] / math.sqrt(r["lit"] * PORTRAIT_RES ** 2))
+
+
+FACE_RES = 80
+FACE_SPP = 256
+
+
+@pytest.fixture(scope="module")
+def face_portrait(tmp_path_factory, blender):
+    """The portrait shot of a fitted, displaced usdface face (the coarse subject of test_blender_asset fitted
+    at level 2, its material layer, composed), both renderers, each light, two seeds."""
+    from conftest import run_fit, run_stage
+
+    from usdface.samples import subject
+
+    d = tmp_path_factory.mktemp("face_portrait")
+    paths = subject.make_subject(d / "subject", seed=9401, noise_mm=0.2, n_angles=128, n_heights=100)
+    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
+    mat = run_stage("material", {}, d / "material.usda")
+    root = run_stage("compose", {"layers": [mat.path, d / "geometry.usda"]}, d / "face.usda")
+    shot = run_stage("shot", {"asset": root.path}, d / "shot.usda")
+    return render_portrait(d, FACE_RES, FACE_SPP, shot_path=shot.path)
+
+
+@pytest.mark.parametrize("name", LIGHTS)
+def test_cycles_matches_the_face_portrait_per_light(face_portrait, name):
+    """The same comparison on a fitted, displaced usdface face (smooth authored normals over a displaced,
+    open mesh: the rim light behind the head reaches points whose shading normal sees it while their
+    triangle's plane hides it; Cycles keeps them dark, and so does the adapter's ``cycleslayer``)."""
+    from pxr import UsdGeom
+
+    from usdface.usd import stage as st
+
+    stage = st.open_stage(face_portrait["roots"][name])
+    skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+    assert skin and skin.GetNormalsAttr().HasAuthoredValue() and UsdGeom.PrimvarsAPI(skin).HasPrimvar("displacement")
+    inside = interior(face_portrait["usdface"]["Dome"][0])
+    r = compare_light(face_portrait["usdface"][name], face_portrait["cycles"][name], inside if name != "Dome" else
+                      np.ones(inside.shape, bool))
+    print(f"face {name}: " + ", ".join(f"{k} {v:.4f}" for k, v in r.items()))
+    assert r["lit"] > 0.01
+    assert r["mrd"] < max(0.05, 1.2 * r["noise"])
+    assert abs(r["ratio"] - 1) < 0.05
 
 
 def _compare(tmp_path, blender, stage, name):

@@ -14,16 +14,16 @@ A material's surface is looked up in this order:
      or specular workflow with ``specularColor = 0``): ``diffuse``;
    - metallic workflow, a dielectric (``metallic = 0``, no ``clearcoat``; the
      usdface skin's preview, ``ior = 1.4``): the layering of Blender/Cycles'
-     Principled BSDF (what the preview becomes there): a GGX reflection lobe
-     (``alpha = roughness^2``) with the dielectric Fresnel of ``ior``, over a
-     Lambertian ``diffuseColor`` scaled by ``1 - E``, ``E`` the lobe's
-     cosine-averaged albedo (:func:`dielectric_ggx_albedo`; Cycles scales by
-     the albedo at the view direction); built as a ``blendbsdf`` of weight 0.5
-     of ``diffuse`` (reflectance ``2 (1 - E) diffuseColor``) and
-     ``roughplastic`` without its diffuse part (specular scale 2). Measured
-     against Cycles (tests/render/test_cycles.py): mean ratios 0.99-1.00 per
-     light, where Mitsuba's ``principled`` (Disney diffuse, retro-reflection)
-     is 6 % brighter;
+     Principled BSDF (what the preview becomes there), the ``cycleslayer``
+     plugin (:mod:`usdface.render.layered`): a GGX reflection lobe
+     (``roughplastic`` without its diffuse part, ``alpha = roughness^2``, the
+     dielectric Fresnel of ``ior``) over a Lambertian ``diffuseColor`` scaled
+     by ``1 - E(mu_i)``, ``E`` the lobe's directional albedo at the view
+     direction (:func:`dielectric_ggx_directional_albedo`), as Cycles scales
+     it; no light from below the triangle's plane (Cycles' test, which
+     Mitsuba's built-in BSDFs lack). Measured against Cycles
+     (tests/render/test_cycles.py), where Mitsuba's ``principled`` (Disney
+     diffuse, retro-reflection) is 6 % brighter;
    - metallic workflow otherwise: ``principled`` (``base_color``,
      ``roughness``, ``metallic``, ``specular = F0(ior) / 0.08``, ``clearcoat``);
    - specular workflow: ``roughplastic`` (``diffuse_reflectance``,
@@ -360,14 +360,11 @@ class MaterialResolver:
                 # A dielectric: Blender/Cycles' Principled BSDF layering (see the module docstring).
                 r = _scalar(roughness, 0.5, f"{shader.GetPath()}.roughness", self)
                 alpha = max(r * r, 1e-3)
-                gain = 2.0 * (1.0 - dielectric_ggx_albedo(ior_v, alpha))
-                base = _tex(np.asarray(diffuse) * gain, 3) if _is_const(diffuse) else \
-                    self._input(shader, "diffuseColor", 3, gain=gain)
-                bsdf = {"type": "blendbsdf", "weight": 0.5,
-                        "bsdf_0": {"type": "diffuse", "reflectance": base},
-                        "bsdf_1": {"type": "roughplastic", "diffuse_reflectance": _rgb([0.0] * 3),
-                                   "specular_reflectance": 2.0, "alpha": alpha, "int_ior": ior_v,
-                                   "distribution": "ggx", "nonlinear": False}}
+                bsdf = {"type": "cycleslayer", "eta": ior_v, "alpha": alpha,
+                        "diffuse": _twosided({"type": "diffuse", "reflectance": _tex(diffuse, 3)}),
+                        "specular": _twosided({"type": "roughplastic", "diffuse_reflectance": _rgb([0.0] * 3),
+                                               "specular_reflectance": 1.0, "alpha": alpha, "int_ior": ior_v,
+                                               "distribution": "ggx", "nonlinear": False})}
                 kind = "preview"
             else:
                 f0 = ((ior_v - 1) / (ior_v + 1)) ** 2
@@ -375,7 +372,8 @@ class MaterialResolver:
                         "metallic": _tex(metallic, 1), "specular": float(np.clip(f0 / 0.08, 0, 1)),
                         "clearcoat": _tex(clearcoat, 1)}
                 kind = "preview"
-        bsdf = _twosided(bsdf)
+        if bsdf["type"] != "cycleslayer":  # its parts are two-sided already
+            bsdf = _twosided(bsdf)
         if not (_is_const(opacity) and float(opacity) >= 1.0):
             bsdf = {"type": "mask", "opacity": _tex(opacity, 1), "bsdf": bsdf}
         emission = None
@@ -408,7 +406,18 @@ def dielectric_ggx_albedo(eta: float, alpha: float, n: int = 64) -> float:
         return 0.0
     x, w = np.polynomial.legendre.leggauss(n)
     t, wt = 0.5 * (x + 1), 0.5 * w                  # nodes on [0, 1]
-    mo, u, ph = np.meshgrid(t, t, 2 * np.pi * t, indexing="ij")  # (n, n, n): mu_o, u, phi
+    return float(np.sum(2 * dielectric_ggx_directional_albedo(t, eta, alpha, n) * t * wt))
+
+
+def dielectric_ggx_directional_albedo(mu, eta: float, alpha: float, n: int = 64) -> np.ndarray:
+    """The directional albedo ``E(mu_o)`` (see :func:`dielectric_ggx_albedo`) at the cosines ``mu`` (M,) in
+    (0, 1]: shape (M,); Gauss-Legendre in (u, phi), ``n`` nodes each."""
+    mu = np.clip(np.asarray(mu, np.float64).ravel(), 1e-4, 1.0)
+    if eta <= 1.0:
+        return np.zeros_like(mu)
+    x, w = np.polynomial.legendre.leggauss(n)
+    t, wt = 0.5 * (x + 1), 0.5 * w                  # nodes on [0, 1]
+    mo, u, ph = np.meshgrid(mu, t, 2 * np.pi * t, indexing="ij")  # (M, n, n): mu_o, u, phi
     a2 = alpha * alpha
     ch = np.sqrt((1 - u) / (1 + (a2 - 1) * u))
     sh = np.sqrt(1 - ch * ch)
@@ -420,8 +429,7 @@ def dielectric_ggx_albedo(eta: float, alpha: float, n: int = 64) -> float:
     mi_ = np.where(ok, mi_, 1.0)
     g = 1 / (1 + lam(mi_) + lam(mo))
     f = np.where(ok, _fresnel_dielectric(np.maximum(oh, 0), eta) * g * oh / (mo * ch), 0.0)
-    e_mu = np.einsum("oup,u,p->o", f, wt, wt)        # E(mu_o): the phi nodes' weights sum to 1 (2 pi / 2 pi)
-    return float(np.sum(2 * e_mu * t * wt))
+    return np.einsum("oup,u,p->o", f, wt, wt)        # E(mu_o): the phi nodes' weights sum to 1 (2 pi / 2 pi)
 
 
 def _as_shader(connectable):

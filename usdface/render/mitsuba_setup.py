@@ -91,11 +91,12 @@ def use_lafortune() -> None:
     mi = mitsuba()
     if mi.variant() is None:
         return
-    module = sys.modules.get("usdface.render.lafortune")
-    if module is None:
-        importlib.import_module("usdface.render.lafortune")
-    elif module.VARIANT != mi.variant():
-        importlib.reload(module)
+    for name in ("usdface.render.lafortune", "usdface.render.layered"):  # the Python plugins
+        module = sys.modules.get(name)
+        if module is None:
+            importlib.import_module(name)
+        elif module.VARIANT != mi.variant():
+            importlib.reload(module)
     if not _follows_variant:
         mi.detail.add_variant_callback(lambda old, new: use_lafortune())
         _follows_variant = True
