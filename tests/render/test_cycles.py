@@ -32,11 +32,23 @@ scene gets a world before the import (the importer puts the dome light into
 unless the dome sets it. Each renderer renders each light with two seeds:
 their difference is the noise. Blender runs all eight renders in one process. The area lights are
 compared on lit pixels inside the head (one pixel in from its silhouette, where the films' pixel filters
-differ), the dome on the whole picture. Measured (64 px, 128 spp): means within 1.3 % per light
-(key 0.987, fill 0.987, rim 0.993, dome 1.000), mean relative differences 1.9 %, 2.2 %, 3.5 %, 0.3 %
-(noise of the comparison 1.0 %, 1.2 %, 3.6 %, 0.1 %). Mitsuba's ``principled`` (Disney diffuse) was
-6 % brighter than Cycles on the key and fill; the adapter's layering (``usdface.render.materials``)
-fixed that.
+differ), the dome on the whole picture. Measured (64 px, 128 spp): means within 1.2 % per light
+(key 1.000, fill 0.998, rim 0.989, dome 1.000), mean relative differences 1.0 %, 1.2 %, 3.5 %, 0.2 %
+(noise of the comparison 1.0 %, 1.2 %, 3.7 %, 0.1 %). Mitsuba's ``principled`` (Disney diffuse) was
+6 % brighter than Cycles on the key and fill; the adapter's layering (``usdface.render.materials``,
+the ``cycleslayer`` plugin of ``usdface.render.layered``) fixed that.
+
+The same on a real usdface face: the coarse subject of test_blender_asset.py fitted at level 2 (its
+render mesh displaced, with authored smooth normals, open at the back), its material layer, composed,
+under its own portrait shot (80 px, 256 spp, the rim 1024 on both sides). A difference showed there
+and not on the ellipsoid, fixed on usdface's side: light from behind the triangle's plane (the rim
+light reaches the open mesh from behind: Mitsuba's BSDFs lit points whose shading normal sees it, dots
+along the jaw, light in the eyelid creases; Cycles does not). The layer under the lobe is dimmed by the
+lobe's albedo at the view direction, as Cycles does (with a constant average, and without the plane
+test, the ellipsoid's key and fill were 1.3 % darker). Measured: means within 1.3 % (key 0.998, fill 0.999,
+rim 0.987, dome 1.000), mean relative differences 1.1 %, 0.9 %, 3.8 %, 0.2 % (noise 0.7 %, 0.8 %,
+2.4 %, 0.1 %). On the demo's face (docs/pictures.py --cycles, 320 px, 256 spp, the rim 1024, eyes
+included): 0.9 %, 0.9 %, 2.9 %, 0.1 % (noise 0.6 %, 0.7 %, 2.0 %, 0.1 %).
 """
 
 from __future__ import annotations
@@ -116,7 +128,7 @@ PORTRAIT_SCRIPT = textwrap.dedent("""
     import json, math, sys, bpy
     jobs, spp, w, h = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     report = {}
-    for usd, out, seed in jobs:  # a loop over renders
+    for usd, out, seed, spp in jobs:  # a loop over renders
         bpy.ops.wm.read_factory_settings(use_empty=True)
         sc = bpy.context.scene
         sc.world = bpy.data.worlds.new("World")  # the importer puts the dome light into the scene's world
@@ -212,9 +224,10 @@ def one_light_roots(shot_path, folder, preview_only=False):
     return roots
 
 
-def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP, shot_path=None):
+def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP, shot_path=None, spp_factor=None):
     """Both renderers, each light, two seeds: ``{"usdface": {light: (img1, img2)}, "cycles": ..., "blender": report}``;
-    the ellipsoid head's shot, or ``shot_path`` (a usdface shot, shown with the skin's preview material)."""
+    the ellipsoid head's shot, or ``shot_path`` (a usdface shot, shown with the skin's preview material);
+    ``spp_factor``: ``{light: k}``, k times ``spp`` for that light on both sides."""
     import json
 
     import OpenImageIO as oiio
@@ -227,7 +240,8 @@ def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP, shot_path=None):
         head = ellipsoid_head(folder / "head.usda")
         shot_path = shot.make_shot(head, folder / "shot.usda")
     roots = one_light_roots(shot_path, folder, preview_only)
-    jobs = [[str(roots[n]), str(folder / f"cycles_{n}_{seed}.exr"), seed] for n in LIGHTS for seed in (1, 2)]
+    spps = {n: spp * (spp_factor or {}).get(n, 1) for n in LIGHTS}
+    jobs = [[str(roots[n]), str(folder / f"cycles_{n}_{seed}.exr"), seed, spps[n]] for n in LIGHTS for seed in (1, 2)]
     script = folder / "cycles_portrait.py"
     script.write_text(PORTRAIT_SCRIPT)
     proc = subprocess.run([sys.executable, str(script), json.dumps(jobs), str(spp), str(res), str(res)],
@@ -238,7 +252,7 @@ def render_portrait(folder, res=PORTRAIT_RES, spp=PORTRAIT_SPP, shot_path=None):
     out = {"usdface": {}, "cycles": {}, "blender": report, "roots": roots}
     for n in LIGHTS:
         stage = st.open_stage(roots[n])
-        out["usdface"][n] = tuple(adapter.render_stage(stage, resolution=(res, res), spp=spp, seed=seed)[0]
+        out["usdface"][n] = tuple(adapter.render_stage(stage, resolution=(res, res), spp=spps[n], seed=seed)[0]
                                   for seed in (1, 2))
         out["cycles"][n] = tuple(read(folder / f"cycles_{n}_{seed}.exr") for seed in (1, 2))
     return out
@@ -314,6 +328,7 @@ def test_cycles_matches_the_portrait_per_light(portrait, name):
 
 
 FACE_RES = 80
+#: The rim light grazes the face, lighting a sliver a few pixels wide: 4 x the samples there, on both sides
 FACE_SPP = 256
 
 
@@ -331,7 +346,7 @@ def face_portrait(tmp_path_factory, blender):
     mat = run_stage("material", {}, d / "material.usda")
     root = run_stage("compose", {"layers": [mat.path, d / "geometry.usda"]}, d / "face.usda")
     shot = run_stage("shot", {"asset": root.path}, d / "shot.usda")
-    return render_portrait(d, FACE_RES, FACE_SPP, shot_path=shot.path)
+    return render_portrait(d, FACE_RES, FACE_SPP, shot_path=shot.path, spp_factor={"Rim": 4})
 
 
 @pytest.mark.parametrize("name", LIGHTS)
