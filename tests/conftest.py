@@ -84,3 +84,15 @@ else:
     settings.register_profile("nightly", max_examples=5000, deadline=None, suppress_health_check=_SLOW_OK,
                               print_blob=True)
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Keep each module that uses a module-scoped fixture on one xdist worker (``--dist loadgroup``, as
+    scripts/test.sh runs the suite): under plain ``--dist load`` the module's tests are spread over both
+    workers and each builds the fixture (a fitted face, a build) again."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None or item.get_closest_marker("xdist_group") is not None:
+            continue
+        if any(defs and defs[-1].scope == "module" for defs in info.name2fixturedefs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
