@@ -111,7 +111,8 @@ def _cmd_env(args) -> int:
     # keep what is already there after usdface's folder.
     folder = str(schema.PLUGIN_DIR)
     if args.shell == "fish":
-        print(f"set -gx PXR_PLUGINPATH_NAME {shlex.quote(folder)} $PXR_PLUGINPATH_NAME")
+        # --path: fish exports a list joined by ':' (without it, by spaces, which USD cannot split)
+        print(f"set -gx --path PXR_PLUGINPATH_NAME {shlex.quote(folder)} $PXR_PLUGINPATH_NAME")
     else:
         print(f"export PXR_PLUGINPATH_NAME={shlex.quote(folder)}${{PXR_PLUGINPATH_NAME:+{os.pathsep}$PXR_PLUGINPATH_NAME}}")
     return 0

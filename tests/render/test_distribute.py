@@ -14,7 +14,6 @@ import os
 import pathlib
 import subprocess
 import sys
-import threading
 
 from conftest import run_stage
 
@@ -98,7 +97,7 @@ def test_local_cluster_equals_serial(shot, tmp_path):
 
 
 class KillOnce(distributed.WorkerPlugin):
-    """A Dask worker plugin: the first worker to start the task ``*suffix`` dies 0.05 s into it (once: a marker
+    """A Dask worker plugin: the first worker to start the task ``*suffix`` dies as it starts it (once: a marker
     file); every start of that task is logged to ``marker.attempts``."""
 
     name = "usdface-test-kill-once"
@@ -115,7 +114,9 @@ class KillOnce(distributed.WorkerPlugin):
                 f.write(f"{os.getpid()}\n")
             if not os.path.exists(self.marker):
                 pathlib.Path(self.marker).write_text(str(os.getpid()))
-                threading.Timer(0.05, os._exit, (1,)).start()  # mid-render, as a crash would
+                # at once, in the transition to executing: always mid-task (a timer could fire after a small
+                # frame had finished and its result been fetched, and the frame would never run again)
+                os._exit(1)
 
 
 def test_worker_killed_mid_run_still_completes(shot, tmp_path):
@@ -204,3 +205,29 @@ def test_how_frames_are_distributed_is_not_part_of_the_key(shot, tmp_path):
                                 "spp": {"spp": SPP + 1}}.items()}
     assert keys["serial"] == keys["workers"] == keys["scheduler"]
     assert keys["spp"] != keys["serial"]
+
+
+def test_a_changed_weaker_layer_is_rendered_not_a_cached_stage(tmp_path):
+    """Found in review: a process kept the stage it opened keyed by the shot file's time stamp, so a long-lived
+    worker of a --scheduler cluster rendering again after the head layer under an unchanged shot layer
+    changed reused the old stage. The stage is now kept for one render (its FrameJob.run) only."""
+    from pxr import UsdGeom
+
+    from usdface.render import shot as shotmod
+    from usdface.render import stage as render_stage
+
+    head = _animated_head(tmp_path / "head.usda")
+    out = str(shotmod.make_shot(head, tmp_path / "shot.usda"))
+
+    def points(run):
+        usd = render_stage._opened(out, run)[0]
+        return np.asarray(UsdGeom.Mesh(usd.GetPrimAtPath("/Face/Skin/Head")).GetPointsAttr().Get())
+
+    first = points("render-1")
+    assert render_stage._opened(out, "render-1")[0] is render_stage._opened(out, "render-1")[0]  # one open a render
+    # the head layer changed by another process, as by the next build step on a shared filesystem
+    subprocess.run([sys.executable, "-c", "import sys, numpy as np; from pxr import Usd, UsdGeom; "
+                    "st = Usd.Stage.Open(sys.argv[1]); a = UsdGeom.Mesh(st.GetPrimAtPath('/Face/Skin/Head'))"
+                    ".GetPointsAttr(); a.Set(np.asarray(a.Get()) * 0.5); st.Save()", str(head)], check=True)
+    np.testing.assert_allclose(points("render-2"), first * 0.5, rtol=1e-6)
+    render_stage._OPENED.clear()

@@ -75,7 +75,7 @@ def test_lod_variants_own_the_purposes_and_visibility(skin):
         for name in ("purpose", "visibility"):
             assert layer.GetPropertyAtPath(f"{path}.{name}") is None
     want = {"full": {usdstage.RENDER: ("render", "inherited"), usdstage.PROXY: ("proxy", "inherited")},
-            "proxy": {usdstage.RENDER: ("default", "invisible"), usdstage.PROXY: ("render", "inherited")}}
+            "proxy": {usdstage.RENDER: ("default", "invisible"), usdstage.PROXY: ("default", "inherited")}}
     assert stage.GetPrimAtPath(usdstage.SKIN).GetVariantSet("lod").GetVariantSelection() == "full"
     for sel, meshes in want.items():
         _select(stage, usdstage.SKIN, "lod", sel)
@@ -152,3 +152,24 @@ def test_the_adapter_renders_the_mesh_the_lod_selects(skin):
         assert build.meshes[0][2] == len(mesh.GetFaceVertexCountsAttr().Get())
     assert counts == {"full": [usdstage.RENDER], "proxy": [usdstage.PROXY]}  # never both, never the guide
     _select(stage, usdstage.SKIN, "lod", "full")
+
+
+def test_the_material_layer_binds_the_skin_to_both_meshes(skin, tmp_path):
+    """Found in review: only the Mesh was bound, so usdview (which shows proxy purpose by default) showed an
+    unshaded proxy and ``lod=proxy`` rendered it with the fallback diffuse."""
+    from pxr import UsdShade
+
+    from conftest import run_stage
+    from usdface.render import adapter
+
+    skin["stage"].GetRootLayer().Export(str(tmp_path / "geometry.usda"))
+    run_stage("material", {}, tmp_path / "material.usda")
+    root = usdstage.compose_root(tmp_path / "face.usda", [tmp_path / "material.usda", tmp_path / "geometry.usda"])
+    stage = Usd.Stage.Open(str(root))
+    for path in (usdstage.RENDER, usdstage.PROXY):
+        bound, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(path)).ComputeBoundMaterial()
+        assert bound and str(bound.GetPath()) == "/Face/Looks/Skin", path
+    _select(stage, usdstage.SKIN, "lod", "proxy")
+    with pytest.warns(UserWarning):  # no camera, no light
+        build = adapter.build_scene(stage, resolution=(8, 8), spp=1)
+    assert [(m[0], m[3]) for m in build.meshes] == [(usdstage.PROXY, "lafortune")]

@@ -8,6 +8,7 @@ Blender (bpy 5.0.1) runs in a subprocess, as in tests/render/test_cycles.py: fac
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -76,7 +77,14 @@ def test_env_makes_schema_visible_to_plain_pxr(asset):
         assert "FaceMeshAPI" in seen[path]["schemas"], path
         assert seen[path]["defined"] == ["usdface:featureNames", "usdface:lipPairs", "usdface:meshRole"], path
     fish = run_cli("env", "--shell", "fish").stdout.strip()
-    assert fish.startswith("set -gx PXR_PLUGINPATH_NAME ") and first in fish
+    # --path: fish joins an exported list with ':' only for path variables (else with spaces, which USD
+    # would read as one folder name)
+    assert fish.startswith("set -gx --path PXR_PLUGINPATH_NAME ") and first in fish
+    if shutil.which("fish"):
+        got = subprocess.run(["fish", "-c", f"set -gx PXR_PLUGINPATH_NAME /elsewhere; {fish}; "
+                                            "python3 -c 'import os; print(os.environ[\"PXR_PLUGINPATH_NAME\"])'"],
+                             capture_output=True, text=True).stdout.strip()
+        assert got.split(os.pathsep) == [first, "/elsewhere"], got
 
 
 BLENDER = textwrap.dedent("""

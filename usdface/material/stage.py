@@ -45,7 +45,9 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
 
         UsdShade.Shader(stage.GetPrimAtPath(f"{material.SKIN_MATERIAL}/Lafortune")).GetInput("specular").Set(
             float(params.specular))
-    material.bind_material(stage.OverridePrim(usdstage.RENDER), mat)
+    # both skin meshes: usdview shows the proxy by default, and lod=proxy renders it
+    for path in (usdstage.RENDER, usdstage.PROXY):
+        material.bind_material(stage.OverridePrim(path), mat)
     return StageResult(layer=stage, metrics={"albedo": "measured rho_d" if albedo is None else list(albedo),
                                              "lobes": "measured skin (pbrt-v1 fit)"})
 

@@ -356,8 +356,10 @@ class MaterialResolver:
                     and float(clearcoat) == 0:
                 bsdf = {"type": "diffuse", "reflectance": _tex(diffuse, 3)}
                 kind = "diffuse"
-            elif _is_const(metallic) and float(metallic) == 0 and _is_const(clearcoat) and float(clearcoat) == 0:
-                # A dielectric: Blender/Cycles' Principled BSDF layering (see the module docstring).
+            elif _is_const(metallic) and float(metallic) == 0 and _is_const(clearcoat) and float(clearcoat) == 0 \
+                    and ior_v > 1.0:
+                # A dielectric: Blender/Cycles' Principled BSDF layering (see the module docstring); an ior
+                # below 1 (no outside-in Fresnel of a dense medium) stays with the principled BSDF below.
                 r = _scalar(roughness, 0.5, f"{shader.GetPath()}.roughness", self)
                 alpha = max(r * r, 1e-3)
                 bsdf = {"type": "cycleslayer", "eta": ior_v, "alpha": alpha,

@@ -137,21 +137,26 @@ class FrameJob:
     outputs: tuple
     first: bool = False
     threads: int = 0
+    run: str = ""
 
 
-#: The stage and mesh reader a process opened, kept for its next frames: {(path, mtime, size): (stage, reader)}.
+#: The stage and mesh reader a process opened, kept for the next frames of the same render:
+#: {(path, run): (stage, reader)}.
 _OPENED: dict = {}
 
 
-def _opened(source: str):
-    """The composed stage at ``source`` and a :class:`MeshReader` for it, opened once per process."""
+def _opened(source: str, run: str = ""):
+    """The composed stage at ``source`` and a :class:`MeshReader` for it, opened once per render (``run``).
+
+    Keyed by the render, not by the shot file's time stamp: a worker of a long-lived cluster (or a
+    script's process) must not reuse a stage whose weaker layers (material, geometry) changed since.
+    """
     import os
 
     from usdface.render import adapter
     from usdface.usd import stage as usdstage
 
-    st = os.stat(source)
-    key = (os.path.abspath(source), st.st_mtime_ns, st.st_size)
+    key = (os.path.abspath(source), run)
     if key not in _OPENED:
         _OPENED.clear()  # one stage at a time
         _OPENED[key] = (usdstage.open_stage(source), adapter.MeshReader(adapter.DEFAULT_LOOP_LEVEL, source))
@@ -178,7 +183,7 @@ def render_frame(job: FrameJob) -> dict:
         import drjit as dr
 
         dr.set_thread_count(job.threads)
-    usd, reader = _opened(job.source)
+    usd, reader = _opened(job.source, job.run)
     mi = adapter.mitsuba()
     build = adapter.build_scene(usd, job.time, camera=job.camera or None, resolution=job.resolution, spp=job.spp,
                                 integrator=job.integrator, max_depth=job.max_depth, source=job.source,
@@ -207,6 +212,7 @@ def render_frame(job: FrameJob) -> dict:
 def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResult:
     import os
     import sys
+    import time
 
     distributed = bool(params.workers or params.scheduler)
     # Workers of --scheduler run in folders of their own: they get absolute paths.
@@ -215,6 +221,7 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
     times = params.times()
     resolution = tuple(params.resolution) if params.resolution[0] else None
     threads = max(1, (os.cpu_count() or 1) // params.workers) if params.workers else 0
+    run = f"{os.getpid()}-{time.time_ns()}"  # this render: workers open the stage once for it
     jobs, labels = [], []
     for i, t in enumerate(times):
         key, png = ("main", "png") if i == 0 else (f"frame{i}", f"png{i}")
@@ -223,10 +230,10 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
         if png in output.products:
             outputs.append((here(output.temp(png)), "png"))
         jobs.append(FrameJob(source, t, params.camera, resolution, params.spp, params.integrator, params.max_depth,
-                             tuple(outputs), first=i == 0, threads=threads))
+                             tuple(outputs), first=i == 0, threads=threads, run=run))
         labels.append(f"frame {t:g}" if t is not None else "the frame")
     if not distributed:
-        _opened(source)  # open errors before any progress bar
+        _opened(source, run)  # open errors before any progress bar
     bar = None
     if len(times) > 1:
         from tqdm import tqdm

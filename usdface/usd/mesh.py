@@ -649,7 +649,8 @@ def write_lod_variants(stage) -> None:
     """The ``lod`` variant set on ``/Face/Skin`` and ``/Face/Skin/Mesh.proxyPrim`` -> ``/Face/Skin/Proxy``.
 
     ``full`` (selected): Mesh ``purpose = render``, Proxy ``purpose = proxy``; ``proxy``: Mesh
-    ``visibility = invisible``, Proxy ``purpose = render``. Purposes and visibility of the two meshes are
+    ``visibility = invisible``, Proxy ``purpose = default`` (shown by every viewer: usdview hides render
+    purpose by default, so ``render`` would show no skin there). Purposes and visibility of the two meshes are
     authored only inside the variants: a local opinion (LIVRPS) would beat every variant.
     """
     from pxr import Sdf, UsdGeom
@@ -664,7 +665,7 @@ def write_lod_variants(stage) -> None:
         vset.AddVariant(name)
     for name, mesh_purpose, mesh_vis, proxy_purpose in (
             ("full", UsdGeom.Tokens.render, None, UsdGeom.Tokens.proxy),
-            ("proxy", None, UsdGeom.Tokens.invisible, UsdGeom.Tokens.render)):
+            ("proxy", None, UsdGeom.Tokens.invisible, UsdGeom.Tokens.default_)):
         vset.SetVariantSelection(name)
         with vset.GetVariantEditContext():
             mesh = UsdGeom.Imageable(stage.GetPrimAtPath(usdstage.RENDER))
