@@ -223,8 +223,9 @@ def test_path_candidates_and_merge():
     np.testing.assert_array_equal(values, [[0, 0, 0], [0, 2, 0], [0, 0, 0], [-3, 0, 0]])  # noise kept out
 
 
-def _blender_like(path, points, faces, mpu=1.0):
-    """A stage shaped like Blender's export without Blender: metres, Z up, /root, the conversion on /root/Face."""
+def _blender_like(path, points, faces, mpu=1.0, face_matrix=None):
+    """A stage shaped like Blender's export without Blender: metres, Z up, /root, the conversion on /root/Face
+    (or ``face_matrix``, a 4x4 row-vector matrix, there: the conversion times a pose of /Face)."""
     from pxr import Gf, Vt
 
     st = Usd.Stage.CreateInMemory()
@@ -232,8 +233,11 @@ def _blender_like(path, points, faces, mpu=1.0):
     UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
     st.SetDefaultPrim(UsdGeom.Xform.Define(st, "/root").GetPrim())
     face = UsdGeom.Xform.Define(st, "/root/Face")
-    face.AddRotateXYZOp().Set(Gf.Vec3f(90, 0, 0))
-    face.AddScaleOp().Set(Gf.Vec3f(0.001 / mpu))
+    if face_matrix is None:
+        face.AddRotateXYZOp().Set(Gf.Vec3f(90, 0, 0))
+        face.AddScaleOp().Set(Gf.Vec3f(0.001 / mpu))
+    else:
+        face.AddTransformOp().Set(Gf.Matrix4d(*np.asarray(face_matrix, np.float64).tolist()))
     UsdGeom.Xform.Define(st, "/root/Face/Skin")
     UsdGeom.Xform.Define(st, "/root/Face/Skin/Mesh")
     m = UsdGeom.Mesh.Define(st, "/root/Face/Skin/Mesh/Mesh")
@@ -296,3 +300,121 @@ def test_round_trip_losses_are_warnings_exit_zero(asset, tmp_path):
     warns = _warnings(r)
     assert sum("lost FaceMeshAPI" in w for w in warns) == 2 and any("not guide" in w for w in warns), warns
     assert len(warns) == 3 and r.stdout.strip().endswith("0 errors, 3 warnings"), r.stdout
+
+
+def _geometry(path, level, proxy_level=None, proxy_normals=False):
+    """A geometry layer of the base mesh at ``level`` (with the proxy at ``proxy_level``, its vertex normals
+    authored when ``proxy_normals``): the rest render points (V, 3) and faces (T, 3)."""
+    from pxr import Vt
+
+    from usdface.geometry.query import vertex_normals
+
+    st = S.new_stage()
+    M.write_skin(st, basemesh.load_base_mesh(), level, proxy_level=proxy_level)
+    if proxy_normals:
+        proxy = UsdGeom.Mesh(st.GetPrimAtPath(S.PROXY))
+        pp = np.asarray(proxy.GetPointsAttr().Get(), np.float64)
+        pf = np.asarray(proxy.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+        proxy.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(vertex_normals(pp, pf).astype(np.float32)))
+        proxy.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    S.save_atomic(st, path)
+    mesh = UsdGeom.Mesh(st.GetPrimAtPath(S.RENDER))
+    return (np.asarray(mesh.GetPointsAttr().Get(), np.float64),
+            np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3))
+
+
+def test_edit_moves_the_proxy_with_the_render_mesh(tmp_path):
+    from usdface.geometry.query import vertex_normals
+
+    points, faces = _geometry(tmp_path / "geometry.usda", 2, proxy_level=1, proxy_normals=True)
+    before = _points(tmp_path / "geometry.usda", S.PROXY)
+    n_proxy = len(before)
+    assert n_proxy == 870 and len(points) > n_proxy
+    np.testing.assert_array_equal(before, points[:n_proxy].astype(np.float32))  # the shared vertices
+    moved = points.copy()
+    shared, fine_only = [3, 400, 869], [870, len(points) - 1]
+    delta = np.array([[1.0, 2.0, 3.0], [0.0, -4.0, 0.0], [0.5, 0.0, -0.25], [2.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    moved[shared + fine_only] += delta
+    _blender_like(tmp_path / "export.usda", moved, faces)  # Blender's default: no proxy in the export
+    r = run_cli("edit", tmp_path / "export.usda", "--asset", tmp_path / "geometry.usda", "-o", tmp_path / "edit.usda")
+    assert r.returncode == 0, r.stderr
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "edit.usda"))
+    spec = layer.GetPrimAtPath(Sdf.Path(S.PROXY))
+    assert spec.specifier == Sdf.SpecifierOver and sorted(spec.properties.keys()) == ["extent", "normals", "points"]
+    metrics = S.get_provenance(layer)["metrics"]["meshes"]
+    assert metrics[S.RENDER]["vertices_moved"] == 5 and metrics[S.PROXY]["vertices_moved"] == 3
+    root = S.compose_root(tmp_path / "face.usda", [tmp_path / "edit.usda", tmp_path / "geometry.usda"])
+    after = _points(root, S.PROXY)
+    # the shared vertices move exactly as the render mesh's; a move of a finer vertex alone leaves the proxy
+    np.testing.assert_array_equal(np.flatnonzero(np.abs(after - before).max(axis=1) > 0), shared)
+    np.testing.assert_allclose(after[shared] - before[shared], delta[:3], atol=1e-4)
+    np.testing.assert_allclose(after, _points(root, S.RENDER)[:n_proxy], atol=0)
+    stage = Usd.Stage.Open(str(root))
+    proxy = UsdGeom.Mesh(stage.GetPrimAtPath(S.PROXY))
+    extent = np.asarray(proxy.GetExtentAttr().Get(), np.float64)
+    np.testing.assert_allclose(extent, [after.min(axis=0), after.max(axis=0)], atol=1e-6)
+    # normals: recomputed around the moved vertices (area-weighted, as authored), kept elsewhere
+    pf = np.asarray(proxy.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    normals = np.asarray(proxy.GetNormalsAttr().Get(), np.float64)
+    np.testing.assert_allclose(normals, vertex_normals(after, pf), atol=1e-5)
+    near = np.unique(pf[np.isin(pf, shared).any(axis=1)])
+    rest_normals = vertex_normals(before, pf)
+    assert np.abs(normals[near] - rest_normals[near]).max() > 1e-2
+    far = np.setdiff1d(np.arange(n_proxy), near)
+    np.testing.assert_allclose(normals[far], rest_normals[far], atol=1e-6)
+    assert metrics[S.PROXY]["normals_changed"] == len(near)
+
+
+def _quat(angle_deg, axis):
+    from pxr import Gf
+
+    a = np.radians(angle_deg) / 2
+    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    return Gf.Quatd(float(np.cos(a)), *map(float, np.sin(a) * axis))
+
+
+def test_edit_of_an_animated_face_compares_at_no_frame(tmp_path):
+    """/Face's pose time-sampled (as the head layer does), the export made at frame 3: only moved vertices."""
+    from pxr import Gf
+
+    from usdface.edit import match
+
+    points, faces = _geometry(tmp_path / "geometry.usda", 1)
+    head = Usd.Stage.CreateInMemory()
+    S.set_stage_metadata(head)
+    face = UsdGeom.Xformable(head.OverridePrim(S.FACE))
+    translate = face.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
+    orient = face.AddOrientOp(UsdGeom.XformOp.PrecisionDouble)
+    for t, shift, angle in ((0.0, (0.0, 0.0, 0.0), 0.0), (5.0, (20.0, -10.0, 40.0), 30.0)):
+        translate.Set(Gf.Vec3d(*shift), t)
+        orient.Set(_quat(angle, (0.3, 1.0, 0.2)), t)
+    head.GetRootLayer().Export(str(tmp_path / "head.usda"))
+    root = S.compose_root(tmp_path / "face.usda", [tmp_path / "head.usda", tmp_path / "geometry.usda"])
+    stage = Usd.Stage.Open(str(root))
+    pose = {t: np.array(UsdGeom.Xformable(stage.GetPrimAtPath(S.FACE)).ComputeLocalToWorldTransform(t))
+            for t in (0.0, 3.0)}
+    assert np.abs(pose[3.0] - pose[0.0]).max() > 1.0
+    # Blender at frame 3: /root/Face = /Face's pose there times the import conversion (mm, Y up -> m, Z up)
+    to_asset = np.eye(4)
+    to_asset[:3, :3] = 1000.0 * match.Z_UP_TO_Y_UP
+    moved = points.copy()
+    moved[[3, 400]] += [[1.0, 2.0, 3.0], [0.0, -4.0, 0.0]]
+    _blender_like(tmp_path / "f3.usda", moved, faces, face_matrix=pose[3.0] @ np.linalg.inv(to_asset))
+    r = run_cli("edit", tmp_path / "f3.usda", "--asset", root, "-o", tmp_path / "edit.usda")
+    assert r.returncode == 0, r.stderr
+    metrics = S.get_provenance(Sdf.Layer.FindOrOpen(str(tmp_path / "edit.usda")))["metrics"]["meshes"]
+    assert metrics[S.RENDER]["vertices_moved"] == 2 and set(metrics) == {S.RENDER}
+    after = _points(S.compose_root(tmp_path / "e.usda", [tmp_path / "edit.usda", root]), S.RENDER)
+    np.testing.assert_array_equal(np.flatnonzero(np.abs(after - points).max(axis=1) > 0), [3, 400])
+    np.testing.assert_allclose(after, moved, atol=2e-4)
+    # an animated transform below /Face (here the mesh's own; /Face/Skin is a Scope) cannot be compared: refused
+    skin = Usd.Stage.CreateInMemory()
+    S.set_stage_metadata(skin)
+    op = UsdGeom.Xformable(skin.OverridePrim(S.RENDER)).AddTranslateOp()
+    for t in (0.0, 5.0):
+        op.Set(Gf.Vec3d(t, 0.0, 0.0), t)
+    skin.GetRootLayer().Export(str(tmp_path / "skin.usda"))
+    root2 = S.compose_root(tmp_path / "face2.usda", [tmp_path / "skin.usda", tmp_path / "geometry.usda"])
+    r = run_cli("edit", tmp_path / "f3.usda", "--asset", root2, "-o", tmp_path / "e2.usda")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "/Face/Skin/Mesh's transform is time-sampled below /Face" in r.stderr and not (tmp_path / "e2.usda").exists()

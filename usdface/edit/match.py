@@ -75,3 +75,44 @@ def merge_changes(old, new, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     values = old.copy()
     values[changed] = new[changed]
     return values, changed
+
+
+def carry_to_proxy(rest, edited, proxy_rest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The proxy's points under an edit of the render mesh: ``proxy_rest`` (P, 3) plus the render mesh's
+    displacement ``edited - rest`` (V, 3) at each proxy vertex's nearest render-mesh rest vertex.
+
+    A proxy vertex the render mesh shares (a refinement keeps the coarser vertices first, at the same
+    point) moves exactly as its render vertex; the others take their nearest one's move (as the
+    motion stage maps the proxy to the skin).
+
+    Returns
+    -------
+    (points (P, 3) float64, moved (M,) int64 proxy vertices that moved, nearest (P,) int64)
+    """
+    from scipy.spatial import cKDTree
+
+    rest = np.asarray(rest, np.float64)
+    proxy_rest = np.asarray(proxy_rest, np.float64)
+    nearest = cKDTree(rest).query(proxy_rest)[1].astype(np.int64)
+    move = np.asarray(edited, np.float64)[nearest] - rest[nearest]
+    moved = np.flatnonzero(np.any(move != 0.0, axis=1))
+    points = proxy_rest.copy()
+    points[moved] += move[moved]
+    return points, moved, nearest
+
+
+def renormal(points, faces, normals, moved) -> tuple[np.ndarray, np.ndarray]:
+    """``normals`` (V, 3) with the rows of the vertices of every triangle ``faces`` (T, 3) that touches a
+    ``moved`` vertex replaced by the area-weighted vertex normals of ``points`` (V, 3); the others kept.
+
+    Returns (normals (V, 3) float64, changed (K,) int64 vertex indices).
+    """
+    from usdface.geometry.query import vertex_normals
+
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    hit = np.zeros(len(points), bool)
+    hit[np.asarray(moved, np.int64)] = True
+    changed = np.unique(faces[hit[faces].any(axis=1)])
+    out = np.asarray(normals, np.float64).copy()
+    out[changed] = vertex_normals(points, faces)[changed]
+    return out, changed

@@ -13,7 +13,11 @@ vertices and everything else (schema, creases, shaders) still comes from usdface
 Only moved vertices carry over: a mesh whose vertex count or faces differ (vertices added or
 removed, re-triangulated, reordered) is refused with one line, as is an edit of a mesh whose
 points are time-sampled (a default value in a stronger layer would hold the animation still).
-Object transforms made in the DCC tool are baked into the points.
+Object transforms made in the DCC tool are baked into the points. Transforms compare relative to the
+component root (``/Face`` in the asset, ``/root/Face`` in Blender's export), so a time-sampled ``/Face``
+(the head layer's pose, exported by Blender at a frame of its own) is not taken for an edit; a time-sampled
+transform below ``/Face`` is refused. The proxy (``/Face/Skin/Proxy``, which Blender does not import and
+usdview shows) follows an edit of the render mesh: each proxy vertex moves as its nearest render vertex.
 """
 
 from __future__ import annotations
@@ -37,11 +41,66 @@ class Params:
                                 "changed) or 'keep' (usdface's)", choices=("blender", "keep"))
 
 
-def _matrix(prim):
+def _matrix(prim, time=None):
+    """The prim's 4x4 row-vector local-to-world matrix at ``time`` (default: its stage's earliest time)."""
+    import numpy as np
+    from pxr import Usd, UsdGeom
+
+    time = Usd.TimeCode.EarliestTime() if time is None else time
+    return np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time), np.float64)
+
+
+def _component_root(prim):
+    """The prim's ancestor just below the pseudo-root (``/Face`` for ``/Face/Skin/Mesh``)."""
+    while prim.GetParent() and not prim.GetParent().IsPseudoRoot():
+        prim = prim.GetParent()
+    return prim
+
+
+def _varying_below(prim, top):
+    """The first of ``prim`` and its ancestors below ``top`` whose transform is time-sampled, or None."""
+    from pxr import UsdGeom
+
+    while prim and prim != top and not prim.IsPseudoRoot():
+        if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).TransformMightBeTimeVarying():
+            return prim
+        prim = prim.GetParent()
+    return None
+
+
+def _scale(matrix):
+    """The uniform scale of a 4x4 matrix's linear part (cube root of its determinant)."""
+    import numpy as np
+
+    return float(np.cbrt(np.linalg.det(np.asarray(matrix, np.float64)[:3, :3])))
+
+
+def _root_map(export_stage, asset_stage, asset_root, export_root, to_asset, source):
+    """The 4x4 row-vector matrix from the export's component root's frame (``/root/Face``) to the asset's (``/Face``).
+
+    ``/Face`` still: the export root's world, carried into the asset's world by ``to_asset`` (units, up axis),
+    times the inverse of the asset root's world, so an object transform given the whole face in the DCC tool
+    is baked into the points as before. ``/Face`` time-sampled (the head layer's pose): the DCC tool exported
+    it at a frame of its own, unknown here; Blender authors that pose with its import conversion (0.001, a
+    turn about X) on ``/root/Face``, so the two root frames are the same frame (the identity), provided the
+    export root's scale carried by ``to_asset`` is the asset root's; refused otherwise.
+    """
     import numpy as np
     from pxr import UsdGeom
 
-    return np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(0.0), np.float64)
+    from usdface.errors import UsdFaceError
+
+    e = _matrix(export_root) if export_root else np.eye(4)
+    a = _matrix(asset_root)
+    if not UsdGeom.Xformable(asset_root).TransformMightBeTimeVarying():
+        return e @ to_asset @ np.linalg.inv(a)
+    se, sa = _scale(e @ to_asset), _scale(a)
+    if not np.isclose(se, sa, rtol=1e-5, atol=0.0):
+        raise UsdFaceError(f"{asset_root.GetPath()}'s transform is time-sampled and the export's "
+                           f"{export_root.GetPath() if export_root else 'root'} is not its frame (scale {se:g} "
+                           f"against {sa:g}): the frame it was exported at is unknown; give --asset the asset "
+                           f"without its animated layer", source)
+    return np.eye(4)
 
 
 def _to_asset(export_stage, asset_stage):
@@ -89,6 +148,47 @@ def _pair(export_prim, asset_stage, asset_meshes, root, taken):
     return same[0] if len(same) == 1 else None
 
 
+def _carry_to_proxy(layer_stage, pmesh, render_prim, rest, edited, source, notes) -> dict:
+    """Author the over of the asset's proxy ``pmesh`` under an edit of the render mesh (``rest`` -> ``edited``,
+    (V, 3) in the render mesh's frame): points and extent (:func:`usdface.edit.match.carry_to_proxy`), and the
+    normals of the vertices around the moved ones recomputed where the proxy authors vertex normals."""
+    import numpy as np
+    from pxr import Gf, UsdGeom, Vt
+
+    from usdface.edit import match
+    from usdface.errors import UsdFaceError
+    from usdface.usd import mesh as usdmesh
+
+    ppath = str(pmesh.GetPath())
+    if pmesh.GetPointsAttr().GetNumTimeSamples():
+        raise UsdFaceError(f"{ppath}'s points are time-sampled (motion): the edit's points would hold them "
+                           f"still; give --asset the rest asset (its layers without the motion layer)", source)
+    points, counts, idx = usdmesh.read_polygons(pmesh, source=source)
+    # proxy local -> render local and back (both below /Face/Skin: the identity in usdface's layers)
+    to_render = _matrix(pmesh.GetPrim()) @ np.linalg.inv(_matrix(render_prim))
+    carried, moved, _ = match.carry_to_proxy(rest, edited, match.transform_points(points, to_render))
+    new = points.copy()
+    new[moved] = match.transform_points(carried[moved], np.linalg.inv(to_render))
+    figures = {"vertices_moved": int(len(moved))}
+    if not len(moved):
+        return figures
+    over = UsdGeom.Mesh(layer_stage.OverridePrim(ppath))
+    over.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(new.astype(np.float32)))
+    lo, hi = new.min(axis=0), new.max(axis=0)
+    over.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    normals = pmesh.GetNormalsAttr().Get()
+    if normals is not None:
+        normals = np.asarray(normals, np.float64)
+        if (pmesh.GetNormalsInterpolation() == UsdGeom.Tokens.vertex and normals.shape == points.shape
+                and np.all(counts == 3)):
+            normals, changed = match.renormal(new, idx, normals, moved)
+            over.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)))
+            figures["normals_changed"] = int(len(changed))
+        else:
+            notes.append(f"{ppath}: its normals ({pmesh.GetNormalsInterpolation()}) were not recomputed")
+    return figures
+
+
 def _run(inputs: dict, output: Output, params: Params) -> StageResult:
     import numpy as np
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -110,6 +210,7 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
     usdstage.set_stage_metadata(layer_stage)
     layer_stage.SetDefaultPrim(layer_stage.OverridePrim(usdstage.FACE))
     taken, metrics, notes, unmatched = set(), {}, [], []
+    render_edit = None
     for eprim in (p for p in export_stage.Traverse() if p.IsA(UsdGeom.Mesh)):
         aprim = _pair(eprim, asset_stage, asset_meshes, root, taken)
         if aprim is None:
@@ -129,8 +230,19 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
         if amesh.GetPointsAttr().GetNumTimeSamples():
             raise UsdFaceError(f"{apath}'s points are time-sampled (motion): the edit's points would hold them "
                                f"still; give --asset the rest asset (its layers without the motion layer)", asset_path)
-        # export mesh local -> export world -> asset world -> asset mesh local
-        m = _matrix(eprim) @ to_asset @ np.linalg.inv(_matrix(aprim))
+        # export mesh local -> export component root (/root/Face) -> asset component root (/Face) -> asset
+        # mesh local: relative to the roots, so a time-sampled /Face (the head layer) compares at no frame
+        aroot = _component_root(aprim)
+        varying = _varying_below(aprim, aroot)
+        if varying:
+            raise UsdFaceError(f"{varying.GetPath()}'s transform is time-sampled below {aroot.GetPath()}: the "
+                               f"frame the export was made at is unknown; give --asset the asset without its "
+                               f"animated layer", asset_path)
+        eroot = export_stage.GetPrimAtPath(f"/{root}{aroot.GetPath()}" if root else str(aroot.GetPath()))
+        eroot = eroot if eroot and eroot.IsA(UsdGeom.Xformable) else None
+        rel_e = _matrix(eprim) @ (np.linalg.inv(_matrix(eroot)) if eroot else np.eye(4))
+        rel_a = _matrix(aprim) @ np.linalg.inv(_matrix(aroot))
+        m = rel_e @ _root_map(export_stage, asset_stage, aroot, eroot, to_asset, export_path) @ np.linalg.inv(rel_a)
         # Blender's import and export conversions cancel to within float precision (0.0009999999 * 1000):
         # taken as the identity, the export's points arrive as Blender wrote them.
         m = np.eye(4) if np.allclose(m, np.eye(4), rtol=0.0, atol=1e-6) else m
@@ -177,10 +289,19 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
                     pv.SetIndices(Vt.IntArray.FromNumpy(np.arange(len(st), dtype=np.int32)))
                 figures["uv_corners_changed"] = int(len(changed))
         metrics[apath] = figures
+        if apath == usdstage.RENDER and len(moved):
+            render_edit = (aprim, apoints, new_points)
     if not metrics:
         raise UsdFaceError(f"none of its meshes matches a mesh of {asset_path} (by path or faces)", export_path)
     if unmatched:
         notes.append(f"meshes of the export with no usdface counterpart, not carried over: {', '.join(unmatched)}")
+    proxy = asset_stage.GetPrimAtPath(usdstage.PROXY)
+    if render_edit and proxy and proxy.IsA(UsdGeom.Mesh) and usdstage.PROXY not in taken:
+        # Blender does not import the proxy (purpose proxy), and usdview shows it: it follows the render mesh
+        metrics[usdstage.PROXY] = _carry_to_proxy(layer_stage, UsdGeom.Mesh(proxy), *render_edit, asset_path, notes)
+        taken.add(usdstage.PROXY)
+        notes.append(f"{usdstage.PROXY}: not in the export; moved with {usdstage.RENDER} "
+                     f"(each vertex as its nearest render-mesh vertex)")
     missing = [str(p.GetPath()) for p in asset_meshes if str(p.GetPath()) not in taken]
     if missing:
         notes.append(f"meshes of the asset the export lacks, left as they are: {', '.join(missing)}")
