@@ -4,8 +4,9 @@
 
 Each subject goes through the same stages as ``usdface build pipelines/sample.toml`` (subject, fit,
 material, compose), each into its own folder, so every asset keeps its own root layer
-(``subject_N/face.usda``). A scene layer then references both assets (each under its own prim,
-moved apart), and one shot layer frames and lights the pair; the picture is rendered from it.
+(``subject_N/face.usda``). A scene layer then references both assets (each under its own parent prim,
+which moves it apart: the face's own transform is its head motion), and one shot layer frames and
+lights the pair; the picture is rendered from it.
 Every stage runs through :func:`usdface.run_stage`, which checks, commits and records provenance
 exactly as the command line does, and skips nothing (use :func:`usdface.build` for incremental
 builds of a recipe).
@@ -33,7 +34,8 @@ def fit_subject(folder: pathlib.Path, seed: int, log=print) -> pathlib.Path:
 
 
 def scene_layer(path: pathlib.Path, assets: list[pathlib.Path], spacing_mm: float = 180.0) -> pathlib.Path:
-    """A layer that references each asset under ``/Face/Subject_<i>`` (``/Face`` an assembly), side by side along X."""
+    """A layer that references each asset at ``/Face/Subject_<i>/Face`` (``/Face`` an assembly), side by side along
+    X: ``/Face/Subject_<i>``, a group model, carries the placement, so each face keeps its head motion."""
     import os
 
     from pxr import Kind, Sdf, Usd, UsdGeom
@@ -44,10 +46,14 @@ def scene_layer(path: pathlib.Path, assets: list[pathlib.Path], spacing_mm: floa
     # an assembly of component models: pipelines walking the model hierarchy find each subject
     Usd.ModelAPI(stage.GetPrimAtPath(usdstage.FACE)).SetKind(Kind.Tokens.assembly)
     for i, asset in enumerate(assets):
-        prim = UsdGeom.Xform.Define(stage, f"/Face/Subject_{i}")
-        UsdGeom.Xformable(prim).AddTranslateOp().Set(((i - (len(assets) - 1) / 2) * spacing_mm, 0.0, 0.0))
+        # placed through a parent Xform (a group model): the face's own /Face transform is its head motion,
+        # which ops on the referencing prim would override (usdface check warns about that)
+        place = UsdGeom.Xform.Define(stage, f"/Face/Subject_{i}")
+        Usd.ModelAPI(place.GetPrim()).SetKind(Kind.Tokens.group)
+        place.AddTranslateOp().Set(((i - (len(assets) - 1) / 2) * spacing_mm, 0.0, 0.0))
+        prim = stage.DefinePrim(f"/Face/Subject_{i}/Face")
         rel = "./" + os.path.relpath(asset, path.parent).replace(os.sep, "/")
-        prim.GetPrim().GetReferences().AddReference(Sdf.Reference(rel))
+        prim.GetReferences().AddReference(Sdf.Reference(rel))
     usdstage.set_provenance(stage, "example.scene", {"spacing_mm": spacing_mm},
                             {f"asset{i}": a for i, a in enumerate(assets)})
     return usdstage.save_atomic(stage, path)

@@ -78,6 +78,12 @@ def test_the_root_with_its_payload_composes_as_every_layer_sublayered(reference,
 
     values = assert_same_composition(reference / "face.usda", tmp_path)
     assert len(values["/Face/Skin/Mesh.points"]) == 30 and "/Capture/Camera.focalLength" in values
+    from pxr import Sdf
+
+    # the albedo layer, the strongest, is heavy (its face-varying displayColor overs): every layer, in the
+    # recipe's order, goes into the payload
+    root, payload = (Sdf.Layer.FindOrOpen(str(reference / n)) for n in ("face.usda", "face.payload.usda"))
+    assert list(root.subLayerPaths) == [] and list(payload.subLayerPaths)[:2] == ["./albedo.usda", "./material.usda"]
     stage = Usd.Stage.Open(str(reference / "face.usda"), Usd.Stage.LoadNone)
     assert [p.GetPath() for p in stage.Traverse(Usd.PrimIsModel)] == ["/Face"]
     assert Usd.ModelAPI(stage.GetPrimAtPath("/Face")).GetKind() == Kind.Tokens.component
@@ -176,7 +182,8 @@ def test_python_example_builds_a_layered_asset(tmp_path):
     meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and p.GetName() == "Mesh"]
     assert len(meshes) == 2  # both subjects' render meshes, composed through references
     models = [str(p.GetPath()) for p in stage.Traverse(Usd.PrimIsModel) if Usd.ModelAPI(p).GetKind() == "component"]
-    assert models == ["/Face/Subject_0", "/Face/Subject_1"]  # the scene is an assembly of the two face models
+    assert models == ["/Face/Subject_0/Face", "/Face/Subject_1/Face"]  # the scene is an assembly of the two face models
+    assert not [p for p in validate.check_file(out / "scene.usda") if "head motion" in p.message]
     assert (out / "pair.exr").is_file() and (out / "pair.png").is_file()
 
 

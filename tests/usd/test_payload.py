@@ -95,7 +95,9 @@ def test_heavy_layers_go_behind_a_payload_in_their_order(layers, tmp_path):
     assert values["/Face.xformOp:translate"][0][0] == pytest.approx(30.0)  # the head's take, 0.5 s later
     assert "/Capture/Camera.focalLength" in values
     stage = S.open_stage(root_path)
-    assert [p for p in validate.check_stage(stage) if p.severity == validate.ERROR] == []
+    problems = validate.check_stage(stage)
+    assert [p for p in problems if p.severity == validate.ERROR] == []
+    assert not [p for p in problems if "head motion" in p.message]  # the face's own head motion is no override
     # unloaded: the model and the light layers' opinions; no mesh, no camera, no head motion
     stage = Usd.Stage.Open(str(root_path), Usd.Stage.LoadNone)
     assert Usd.ModelAPI(stage.GetPrimAtPath("/Face")).GetKind() == Kind.Tokens.component
@@ -141,29 +143,97 @@ def test_check_says_when_looks_is_not_a_scope(tmp_path, cli):
     assert r.returncode != 0 and "/Face/Looks" in r.stdout + r.stderr
 
 
+def _scene(tmp_path, place_on_parent=True):
+    """An assembly ``/World`` of two faces (the fixture's asset, whose head layer animates ``/Face``'s
+    translate), placed through a parent Xform (``/World/<name>`` a translated group model, ``/World/<name>/Face``
+    referencing face.usda), or (``place_on_parent=False``) with a translate op on the referencing prim."""
+    path = tmp_path / ("scene.usda" if place_on_parent else "old_scene.usda")
+    scene = Usd.Stage.CreateNew(str(path), Usd.Stage.LoadNone)
+    UsdGeom.SetStageMetersPerUnit(scene, 0.001)
+    scene.SetTimeCodesPerSecond(60)  # the asset's rate: a reference maps time codes by the ratio of the rates
+    world = UsdGeom.Xform.Define(scene, "/World")
+    Usd.ModelAPI(world.GetPrim()).SetKind(Kind.Tokens.assembly)
+    for name, x in PLACES.items():
+        parent = UsdGeom.Xform.Define(scene, f"/World/{name}")
+        if place_on_parent:  # a group model: the model hierarchy stays contiguous down to the component
+            Usd.ModelAPI(parent.GetPrim()).SetKind(Kind.Tokens.group)
+        face = UsdGeom.Xform.Define(scene, f"/World/{name}/Face") if place_on_parent else parent
+        face.GetPrim().GetReferences().AddReference("./asset/face.usda")
+        (parent if place_on_parent else face).AddTranslateOp().Set((x, 0.0, 0.0))
+    scene.GetRootLayer().Save()
+    return path
+
+
+PLACES = {"Alice": -200.0, "Bob": 200.0}
+
+
 def test_assembly_of_two_faces_finds_two_component_models_and_loads_meshes_on_demand(layers, tmp_path):
     d = layers[0].parent
     S.compose_root(d / "face.usda", layers)
-    scene = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"), Usd.Stage.LoadNone)
-    UsdGeom.SetStageMetersPerUnit(scene, 0.001)
-    world = UsdGeom.Xform.Define(scene, "/World")
-    Usd.ModelAPI(world.GetPrim()).SetKind(Kind.Tokens.assembly)
-    for name, x in (("Alice", -200.0), ("Bob", 200.0)):
-        face = UsdGeom.Xform.Define(scene, f"/World/{name}")
-        face.GetPrim().GetReferences().AddReference("./asset/face.usda")
-        face.AddTranslateOp().Set((x, 0.0, 0.0))
-    scene.GetRootLayer().Save()
-    stage = Usd.Stage.Open(str(tmp_path / "scene.usda"), Usd.Stage.LoadNone)
+    stage = Usd.Stage.Open(str(_scene(tmp_path)), Usd.Stage.LoadNone)
     models = [p for p in stage.Traverse(Usd.PrimIsModel) if Usd.ModelAPI(p).GetKind() == Kind.Tokens.component]
-    assert [str(p.GetPath()) for p in models] == ["/World/Alice", "/World/Bob"]
+    assert [str(p.GetPath()) for p in models] == ["/World/Alice/Face", "/World/Bob/Face"]
     assert all(p.GetAssetInfo()["name"] == "face" for p in models)
     meshes = lambda: [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]  # noqa: E731
     assert meshes() == [] and all(p.HasPayload() for p in models)
-    stage.Load("/World/Alice")
-    assert meshes() == ["/World/Alice/Skin/Mesh"]
+    stage.Load("/World/Alice/Face")
+    assert meshes() == ["/World/Alice/Face/Skin/Mesh"]
     stage.Load()
-    assert meshes() == ["/World/Alice/Skin/Mesh", "/World/Bob/Skin/Mesh"]
-    assert len(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Bob/Skin/Mesh")).GetPointsAttr().GetTimeSamples()) == 5
+    assert meshes() == ["/World/Alice/Face/Skin/Mesh", "/World/Bob/Face/Skin/Mesh"]
+    assert len(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Bob/Face/Skin/Mesh")).GetPointsAttr().GetTimeSamples()) == 5
+
+
+def test_an_assembly_keeps_each_faces_head_motion(layers, tmp_path):
+    """World position of a skin vertex in each instance = placement + the head's translate (t, 0, 0) at root
+    time t (the fixture's head layer) + the vertex (the asset's own points at t); the old placement (a
+    translate op on the referencing prim) drops the head motion, and usdface check says so."""
+    d = layers[0].parent
+    S.compose_root(d / "face.usda", layers)
+    asset = Usd.Stage.Open(str(d / "face.usda"))
+    stage = Usd.Stage.Open(str(_scene(tmp_path)))
+    cache = lambda t: UsdGeom.XformCache(t)  # noqa: E731
+    for name, x in PLACES.items():
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/World/{name}/Face/Skin/Mesh"))
+        for t in (0.0, 2.0):
+            local = asset.GetPrimAtPath("/Face/Skin/Mesh").GetAttribute("points").Get(t)[1]
+            world = cache(t).GetLocalToWorldTransform(mesh.GetPrim()).Transform(mesh.GetPointsAttr().Get(t)[1])
+            assert tuple(world) == pytest.approx((x + t + local[0], local[1], local[2]), abs=1e-5)
+    assert not [p for p in validate.check_stage(stage) if "head motion" in p.message]
+    # the defect this guards against: the referencing prim's own xformOpOrder hides /Face's head motion
+    stage = Usd.Stage.Open(str(_scene(tmp_path, place_on_parent=False)))
+    mesh = stage.GetPrimAtPath("/World/Alice/Skin/Mesh")
+    world = UsdGeom.XformCache(2.0).GetLocalToWorldTransform(mesh)
+    assert world.ExtractTranslation()[0] == pytest.approx(-200.0)  # no head motion: x + 0, not x + 2
+    found = [p for p in validate.check_stage(stage) if "head motion" in p.message]
+    assert [(p.severity, p.where) for p in found] == [(validate.WARNING, "/World/Alice"),
+                                                       (validate.WARNING, "/World/Bob")]
+    assert "xformOp:translate" in found[0].message and "parent prim" in found[0].message
+
+
+def test_heavy_array_overs_go_behind_the_payload(tmp_path):
+    """An over (inside a variant, as the albedo layer's displayColor) of an array longer than 4096 elements,
+    as a default or a time sample, makes a layer heavy; 4096 elements do not."""
+    import numpy as np
+    from pxr import Vt
+
+    held = []  # the stages, so that their layers stay alive
+
+    def layer(n, sampled=False):
+        stage = S.new_stage()
+        held.append(stage)
+        prim = stage.OverridePrim("/Face/Skin/Mesh")
+        vs = prim.GetVariantSets().AddVariantSet("displayColor")
+        vs.AddVariant("skin")
+        vs.SetVariantSelection("skin")
+        with vs.GetVariantEditContext():
+            attr = prim.CreateAttribute("primvars:displayColor", Sdf.ValueTypeNames.Color3fArray)
+            value = Vt.Vec3fArray.FromNumpy(np.full((n, 3), 0.5, np.float32))
+            attr.Set(value, 1.0) if sampled else attr.Set(value)
+            prim.CreateAttribute("note", Sdf.ValueTypeNames.String).Set("x" * 10000)  # not an array
+        return stage.GetRootLayer()
+
+    assert [S.is_heavy(layer(n)) for n in (4096, 4097)] == [False, True]
+    assert [S.is_heavy(layer(n, sampled=True)) for n in (4096, 4097)] == [False, True]
 
 
 @pytest.mark.parametrize("which", ["face.payload.usda", "geometry.usdc"])

@@ -219,26 +219,55 @@ def take_placement(takes: Sequence[dict | None], fps: float | None, offsets_s: S
 HEAVY_TYPES = frozenset({"Mesh", "BasisCurves", "Points", "NurbsPatch", "NurbsCurves", "TetMesh"})
 
 
+#: An array-valued attribute default or time sample longer than this makes a layer heavy (a face-varying
+#: colour primvar of the render mesh: ~13.5k colours and ~80k indices at level 3; a transform or an eye's
+#: rotation is a handful of values).
+HEAVY_ARRAY_LENGTH = 4096
+
+
 def is_heavy(layer) -> bool:
     """Whether a layer belongs behind the root's payload: it has a prim spec of a geometry type
     (:data:`HEAVY_TYPES`: the fit's and the eyes' meshes), time samples of ``points`` (the motion
-    layer's skin) or value clips. Materials, overs of textures, transforms and eye rotations are light."""
+    layer's skin), value clips, or an array-valued attribute (inside variants too) whose default or a
+    time sample has more than :data:`HEAVY_ARRAY_LENGTH` elements (the albedo layer's face-varying
+    ``primvars:displayColor`` overs). Materials, overs of textures, transforms and eye rotations are light.
+
+    Only Sdf specs are read (nothing is composed); array values are read only when no cheaper rule
+    decides, and only their lengths are looked at."""
     from pxr import Sdf
 
     found = []
+    arrays = []  # paths of array-valued attribute specs, looked at when nothing else made the layer heavy
 
     def visit(path):
         if found:
             return
-        if path.IsPrimPath():
+        if path.IsPrimPath() or path.IsPrimVariantSelectionPath():
             spec = layer.GetPrimAtPath(path)
             if spec is not None and (spec.typeName in HEAVY_TYPES or spec.HasInfo("clips")):
                 found.append(path)
-        elif path.IsPropertyPath() and path.name == "points" and layer.GetNumTimeSamplesForPath(path):
-            found.append(path)
+        elif path.IsPropertyPath():
+            if path.name == "points" and layer.GetNumTimeSamplesForPath(path):
+                found.append(path)
+                return
+            spec = layer.GetAttributeAtPath(path)
+            if spec is not None and spec.typeName.isArray:
+                arrays.append(path)
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
-    return bool(found)
+    if found:
+        return True
+
+    def long(value) -> bool:
+        return value is not None and len(value) > HEAVY_ARRAY_LENGTH
+
+    for path in arrays:
+        spec = layer.GetAttributeAtPath(path)
+        if spec.HasDefaultValue() and long(spec.default):
+            return True
+        if any(long(layer.QueryTimeSample(path, t)) for t in layer.ListTimeSamplesForPath(path)):
+            return True
+    return False
 
 
 def payload_name(path: str | os.PathLike) -> str:

@@ -104,6 +104,48 @@ def usdface_checks(stage) -> list[Problem]:
                                  if str(w.message).startswith(str(prim.GetPath())) else str(w.message))
                          for w in caught]
     problems += face_problems(stage)
+    problems += placement_problems(stage)
+    return problems
+
+
+def placement_problems(stage) -> list[Problem]:
+    """Warnings where an assembly's placement of a face hides the face's own motion.
+
+    usdface's ``/Face`` transform is the head's motion (the head layer time-samples its transform ops),
+    so an assembly places a face through a parent prim. A prim that references the face and authors its
+    own ops (``AddTranslateOp`` on the referencing prim) authors ``xformOpOrder`` in a stronger layer:
+    the head's ops drop out of the order, or a stronger default hides their samples. Conservative: only
+    component models with ``assetInfo`` name (usdface's root ``/Face`` and what references it), and only
+    ops that have time samples in some layer but are left out of the composed order or do not resolve
+    to them.
+    """
+    from pxr import Kind, Usd, UsdGeom
+
+    problems = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Xformable) or Usd.ModelAPI(prim).GetKind() != Kind.Tokens.component:
+            continue
+        if not prim.GetAssetInfo().get("name"):
+            continue
+        order = [str(op).removeprefix("!invert!") for op in (UsdGeom.Xformable(prim).GetXformOpOrderAttr().Get() or [])]
+        for attr in prim.GetAttributes():
+            name = attr.GetName()
+            if not name.startswith("xformOp:"):
+                continue
+            sampled = [spec for spec in attr.GetPropertyStack(Usd.TimeCode.Default())
+                       if spec.layer.GetNumTimeSamplesForPath(spec.path)]
+            if not sampled:
+                continue
+            source = attr.GetResolveInfo().GetSource()
+            if name in order and source != Usd.ResolveInfoSourceDefault:
+                continue
+            why = ("is left out of xformOpOrder" if name not in order else
+                   "is hidden by a stronger default")
+            problems.append(Problem(
+                WARNING, str(prim.GetPath()),
+                f"{name}, time-sampled in {sampled[0].layer.GetDisplayName()} (the face's head motion), {why} "
+                f"authored over the face: place a face through a parent prim (an Xform above the prim that "
+                f"references it), not with ops of its own"))
     return problems
 
 
