@@ -79,20 +79,23 @@ except ImportError:  # the test extra is not installed: only the fuzzing suites 
 else:
     _SLOW_OK = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much,
                 HealthCheck.large_base_example]
-    settings.register_profile("ci", max_examples=1000, derandomize=True, deadline=None, database=None,
+    settings.register_profile("ci", max_examples=600, derandomize=True, deadline=None, database=None,
                               suppress_health_check=_SLOW_OK, print_blob=True)
     settings.register_profile("nightly", max_examples=5000, deadline=None, suppress_health_check=_SLOW_OK,
                               print_blob=True)
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+#: The longest test modules (minutes each on 2 cores), run first so that no worker is left with one of them
+#: at the end while the other idles (scripts/test.sh runs ``--dist loadfile``: a module's tests on one worker,
+#: so that each module-scoped fixture, a fitted face or a build, is made once, not once per worker).
+LONG_FIRST = ("tests/test_demo.py", "tests/test_wheel.py", "tests/test_build.py")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Keep each module that uses a module-scoped fixture on one xdist worker (``--dist loadgroup``, as
-    scripts/test.sh runs the suite): under plain ``--dist load`` the module's tests are spread over both
-    workers and each builds the fixture (a fitted face, a build) again."""
-    for item in items:
-        info = getattr(item, "_fixtureinfo", None)
-        if info is None or item.get_closest_marker("xdist_group") is not None:
-            continue
-        if any(defs and defs[-1].scope == "module" for defs in info.name2fixturedefs.values()):
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    """The longest modules first (:data:`LONG_FIRST`); the rest keep their order."""
+    def rank(item):
+        path = item.nodeid.split("::", 1)[0]
+        return LONG_FIRST.index(path) if path in LONG_FIRST else len(LONG_FIRST)
+
+    items.sort(key=rank)

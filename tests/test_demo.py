@@ -1,10 +1,46 @@
-"""The README's demo runs on the shipped sample and writes valid layers and pictures."""
+"""The README's demo runs on the shipped sample and writes valid layers and pictures; its shot imports into
+Blender (bpy, in a subprocess) with its meshes, UVs, materials, lights, camera and the motion layer's animation."""
+
+import json
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd, UsdGeom, UsdShade
 
 from usdface.usd import validate
+from conftest import bpy_skip_reason
+
+#: Blender imports demo/shot.usda (wm.usd_import's defaults, a scene with a world for the dome) and reports
+#: what arrived, and the skin's evaluated vertices at two frames (the motion layer as a mesh cache).
+BLENDER_DEMO = textwrap.dedent("""
+    import json, sys
+    import bpy
+    usd, out, frames, probe = sys.argv[1], sys.argv[2], [int(f) for f in sys.argv[3].split(",")], int(sys.argv[4])
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    sc.world = bpy.data.worlds.new("World")
+    bpy.ops.wm.usd_import(filepath=usd)
+    res = {"meshes": {}, "lights": {}, "cameras": 0, "skin": {}}
+    for o in bpy.data.objects:
+        if o.type == 'MESH':
+            res["meshes"][o.name] = {"parent": o.parent.name if o.parent else None,
+                                     "uv": [u.name for u in o.data.uv_layers],
+                                     "materials": [m.name for m in o.data.materials if m]}
+        elif o.type == 'LIGHT':
+            res["lights"][o.name] = o.data.type
+        elif o.type == 'CAMERA':
+            res["cameras"] += 1
+    res["world"] = any(n.bl_idname == 'ShaderNodeBackground' for n in sc.world.node_tree.nodes)
+    skin = [o for o in bpy.data.objects if o.type == 'MESH' and o.parent and o.parent.name == 'Skin'][0]
+    for f in frames:  # a loop over two frames
+        sc.frame_set(f)
+        ev = skin.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        res["skin"][str(f)] = {"n": len(ev.data.vertices), "probe": list(ev.data.vertices[probe].co)}
+    json.dump(res, open(out, "w"))
+""")
 
 
 def test_demo(tmp_path, cli):
@@ -40,3 +76,38 @@ def test_demo(tmp_path, cli):
         assert 0.08 < 1 - background.mean() < 0.8, name  # the face fills a good part of the frame
     exr = oiio.ImageBuf(str(out / "frame.exr"))
     assert exr.spec().format == oiio.FLOAT and exr.get_pixels(oiio.FLOAT).max() > 0
+    _blender_import(out, stage)
+
+
+def _blender_import(out, stage):
+    """The demo's shot in Blender: every renderable mesh with its UVs and one material, the shot's key, fill and
+    rim lights, its camera, the dome as the world, and the skin's points at two frames equal to the motion
+    layer's (the mesh's own millimetres: the importer's unit and axis conversion is on the root object)."""
+    reason = bpy_skip_reason()
+    if reason:  # the check needs Blender itself; the demo's other checks above ran
+        import pytest
+
+        pytest.skip(reason)
+    skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+    frames = (int(stage.GetStartTimeCode()), int(stage.GetStartTimeCode()) + 120)
+    pts = [np.asarray(skin.GetPointsAttr().Get(f)) for f in frames]
+    probe = int(np.argmax(np.linalg.norm(pts[1] - pts[0], axis=1)))  # the vertex the take moves most
+    script = out.parent / "blender_demo.py"
+    script.write_text(BLENDER_DEMO)
+    result = out.parent / "blender_demo.json"
+    proc = subprocess.run([sys.executable, str(script), str(out / "shot.usda"), str(result),
+                           ",".join(map(str, frames)), str(probe)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and result.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    got = json.loads(result.read_text())
+    renderable = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)
+                  and UsdGeom.Imageable(p).ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)]
+    assert len(got["meshes"]) == len(renderable) >= 9  # the skin and each eye's sclera, iris, pupil, cornea
+    for name, rec in got["meshes"].items():
+        assert rec["uv"] == ["st"] and len(rec["materials"]) == 1, (name, rec)
+    assert {k: v for k, v in got["lights"].items()} == {"Key": "AREA", "Fill": "AREA", "Rim": "AREA"}
+    assert got["cameras"] == 2 and got["world"]  # the shot's camera and the calibrated capture camera
+    moved = float(np.linalg.norm(pts[1][probe] - pts[0][probe]))
+    assert moved > 1.0  # the take moves this vertex by millimetres
+    for f, p in zip(frames, pts):
+        assert got["skin"][str(f)]["n"] == len(p)
+        np.testing.assert_allclose(got["skin"][str(f)]["probe"], p[probe], atol=1e-3 * max(1.0, moved))

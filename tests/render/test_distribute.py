@@ -151,7 +151,9 @@ def test_worker_deaths_beyond_allowed_failures_are_one_line(shot, tmp_path):
             LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         client.register_plugin(KillOnce("-1", str(tmp_path / "killed")))
-        with pytest.raises(UsdFaceError, match=r"frame [23]: its Dask workers died while rendering it") as e:
+        # the worker dies as frame 2 starts; frame 1's result may not have reached the scheduler yet, so the
+        # scheduler may blame frame 1 as well (both were on the dead worker)
+        with pytest.raises(UsdFaceError, match=r"frame [12]: its Dask workers died while rendering it") as e:
             run_stage("render", {"stage": out}, tmp_path / "y.exr", frames="1:3", spp=1, resolution=(8, 8),
                       scheduler=cluster.scheduler_address)
     assert "\n" not in str(e.value)

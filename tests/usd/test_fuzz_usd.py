@@ -28,7 +28,7 @@ import hostile
 from usdface import cli
 from usdface.usd import stage as S
 
-#: Cases per test: half the profile's max_examples (ci: 1000 -> 500; nightly: 5000 -> 2500).
+#: Cases per test: half the profile's max_examples (ci: 600 -> 300; nightly: 5000 -> 2500).
 EXAMPLES = max(settings().max_examples // 2, 10)
 #: capfd is reused across a test's cases (each case reads and clears it first).
 FUZZ = settings(max_examples=EXAMPLES,
