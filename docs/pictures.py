@@ -26,6 +26,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import usdface  # noqa: E402
+from usdface.render.blender import cycles_render  # noqa: E402
 from usdface.render.camera import look_at  # noqa: E402
 from usdface.usd import stage as usdstage  # noqa: E402
 
@@ -311,21 +312,8 @@ for usd, out, frame, seed in jobs:  # a loop over renders
     bpy.ops.wm.usd_import(filepath=usd)
     sc.camera = [o for o in bpy.data.objects if o.type == 'CAMERA'][0]
     sc.frame_set(frame)
-    sc.render.engine = 'CYCLES'
-    sc.cycles.device = 'CPU'
-    sc.cycles.samples = spp
-    sc.cycles.use_denoising = False
-    sc.cycles.use_adaptive_sampling = False
-    sc.cycles.max_bounces = 0
-    sc.cycles.seed = seed
-    sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
-    sc.view_settings.view_transform = 'Standard'
-    sc.view_settings.look = 'None'
-    sc.render.image_settings.file_format = 'OPEN_EXR'
-    sc.render.image_settings.color_depth = '32'
-    sc.render.filepath = out
-    bpy.ops.render.render(write_still=True)
-"""
+""" + cycles_render("    ")
+
 SHOT_LIGHTS = ("Key", "Fill", "Rim", "Dome")
 
 

@@ -63,6 +63,7 @@ import pytest
 
 import usdface  # noqa: F401
 from conftest import bpy_skip_reason
+from usdface.render.blender import cycles_render
 
 pytest.importorskip("mitsuba")
 
@@ -80,23 +81,8 @@ BLENDER_SCRIPT = textwrap.dedent("""
             sc.camera = o
         if o.type == 'LIGHT':
             print("LIGHT", o.data.type, o.data.energy, o.data.normalize)
-    sc.render.engine = 'CYCLES'
-    sc.cycles.device = 'CPU'
-    sc.cycles.samples = spp
-    sc.cycles.use_denoising = False
-    sc.cycles.use_adaptive_sampling = False
-    sc.cycles.max_bounces = 0
-    sc.cycles.seed = 3
-    sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
-    sc.view_settings.view_transform = 'Standard'
-    sc.view_settings.look = 'None'
-    sc.view_settings.exposure = 0.0
-    sc.view_settings.gamma = 1.0
-    sc.render.image_settings.file_format = 'OPEN_EXR'
-    sc.render.image_settings.color_depth = '32'
-    sc.render.filepath = out
-    bpy.ops.render.render(write_still=True)
-""")
+    seed = 3
+""") + cycles_render()
 
 
 @pytest.fixture(scope="module")
@@ -156,22 +142,7 @@ PORTRAIT_SCRIPT = textwrap.dedent("""
                     rep["materials"][m.name] = {n: val(n) for n in ("Base Color", "Metallic", "Roughness", "IOR",
                                                                     "Specular IOR Level", "Specular Tint", "Coat Weight")}
         report[out] = rep
-        sc.render.engine = 'CYCLES'
-        sc.cycles.device = 'CPU'
-        sc.cycles.samples = spp
-        sc.cycles.use_denoising = False
-        sc.cycles.use_adaptive_sampling = False
-        sc.cycles.max_bounces = 0
-        sc.cycles.seed = seed
-        sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = w, h, 100
-        sc.view_settings.view_transform = 'Standard'
-        sc.view_settings.look = 'None'
-        sc.view_settings.exposure = 0.0
-        sc.view_settings.gamma = 1.0
-        sc.render.image_settings.file_format = 'OPEN_EXR'
-        sc.render.image_settings.color_depth = '32'
-        sc.render.filepath = out
-        bpy.ops.render.render(write_still=True)
+""") + cycles_render("    ") + textwrap.dedent("""
     print("REPORT " + json.dumps(report))
 """)
 
