@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -49,6 +50,16 @@ def bpy_skip_reason():
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]
         return f"bpy (Blender as a Python module) cannot be imported: {last}; pip install bpy==5.0.1"
     return None
+
+
+def run_bpy(script: str, *args, timeout: float = 180, cwd=None) -> dict:
+    """Run a bpy script in a subprocess (``python -c script ARGS``) and return the JSON it printed on its line
+    ``RESULT {...}``; a missing line fails the test with Blender's output."""
+    proc = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return json.loads(line[0][len("RESULT "):])
 
 
 def run_stage(name, inputs, output, **params):

@@ -3,15 +3,12 @@ texels (against geometry.texels and USD's own camera maths), both shaders fed, B
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import usdface  # noqa: F401
-from tests.conftest import bpy_skip_reason, run_stage
+from tests.conftest import bpy_skip_reason, run_bpy, run_stage
 
 pytest.importorskip("mitsuba")
 
@@ -316,11 +313,7 @@ for mat in bpy.data.materials:
                              and src.type == "TEX_IMAGE" else None}
 print("RESULT " + json.dumps(out))
 """
-    proc = subprocess.run([sys.executable, "-c", script, str(scene["roots"]["colour"])], capture_output=True,
-                          text=True, timeout=180)
-    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
-    mats = json.loads(line[0][7:])
+    mats = run_bpy(script, scene["roots"]["colour"])
     skin = mats.get("Skin")
     assert skin is not None, mats
     assert skin["type"] == "TEX_IMAGE" and skin["image"].endswith("albedo_colour.png"), skin

@@ -4,10 +4,7 @@ Blender's import."""
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import zipfile
 
 import numpy as np
@@ -15,7 +12,7 @@ import pytest
 
 import usdface  # noqa: F401
 from tests.albedo import test_albedo_layer as albedo_fixture
-from tests.conftest import bpy_skip_reason, run_cli, run_stage
+from tests.conftest import bpy_skip_reason, run_bpy, run_cli, run_stage
 
 RES, SPP = 64, 8
 
@@ -218,11 +215,7 @@ for mat in bpy.data.materials:
                 out["base"] = links[0].from_node.type if links else None
 print("RESULT " + json.dumps(out))
 """
-    proc = subprocess.run([sys.executable, "-c", script, str(asset["usdz"])], capture_output=True, text=True,
-                          timeout=180, cwd=asset["folder"].parent)
-    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert line, proc.stdout[-2000:] + proc.stderr[-2000:]
-    got = json.loads(line[0][7:])
+    got = run_bpy(script, asset["usdz"], cwd=asset["folder"].parent)
     assert len(got["meshes"]) == 1 and got["vertices"] == 25 and got["uv"] == 1, got
     assert got["base"] == "TEX_IMAGE", got
     png = [v for k, v in got["images"].items() if "albedo_c" in k]
