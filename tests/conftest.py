@@ -12,7 +12,48 @@ import pytest
 
 import usdface  # noqa: F401  (registers the schemas before any test opens a stage)
 
+import hermetic
+import shared
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+#: The hermetic guard (tests/hermetic.py), installed at the session's start, active while a test runs.
+GUARD: hermetic.Guard | None = None
+
+
+def pytest_sessionstart(session):
+    """Install the hermetic guard and name the shared builds' folder: pytest's temporary root of this run,
+    which every xdist worker's ``tmp_path`` folders are below."""
+    global GUARD
+    config = session.config
+    base = config._tmp_path_factory.getbasetemp()
+    root = base.parent if hasattr(config, "workerinput") else base
+    shared.ROOT = root
+    GUARD = shared.GUARD = hermetic.install(root, REPO)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """The guard is active from a test's setup (its fixtures, module-scoped ones included) to its teardown."""
+    GUARD.violations.clear()
+    GUARD.active = True
+    try:
+        yield
+    finally:
+        GUARD.active = False
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A phase that touched a path outside the allowed folders fails, even when the code under test swallowed
+    the guard's exception."""
+    outcome = yield
+    report = outcome.get_result()
+    if GUARD is not None and GUARD.violations:
+        found = list(dict.fromkeys(GUARD.violations))
+        GUARD.violations.clear()
+        report.outcome = "failed"
+        report.longrepr = "hermetic guard (tests/hermetic.py):\n" + "\n".join(found)
 
 
 def run_cli(*args, cwd=None):
@@ -100,7 +141,7 @@ else:
 #: The longest test modules (minutes each on 2 cores), run first so that no worker is left with one of them
 #: at the end while the other idles (scripts/test.sh runs ``--dist loadfile``: a module's tests on one worker,
 #: so that each module-scoped fixture, a fitted face or a build, is made once, not once per worker).
-LONG_FIRST = ("tests/test_demo.py", "tests/test_wheel.py", "tests/test_build.py")
+LONG_FIRST = ("tests/test_demo.py", "tests/test_build.py", "tests/test_build_resume.py", "tests/test_wheel.py")
 
 
 def pytest_collection_modifyitems(config, items):
