@@ -43,10 +43,14 @@ BLENDER_DEMO = textwrap.dedent("""
 """)
 
 
-def test_demo(tmp_path, cli):
-    out = tmp_path / "demo"
-    r = cli("demo", "-o", out, "--spp", "4")
-    assert r.returncode == 0, r.stderr
+def test_demo(tmp_path):
+    """The demo as README runs it (``usdface demo``, at 4 samples per pixel), built once per session
+    (tests/shared.py) for every test that needs a built asset."""
+    import shared
+
+    demo = shared.demo()
+    out = demo["folder"]
+    assert "demo: 19 stages ran, 0 unchanged" in demo["stdout"], demo["stdout"][-2000:]
     for name in ("base.usda", "geometry.usdc", "eyes.usdc", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
                  "shot.usda", "frame.exr", "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply",
                  "textures/eyes_left_iris.exr", "textures/eyes_sclera.exr"):
@@ -76,10 +80,10 @@ def test_demo(tmp_path, cli):
         assert 0.08 < 1 - background.mean() < 0.8, name  # the face fills a good part of the frame
     exr = oiio.ImageBuf(str(out / "frame.exr"))
     assert exr.spec().format == oiio.FLOAT and exr.get_pixels(oiio.FLOAT).max() > 0
-    _blender_import(out, stage)
+    _blender_import(out, stage, tmp_path)
 
 
-def _blender_import(out, stage):
+def _blender_import(out, stage, work):
     """The demo's shot in Blender: every renderable mesh with its UVs and one material, the shot's key, fill and
     rim lights, its camera, the dome as the world, and the skin's points at two frames equal to the motion
     layer's (the mesh's own millimetres: the importer's unit and axis conversion is on the root object)."""
@@ -92,9 +96,9 @@ def _blender_import(out, stage):
     frames = (int(stage.GetStartTimeCode()), int(stage.GetStartTimeCode()) + 120)
     pts = [np.asarray(skin.GetPointsAttr().Get(f)) for f in frames]
     probe = int(np.argmax(np.linalg.norm(pts[1] - pts[0], axis=1)))  # the vertex the take moves most
-    script = out.parent / "blender_demo.py"
+    script = work / "blender_demo.py"
     script.write_text(BLENDER_DEMO)
-    result = out.parent / "blender_demo.json"
+    result = work / "blender_demo.json"
     proc = subprocess.run([sys.executable, str(script), str(out / "shot.usda"), str(result),
                            ",".join(map(str, frames)), str(probe)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and result.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]

@@ -147,12 +147,17 @@ def _cmd_build(args) -> int:
     return 0
 
 
+def demo_sets(level: int = 3, spp: int = 64, seed: int = 0) -> list[str]:
+    """The ``--set`` overrides ``usdface demo --level L --spp S --seed N`` gives the sample recipe."""
+    # the capture sessions simulate the same subject: their seeds follow the subject's
+    return [f"fit.level={level}", f"render.spp={spp}",
+            *[f"{step}.seed={seed}" for step in ("subject", "capture", "mocap", "photos")]]
+
+
 def _cmd_demo(args) -> int:
     from usdface import pipeline
 
-    # the capture sessions simulate the same subject: their seeds follow the subject's
-    sets = [f"fit.level={args.level}", f"render.spp={args.spp}",
-            *[f"{step}.seed={args.seed}" for step in ("subject", "capture", "mocap", "photos")]]
+    sets = demo_sets(args.level, args.spp, args.seed)
     out = pathlib.Path(args.output)
     if out.exists() and not out.is_dir():
         from usdface.errors import UsdFaceError

@@ -1,7 +1,5 @@
 """Section 4.1's deformation: weights, the sample matrix and its clamped inverse, side tags, the Deformer."""
 
-import os
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -115,9 +113,6 @@ def test_scipy_fallback_equals_kernel(monkeypatch):
     np.testing.assert_allclose(d.displace(P), a, atol=1e-5)
 
 
-FACE = "/tmp/mdef_demo/eyes.usda"
-
-
 def _read_face(path):
     from pxr import Usd, UsdGeom
 
@@ -131,15 +126,11 @@ def _read_face(path):
 
 
 @pytest.fixture(scope="module")
-def real_face(tmp_path_factory):
-    if os.path.exists(FACE):
-        return _read_face(FACE)
-    from usdface.cli import main
+def real_face():
+    """The demo's stitched rest face (the eyes stage's product, as the session's shared demo build recorded it)."""
+    import shared
 
-    out = tmp_path_factory.mktemp("face")
-    if main(["build", "sample", "-o", str(out), "--only", "eyes", "--set", "fit.level=2"]) not in (0, None):
-        pytest.skip("could not build the sample face")
-    return _read_face(out / "eyes.usda")
+    return _read_face(shared.demo()["eyes"])
 
 
 def test_side_tags_on_real_face(real_face):

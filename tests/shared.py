@@ -1,0 +1,170 @@
+"""Builds shared by the whole test session: made once, by whichever xdist worker asks first (a file lock
+makes the others wait for it), and then read, never written, by every test that needs them.
+
+A shared build lives in a folder of pytest's temporary root for this run (shared by all workers, removed
+with the run's other temporary folders); a marker file written last says the build is complete, so a
+build that failed half-way is made again from scratch by the next test that asks. The hermetic guard
+(tests/hermetic.py) refuses writes into a shared folder except while it is being built: a test that must
+change something copies it first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+from typing import Callable
+
+#: Set by tests/conftest.py at the session's start: pytest's temporary root of this run (all workers').
+ROOT: pathlib.Path | None = None
+#: The hermetic guard (tests/hermetic.py), told which shared folders are read-only.
+GUARD = None
+REPO = pathlib.Path(__file__).resolve().parent.parent
+DONE = ".complete.json"
+
+
+def folder_of(name: str) -> pathlib.Path:
+    if ROOT is None:
+        raise RuntimeError("tests/shared.py: ROOT is set by tests/conftest.py at the session's start")
+    return ROOT / "shared" / name
+
+
+@contextlib.contextmanager
+def _locked(path: pathlib.Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)  # blocks while another worker builds the same thing
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def shared(name: str, build: Callable[[pathlib.Path], dict]) -> dict:
+    """The result of ``build(folder)`` (a JSON-able dict, e.g. product paths as strings), built once per
+    session into ``folder_of(name)``; every later call, from any worker, returns the recorded dict."""
+    folder = folder_of(name)
+    done = folder / DONE
+    with _locked(folder.parent / f"{name}.lock"):
+        if not done.is_file():
+            if folder.exists():
+                shutil.rmtree(folder)  # a build that failed half-way: start again
+            folder.mkdir(parents=True)
+            if GUARD is not None:
+                GUARD.building.add(str(folder))
+            try:
+                result = build(folder)
+            finally:
+                if GUARD is not None:
+                    GUARD.building.discard(str(folder))
+            done.write_text(json.dumps(result))
+        if GUARD is not None:
+            GUARD.read_only.add(str(folder))
+        return json.loads(done.read_text())
+
+
+def key(**params) -> str:
+    """A short folder name for a build's parameters."""
+    text = json.dumps(params, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------- the builds
+
+def rest_face(seed: int, *, level: int = 3, noise_mm: float = 0.2, eyes_seed: int = 3, texture_size: int = 512,
+              **subject_kw) -> dict[str, pathlib.Path]:
+    """A simulated subject (``make_subject``), its fit at ``level`` and the eyes stage's stitched rest face,
+    through the runner as the CLI runs them; returns the paths (``subject`` folder, ``scan``, ``landmarks``,
+    ``truth``, ``geometry``, ``eyes``), each taken from what the stage returned."""
+    from conftest import run_stage
+
+    from usdface.samples import subject
+
+    def build(d: pathlib.Path) -> dict:
+        paths = subject.make_subject(d / "subject", seed=seed, noise_mm=noise_mm, **subject_kw)
+        fit = run_stage("fit", {"scan": paths["scan"], "landmarks": paths["landmarks"]}, d / "geometry.usda",
+                        level=level)
+        eyes = run_stage("eyes", {"geometry": fit.path}, d / "eyes.usda", seed=eyes_seed, texture_size=texture_size)
+        return {**{k: str(v) for k, v in paths.items()}, "subject": str(d / "subject"), "geometry": str(fit.path),
+                "eyes": str(eyes.path)}
+
+    name = f"rest-{seed}-{key(level=level, noise=noise_mm, eyes=eyes_seed, tex=texture_size, **subject_kw)}"
+    return {k: pathlib.Path(v) for k, v in shared(name, build).items()}
+
+
+#: The README's demo (``usdface demo``) at its defaults but the samples per pixel of its picture.
+DEMO_SPP = 4
+
+
+def demo() -> dict[str, pathlib.Path]:
+    """The README's demo, built once per session by ``usdface demo -o DIR --spp 4`` in a fresh process (as a
+    user runs it); returns ``folder`` and each recipe step's main product, read back from the build's own
+    state (``pipeline.build`` over the finished build skips every stage and reports their paths)."""
+
+    def build(d: pathlib.Path) -> dict:
+        out = d / "demo"
+        r = subprocess.run([sys.executable, "-m", "usdface.cli", "demo", "-o", str(out), "--spp", str(DEMO_SPP)],
+                           capture_output=True, text=True, timeout=1500, cwd=REPO,
+                           env={**os.environ, "SOURCE_DATE_EPOCH": "0"})
+        if r.returncode != 0:
+            raise RuntimeError(f"usdface demo failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+        return {"folder": str(out), "stdout": r.stdout, **{k: str(v) for k, v in demo_products(out).items()}}
+
+    got = shared("demo", build)
+    return {k: (v if k == "stdout" else pathlib.Path(v)) for k, v in got.items()}
+
+
+def demo_products(out: pathlib.Path) -> dict[str, pathlib.Path]:
+    """Each step of the demo's recipe and its main product, from the build's state: the runner's skip keys
+    find every stage current (nothing runs) and return the paths it recorded."""
+    from usdface import pipeline
+    from usdface.cli import demo_sets
+
+    result = pipeline.build(pipeline.find_recipe("sample"), out, demo_sets(spp=DEMO_SPP), log=lambda m: None)
+    if result.ran:
+        raise RuntimeError(f"the demo's build was not current: {result.ran} ran again")
+    return {k: r.path for k, r in result.results.items()}
+
+
+#: The sample recipe at small settings, so that a whole build takes about a minute and a half (the
+#: reference of tests/test_build.py and tests/test_wheel.py); SOURCE_DATE_EPOCH fixes the EXR's DateTime.
+SMALL_SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2",
+              "gaze.frames=0:30", "capture.frames=8", "capture.board_photos=8", "mocap.frames=30",
+              "mocap.truth_stride=30", "photos.photos=3", "photos.width=960", "photos.height=720",
+              "photos.texture_size=64", "photos.board_photos=8", "photos.bracket=3", "albedo.size=64"]
+BUILD_ENV = {**os.environ, "SOURCE_DATE_EPOCH": "0"}
+
+
+def build_args(recipe, out, *extra) -> list[str]:
+    """``python -m usdface.cli build RECIPE -o OUT --set ...`` with :data:`SMALL_SETS` and ``extra``."""
+    args = [sys.executable, "-m", "usdface.cli", "build", str(recipe), "-o", str(out)]
+    for s in [*SMALL_SETS, *extra]:
+        args += ["--set", s]
+    return args
+
+
+def small_build() -> pathlib.Path:
+    """The sample recipe (the repository's pipelines/sample.toml) at :data:`SMALL_SETS`, built once per session
+    in a fresh process; returns its folder."""
+
+    def build(d: pathlib.Path) -> dict:
+        out = d / "build"
+        r = subprocess.run(build_args(REPO / "pipelines" / "sample.toml", out), capture_output=True, text=True,
+                           env=BUILD_ENV, timeout=1200)
+        if r.returncode != 0:
+            raise RuntimeError(f"the small sample build failed ({r.returncode}):\n{r.stderr[-3000:]}")
+        return {"folder": str(out), "stdout": r.stdout}
+
+    return pathlib.Path(shared("small-build", build)["folder"])
+
+
+def products(folder: pathlib.Path, skip=()) -> dict[str, bytes]:
+    """Every file a build wrote (relative name -> bytes), its .usdface state aside, and the names in ``skip``."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and ".usdface" not in p.relative_to(folder).parts and p.name not in skip}
