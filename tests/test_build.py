@@ -1,43 +1,32 @@
-"""``usdface build``: a rebuild runs only what changed, a build killed at random moments resumes to
-the same bytes as one that was never interrupted, and the Python example writes a valid asset."""
+"""``usdface build``: the small sample build is complete and valid, a rebuild runs only what changed, SIGINT
+keeps the outputs, and the Python example writes a valid asset (builds killed at random moments:
+tests/test_build_resume.py)."""
 
 from __future__ import annotations
 
-import os
 import pathlib
 import signal
 import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from usdface import files, pipeline
 from usdface.usd import validate
+import shared
 from conftest import REPO
 
-#: Small settings, so that a whole build takes seconds; SOURCE_DATE_EPOCH fixes the EXR's DateTime.
-SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2", "gaze.frames=0:30",
-        "capture.frames=8", "capture.board_photos=8", "mocap.frames=30", "mocap.truth_stride=30", "photos.photos=3",
-        "photos.width=960", "photos.height=720", "photos.texture_size=64", "photos.board_photos=8", "photos.bracket=3",
-        "albedo.size=64"]
-ENV = {**os.environ, "SOURCE_DATE_EPOCH": "0"}
+#: SOURCE_DATE_EPOCH fixes the EXR's DateTime (the builds' small settings: tests/shared.py's SMALL_SETS).
+ENV = shared.BUILD_ENV
 
 
 def _build(out, *extra, check=True):
-    args = [sys.executable, "-m", "usdface.cli", "build", f"{REPO}/pipelines/sample.toml", "-o", str(out)]
-    for s in SETS + list(extra):
-        args += ["--set", s]
-    r = subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=600)
+    r = subprocess.run(shared.build_args(f"{REPO}/pipelines/sample.toml", out, *extra), capture_output=True,
+                       text=True, env=ENV, timeout=600)
     if check:
         assert r.returncode == 0, r.stderr
     return r
-
-
-def _products(folder: pathlib.Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and ".usdface" not in p.relative_to(folder).parts}
 
 
 def _mtimes(folder: pathlib.Path) -> dict[str, int]:
@@ -46,14 +35,13 @@ def _mtimes(folder: pathlib.Path) -> dict[str, int]:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reference") / "build"
-    _build(out)
-    return out
+def reference():
+    """The small sample build, shared with tests/test_wheel.py (read only: tests that rebuild copy it)."""
+    return shared.small_build()
 
 
 def test_reference_build_is_complete_and_valid(reference):
-    names = set(_products(reference))
+    names = set(shared.products(reference))
     for name in ("base.usda", "subject/truth.usda", "subject/scan.ply", "subject/landmarks.json", "geometry.usdc",
                  "geometry.convergence.png", "material.usda", "shaders/LafortuneSkin.usda", "face.usda",
                  "face.payload.usda", "shot.usda",
@@ -95,11 +83,11 @@ def test_rebuild_skips_what_did_not_change(reference, tmp_path):
     import shutil
 
     shutil.copytree(reference, out)
-    before, times = _products(out), _mtimes(out)
+    before, times = shared.products(out), _mtimes(out)
     r = _build(out)
     n = len(pipeline.load_recipe(f"{REPO}/pipelines/sample.toml").steps)
     assert f"0 ran, {n} unchanged" in r.stdout, r.stdout
-    assert _products(out) == before and _mtimes(out) == times
+    assert shared.products(out) == before and _mtimes(out) == times
     # one parameter of the fit: the fit and what depends on it rerun; the stages that do not depend on it do not
     r = _build(out, "fit.smooth=2")
     # (the photographs are made again, of the new face; their board photographs are the same bytes, so the
@@ -107,46 +95,11 @@ def test_rebuild_skips_what_did_not_change(reference, tmp_path):
     unchanged = {"subject", "basemesh", "material", "mocap", "capture", "calibrate", "stills_camera"}
     assert f"{n - len(unchanged)} ran, {len(unchanged)} unchanged (" in r.stdout, r.stdout
     assert set(r.stdout.rsplit("unchanged (", 1)[1].split(")")[0].split(", ")) == unchanged, r.stdout
-    after, times2 = _products(out), _mtimes(out)
+    after, times2 = shared.products(out), _mtimes(out)
     for name in ("base.usda", "subject/truth.usda", "subject/scan.ply", "subject/landmarks.json", "material.usda",
                  "shaders/LafortuneSkin.usda"):
         assert after[name] == before[name] and times2[name] == times[name], name
     assert after["geometry.usdc"] != before["geometry.usdc"]
-
-
-def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp_path):
-    out = tmp_path / "build"
-    rng = np.random.default_rng(7)
-    args = [sys.executable, "-m", "usdface.cli", "build", f"{REPO}/pipelines/sample.toml", "-o", str(out)]
-    for s in SETS:
-        args += ["--set", s]
-    kills = 0
-    for _ in range(8):  # each run resumes the last; kill it at a random moment until one finishes by itself
-        p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
-        time.sleep(rng.uniform(0.5, 5.0))
-        if p.poll() is not None:
-            assert p.returncode == 0, p.stderr.read()
-            break
-        p.send_signal(signal.SIGKILL)
-        p.wait()
-        kills += 1
-    assert kills >= 2
-    _build(out)
-    got, want = _products(out), _products(reference)
-    # Every layer and texture is byte-identical. The picture is not: Mitsuba accumulates samples with parallel
-    # atomic adds (the last bits differ between any two renders: up to 4e-7 measured with `direct`), and a scene
-    # with a cornea renders with `volpath`, whose llvm wavefront draws its random numbers in an order that varies
-    # from run to run (measured: differences of the size of the Monte Carlo noise at 2 spp). So the picture is
-    # compared as a picture: same metadata and size, the same mean radiance within the noise.
-    pictures = [k for k in want if k in ("frame.exr", "frame.png")]
-    assert {k: v for k, v in got.items() if k not in pictures} == {k: v for k, v in want.items() if k not in pictures}
-    from usdface.io import image
-
-    (a, meta_a), (b, meta_b) = image.read_exr(out / "frame.exr"), image.read_exr(reference / "frame.exr")
-    assert meta_a == meta_b and a.shape == b.shape
-    assert abs(float(a.mean()) - float(b.mean())) < 0.03 * float(b.mean())
-    assert not [p for p in out.rglob(f"*{files.TEMP_MARK}*")]  # the resumed run cleaned the killed ones' temps
-    assert not list((out / ".usdface").glob("journal-*"))
 
 
 def test_sigint_during_a_build_exits_130_and_keeps_outputs(reference, tmp_path):
@@ -154,10 +107,8 @@ def test_sigint_during_a_build_exits_130_and_keeps_outputs(reference, tmp_path):
 
     out = tmp_path / "build"
     shutil.copytree(reference, out)
-    before = _products(out)
-    args = [sys.executable, "-m", "usdface.cli", "build", f"{REPO}/pipelines/sample.toml", "-o", str(out), "--force"]
-    for s in SETS:
-        args += ["--set", s]
+    before = shared.products(out)
+    args = shared.build_args(f"{REPO}/pipelines/sample.toml", out) + ["--force"]
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     time.sleep(4.0)
     p.send_signal(signal.SIGINT)
@@ -165,7 +116,7 @@ def test_sigint_during_a_build_exits_130_and_keeps_outputs(reference, tmp_path):
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
     # every product is either the old one or a complete new one: here all stages are deterministic, so the bytes match
-    assert _products(out) == before
+    assert shared.products(out) == before
     assert not [q for q in out.rglob(f"*{files.TEMP_MARK}*")]
 
 
@@ -185,48 +136,3 @@ def test_python_example_builds_a_layered_asset(tmp_path):
     assert models == ["/Face/Subject_0/Face", "/Face/Subject_1/Face"]  # the scene is an assembly of the two face models
     assert not [p for p in validate.check_file(out / "scene.usda") if "head motion" in p.message]
     assert (out / "pair.exr").is_file() and (out / "pair.png").is_file()
-
-
-def test_fit_killed_over_existing_outputs_leaves_a_consistent_pair(reference, tmp_path):
-    """SIGKILL at random moments of ``usdface fit`` over an earlier fit's outputs: after every kill the
-    layer and its plot are either both the old ones or both the new ones (the layer records its plot's
-    sha256), and the next run leaves no temporary files behind."""
-    import json
-
-    from usdface.usd import stage as usdstage
-
-    sub = reference / "subject"
-    out = tmp_path / "geometry.usda"
-    base = [sys.executable, "-m", "usdface.cli", "fit", str(sub / "scan.ply"), "--landmarks",
-            str(sub / "landmarks.json"), "-o", str(out), "--level", "2"]
-    t0 = time.perf_counter()
-    assert subprocess.run(base, capture_output=True, env=ENV, timeout=300).returncode == 0
-    duration = time.perf_counter() - t0
-    old = (out.read_bytes(), out.with_name("geometry.convergence.png").read_bytes())
-
-    def consistent():
-        prov = usdstage.get_provenance(usdstage.open_stage(out))
-        plot = out.with_name("geometry.convergence.png")
-        return prov["metrics"]["outputs"]["plot"]["sha256"] == files.file_sha256(plot)
-
-    rng = np.random.default_rng(11)
-    outcomes = set()
-    # kills spread over the run (jittered), the later ones near its end where the commit is, the last after it
-    for smooth, at in zip((2, 3, 4, 5, 6), (0.3, 0.7, 0.9, 1.0, 1.6)):
-        p = subprocess.Popen(base + ["--smooth", str(smooth)], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=ENV)
-        time.sleep(at * duration * rng.uniform(0.9, 1.1))
-        p.send_signal(signal.SIGKILL)
-        p.wait()
-        state = "old" if (out.read_bytes(), out.with_name("geometry.convergence.png").read_bytes()) == old else "new"
-        outcomes.add(state)
-        assert consistent(), smooth
-    r = subprocess.run(base + ["--smooth", "7"], capture_output=True, text=True, env=ENV, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert consistent()
-    assert not [q for q in tmp_path.rglob(f"*{files.TEMP_MARK}*")] and not list((tmp_path / ".usdface").glob("journal-*"))
-    (state_file,) = (tmp_path / ".usdface" / "state").glob("geometry.usda-*.json")
-    state = json.loads(state_file.read_text())
-    assert state["products"]["main"] == files.file_sha256(out)
-    print(f"kill outcomes: {sorted(outcomes)}")
-    assert "old" in outcomes  # a kill before the commit changed nothing

@@ -128,15 +128,15 @@ def test_installed_basemesh_command(installed, outside):
 
 
 def test_installed_build_of_the_sample_recipe(installed, outside):
-    """The README's pipeline from the installed wheel alone: the repository's recipe, and the shipped one by name."""
-    sets = ["--set", "render.spp=1", "--set", "render.resolution=[32, 32]", "--set", "preview.size=[32, 32]",
-            "--set", "fit.level=1", "--set", "gaze.frames=0:10", "--set", "capture.frames=8",
-            "--set", "capture.board_photos=8", "--set", "mocap.frames=20", "--set", "mocap.truth_stride=20",
-            "--set", "photos.photos=3", "--set", "photos.width=960", "--set", "photos.height=720",
-            "--set", "photos.texture_size=64", "--set", "photos.board_photos=8", "--set", "photos.bracket=3",
-            "--set", "albedo.size=64"]
-    r = run_installed(installed, "build", pathlib.Path(REPO) / "pipelines" / "sample.toml", "-o", "a", *sets,
-                      cwd=outside)
+    """The README's pipeline from the installed wheel alone, its shipped recipe by name: every layer and
+    texture byte-identical to the session's build of the repository's pipelines/sample.toml from the source
+    tree (tests/shared.py, the same settings), so the wheel's recipe and data are the repository's."""
+    import shared
+
+    sets = [a for s in shared.SMALL_SETS for a in ("--set", s)]
+    env = {k: v for k, v in shared.BUILD_ENV.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    r = subprocess.run([str(installed / "usdface"), "build", "sample", "-o", "b", *sets], cwd=outside, env=env,
+                       capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     from usdface.pipeline import load_recipe
 
@@ -144,7 +144,9 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     assert n == 19 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 19 stages of pipelines/sample.toml
     for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usdc", "face.payload.usda",
                  "shaders/LafortuneSkin.usda"):
-        assert (outside / "a" / name).is_file(), name
-    r = run_installed(installed, "build", "sample", "-o", "b", *sets, cwd=outside)
-    assert r.returncode == 0, r.stderr
-    assert (outside / "a" / "face.usda").read_bytes() == (outside / "b" / "face.usda").read_bytes()
+        assert (outside / "b" / name).is_file(), name
+    # the pictures aside: Mitsuba's parallel accumulation changes their last bits from run to run
+    pictures = ("frame.exr", "frame.png")
+    got, want = shared.products(outside / "b", pictures), shared.products(shared.small_build(), pictures)
+    assert sorted(got) == sorted(want)
+    assert [k for k in want if got[k] != want[k]] == []

@@ -24,7 +24,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import bpy_skip_reason, run_fit, run_stage
+from conftest import bpy_skip_reason, run_stage
 
 #: Blender world = C @ USD world (rotation part; the importer's Y-up to Z-up turn, +90 degrees about X)
 C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -73,15 +73,13 @@ def imported(tmp_path_factory):
     reason = bpy_skip_reason()
     if reason:
         pytest.skip(reason)
-    from usdface.samples import subject
+    import shared
 
     d = tmp_path_factory.mktemp("blender_asset")
-    paths = subject.make_subject(d / "subject", seed=9401, noise_mm=0.2, n_angles=128, n_heights=100)
-    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
-    eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3, texture_size=64)
-    gaze = run_stage("gaze", {"eyes": eyes.path}, d / "gaze.usdc", frames="0:24", fps=24.0, seed=16)
+    face = shared.rest_face(9401, level=2, texture_size=64, n_angles=128, n_heights=100)  # test_cycles' too
+    gaze = run_stage("gaze", {"eyes": face["eyes"]}, d / "gaze.usdc", frames="0:24", fps=24.0, seed=16)
     mat = run_stage("material", {}, d / "material.usda")
-    root = run_stage("compose", {"layers": [gaze.path, eyes.path, mat.path, d / "geometry.usda"]}, d / "face.usda")
+    root = run_stage("compose", {"layers": [gaze.path, face["eyes"], mat.path, face["geometry"]]}, d / "face.usda")
     shot = run_stage("shot", {"asset": root.path}, d / "shot.usda")
     script = d / "blender_asset.py"
     script.write_text(BLENDER_SCRIPT)

@@ -307,15 +307,13 @@ FACE_SPP = 256
 def face_portrait(tmp_path_factory, blender):
     """The portrait shot of a fitted, displaced usdface face (the coarse subject of test_blender_asset fitted
     at level 2, its material layer, composed), both renderers, each light, two seeds."""
-    from conftest import run_fit, run_stage
-
-    from usdface.samples import subject
+    import shared
+    from conftest import run_stage
 
     d = tmp_path_factory.mktemp("face_portrait")
-    paths = subject.make_subject(d / "subject", seed=9401, noise_mm=0.2, n_angles=128, n_heights=100)
-    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
+    face = shared.rest_face(9401, level=2, texture_size=64, n_angles=128, n_heights=100)  # test_blender_asset's
     mat = run_stage("material", {}, d / "material.usda")
-    root = run_stage("compose", {"layers": [mat.path, d / "geometry.usda"]}, d / "face.usda")
+    root = run_stage("compose", {"layers": [mat.path, face["geometry"]]}, d / "face.usda")
     shot = run_stage("shot", {"asset": root.path}, d / "shot.usda")
     return render_portrait(d, FACE_RES, FACE_SPP, shot_path=shot.path, spp_factor={"Rim": 4})
 

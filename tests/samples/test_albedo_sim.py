@@ -12,23 +12,21 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_fit, run_stage
 from usdface.errors import UsdFaceError
 from usdface.geometry.query import RayCaster
 from usdface.geometry.texels import texel_positions
-from usdface.samples import photos, subject
+from usdface.samples import photos
 
 SIZE = 512  # texture size of the fixture (1024 in the stage's default)
 
 
 @pytest.fixture(scope="module")
 def asset(tmp_path_factory):
-    """The sample subject fitted (level 2) and stitched by the eyes stage: a rest asset."""
-    d = tmp_path_factory.mktemp("albedo_sim")
-    paths = subject.make_subject(d / "subject", seed=0, noise_mm=0.2)
-    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
-    eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3, texture_size=64)
-    return d, eyes.path
+    """The sample subject fitted (level 2) and stitched by the eyes stage: a rest asset (shared with the other
+    modules that need it, read only), and a folder of this module's own."""
+    import shared
+
+    return tmp_path_factory.mktemp("albedo_sim"), shared.rest_face(0, level=2, texture_size=64)["eyes"]
 
 
 @pytest.fixture(scope="module")

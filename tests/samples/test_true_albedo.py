@@ -4,26 +4,22 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from conftest import run_fit, run_stage
 from usdface.geometry.texels import texel_positions
 from usdface.samples import albedo as alb
-from usdface.samples import subject
 
 SIZE = 512  # 1.2 mm texels on the chart: freckles (0.5-1.3 mm radius) still show
 
 
 @pytest.fixture(scope="module")
-def skin(tmp_path_factory):
+def skin():
     """The sample subject fitted (level 2) and stitched by the eyes stage, read with usdface.usd."""
     from pxr import Usd, UsdGeom
 
+    import shared
     from usdface.usd import mesh as usdmesh
 
-    d = tmp_path_factory.mktemp("true_albedo")
-    paths = subject.make_subject(d / "subject", seed=0, noise_mm=0.2)
-    run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
-    eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3, texture_size=64)
-    stage = Usd.Stage.Open(str(eyes.path))  # kept alive while its prim is read
+    face = shared.rest_face(0, level=2, texture_size=64)  # shared with the other modules that need it
+    stage = Usd.Stage.Open(str(face["eyes"]))  # kept alive while its prim is read
     prim = stage.GetPrimAtPath("/Face/Skin/Mesh")
     points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim))
     features, _ = usdmesh.read_face_structure(prim)
