@@ -172,7 +172,8 @@ def install(temp_root, repo) -> Guard:
     """Install the guard (once per process: an audit hook cannot be removed) and keep ``tempfile`` inside
     ``temp_root``; returns the guard, inactive until a test starts."""
     guard = Guard(temp_root, repo)
-    guard.system_temp = tempfile.gettempdir()
+    # xdist's workers inherit the controller's TMPDIR, already moved: the system's is passed on beside it
+    guard.system_temp = os.environ.setdefault("USDFACE_TEST_SYSTEM_TEMP", tempfile.gettempdir())
     scratch = os.path.join(str(temp_root), "tempfile")
     os.makedirs(scratch, exist_ok=True)
     tempfile.tempdir = scratch
