@@ -110,8 +110,7 @@ def demo() -> dict[str, pathlib.Path]:
     def build(d: pathlib.Path) -> dict:
         out = d / "demo"
         r = subprocess.run([sys.executable, "-m", "usdface.cli", "demo", "-o", str(out), "--spp", str(DEMO_SPP)],
-                           capture_output=True, text=True, timeout=1500, cwd=REPO,
-                           env={**os.environ, "SOURCE_DATE_EPOCH": "0"})
+                           capture_output=True, text=True, timeout=1500, cwd=REPO)
         if r.returncode != 0:
             raise RuntimeError(f"usdface demo failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
         return {"folder": str(out), "stdout": r.stdout, **{k: str(v) for k, v in demo_products(out).items()}}
@@ -133,12 +132,17 @@ def demo_products(out: pathlib.Path) -> dict[str, pathlib.Path]:
 
 
 #: The sample recipe at small settings, so that a whole build takes about a minute and a half (the
-#: reference of tests/test_build.py and tests/test_wheel.py); SOURCE_DATE_EPOCH fixes the EXR's DateTime.
+#: reference of tests/test_build.py and tests/test_wheel.py).
 SMALL_SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2",
               "gaze.frames=0:30", "capture.frames=8", "capture.board_photos=8", "mocap.frames=30",
               "mocap.truth_stride=30", "photos.photos=3", "photos.width=960", "photos.height=720",
               "photos.texture_size=64", "photos.board_photos=8", "photos.bracket=3", "albedo.size=64"]
-BUILD_ENV = {**os.environ, "SOURCE_DATE_EPOCH": "0"}
+
+
+def build_env() -> dict[str, str]:
+    """The environment of a build's process: this one's (its TMPDIR below the run's temporary root, as
+    tests/hermetic.py set it), with SOURCE_DATE_EPOCH fixing the EXR's DateTime."""
+    return {**os.environ, "SOURCE_DATE_EPOCH": "0"}
 
 
 def build_args(recipe, out, *extra) -> list[str]:
@@ -156,7 +160,7 @@ def small_build() -> pathlib.Path:
     def build(d: pathlib.Path) -> dict:
         out = d / "build"
         r = subprocess.run(build_args(REPO / "pipelines" / "sample.toml", out), capture_output=True, text=True,
-                           env=BUILD_ENV, timeout=1200)
+                           env=build_env(), timeout=1200)
         if r.returncode != 0:
             raise RuntimeError(f"the small sample build failed ({r.returncode}):\n{r.stderr[-3000:]}")
         return {"folder": str(out), "stdout": r.stdout}

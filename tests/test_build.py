@@ -17,13 +17,11 @@ from usdface.usd import validate
 import shared
 from conftest import REPO
 
-#: SOURCE_DATE_EPOCH fixes the EXR's DateTime (the builds' small settings: tests/shared.py's SMALL_SETS).
-ENV = shared.BUILD_ENV
 
 
 def _build(out, *extra, check=True):
     r = subprocess.run(shared.build_args(f"{REPO}/pipelines/sample.toml", out, *extra), capture_output=True,
-                       text=True, env=ENV, timeout=600)
+                       text=True, env=shared.build_env(), timeout=600)
     if check:
         assert r.returncode == 0, r.stderr
     return r
@@ -109,7 +107,7 @@ def test_sigint_during_a_build_exits_130_and_keeps_outputs(reference, tmp_path):
     shutil.copytree(reference, out)
     before = shared.products(out)
     args = shared.build_args(f"{REPO}/pipelines/sample.toml", out) + ["--force"]
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=shared.build_env())
     time.sleep(4.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)

@@ -16,7 +16,6 @@ from usdface import files
 import shared
 from conftest import REPO
 
-ENV = shared.BUILD_ENV
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +26,7 @@ def reference():
 
 def _build(out, *extra):
     r = subprocess.run(shared.build_args(f"{REPO}/pipelines/sample.toml", out, *extra), capture_output=True,
-                       text=True, env=ENV, timeout=600)
+                       text=True, env=shared.build_env(), timeout=600)
     assert r.returncode == 0, r.stderr
     return r
 
@@ -38,7 +37,7 @@ def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp
     args = shared.build_args(f"{REPO}/pipelines/sample.toml", out)
     kills = 0
     for _ in range(8):  # each run resumes the last; kill it at a random moment until one finishes by itself
-        p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
+        p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=shared.build_env())
         time.sleep(rng.uniform(0.5, 5.0))
         if p.poll() is not None:
             assert p.returncode == 0, p.stderr.read()
@@ -78,7 +77,7 @@ def test_fit_killed_over_existing_outputs_leaves_a_consistent_pair(reference, tm
     base = [sys.executable, "-m", "usdface.cli", "fit", str(sub / "scan.ply"), "--landmarks",
             str(sub / "landmarks.json"), "-o", str(out), "--level", "2"]
     t0 = time.perf_counter()
-    assert subprocess.run(base, capture_output=True, env=ENV, timeout=300).returncode == 0
+    assert subprocess.run(base, capture_output=True, env=shared.build_env(), timeout=300).returncode == 0
     duration = time.perf_counter() - t0
     old = (out.read_bytes(), out.with_name("geometry.convergence.png").read_bytes())
 
@@ -92,14 +91,14 @@ def test_fit_killed_over_existing_outputs_leaves_a_consistent_pair(reference, tm
     # kills spread over the run (jittered), the later ones near its end where the commit is, the last after it
     for smooth, at in zip((2, 3, 4, 5, 6), (0.3, 0.7, 0.9, 1.0, 1.6)):
         p = subprocess.Popen(base + ["--smooth", str(smooth)], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=ENV)
+                             stderr=subprocess.DEVNULL, env=shared.build_env())
         time.sleep(at * duration * rng.uniform(0.9, 1.1))
         p.send_signal(signal.SIGKILL)
         p.wait()
         state = "old" if (out.read_bytes(), out.with_name("geometry.convergence.png").read_bytes()) == old else "new"
         outcomes.add(state)
         assert consistent(), smooth
-    r = subprocess.run(base + ["--smooth", "7"], capture_output=True, text=True, env=ENV, timeout=300)
+    r = subprocess.run(base + ["--smooth", "7"], capture_output=True, text=True, env=shared.build_env(), timeout=300)
     assert r.returncode == 0, r.stderr
     assert consistent()
     assert not [q for q in tmp_path.rglob(f"*{files.TEMP_MARK}*")] and not list((tmp_path / ".usdface").glob("journal-*"))

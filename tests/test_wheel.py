@@ -134,7 +134,7 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     import shared
 
     sets = [a for s in shared.SMALL_SETS for a in ("--set", s)]
-    env = {k: v for k, v in shared.BUILD_ENV.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env = {k: v for k, v in shared.build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     r = subprocess.run([str(installed / "usdface"), "build", "sample", "-o", "b", *sets], cwd=outside, env=env,
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
