@@ -24,6 +24,7 @@ SETS = [f"subject.seed={SEED}", f"photos.seed={SEED}", "fit.level=2", "eyes.text
 
 @pytest.fixture(scope="module")
 def build(tmp_path_factory):
+    # its own build (not shared): an unseen seed, and the photographs and map sizes its accuracy bounds need
     out = tmp_path_factory.mktemp("albedo_stage") / "build"
     pipeline.build(resource_path("pipelines", "sample.toml"), out, SETS, only=["albedo"], log=lambda m: None)
     return out

@@ -24,6 +24,7 @@ SEED = 9401
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     d = tmp_path_factory.mktemp("eyes_stage")
+    # its own (not shared): the eyes stage's own products and a 900-frame lid take of this identity
     paths = subject.make_subject(d / "subject", seed=SEED, noise_mm=0.2)
     fit = run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda")
     eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3)

@@ -42,6 +42,7 @@ def load_face(path):
 
 def fitted_face(tmp_path_factory, seed):
     d = tmp_path_factory.mktemp(f"eyes{seed}")
+    # its own: the orbit scored on an identity of its own
     paths = subject.make_subject(d, seed=seed, noise_mm=0.2)
     out = run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", frame="scan")
     return load_face(out["geometry"])

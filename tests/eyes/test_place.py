@@ -119,6 +119,7 @@ def test_eyes_that_would_overlap_or_lack_a_surface():
 @pytest.fixture(scope="module", params=SEEDS)
 def fitted(request, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"eyes{request.param}")
+    # its own: the eyes' placement scored over identities of its own
     paths = subject.make_subject(d, seed=request.param, noise_mm=0.2)
     out = run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", frame="scan")
     return request.param, out, evaluate.load_truth(paths["truth"])

@@ -12,6 +12,7 @@ from usdface.samples import evaluate, subject
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
     d = tmp_path_factory.mktemp("subject1011")
+    # its own: the displacement scored on an identity of its own, in the scan's frame
     paths = subject.make_subject(d, seed=1011, noise_mm=0.2)
     out = run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", frame="scan")
     return paths, out, evaluate.load_truth(paths["truth"])

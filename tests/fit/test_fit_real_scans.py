@@ -20,6 +20,7 @@ SEED = 2024
 @pytest.fixture(scope="module")
 def partial(tmp_path_factory):
     d = tmp_path_factory.mktemp("partial")
+    # its own: a single-view scan, as a real range scanner makes
     paths = subject.make_subject(d, seed=SEED, noise_mm=0.2, scanner="views", views=((0.0, 0.0),))
     full = read_scan(paths["scan"])
     plain = d / "plain.ply"

@@ -27,6 +27,7 @@ def _feature_errors(fitted, truth):
 @pytest.fixture(scope="module", params=SEEDS)
 def fitted(request, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"subject{request.param}")
+    # its own: truth tests over identities of their own (a fit is scored on subjects no other test tuned)
     paths = subject.make_subject(d, seed=request.param, noise_mm=0.2)
     out = run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", frame="scan")
     return paths, out, evaluate.load_truth(paths["truth"])

@@ -26,6 +26,7 @@ def _rotation(axis, degrees):
 @pytest.fixture(scope="module")
 def fits(tmp_path_factory):
     d = tmp_path_factory.mktemp("headframe")
+    # its own: the same subject fitted upright, tilted and in metres
     paths = subject.make_subject(d / "subject", seed=31, noise_mm=0.2)
     scan = read_scan(paths["scan"])
     lm = json.loads(paths["landmarks"].read_text())["points"]

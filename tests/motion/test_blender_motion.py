@@ -114,6 +114,7 @@ def asset(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("blender_motion")
     # a coarser scan than the default (a quarter of the rays): the fit needs no more at level 2
+    # its own (not shared): a finer scan than test_cycles' and test_blender_asset's shared face
     paths = subject.make_subject(d / "subject", seed=SEED, noise_mm=0.2, n_angles=256, n_heights=200)
     run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda", level=2)
     eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3, texture_size=64)

@@ -28,6 +28,7 @@ REPO_DATA = pathlib.Path(REPO) / "tests" / "data"
 def take(tmp_path_factory):
     """The sample subject (seed 0) fitted and stitched (the rest face), and a short take of it."""
     d = tmp_path_factory.mktemp("motion_stage")
+    # its own (not shared): no other module needs this rest face at level 3, nor this take
     paths = subject.make_subject(d / "subject", seed=0, noise_mm=0.2)
     run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda")
     eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3)
