@@ -50,10 +50,12 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
     if GUARD is not None and GUARD.violations:
-        found = list(dict.fromkeys(GUARD.violations))
+        text = "\n".join(dict.fromkeys(GUARD.violations))
         GUARD.violations.clear()
-        report.outcome = "failed"
-        report.longrepr = "hermetic guard (tests/hermetic.py):\n" + "\n".join(found)
+        report.sections.append(("hermetic guard (tests/hermetic.py)", text))
+        if report.outcome != "failed":  # a failure's own report (the refused call's traceback) is kept
+            report.outcome = "failed"
+            report.longrepr = "hermetic guard (tests/hermetic.py):\n" + text
 
 
 def run_cli(*args, cwd=None):

@@ -48,24 +48,33 @@ def _locked(path: pathlib.Path):
 
 def shared(name: str, build: Callable[[pathlib.Path], dict]) -> dict:
     """The result of ``build(folder)`` (a JSON-able dict, e.g. product paths as strings), built once per
-    session into ``folder_of(name)``; every later call, from any worker, returns the recorded dict."""
+    session into ``folder_of(name)``; every later call, from any worker, returns the recorded dict. A build
+    that raised is recorded too: later calls raise its error again instead of building it once more."""
     folder = folder_of(name)
-    done = folder / DONE
+    done, failed = folder / DONE, folder.parent / f"{name}.failed.txt"
+    real = os.path.realpath(folder)
     with _locked(folder.parent / f"{name}.lock"):
+        if failed.is_file():
+            raise RuntimeError(f"the shared build {name!r} failed earlier in this run:\n{failed.read_text()}")
         if not done.is_file():
             if folder.exists():
-                shutil.rmtree(folder)  # a build that failed half-way: start again
+                shutil.rmtree(folder)  # a build killed half-way: start again
             folder.mkdir(parents=True)
             if GUARD is not None:
-                GUARD.building.add(str(folder))
+                GUARD.building.add(real)
             try:
                 result = build(folder)
+            except BaseException as exc:
+                failed.write_text(f"{type(exc).__name__}: {exc}"[-20000:])
+                raise
             finally:
                 if GUARD is not None:
-                    GUARD.building.discard(str(folder))
-            done.write_text(json.dumps(result))
+                    GUARD.building.discard(real)
+            tmp = folder / (DONE + ".tmp")
+            tmp.write_text(json.dumps(result))
+            os.replace(tmp, done)  # the marker appears whole, last
         if GUARD is not None:
-            GUARD.read_only.add(str(folder))
+            GUARD.read_only.add(real)
         return json.loads(done.read_text())
 
 
@@ -131,8 +140,8 @@ def demo_products(out: pathlib.Path) -> dict[str, pathlib.Path]:
     return {k: r.path for k, r in result.results.items()}
 
 
-#: The sample recipe at small settings, so that a whole build takes about a minute and a half (the
-#: reference of tests/test_build.py and tests/test_wheel.py).
+#: The sample recipe at small settings, so that a whole build takes one and a half to three minutes on 2
+#: cores (the reference of tests/test_build.py, tests/test_build_resume.py and tests/test_wheel.py).
 SMALL_SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2",
               "gaze.frames=0:30", "capture.frames=8", "capture.board_photos=8", "mocap.frames=30",
               "mocap.truth_stride=30", "photos.photos=3", "photos.width=960", "photos.height=720",

@@ -82,13 +82,41 @@ def test_tmp_path_repository_and_environment_are_allowed(guard, tmp_path):
     assert not guard.violations
 
 
+def test_a_symlink_out_of_tmp_path_is_judged_by_where_it_points(guard, tmp_path):
+    outside = _outside().parent
+    (tmp_path / "link").symlink_to(outside, target_is_directory=True)  # a dangling link: nothing is written
+    with pytest.raises(hermetic.OutsideError):
+        open(tmp_path / "link" / "x.txt", "w")
+    with pytest.raises(hermetic.OutsideError):
+        open(tmp_path / "sub" / ".." / "link" / "x.txt", "w")
+    assert len(taken(guard)) == 2 and not outside.exists()
+
+
+def test_relative_names_are_judged_through_their_dir_fd(guard, tmp_path, monkeypatch):
+    """shutil.rmtree works by file descriptor (``os.remove(name, dir_fd=...)``): its removals inside tmp_path
+    are allowed even from a current folder elsewhere (here /), and a makedirs over a folder that is there
+    writes nothing."""
+    import shutil
+
+    tree = tmp_path / "tree" / "a"
+    tree.mkdir(parents=True)
+    (tree / "f.txt").write_text("x")
+    monkeypatch.chdir("/")
+    shutil.rmtree(tmp_path / "tree")
+    os.makedirs("/usr", exist_ok=True)
+    assert not (tmp_path / "tree").exists() and not taken(guard)
+
+
 def test_shared_builds_are_read_only(guard, tmp_path):
     got = shared.shared("hermetic-probe", lambda d: (d / "x.txt").write_text("built") and {"file": str(d / "x.txt")})
     path = pathlib.Path(got["file"])
     assert path.read_text() == "built"  # reading is allowed
     with pytest.raises(hermetic.OutsideError, match="shared session build"):
         path.write_text("changed")
-    assert path.read_text() == "built" and len(taken(guard)) == 1
+    (tmp_path / "into_shared").symlink_to(path.parent, target_is_directory=True)
+    with pytest.raises(hermetic.OutsideError, match="shared session build"):
+        (tmp_path / "into_shared" / "y.txt").write_text("through a link")
+    assert path.read_text() == "built" and len(taken(guard)) == 2
     (tmp_path / "copy.txt").write_text(path.read_text())  # a test that must change it copies it first
 
 
@@ -124,3 +152,17 @@ def test_a_run_fails_the_test_that_touched_outside_and_passes_the_others(tmp_pat
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
     assert "1 failed, 1 passed" in r.stdout, r.stdout[-3000:]
     assert "FAILED test_probe.py::test_swallows_a_refusal" in r.stdout and "hermetic guard" in r.stdout
+
+
+def test_a_shared_build_that_failed_is_not_built_again(guard):
+    name, calls = f"hermetic-broken-{uuid.uuid4().hex[:8]}", []
+
+    def broken(d):
+        calls.append(d)
+        raise ValueError("no scan")
+
+    with pytest.raises(ValueError, match="no scan"):
+        shared.shared(name, broken)
+    with pytest.raises(RuntimeError, match="failed earlier in this run:\nValueError: no scan"):
+        shared.shared(name, broken)  # a broken demo fails every test that needs it, but is built once
+    assert len(calls) == 1 and not (calls[0] / shared.DONE).exists() and not taken(guard)

@@ -129,8 +129,9 @@ def test_installed_basemesh_command(installed, outside):
 
 def test_installed_build_of_the_sample_recipe(installed, outside):
     """The README's pipeline from the installed wheel alone, its shipped recipe by name: every layer and
-    texture byte-identical to the session's build of the repository's pipelines/sample.toml from the source
-    tree (tests/shared.py, the same settings), so the wheel's recipe and data are the repository's."""
+    texture (the rendered pictures aside) byte-identical to the session's build of the repository's
+    pipelines/sample.toml from the source tree (tests/shared.py, the same settings), so the wheel's recipe and
+    data are the repository's; and the repository's recipe given by its path, up to the fit."""
     import shared
 
     sets = [a for s in shared.SMALL_SETS for a in ("--set", s)]
@@ -150,3 +151,13 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     got, want = shared.products(outside / "b", pictures), shared.products(shared.small_build(), pictures)
     assert sorted(got) == sorted(want)
     assert [k for k in want if got[k] != want[k]] == []
+    # the repository's recipe by its path, from the wheel too (README's `usdface build pipelines/...`): the
+    # stages up to the fit, the same bytes as the shipped recipe's
+    r = subprocess.run([str(installed / "usdface"), "build", str(pathlib.Path(REPO) / "pipelines" / "sample.toml"),
+                        "-o", "a", "--only", "fit", *sets], cwd=outside, env=env, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr
+    assert "3 ran, 0 unchanged" in r.stdout, r.stdout  # subject, basemesh, fit
+    by_path = shared.products(outside / "a")
+    assert {"geometry.usdc", "base.usda", "subject/scan.ply"} <= set(by_path)
+    assert by_path == {k: got[k] for k in by_path}
