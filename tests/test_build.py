@@ -107,8 +107,15 @@ def test_sigint_during_a_build_exits_130_and_keeps_outputs(reference, tmp_path):
     shutil.copytree(reference, out)
     before = shared.products(out)
     args = shared.build_args(f"{REPO}/pipelines/sample.toml", out) + ["--force"]
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=shared.build_env())
-    time.sleep(4.0)
+    # The interrupt comes once the first stage has finished: a SIGINT during the process's start-up can land
+    # in pxr's module loader, which reports the KeyboardInterrupt as a warning and carries on (seen under load
+    # with the old fixed 4 s delay: the build then ran on).
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**shared.build_env(), "PYTHONUNBUFFERED": "1"})
+    for line in p.stdout:
+        if line.startswith("[1/"):
+            break
+    time.sleep(0.5)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
