@@ -154,12 +154,23 @@ def build_env() -> dict[str, str]:
     return {**os.environ, "SOURCE_DATE_EPOCH": "0"}
 
 
-def build_args(recipe, out, *extra) -> list[str]:
-    """``python -m usdface.cli build RECIPE -o OUT --set ...`` with :data:`SMALL_SETS` and ``extra``."""
-    args = [sys.executable, "-m", "usdface.cli", "build", str(recipe), "-o", str(out)]
+def build_args(recipe, out, *extra, command=None) -> list[str]:
+    """``usdface build RECIPE -o OUT --set ...`` with :data:`SMALL_SETS` and ``extra``; ``command`` is how
+    usdface is run (default ``python -m usdface.cli`` of this environment)."""
+    args = [*(command or [sys.executable, "-m", "usdface.cli"]), "build", str(recipe), "-o", str(out)]
     for s in [*SMALL_SETS, *extra]:
         args += ["--set", s]
     return args
+
+
+def run_build(out, *extra, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
+    """The repository's pipelines/sample.toml at :data:`SMALL_SETS` (and ``extra``) into ``out``, in a fresh
+    process; with ``check`` a non-zero exit fails the test with the build's stderr."""
+    r = subprocess.run(build_args(REPO / "pipelines" / "sample.toml", out, *extra), capture_output=True,
+                       text=True, env=build_env(), timeout=timeout)
+    if check:
+        assert r.returncode == 0, r.stderr
+    return r
 
 
 def small_build() -> pathlib.Path:
@@ -167,12 +178,10 @@ def small_build() -> pathlib.Path:
     in a fresh process; returns its folder."""
 
     def build(d: pathlib.Path) -> dict:
-        out = d / "build"
-        r = subprocess.run(build_args(REPO / "pipelines" / "sample.toml", out), capture_output=True, text=True,
-                           env=build_env(), timeout=1200)
+        r = run_build(d / "build", check=False, timeout=1200)
         if r.returncode != 0:
             raise RuntimeError(f"the small sample build failed ({r.returncode}):\n{r.stderr[-3000:]}")
-        return {"folder": str(out), "stdout": r.stdout}
+        return {"folder": str(d / "build"), "stdout": r.stdout}
 
     return pathlib.Path(shared("small-build", build)["folder"])
 

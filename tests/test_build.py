@@ -17,14 +17,7 @@ from usdface.usd import validate
 import shared
 from conftest import REPO
 
-
-
-def _build(out, *extra, check=True):
-    r = subprocess.run(shared.build_args(f"{REPO}/pipelines/sample.toml", out, *extra), capture_output=True,
-                       text=True, env=shared.build_env(), timeout=600)
-    if check:
-        assert r.returncode == 0, r.stderr
-    return r
+_build = shared.run_build
 
 
 def _mtimes(folder: pathlib.Path) -> dict[str, int]:

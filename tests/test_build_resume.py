@@ -24,11 +24,7 @@ def reference():
     return shared.small_build()
 
 
-def _build(out, *extra):
-    r = subprocess.run(shared.build_args(f"{REPO}/pipelines/sample.toml", out, *extra), capture_output=True,
-                       text=True, env=shared.build_env(), timeout=600)
-    assert r.returncode == 0, r.stderr
-    return r
+_build = shared.run_build
 
 
 def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp_path):

@@ -134,9 +134,9 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     data are the repository's; and the repository's recipe given by its path, up to the fit."""
     import shared
 
-    sets = [a for s in shared.SMALL_SETS for a in ("--set", s)]
+    usdface = [str(installed / "usdface")]
     env = {k: v for k, v in shared.build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    r = subprocess.run([str(installed / "usdface"), "build", "sample", "-o", "b", *sets], cwd=outside, env=env,
+    r = subprocess.run(shared.build_args("sample", "b", command=usdface), cwd=outside, env=env,
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     from usdface.pipeline import load_recipe
@@ -153,9 +153,8 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     assert [k for k in want if got[k] != want[k]] == []
     # the repository's recipe by its path, from the wheel too (README's `usdface build pipelines/...`): the
     # stages up to the fit, the same bytes as the shipped recipe's
-    r = subprocess.run([str(installed / "usdface"), "build", str(pathlib.Path(REPO) / "pipelines" / "sample.toml"),
-                        "-o", "a", "--only", "fit", *sets], cwd=outside, env=env, capture_output=True, text=True,
-                       timeout=900)
+    r = subprocess.run(shared.build_args(pathlib.Path(REPO) / "pipelines" / "sample.toml", "a", command=usdface)
+                       + ["--only", "fit"], cwd=outside, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     assert "3 ran, 0 unchanged" in r.stdout, r.stdout  # subject, basemesh, fit
     by_path = shared.products(outside / "a")
