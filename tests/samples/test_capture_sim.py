@@ -68,6 +68,24 @@ def test_hat_outside_the_head(small_take):
     assert d.min() < 2.0
 
 
+def test_band_contact_by_intervals_is_the_brute_force_test():
+    """place_hat's interval count (each point's bad candidates as two intervals of z) counts the points
+    poking through at each candidate exactly as the test of every point at every candidate does."""
+    rng = np.random.default_rng(5)
+    a, b, h = 80.0, 95.0, 12.0
+    for trial in range(6):
+        R = C.rotation(*rng.normal(0.0, 0.2, 3))
+        u = rng.normal(size=(3000, 3))  # a head-like ellipsoid, a little smaller than the band
+        p = u / np.linalg.norm(u, axis=1, keepdims=True) * [0.9 * a, 2.0 * h, 0.9 * b]
+        zs = np.linspace(-b, b, 257)
+        local = (p[None] - zs[:, None, None] * np.array([0.0, 0.0, 1.0])) @ R
+        brute = np.sum((np.abs(local[..., 1]) < h)
+                       & ((local[..., 0] / a) ** 2 + (local[..., 2] / b) ** 2 > 1.0), axis=1)
+        fast = C._poking_points(p, R, zs, a, b, h)
+        assert (brute == 0).any() and brute.max() > 100  # the band fits somewhere, and not everywhere
+        np.testing.assert_array_equal(fast, brute)
+
+
 def test_rendered_corners_match_the_truth(small_take):
     import cv2
 

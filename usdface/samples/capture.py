@@ -185,17 +185,52 @@ def place_hat(seed: int, head_points, features: dict, hat: Hat, *, brow_clearanc
     # only points that can reach the band's height at any candidate position (tilts are small)
     p = p[(np.abs(p[:, 1] - y) < BAND_MM + 0.5 * b) & (p[:, 2] > z_hi - 2.5 * b)]
     zs = np.linspace(z_hi - 2.0 * b, z_hi, 400)  # candidate z of the band's centre in the head frame
-    ok = np.zeros(len(zs), bool)
-    for i in range(0, len(zs), 50):  # chunks of candidates: (50, N) bounded memory
-        local = (p[None] - np.stack([np.full_like(zs[i:i + 50], x), np.full_like(zs[i:i + 50], y),
-                                     zs[i:i + 50]], 1)[:, None]) @ R  # head -> hat frame (R^T p)
-        slab = np.abs(local[..., 1]) < BAND_MM / 2.0
-        rho = (local[..., 0] / a) ** 2 + (local[..., 2] / b) ** 2
-        ok[i:i + 50] = ~np.any(slab & (rho > 1.0), axis=1)
+    ok = _poking_points(p - [x, y, 0.0], R, zs, a, b, BAND_MM / 2.0) == 0
     if not ok.any():
         raise ValueError("the hat's band is too small for this head")
     z = zs[np.argmax(ok)]  # the first (most posterior) position where nothing pokes through
     return _rigid(R, [x, y, z])
+
+
+def _poking_points(p, R, zs, a, b, half_height):
+    """For each candidate ``zs`` (Z,): how many points ``p`` (N, 3) poke through the band's inner ellipse?
+
+    In the hat frame a point is ``l(z) = (p - z e_z) R = l0 - z r`` (``r`` = R's third row), linear
+    in the candidate z; it pokes through where ``|l_y(z)| < half_height`` (within the band's height)
+    and ``(l_x / a)^2 + (l_z / b)^2 > 1`` (outside the ellipse). The first is an open interval of z,
+    the second the complement of the closed interval between the roots of a quadratic in z, so
+    each point's bad set is at most two intervals: they are counted on the sorted candidates with
+    a difference array, O(N log Z) instead of the O(N Z) test of every point at every candidate.
+    Returns (Z,) int64.
+    """
+    l0 = np.asarray(p, np.float64) @ R
+    r = np.asarray(R, np.float64)[2]
+    zs = np.asarray(zs, np.float64)
+    Z = len(zs)
+    # the slab: |l0_y - z r_y| < h, an open interval (lo, hi) of z (all or nothing when r_y = 0)
+    if abs(r[1]) > 1e-12:
+        s0, s1 = (l0[:, 1] - half_height) / r[1], (l0[:, 1] + half_height) / r[1]
+        lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
+    else:
+        inside = np.abs(l0[:, 1]) < half_height
+        lo, hi = np.where(inside, -np.inf, np.inf), np.where(inside, np.inf, -np.inf)
+    # the ellipse: A z^2 - 2 B z + C <= 1 between its roots e0 <= e1 (none when the discriminant < 0)
+    A = (r[0] / a) ** 2 + (r[2] / b) ** 2
+    B = l0[:, 0] * r[0] / a ** 2 + l0[:, 2] * r[2] / b ** 2
+    C = (l0[:, 0] / a) ** 2 + (l0[:, 2] / b) ** 2
+    disc = B * B - A * (C - 1.0)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    e0 = np.where(disc >= 0, (B - root) / A, np.inf)
+    e1 = np.where(disc >= 0, (B + root) / A, np.inf)
+    # bad = (lo, hi) minus [e0, e1]: (lo, min(hi, e0)) and (max(lo, e1), hi); open ends, as the test's
+    count = np.zeros(Z + 1, np.int64)
+    for u, v in ((lo, np.minimum(hi, e0)), (np.maximum(lo, e1), hi)):
+        i = np.searchsorted(zs, u, side="right")   # first candidate > u
+        j = np.searchsorted(zs, v, side="left")    # first candidate >= v
+        keep = i < j
+        np.add.at(count, i[keep], 1)
+        np.add.at(count, j[keep], -1)
+    return np.cumsum(count[:Z])
 
 
 # --------------------------------------------------------------------------- the printed boards
