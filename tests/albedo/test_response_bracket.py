@@ -29,6 +29,18 @@ def test_shutter_times_are_the_cameras_third_stops():
     assert np.allclose(cal.shutter_times(LABELS, step=None), LABELS)
 
 
+@pytest.mark.parametrize("shape", [(7, 5), (120, 160)])
+def test_the_scenes_fft_gaussian_is_scipys_reflect_filter(shape):
+    """The scene's smooth fields by FFT over the mirrored image are scipy's gaussian_filter in
+    "reflect" mode, for small sigmas, large ones, and kernels wider than the image."""
+    from scipy.ndimage import gaussian_filter
+
+    x = np.random.default_rng(1).standard_normal(shape)
+    for sigma in (0.7, 3.0, shape[0] / 4, 3.0 * shape[0]):
+        want = gaussian_filter(x, sigma, mode="reflect")
+        np.testing.assert_allclose(ph._gaussian_reflect(x, sigma), want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_align_bracket_undoes_integer_shifts():
     rng = np.random.default_rng(np.random.SeedSequence(4))
     resp = ph.CameraResponse.random(rng)

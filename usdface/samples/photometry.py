@@ -49,21 +49,43 @@ class CameraResponse:
         return np.stack([np.interp(codes / 255.0, y[:, c], x) for c in range(len(self.gamma))], axis=1)
 
 
+def _gaussian_reflect(x: np.ndarray, sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """``scipy.ndimage.gaussian_filter(x, sigma, mode="reflect", truncate=truncate)`` of a (H, W) array,
+    by FFT: the reflected extension of a row of n samples is periodic with period 2n, so the
+    filter is a circular convolution of the row and its mirror image with the truncated kernel
+    wrapped onto 2n samples. O(N log N) instead of O(N sigma): the same values (to rounding) for
+    the large sigmas (a quarter of the image) the scene's smooth fields use.
+    """
+    r = int(truncate * float(sigma) + 0.5)
+    j = np.arange(-r, r + 1)
+    k = np.exp(-0.5 * (j / float(sigma)) ** 2)
+    k /= k.sum()
+    out = np.asarray(x, np.float64)
+    for axis in (0, 1):
+        n = out.shape[axis]
+        ext = np.concatenate([out, np.flip(out, axis)], axis)
+        kernel = np.bincount(j % (2 * n), weights=k, minlength=2 * n)
+        shape = [1, 1]
+        shape[axis] = -1
+        spec = np.fft.rfft(ext, axis=axis) * np.fft.rfft(kernel).reshape(shape)
+        out = np.take(np.fft.irfft(spec, n=2 * n, axis=axis), np.arange(n), axis=axis)
+    return out
+
+
 def scene_radiance(shape: tuple[int, int], rng: np.random.Generator, stops: float = 9.0) -> np.ndarray:
     """A seeded HDR scene (H, W, 3) of relative radiance in (0, 1]: a smooth multi-scale log field
     spanning about ``stops`` stops, tinted per channel, with flat-coloured rectangles (hard edges,
     where misalignment hurts)."""
-    from scipy.ndimage import gaussian_filter
-
     h, w = shape
+    gaussian_filter = _gaussian_reflect
     field = np.zeros((h, w))
     for sigma, amp in ((h / 4, 1.0), (h / 12, 0.5), (h / 40, 0.2)):
-        layer = gaussian_filter(rng.standard_normal((h, w)), sigma, mode="reflect")
+        layer = gaussian_filter(rng.standard_normal((h, w)), sigma)
         field += amp * layer / (layer.std() + 1e-12)
     # Rank-transform to an even spread of log radiance (every code gets samples).
     ranks = np.argsort(np.argsort(field.ravel())).reshape(h, w) / (h * w - 1)
     log2e = -stops + stops * ranks
-    tint = np.stack([gaussian_filter(rng.standard_normal((h, w)), h / 6, mode="reflect") for _ in range(3)], -1)
+    tint = np.stack([gaussian_filter(rng.standard_normal((h, w)), h / 6) for _ in range(3)], -1)
     log2rgb = log2e[..., None] + 0.4 * tint / (tint.std() + 1e-12)
     for _ in range(12):
         y0, x0 = rng.integers(0, h - h // 8), rng.integers(0, w - w // 8)
