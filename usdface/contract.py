@@ -22,11 +22,11 @@ import math
 import os
 import pathlib
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from usdface.errors import UsdFaceError
-from usdface.files import temp_name
+from usdface.files import check_not_an_input, check_output_file, temp_name
 
 
 #: Set to 1 to lift the size limits (``soft_max``) of parameters, up to their hard ``max``.
@@ -140,8 +140,11 @@ class Output:
         Progress messages (the runner's log).
     """
 
-    def __init__(self, path: pathlib.Path, products: Mapping[str, pathlib.Path], log: Callable = print):
+    def __init__(self, path: pathlib.Path, products: Mapping[str, pathlib.Path], log: Callable = print,
+                 reads: Sequence = ()):
         self.log = log
+        #: Every file the run reads: no product, declared or added at run time, may be written over one.
+        self.reads = list(reads)
         self.path = pathlib.Path(path)
         self.products = {"main": self.path, **{k: pathlib.Path(v) for k, v in products.items()}}
         self.temps: dict[str, pathlib.Path] = {}
@@ -153,7 +156,8 @@ class Output:
 
         The runner commits, hashes and records it like a declared product; a product the previous run of
         the same output recorded and this run does not write is removed at the commit. ``path`` is a
-        file beside the primary output or in a folder below it (created here)."""
+        file beside the primary output or in a folder below it (created here), and never one of the
+        files the run reads (:class:`usdface.errors.UsdFaceError` naming both)."""
         path = pathlib.Path(path)
         if not name or not isinstance(name, str) or name == "main":
             raise ValueError(f"bad product name {name!r}")
@@ -167,7 +171,8 @@ class Output:
             raise ValueError(f"product {name!r} at {path} is not beside or below {self.path.name}")
         if any(pathlib.Path(os.path.abspath(p)) == full for p in self.products.values()):
             raise ValueError(f"product {name!r}: another product is written at {path}")
-        full.parent.mkdir(parents=True, exist_ok=True)
+        check_not_an_input([path], self.reads)
+        check_output_file(path, create_folder=True)  # not a folder, nor read-only: before any commit
         self.products[name] = path
         self.added.append(name)
         return path

@@ -81,6 +81,36 @@ def check_output_file(path: str | os.PathLike, suffixes: Iterable[str] | None = 
     return path
 
 
+
+def same_file(a, b) -> bool:
+    """Whether writing ``a`` would replace the file ``b`` (the same real path, or a hard link to it)."""
+    if os.path.realpath(os.fspath(a)) == os.path.realpath(os.fspath(b)):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        return False
+
+
+def check_not_an_input(outputs: Iterable, reads: Iterable) -> None:
+    """Refuse to write any of ``outputs`` over a file of ``reads`` (every file a command reads: its inputs
+    and what they pull in), symlinks and hard links seen through.
+
+    Raises
+    ------
+    UsdFaceError
+        Naming the output and the input it would overwrite.
+    """
+    reads = list(reads)
+    real = {os.path.realpath(os.fspath(r)): r for r in reads}
+    for out in outputs:
+        hit = real.get(os.path.realpath(os.fspath(out)))
+        if hit is None and os.path.exists(out):
+            hit = next((r for r in reads if same_file(out, r)), None)
+        if hit is not None:
+            raise UsdFaceError(f"the output would overwrite the input {hit} (a file this command reads; "
+                               f"choose another output name)", out)
+
 #: The largest input file read without the caller raising the cap (``max_bytes``): readers
 #: hold a file in memory, and a file this large is far beyond any face scan.
 DEFAULT_MAX_BYTES = 4 << 30

@@ -45,6 +45,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from usdface import contract, files
+from usdface.usd import depends
 from usdface.contract import Stage, StageResult
 from usdface.files import check_input_file, check_output_file
 from usdface.files import file_sha256 as sha256
@@ -130,8 +131,12 @@ class Workspace:
             finally:
                 self._depth -= 1
             return
+        # the folder itself must exist: a run never creates the folder it was asked to write into (build and
+        # demo create theirs, a stage command refuses a missing one before this)
+        files.check_output_folder(self.folder)
+        fresh = not self.state_dir.exists()
         try:
-            self.state_dir.mkdir(parents=True, exist_ok=True)
+            self.state_dir.mkdir(exist_ok=True)
             f = open(self.state_dir / "lock", "a+")
         except OSError as exc:
             raise UsdFaceError(f"cannot write the build state ({exc.strerror})", self.state_dir) from None
@@ -151,6 +156,11 @@ class Workspace:
             yield self
         finally:
             self._depth = 0
+            if fresh and [p.name for p in self.state_dir.iterdir()] == ["lock"]:
+                # a first run that committed nothing (it failed) leaves the folder as it found it
+                with contextlib.suppress(OSError):
+                    (self.state_dir / "lock").unlink()
+                    self.state_dir.rmdir()
             fcntl.flock(f, fcntl.LOCK_UN)
             f.close()
             self._lock_file = None
@@ -300,6 +310,8 @@ class Run:
     input_hashes: dict
     input_record: dict
     created_folders: list = field(default_factory=list)
+    #: Real paths of every file the inputs read (:func:`usdface.usd.depends.read_files`).
+    reads: list = field(default_factory=list)
 
 
 def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
@@ -390,11 +402,10 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
             created += [d for d in missing if d not in created]
     try:
         in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
-        for name, path in products.items():
-            for p in in_files:
-                if path.exists() and p.exists() and os.path.samefile(path, p) or path.resolve() == p.resolve():
-                    raise UsdFaceError(f"the output would overwrite the input {p} (choose another output name)",
-                                       path)
+        # every file the inputs read (a layer's sublayers, references, payloads, clips, textures, shader
+        # definition), checked before USD opens any of them: no product may be written over one
+        reads = depends.read_files(in_files)
+        files.check_not_an_input(products.values(), reads)
         hashes, record = _input_record(inputs, output.parent)
     except BaseException:
         remove_empty_folders(created)
@@ -405,7 +416,7 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
                "inputs": hashes, "input_paths": {k: v["path"] for k, v in record.items()},
                "products": {k: p.name for k, p in products.items()}}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
-    return Run(stage, inputs, output, params, products, key, hashes, record, created)
+    return Run(stage, inputs, output, params, products, key, hashes, record, created, reads)
 
 
 def is_current(run: Run, workspace: Workspace) -> bool:
@@ -469,8 +480,16 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
     """
     if isinstance(stage, str):
         stage = get_stage(stage)
+    folder = pathlib.Path(output).parent
+    if create_folder and str(folder) and not folder.is_dir() and not folder.exists():
+        try:
+            folder.mkdir(parents=True)
+        except OSError as exc:
+            raise UsdFaceError(f"cannot create the folder ({exc.strerror})", folder) from None
+    if workspace is None:
+        check_output_file(output)  # the output's folder exists (a stage command never creates it) and is usable
     if not isinstance(workspace, Workspace):
-        workspace = Workspace(workspace if workspace is not None else find_workspace(pathlib.Path(output).parent))
+        workspace = Workspace(workspace if workspace is not None else find_workspace(folder))
     with workspace.locked():
         # checks and input hashes under the lock, after an interrupted commit was finished
         run = prepare(stage, inputs, output, params, where=where, create_folder=create_folder)
@@ -482,7 +501,7 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
             products = {**dict(run.products), **{k: v for k, v in recorded_products(state, workspace.folder).items()
                                                  if k not in run.products}}
             return StageResult(metrics=state.get("metrics", {}), products=products, extra={"skipped": True})
-        out = contract.Output(run.output, run.products, log)
+        out = contract.Output(run.output, run.products, log, reads=run.reads)
         t0 = time.perf_counter()
         try:
             result = stage.run(run.inputs, out, run.params)
@@ -611,6 +630,13 @@ class ComposeParams:
 def _run_compose(inputs, output, params: ComposeParams) -> StageResult:
     from usdface.usd import stage as usdstage
 
+    seen: dict[pathlib.Path, pathlib.Path] = {}
+    for layer in inputs["layers"]:
+        first = seen.setdefault(depends.real(layer), layer)
+        if first is not layer:
+            also = "" if str(first) == str(layer) else f" (as {first} and {layer})"
+            raise UsdFaceError(f"is given twice{also}: name each layer once", layer)
+
     layer, payload, metrics = usdstage.root_layers(output.path, inputs["layers"], fps=params.fps or None,
                                                    offsets=params.offset_map(), asset_name=params.name or None,
                                                    version=params.version or None, payload=not params.no_payload)
@@ -691,6 +717,9 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         output = step.get("output", stage.output)
         if not isinstance(output, str) or os.path.isabs(output) or ".." in pathlib.PurePosixPath(output).parts:
             raise UsdFaceError(f"{where}output must be a path inside the build folder, got {contract._fmt(output)!r}")
+        if pathlib.PurePosixPath(output).parts[:1] == (STATE_DIR,):
+            raise UsdFaceError(f"{where}output {contract._fmt(output)!r} is inside {STATE_DIR}/, the build's own "
+                               "state: choose another folder")
         params = step.get("params", {})
         if not isinstance(params, dict):
             raise UsdFaceError(f"{where}params must be a table")
@@ -730,6 +759,8 @@ def _read_toml(path: pathlib.Path, seen: set) -> dict:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsdFaceError(f"not a valid TOML recipe ({exc})", path) from None
+    except RecursionError:
+        raise UsdFaceError("not a recipe: its TOML is nested too deeply", path) from None
     bad = sorted(set(doc) - {"recipe", "stages"})
     if bad:
         raise UsdFaceError(f"unknown table [{bad[0]}] (use [recipe] and [stages.NAME])", path)
@@ -789,7 +820,7 @@ def _overrides(overrides) -> list[tuple[str, object]]:
             raise UsdFaceError(f"--set {contract._fmt(item)!r}: use STAGE.NAME=VALUE")
         try:
             value = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
+        except (tomllib.TOMLDecodeError, RecursionError):
             value = text
         out.append((key.strip(), value))
     return out
@@ -900,6 +931,7 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     workspace = Workspace(out)
     results: dict[str, StageResult] = {}
     outputs = {s.id: out / s.output for s in recipe.steps}
+    _preflight(recipe, steps, outputs)
     with workspace.locked():
         for i, step in enumerate(steps, 1):
             inputs = {}
@@ -918,6 +950,36 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
                 log(f"{label}: {_summary(result)} in {time.perf_counter() - t0:.1f} s "
                     f"-> {', '.join(str(p.relative_to(out)) for p in result.products.values())}")
     return BuildResult(out, results)
+
+
+def _preflight(recipe: Recipe, steps: list[Step], outputs: Mapping[str, pathlib.Path]) -> None:
+    """Every check of a build that needs no stage to have run, before the first one runs: each ``@stage``
+    reference names a product, each file input exists with a suffix its stage reads, and no product of any
+    step would be written over a file the recipe reads (an input, a layer or texture it pulls in, the
+    recipe itself)."""
+    reads: list[pathlib.Path] = [recipe.path]
+    for step in steps:
+        where = f"{recipe.path.name}: stages.{step.id}: "
+        for role, spec in step.stage.inputs.items():
+            if role not in step.inputs and spec.default is None and not spec.optional:
+                raise UsdFaceError(f"{where}stage {step.stage.name} needs its input {role!r} ({spec.help}): give "
+                                   f"it in the recipe or with --set {step.id}.{role}=FILE")
+        for role, value in step.inputs.items():
+            spec = step.stage.inputs[role]
+            for v in value if isinstance(value, list) else [value]:
+                if v.startswith("@"):
+                    _resolve_refs(v, outputs, recipe.steps)  # a missing product is an error now
+                    continue
+                p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
+                try:
+                    check_input_file(p, suffixes=spec.suffixes)
+                except UsdFaceError as exc:
+                    raise UsdFaceError(f"{where}input {role}: {exc}") from None
+                reads.append(p)
+    reads = depends.read_files(reads)
+    for step in recipe.steps:
+        products = step.stage.product_paths(outputs[step.id], contract.make_params(step.stage.params, step.params))
+        files.check_not_an_input(products.values(), reads)
 
 
 def _closure(steps: list[Step], only, path) -> set[str]:

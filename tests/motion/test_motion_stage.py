@@ -169,6 +169,8 @@ def test_head_motion_layer_matches_the_true_head_motion(take, tmp_path):
 
 
 def test_unclamped_inverse_reproduces_the_markers_and_long_takes_go_to_clips(take, tmp_path):
+    for sub in "ab":  # a stage run never creates the folder it writes into
+        (tmp_path / sub).mkdir()
     inline = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
                        tmp_path / "a" / "motion.usdc", clamp=1e6)
     print(f"unclamped: marker residual RMS {inline.metrics['marker_residual_rms_mm']:.4f}, max "
@@ -275,6 +277,8 @@ def test_the_proxy_moves_with_the_skin_under_lod_proxy_inline_and_in_clips(take,
     through the render mesh, tested against the truth above); value clips give the same proxy points."""
     from usdface.render import adapter
 
+    for sub in "ab":  # a stage run never creates the folder it writes into
+        (tmp_path / sub).mkdir()
     inline = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
                        tmp_path / "a" / "motion.usdc", frames="0:11")
     clipped = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},

@@ -80,11 +80,15 @@ def board_image(board: Board, px_per_mm: float, margin_mm: float | None = None) 
     cols, rows = board.squares
     width_mm, height_mm = cols * board.square_mm + 2 * margin, rows * board.square_mm + 2 * margin
     out_w, out_h = max(1, round(width_mm * px_per_mm)), max(1, round(height_mm * px_per_mm))
-    # high resolution: an integer number of pixels per square, >= 2x the output, bounded in memory
-    per_square = max(8, math.ceil(2 * board.square_mm * px_per_mm))
-    while per_square > 8 and (cols * per_square) * (rows * per_square) > 120e6:
-        per_square = per_square * 3 // 4
-    hi = cv_board(board).generateImage((cols * per_square, rows * per_square), marginSize=0, borderBits=1)
+    cvb = cv_board(board)
+    # high resolution: an integer number of pixels per square, >= 2x the output, bounded in memory, and enough
+    # for OpenCV to draw a marker's bits and border (markerSize + 2 pixels across the marker)
+    bits = cvb.getDictionary().markerSize + 2
+    drawable = math.ceil(bits * board.square_mm / board.marker_mm) + 1
+    per_square = max(8, drawable, math.ceil(2 * board.square_mm * px_per_mm))
+    while per_square > max(8, drawable) and (cols * per_square) * (rows * per_square) > 120e6:
+        per_square = max(8, drawable, per_square * 3 // 4)
+    hi = cvb.generateImage((cols * per_square, rows * per_square), marginSize=0, borderBits=1)
     hi_per_mm = per_square / board.square_mm
     m = round(margin * hi_per_mm)
     hi = cv2.copyMakeBorder(hi, m, m, m, m, cv2.BORDER_CONSTANT, value=255)

@@ -16,6 +16,7 @@ import pathlib
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.errors import UsdFaceError
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".exr")
 DEFAULT_BOARD = "resource:capture/board.json"
@@ -33,6 +34,10 @@ class BoardParams:
     margin: float = param(10.0, "white margin around the chessboard", units="mm", min=0.0, max=200.0)
 
 
+#: The largest board image written: an A0 poster at 600 dpi is about 0.6e9 pixels; 1e9 bounds the memory (1 GB).
+MAX_BOARD_PIXELS = 1e9
+
+
 def _run_board(inputs: dict, output: Output, params: BoardParams) -> StageResult:
     from usdface.capture import boards
     from usdface.io import capture as iocap
@@ -40,6 +45,19 @@ def _run_board(inputs: dict, output: Output, params: BoardParams) -> StageResult
 
     board = iocap.read_board(inputs["board"])
     ppm = params.dpi / 25.4
+    # a printable board: each marker's bits resolved by the printer, the image a size a printer takes
+    bits = boards.cv_board(board).getDictionary().markerSize + 2
+    if board.marker_mm * ppm < bits:
+        raise UsdFaceError(f"its markers would print {board.marker_mm * ppm:.3g} px wide at {params.dpi:g} dpi; "
+                           f"{bits} px at least draw their {bits - 2} x {bits - 2} bits and border (larger squares "
+                           f"or a higher --dpi)", inputs["board"])
+    cols, rows = board.squares
+    w_px = (cols * board.square_mm + 2 * params.margin) * ppm
+    h_px = (rows * board.square_mm + 2 * params.margin) * ppm
+    if w_px * h_px > MAX_BOARD_PIXELS:
+        raise UsdFaceError(f"the board would be {w_px:.3g} x {h_px:.3g} px at {params.dpi:g} dpi, over the "
+                           f"{MAX_BOARD_PIXELS:.3g} pixels of a poster-sized print (smaller squares or a lower --dpi)",
+                           inputs["board"])
     img = boards.board_image(board, ppm, params.margin)
     image.write_png(img, output.temp(), dpi=params.dpi)
     iocap.write_json({"usdface": "board", **board.to_dict()}, output.temp("description"))

@@ -369,15 +369,10 @@ def _time_samples(layer, path, times, values) -> None:
 
 def _read_targets(path):
     """Targets JSON: ``{"units": "mm", "points": [[x, y, z], ...]}`` in the head frame (one point: a camera)."""
-    import json
-
     from usdface.errors import UsdFaceError
-    from usdface.io.common import UNIT_SCALE, normalize_units, read_bytes
+    from usdface.io.common import UNIT_SCALE, normalize_units, read_json
 
-    try:
-        doc = json.loads(read_bytes(path, 16 << 20).decode("utf-8"))
-    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
-        raise UsdFaceError(f"not a targets JSON file ({type(exc).__name__})", path) from None
+    doc = read_json(path, "targets", 16 << 20, object_only=False)
     if not isinstance(doc, dict) or not isinstance(doc.get("points"), list) or not doc["points"]:
         raise UsdFaceError('expected {"units": "mm", "points": [[x, y, z], ...]} with at least one point', path)
     scale = UNIT_SCALE[normalize_units(doc.get("units", "mm"), path)]

@@ -45,12 +45,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.errors import UsdFaceError
-from usdface.files import atomic_path, read_bytes
+from usdface.files import atomic_path
+from usdface.io.common import read_json, short
 
 #: OpenCV's predefined ArUco dictionaries and how many markers each holds.
 DICTIONARIES = {f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)}
 DICTIONARIES.update({"DICT_ARUCO_ORIGINAL": 1024, "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35,
                      "DICT_APRILTAG_36h10": 2320, "DICT_APRILTAG_36h11": 587, "DICT_ARUCO_MIP_36h12": 250})
+
+#: The range of a board's square size, millimetres: a tenth of a millimetre (a microscope target) to ten metres.
+SQUARE_MM = (0.1, 10_000.0)
 
 #: Largest JSON file read (these files are a few kilobytes).
 MAX_JSON_BYTES = 16 * 1024 * 1024
@@ -303,18 +307,10 @@ class Hat:
 # --------------------------------------------------------------------------- reading
 
 def _load_json(path, kind: str) -> dict:
-    raw = read_bytes(path, MAX_JSON_BYTES)
-    try:
-        data = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise UsdFaceError(f"is not a {kind} JSON file (not UTF-8 text)", path) from None
-    except json.JSONDecodeError as exc:
-        raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})", path) from None
-    if not isinstance(data, dict):
-        raise UsdFaceError(f"must hold a JSON object (the {kind} description), found {type(data).__name__}", path)
+    data = read_json(path, kind, MAX_JSON_BYTES)
     tag = data.get("usdface")
     if tag is not None and tag != kind:
-        raise UsdFaceError(f"is a usdface {tag!r} file, not a {kind} file", path)
+        raise UsdFaceError(f"is a usdface {short(str(tag), 30)!r} file, not a {kind} file", path)
     return data
 
 
@@ -339,7 +335,8 @@ def _pair(data: dict, key: str, path, where: str, integer=False, positive=False)
     v = data.get(key)
     if not isinstance(v, list) or len(v) != 2:
         raise UsdFaceError(f"{where}{key!r} must be a list of two numbers", path)
-    return tuple(_number({"v": x}, "v", path, f"{where}{key}: ", integer=integer, positive=positive) for x in v)
+    return tuple(_number({f"{key}[{i}]": x}, f"{key}[{i}]", path, where, integer=integer, positive=positive)
+                 for i, x in enumerate(v))
 
 
 def board_from_dict(data: dict, path=None, where: str = "", dictionary: str | None = None) -> Board:
@@ -351,6 +348,9 @@ def board_from_dict(data: dict, path=None, where: str = "", dictionary: str | No
         raise UsdFaceError(f"{where}'squares' must be at least 2 x 2 (and sensible), found {cols} x {rows}", path)
     square = _number(data, "square_mm", path, where, positive=True)
     marker = _number(data, "marker_mm", path, where, positive=True)
+    if not SQUARE_MM[0] <= square <= SQUARE_MM[1]:
+        raise UsdFaceError(f"{where}'square_mm' must be between {SQUARE_MM[0]:g} and {SQUARE_MM[1]:g} mm (a board "
+                           f"someone can print and photograph), found {square:g}", path)
     if marker >= square:
         raise UsdFaceError(f"{where}'marker_mm' ({marker:g}) must be smaller than 'square_mm' ({square:g})", path)
     name = data.get("dictionary", dictionary or "DICT_5X5_250")

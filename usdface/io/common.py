@@ -5,6 +5,7 @@
 - dispatch: :func:`reader_for` picks a reader from a table keyed by file suffix
   (``{".ply": read_ply, ".obj": read_obj}``), so a format is added by one entry and the
   readers never import each other;
+- JSON: :func:`read_json`, the one JSON reader (depth, huge numbers, duplicate keys, encodings);
 - text parsing, vectorised over bytes: :func:`tokens_per_line`, :func:`parse_numbers`;
 - messages: :func:`short` (echoed names and values truncated), :func:`fmt_float` (plain
   floats, never a numpy repr), :func:`fmt_bytes`;
@@ -20,6 +21,7 @@ fit weights its residuals along; Marschner et al. 2000, section 3).
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import re
@@ -389,3 +391,74 @@ def _unit_or_none(vectors, what: str, notes: list) -> np.ndarray | None:
         notes.append(f"ignoring the file's {what}: {int(bad.sum())} of {len(vectors)} are zero, NaN or infinite")
         return None
     return scaled / length[:, None]
+
+
+#: Digits of a JSON integer kept as a Python int; a longer one becomes a float (inf past 1e308), so
+#: that a 400-digit number is a value the readers' finite checks refuse, never an OverflowError.
+JSON_INT_DIGITS = 18
+
+#: Deepest nesting of arrays and objects a JSON input may have (usdface's files nest 4 deep).
+JSON_MAX_DEPTH = 64
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
+def _json_int(text: str):
+    return int(text) if len(text.lstrip("-")) <= JSON_INT_DIGITS else float(text)
+
+
+def _json_depth(raw: bytes) -> int:
+    """The deepest nesting of ``[`` and ``{`` in JSON text ``raw`` (brackets inside strings aside), vectorised."""
+    b = np.frombuffer(raw, np.uint8)
+    if not len(b):
+        return 0
+    quote = b == ord('"')
+    # a quote escaped by an odd run of backslashes before it does not open or close a string
+    bs = (b == ord("\\")).astype(np.int64)
+    run = np.zeros(len(b), np.int64)
+    if bs.any():
+        c = np.cumsum(bs)
+        reset = np.maximum.accumulate(np.where(bs == 0, c, 0))
+        run[1:] = (c - reset)[:-1]
+    quote &= run % 2 == 0
+    inside = (np.cumsum(quote) - quote) % 2 == 1
+    step = np.where(inside, 0, (b == ord("[")).astype(np.int64) + (b == ord("{")) - (b == ord("]")) - (b == ord("}")))
+    return int(np.cumsum(step).max())
+
+
+def read_json(path, kind: str, max_bytes: int = 16 << 20, *, unique_keys: bool = True, object_only: bool = True):
+    """A JSON file of kind ``kind`` (for messages: "board", "marker map"), every way it can be hostile one
+    :class:`UsdFaceError` naming the file: not a regular file or over ``max_bytes``, not UTF-8 (a BOM is
+    allowed), not JSON, nested deeper than :data:`JSON_MAX_DEPTH`, a key repeated in an object
+    (``unique_keys``), not an object (``object_only``). Integers longer than :data:`JSON_INT_DIGITS`
+    digits become floats (so huge ones are inf, for the readers' finite checks); ``NaN`` and
+    ``Infinity`` literals are kept for them to refuse."""
+    raw = read_bytes(path, max_bytes)
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise UsdFaceError(f"is not a {kind} JSON file (not UTF-8 text)", path) from None
+    if _json_depth(raw) > JSON_MAX_DEPTH:
+        raise UsdFaceError(f"is not a {kind} file: its JSON is nested more than {JSON_MAX_DEPTH} deep", path)
+    try:
+        data = json.loads(text, parse_int=_json_int, object_pairs_hook=_unique_keys if unique_keys else None)
+    except _DuplicateKey as exc:
+        raise UsdFaceError(f"the key {short(str(exc.args[0]), 30)!r} appears twice in one object", path) from None
+    except json.JSONDecodeError as exc:
+        raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})", path) from None
+    except RecursionError:  # the depth check counts brackets; this is the parser's own limit
+        raise UsdFaceError(f"is not a {kind} file: its JSON is nested too deeply", path) from None
+    if object_only and not isinstance(data, dict):
+        raise UsdFaceError(f"must hold a JSON object (the {kind} description), found {type(data).__name__}", path)
+    return data

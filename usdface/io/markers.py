@@ -26,7 +26,6 @@ The marker map (``map.json``, :func:`read_marker_map`)::
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import pathlib
@@ -37,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdface.errors import UsdFaceError
-from usdface.files import atomic_path, check_input_file, read_bytes
-from usdface.io.common import UNIT_SCALE, parse_numbers, short, units_from_comment
+from usdface.files import atomic_path, check_input_file
+from usdface.io.common import UNIT_SCALE, parse_numbers, read_json, short, units_from_comment
 
 #: Bytes of text parsed at a time when streaming a TRC/CSV take (whole lines).
 STREAM_BLOCK_BYTES = 8 << 20
@@ -750,15 +749,6 @@ class MarkerMap:
         return list(dict.fromkeys(list(self.features.values()) + self.stabilise))
 
 
-def _no_duplicate_keys(pairs):
-    out = {}
-    for k, v in pairs:
-        if k in out:
-            raise ValueError(f"the key {short(k, 30)} appears twice")
-        out[k] = v
-    return out
-
-
 def read_marker_map(path: str | os.PathLike) -> MarkerMap:
     """Read a ``map.json`` (format in the module docstring) and check it on its own.
 
@@ -769,11 +759,7 @@ def read_marker_map(path: str | os.PathLike) -> MarkerMap:
         a marker both used and ignored, a bad rest frame or units.
     """
     path = pathlib.Path(path)
-    raw = read_bytes(path, 16 << 20)
-    try:
-        doc = json.loads(raw.decode("utf-8-sig"), object_pairs_hook=_no_duplicate_keys)
-    except (UnicodeDecodeError, ValueError) as e:
-        raise UsdFaceError(f"not a valid marker map JSON file ({short(str(e), 80)})", path) from None
+    doc = read_json(path, "marker map", 16 << 20, object_only=False)
     if not isinstance(doc, dict):
         raise UsdFaceError('expected an object like {"features": {"pronasale": "NOSE", ...}, "stabilise": [...]}',
                            path)

@@ -434,6 +434,20 @@ def read_loop_mesh(mesh, time=None, source: str | os.PathLike | None = None) -> 
     structure = read_face_structure(mesh.GetPrim(), source)
     if structure is not None:
         features, pairs = structure
+        n = len(points)
+        bad = {k: i for k, i in features.items() if not 0 <= i < n}
+        if bad:
+            name = sorted(bad)[0]
+            raise UsdFaceError(f"mesh {mesh.GetPath()}: feature {name!r} names vertex {bad[name]}, which the mesh "
+                               f"does not have (0 to {n - 1}; {len(bad)} such features)", source)
+        out = np.flatnonzero(((pairs < 0) | (pairs >= n)).any(axis=1))
+        if len(out):
+            raise UsdFaceError(f"mesh {mesh.GetPath()}: lip pair {int(out[0])} {pairs[out[0]].tolist()} names a vertex "
+                               f"the mesh does not have (0 to {n - 1}; {len(out)} such pairs)", source)
+        same = np.flatnonzero(pairs[:, 0] == pairs[:, 1])
+        if len(same):
+            raise UsdFaceError(f"mesh {mesh.GetPath()}: lip pair {int(same[0])} joins vertex {int(pairs[same[0], 0])} "
+                               f"to itself (a pair is an upper and a lower lip vertex)", source)
         face = FaceMesh(points=points, faces=faces, sharp_edges=sharp,
                         uv=uv if uv_indices is None else _per_vertex_uv(uv, uv_indices, faces, len(points)),
                         features=features, lip_pairs=pairs)

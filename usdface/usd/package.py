@@ -1,7 +1,8 @@
 """``usdface package``: an asset and everything it uses as one ``.usdz`` file.
 
-The dependencies are USD's own (:func:`pxr.UsdUtils.ComputeAllDependencies`: sublayers, references,
-payloads, every variant's asset paths, the shader definition named by ``info:usdface:sourceAsset``);
+The dependencies are the ones USD follows (:func:`usdface.usd.depends.walk`, each file checked before USD
+parses it: sublayers, references, payloads, clips, every variant's asset paths, the shader definition
+named by ``info:usdface:sourceAsset``);
 each is stored once, at its path relative to the root layer's folder, the root layer first (the usdz
 rule: the first layer is the package's root), through :class:`pxr.Sdf.ZipFileWriter` (uncompressed,
 64-byte aligned). The package is written to a temporary file, validated with USD's usdz validators
@@ -60,27 +61,23 @@ def _real(p) -> pathlib.Path:
 
 
 def dependencies(root) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
-    """The layers (root first) and other files (textures) that ``root`` uses, as real paths.
+    """The layers (root first) and other files (textures) that ``root`` uses, as real paths
+    (:func:`usdface.usd.depends.walk`: each file checked before USD parses it, so a sublayer that is a
+    FIFO or a device is refused, never opened).
 
     Raises UsdFaceError naming the first dependency that does not resolve (a missing sublayer,
-    payload, reference, texture or shader definition)."""
-    from pxr import Sdf, UsdUtils
-
-    from usdface.usd import reading
+    payload, reference, texture or shader definition) or is not a regular file."""
+    from usdface.usd import depends
 
     root = _real(root)
-    with reading.guarded(root, "cannot read its dependencies"):
-        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(os.fspath(root)))
-    if unresolved:
-        raise UsdFaceError(f"missing dependency {unresolved[0]}"
-                           + (f" (and {len(unresolved) - 1} more)" if len(unresolved) > 1 else ""), root)
-    paths = [_real(layer.realPath or layer.identifier) for layer in layers]
-    paths = [root] + [p for p in dict.fromkeys(paths) if p != root]
-    others = [p for p in dict.fromkeys(_real(a) for a in assets) if p not in paths]
-    for p in paths + others:
-        if not p.is_file():
-            raise UsdFaceError(f"missing dependency {p}", root)
-    return paths, others
+    found = depends.walk([root])
+    if found.unresolved:
+        # a missing layer first: what it would have pulled in is unknown
+        name, layer = sorted(found.unresolved, key=lambda u: not depends.is_layer(u[0]))[0]
+        more = f" (and {len(found.unresolved) - 1} more)" if len(found.unresolved) > 1 else ""
+        raise UsdFaceError(f"missing dependency {name}{more}"
+                           + (f", named by {layer}" if layer != root else ""), root)
+    return found.layers, found.assets
 
 
 def _asset_values(value):
@@ -317,6 +314,8 @@ def package(root, output, arkit: bool = False, log=None) -> dict:
     files.check_input_file(root, suffixes=INPUT_SUFFIXES)
     output = files.check_output_file(output, suffixes=(".usdz",))
     root = _real(root)
+    layers, assets = dependencies(root)
+    files.check_not_an_input([output], layers + assets)
     notes: list[str] = []
     with tempfile.TemporaryDirectory(prefix="usdface-package-") as scratch:
         entries = (_arkit_entries if arkit else _entries)(root, pathlib.Path(scratch), notes)

@@ -346,9 +346,12 @@ def open_checked(path: str | os.PathLike):
     """
     from pxr import Usd
 
+    from usdface.usd import depends
+
     path = _check_path(path)
     findings: list[Finding] = []
     check_crate_layout(path)
+    depends.walk([path])  # every layer it uses a regular file, before USD opens one (a FIFO would block it)
     with guarded(path, "cannot open as USD") as notes:
         # payloads loaded: the layers behind the root's payload are read and checked like its sublayers
         stage = Usd.Stage.Open(os.fspath(path), Usd.Stage.LoadAll)

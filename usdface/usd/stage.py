@@ -8,6 +8,7 @@ half-written layer and never destroys the previous one.
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 from collections.abc import Mapping, Sequence
@@ -184,7 +185,13 @@ def layer_time_range(path: str | os.PathLike) -> dict | None:
         return None
     fps = layer.timeCodesPerSecond if layer.HasTimeCodesPerSecond() else (
         layer.framesPerSecond if layer.HasFramesPerSecond() else 24.0)
-    return {"fps": float(fps), "start": float(layer.startTimeCode), "end": float(layer.endTimeCode)}
+    start, end = float(layer.startTimeCode), float(layer.endTimeCode)
+    if not (math.isfinite(fps) and 1e-3 <= fps <= 1e6):
+        raise UsdFaceError(f"its timeCodesPerSecond is {fps:g}: a take needs a positive rate of time codes "
+                           f"(up to a million a second)", path)
+    if not (math.isfinite(start) and math.isfinite(end) and start <= end):
+        raise UsdFaceError(f"its time range {start:g} to {end:g} is not a range of time codes", path)
+    return {"fps": float(fps), "start": start, "end": end}
 
 
 def take_placement(takes: Sequence[dict | None], fps: float | None, offsets_s: Sequence[float]):

@@ -11,7 +11,6 @@ valid, because the first vertices of a refinement are the control vertices.
 from __future__ import annotations
 
 import os
-import pathlib
 import warnings
 
 import numpy as np
@@ -179,7 +178,13 @@ def subdivide_file(src: str | os.PathLike, dst: str | os.PathLike, level: int, l
     if level < 0 or (level == 0 and not limit):
         raise UsdFaceError(f"--level must be at least 1, or 0 with --limit (the control points' limit positions); "
                            f"got {level}")
+    from usdface import files
+    from usdface.usd import depends
+
     dst = usdstage.check_output_path(dst)
+    files.check_input_file(src)
+    # nothing it reads (the file, its sublayers, references, payloads, clips, textures) is written over
+    files.check_not_an_input([dst], depends.read_files([src]))
     if max_triangles < 1:
         raise UsdFaceError(f"--max-triangles must be at least 1; got {max_triangles}")
     # Warnings (USD's, semi-sharp creases, dropped primvars) are said only if the whole run succeeds:

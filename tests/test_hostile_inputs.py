@@ -1,0 +1,144 @@
+"""Hostile inputs that used to escape as tracebacks (or to be accepted): each is one clear UsdFaceError now.
+
+Parametrised over the readers and commands each class concerns: every JSON reader against deep nesting and
+400-digit numbers, the recipe reader against deep TOML, ``compose`` against a layer given twice and a take
+whose rate of time codes is zero, ``board`` against squares too small to print or too large to hold, a base
+mesh whose features or lip pairs name vertices it does not have.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from usdface import cli
+from usdface.errors import UsdFaceError
+from usdface.files import resource_path
+from usdface.io import capture, lights, markers
+
+# a reader of each JSON kind, and a valid document of that kind to spoil
+READERS = {
+    "board": (capture.read_board, {"usdface": "board", "squares": [5, 4], "square_mm": 20, "marker_mm": 14}),
+    "camera": (capture.read_camera, {"usdface": "camera", "image_size": [1280, 720], "focal_px": [1400, 1400],
+                                     "principal_px": [640, 360]}),
+    "lights": (lights.read_lights, {"usdface": "lights", "lights": []}),
+    "hat": (capture.read_hat, {"usdface": "hat", "targets": []}),
+    "clicks": (capture.read_clicks, {"usdface": "clicks", "frames": []}),
+    "head_pose": (capture.read_head_pose, {"usdface": "head_pose"}),
+    "marker map": (markers.read_marker_map, {"features": {}, "stabilise": []}),
+}
+
+SPOILED = {
+    "100,000-deep arrays": lambda doc: "[" * 100_000 + "]" * 100_000,
+    "100,000-deep objects": lambda doc: '{"a": ' * 100_000 + "1" + "}" * 100_000,
+    "a 400-digit number": lambda doc: json.dumps({**doc, "x": 0}).replace('"x": 0', '"x": ' + "9" * 400),
+    "a 400-digit number in every numeric field": lambda doc: json.dumps(doc).replace("20", "9" * 400)
+    .replace("1400", "9" * 400).replace("1280", "7" * 400),
+}
+
+
+@pytest.mark.parametrize("kind", list(READERS))
+@pytest.mark.parametrize("spoil", list(SPOILED))
+def test_json_readers_refuse_deep_and_huge_documents_in_one_line(tmp_path, kind, spoil):
+    read, doc = READERS[kind]
+    path = tmp_path / "in.json"
+    path.write_text(SPOILED[spoil](doc))
+    try:
+        read(path)
+    except UsdFaceError as exc:
+        assert "in.json" in str(exc) and "\n" not in str(exc) and len(str(exc)) < 400, str(exc)
+    # a document that only grew an unknown huge field may be accepted; it must not raise anything else
+
+
+def _main(capsys, *argv):
+    capsys.readouterr()
+    status = cli.main([str(a) for a in argv])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+    return status, err
+
+
+def test_a_deep_toml_recipe_is_one_line(tmp_path, capsys):
+    recipe = tmp_path / "deep.toml"
+    recipe.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
+    assert status == 1 and len(err) == 1 and "nested too deeply" in err[0], err
+    status, err = _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", tmp_path / "c",
+                        "--set", "fit.level=" + "[" * 100_000)
+    assert status == 1 and len(err) == 1 and "Traceback" not in err[0], err
+
+
+def _layers(tmp_path):
+    from pxr import Sdf
+
+    geo = tmp_path / "geometry.usda"
+    shutil.copy(resource_path("base.usda"), geo)
+    take = Sdf.Layer.CreateNew(str(tmp_path / "take.usda"))
+    take.startTimeCode, take.endTimeCode, take.timeCodesPerSecond = 0, 10, 0
+    take.Save()
+    return geo, tmp_path / "take.usda"
+
+
+@pytest.mark.parametrize("case", ["the same layer twice", "the same layer by two names", "a take at 0 codes a second"])
+def test_compose_refuses_what_it_cannot_compose(tmp_path, capsys, case):
+    geo, take = _layers(tmp_path)
+    layers = {"the same layer twice": [geo, geo], "the same layer by two names": [geo, tmp_path / "." / geo.name],
+              "a take at 0 codes a second": [take, geo]}[case]
+    status, err = _main(capsys, "compose", *layers, "-o", tmp_path / "face.usda")
+    assert status == 1 and len(err) == 1, err
+    assert ("twice" if "twice" in case or "names" in case else "timeCodesPerSecond is 0") in err[0], err
+    assert not (tmp_path / "face.usda").exists()
+
+
+@pytest.mark.parametrize("square, marker, dpi, message", [
+    (0.01, 0.007, 300, "between 0.1 and"),         # below any printable size
+    (1e300, 7e299, 300, "between 0.1 and"),        # cv2 float overflow / a 4.6e18-byte image
+    (1.0, 0.5, 300, "px wide at 300 dpi"),         # 5.9 px markers: too few for their 5 x 5 bits and border
+    (20.0, 0.5, 300, "px wide at 300 dpi"),        # markers too small for their bits on large squares
+    (1.0, 0.7, 300, None),                         # 8.3 px markers: printable
+    (9000.0, 6300.0, 1200, "over the"),            # a board the size of a building at 1200 dpi
+])
+def test_board_refuses_boards_it_cannot_print(tmp_path, capsys, square, marker, dpi, message):
+    desc = tmp_path / "b.json"
+    desc.write_text(json.dumps({"usdface": "board", "squares": [13, 9], "square_mm": square, "marker_mm": marker}))
+    status, err = _main(capsys, "board", "--board", desc, "--dpi", dpi, "-o", tmp_path / "board.png")
+    if message is None:
+        assert status == 0 and (tmp_path / "board.png").is_file(), err
+        return
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "board.png").exists()
+
+
+@pytest.mark.parametrize("attr, value, message", [
+    ("usdface:featureIndices", 10_000, "names vertex 10000"),
+    ("usdface:featureIndices", -1, "names vertex -1"),
+    ("usdface:lipPairs", 10_000, "names a vertex"),
+    ("usdface:lipPairs", -3, "names a vertex"),
+])
+def test_a_base_mesh_whose_structure_names_missing_vertices(tmp_path, capsys, attr, value, message):
+    """A feature index or lip pair out of the mesh's range is the base mesh's error (a negative one used to
+    wrap around, and the error blamed the landmarks)."""
+    from pxr import Usd, Vt
+
+    base = tmp_path / "base.usda"
+    shutil.copy(resource_path("base.usda"), base)
+    stage = Usd.Stage.Open(str(base))
+    mesh = next(p for p in stage.Traverse() if p.HasAttribute(attr))
+    a = mesh.GetAttribute(attr)
+    arr = list(a.Get())
+    if attr == "usdface:lipPairs":
+        arr[0] = (value, arr[0][1])
+        a.Set(Vt.Vec2iArray(arr))
+    else:
+        arr[0] = value
+        a.Set(Vt.IntArray(arr))
+    stage.Save()
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    with pytest.raises(UsdFaceError, match=message):
+        s = usdstage.open_stage(base)
+        from pxr import UsdGeom
+
+        usdmesh.read_loop_mesh(UsdGeom.Mesh(s.GetPrimAtPath(mesh.GetPath())), source=base)

@@ -1,0 +1,149 @@
+"""No command writes over a file it reads: not its inputs, not what they pull in (sublayers, payloads, clips,
+textures, packages named by an asset path), not through a symlink or a hard link, not with a companion
+registered at run time; and a dependency that is a FIFO is refused before USD opens it (no hang).
+
+Each case runs ``usdface.cli.main`` in-process over a small asset made here, and checks the contract:
+exit status 1, one ``usdface: error:`` line that names the file that would have been overwritten, every
+file of the asset byte for byte as it was, no temporary file left.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from usdface import cli
+from usdface.files import TEMP_MARK
+
+
+def _asset(folder: pathlib.Path) -> pathlib.Path:
+    """root.usda: sublayers mat.usda (a shader reading tex.exr) and geo.usda (a Loop mesh, an asset attribute
+    naming old.usdz); a clip set on /Face/Clip naming clips/c0.usda."""
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    from usdface.io import image
+    from tests.conftest import octahedron
+
+    folder.mkdir(parents=True, exist_ok=True)
+    image.write_exr(np.full((4, 4, 3), 0.5, np.float32), folder / "tex.exr", timestamp=False)
+    (folder / "old.usdz").write_bytes(b"an old package")
+    mat = Usd.Stage.CreateNew(str(folder / "mat.usda"))
+    shader = UsdShade.Shader.Define(mat, "/Face/Looks/Skin/Tex")
+    shader.CreateIdAttr("UsdUVTexture")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex.exr"))
+    mat.GetRootLayer().Save()
+    geo = Usd.Stage.CreateNew(str(folder / "geo.usda"))
+    UsdGeom.SetStageUpAxis(geo, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(geo, 0.001)
+    p, f = octahedron()
+    mesh = UsdGeom.Mesh.Define(geo, "/Face/Skin/Mesh")
+    mesh.CreatePointsAttr([tuple(v) for v in p * 50.0])
+    mesh.CreateFaceVertexCountsAttr([3] * len(f))
+    mesh.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    mesh.CreateSubdivisionSchemeAttr("loop")
+    mesh.GetPrim().CreateAttribute("userProperties:preview", Sdf.ValueTypeNames.Asset).Set(
+        Sdf.AssetPath("./old.usdz"))
+    geo.GetRootLayer().Save()
+    (folder / "clips").mkdir(exist_ok=True)
+    clip = Usd.Stage.CreateNew(str(folder / "clips" / "c0.usda"))
+    clip.DefinePrim("/Face/Clip")
+    clip.GetRootLayer().Save()
+    root = Usd.Stage.CreateNew(str(folder / "root.usda"))
+    UsdGeom.SetStageUpAxis(root, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(root, 0.001)
+    root.GetRootLayer().subLayerPaths = ["./mat.usda", "./geo.usda"]
+    face = root.DefinePrim("/Face", "Xform")
+    root.SetDefaultPrim(face)
+    clips = Usd.ClipsAPI(root.DefinePrim("/Face/Clip"))
+    clips.SetClipAssetPaths([Sdf.AssetPath("./clips/c0.usda")])
+    clips.SetClipPrimPath("/Face/Clip")
+    clips.SetClipActive([(0.0, 0.0)])
+    clips.SetClipTimes([(0.0, 0.0)])
+    root.GetRootLayer().Save()
+    return folder / "root.usda"
+
+
+def _snapshot(folder: pathlib.Path) -> dict:
+    return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else None) for p in sorted(folder.rglob("*"))}
+
+
+def _refused(tmp_path, capsys, argv, overwritten: str):
+    before = _snapshot(tmp_path)
+    capsys.readouterr()
+    status = cli.main([str(a) for a in argv])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+    assert status == 1, err
+    assert len(err) == 1 and "would overwrite the input" in err[0] and overwritten in err[0], err
+    assert _snapshot(tmp_path) == before  # nothing written, nothing left behind
+    assert not [p for p in tmp_path.rglob("*") if TEMP_MARK in p.name]
+
+
+# (command line over the asset, the file it would have written over); {d} is the asset's folder
+CASES = {
+    "shot over a sublayer": (["shot", "{d}/root.usda", "-o", "{d}/mat.usda"], "mat.usda"),
+    "shot over the other sublayer": (["shot", "{d}/root.usda", "-o", "{d}/geo.usda"], "geo.usda"),
+    "shot over a clip": (["shot", "{d}/root.usda", "-o", "{d}/clips/c0.usda"], "c0.usda"),
+    "render over a texture": (["render", "{d}/root.usda", "-o", "{d}/tex.exr", "--spp", "1"], "tex.exr"),
+    "compose's payload companion over an input": (["compose", "{d}/x.payload.usda", "{d}/geo.usda", "-o", "{d}/x.usda"],
+                                                  "x.payload.usda"),
+    "subdivide in place": (["subdivide", "{d}/geo.usda", "-o", "{d}/geo.usda"], "geo.usda"),
+    "subdivide over a sublayer": (["subdivide", "{d}/root.usda", "-o", "{d}/geo.usda"], "geo.usda"),
+    "subdivide through a symlink": (["subdivide", "{d}/root.usda", "-o", "{d}/link.usda"], "root.usda"),
+    "subdivide onto a hard link": (["subdivide", "{d}/root.usda", "-o", "{d}/hard.usda"], "root.usda"),
+    "package over a package it names": (["package", "{d}/root.usda", "-o", "{d}/old.usdz"], "old.usdz"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_no_command_writes_over_what_it_reads(tmp_path, capsys, case):
+    d = tmp_path / "asset"
+    _asset(d)
+    (d / "x.payload.usda").write_bytes((d / "mat.usda").read_bytes())
+    os.symlink(d / "root.usda", d / "link.usda")
+    os.link(d / "root.usda", d / "hard.usda")
+    argv, overwritten = CASES[case]
+    _refused(tmp_path, capsys, [a.format(d=d) for a in argv], overwritten)
+
+
+def test_a_build_never_writes_over_a_file_its_recipe_reads(tmp_path, capsys):
+    """A recipe whose stage would write over another stage's input (or a layer that input pulls in) is
+    refused before its first stage runs; so is an output inside the build's own state folder."""
+    d = tmp_path / "b"
+    _asset(d)
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[stages.material]\noutput = "mat.usda"\n\n'
+                      '[stages.root]\nstage = "compose"\noutput = "face.usda"\n'
+                      'inputs = { layers = ["b/root.usda"] }\n')
+    _refused(tmp_path, capsys, ["build", recipe, "-o", d], "mat.usda")
+    recipe.write_text('[stages.material]\noutput = ".usdface/state/x.usda"\n')
+    capsys.readouterr()
+    assert cli.main(["build", str(recipe), "-o", str(tmp_path / "c")]) == 1
+    assert "inside .usdface/" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["package", "subdivide", "shot", "compose", "check"])
+def test_a_fifo_dependency_is_refused_not_opened(tmp_path, command):
+    """A sublayer that is a FIFO would block USD forever: every USD-reading command refuses it first
+    (run in a subprocess under a timeout: a hang fails the test instead of stopping the suite)."""
+    d = tmp_path / "asset"
+    _asset(d)
+    os.mkfifo(d / "pipe.usda")
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(d / "root.usda"))
+    layer.subLayerPaths.append("./pipe.usda")
+    layer.Save()
+    out = {"package": "o.usdz", "subdivide": "o.usda", "shot": "o.usda", "compose": "o.usda"}.get(command)
+    argv = [command, str(d / "root.usda")] + (["-o", str(tmp_path / out)] if out else [])
+    r = subprocess.run([sys.executable, "-m", "usdface.cli", *argv], capture_output=True, text=True, timeout=60)
+    lines = [line for line in r.stderr.splitlines() if line.startswith("usdface: error:") or "Traceback" in line]
+    if command == "check":  # check reports it as the file's error, one line of its own
+        assert r.returncode == 1 and "FIFO" in r.stdout + r.stderr and "Traceback" not in r.stderr, r.stderr
+        return
+    assert r.returncode == 1 and len(lines) == 1 and "FIFO" in lines[0] and "pipe.usda" in lines[0], r.stderr
+    assert not (tmp_path / out).exists()

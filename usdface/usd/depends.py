@@ -1,0 +1,150 @@
+"""The files a USD file reads, found before USD opens any of them.
+
+:func:`pxr.UsdUtils.ComputeAllDependencies` opens every layer it meets (a sublayer that is a FIFO
+blocks it forever, a device is read). :func:`walk` follows the same arcs one layer at a time and
+checks each file (:func:`usdface.files.check_input_file`: a regular, readable file) before
+``UsdUtils.ExtractExternalReferences`` parses it: sublayers, references, payloads, value clips
+(asset paths and manifests) and asset-valued attributes (textures, the shader definition named by
+``info:usdface:sourceAsset``). Asset paths are resolved as USD resolves them (``Ar``'s
+identifiers, anchored at the layer that names them, then the search paths).
+
+What it is for: the runner compares every product a command writes with every file its inputs read
+(:func:`usdface.files.check_not_an_input`), so that no ``-o`` can overwrite a layer, texture or clip
+the command is reading; and the packager reads the dependency list of a root without ever blocking.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from dataclasses import dataclass, field
+
+from usdface import files
+from usdface.errors import UsdFaceError
+
+#: Suffixes USD opens as layers (a dependency with one of them is walked in turn).
+LAYER_SUFFIXES = (".usda", ".usdc", ".usd")
+
+#: The most layers one walk follows: far beyond any asset (a build has about ten), a bound on hostile input.
+MAX_LAYERS = 10_000
+
+
+@dataclass
+class Dependencies:
+    """What a walk found, as real paths (symlinks resolved), in the order met.
+
+    Attributes
+    ----------
+    layers : list of pathlib.Path
+        The roots first, then every layer they use (sublayers, references, payloads, clips).
+    assets : list of pathlib.Path
+        Other files the layers name (textures, shader definitions) that exist.
+    unresolved : list of (str, pathlib.Path)
+        Asset paths that resolve to nothing, with the layer that names them.
+    """
+
+    layers: list = field(default_factory=list)
+    assets: list = field(default_factory=list)
+    unresolved: list = field(default_factory=list)
+
+    @property
+    def files(self) -> list[pathlib.Path]:
+        """Every existing file read: the layers, then the other assets."""
+        return self.layers + self.assets
+
+
+def real(path) -> pathlib.Path:
+    """``path`` with every symlink resolved (the file a write to it would replace)."""
+    return pathlib.Path(os.path.realpath(os.fspath(path)))
+
+
+def is_layer(path) -> bool:
+    return pathlib.PurePath(os.fspath(path)).suffix.lower() in LAYER_SUFFIXES
+
+
+def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
+    """Every file the USD files ``roots`` read, directly or through composition.
+
+    Parameters
+    ----------
+    roots : iterable of path
+        USD layers (``.usda``, ``.usdc``, ``.usd``); other files are listed as assets, not parsed.
+
+    Returns
+    -------
+    Dependencies
+
+    Raises
+    ------
+    UsdFaceError
+        When a root or a layer it uses is not a regular, readable file (a FIFO, a device, a folder:
+        named, with the layer that uses it), or cannot be parsed.
+    """
+    from pxr import Ar, UsdUtils
+
+    from usdface.usd import reading
+
+    resolver = Ar.GetResolver()
+    out = Dependencies()
+    seen: set[pathlib.Path] = set()
+    arcs: set[pathlib.Path] = set()  # sublayers and payloads: USD opens them with the layer that names them
+    queue = [(real(r), None) for r in roots]
+    while queue:
+        path, used_by = queue.pop(0)
+        if path in seen:
+            continue
+        seen.add(path)
+        if not is_layer(path) and used_by is not None:
+            out.assets.append(path)
+            continue
+        if len(out.layers) >= max_layers:
+            raise UsdFaceError(f"uses more than {max_layers} layers", used_by or path)
+        try:
+            files.check_input_file(path)
+        except UsdFaceError as exc:
+            if used_by is None:
+                raise
+            raise UsdFaceError(f"a layer it uses, {path}, {exc.message}", used_by) from None
+        if path.suffix.lower() == ".usdz":
+            out.layers.append(path)
+            continue  # a package holds its own files: nothing outside it is read through it
+        try:
+            with reading.guarded(path, "cannot open as USD" + (f" (used by {used_by.name})" if used_by else "")):
+                sublayers, references, payloads = UsdUtils.ExtractExternalReferences(os.fspath(path))
+        except UsdFaceError:
+            if used_by is None or path in arcs:
+                raise
+            # a layer-named asset that is no composition arc (an asset attribute: a clip is only opened by
+            # USD when it is active): a file it reads, whose own contents are the reader's business
+            out.assets.append(path)
+            continue
+        out.layers.append(path)
+        anchor = Ar.ResolvedPath(os.fspath(path))
+        for kind, names in (("layer", sublayers), ("asset", references), ("layer", payloads)):
+            for name in names:
+                if not name or "<UDIM>" in name or "[" in name:  # texture sets, paths inside packages
+                    continue
+                resolved = resolver.Resolve(resolver.CreateIdentifier(name, anchor))
+                if not resolved:
+                    out.unresolved.append((name, path))
+                    continue
+                dep = real(str(resolved))
+                if dep in seen:
+                    continue
+                if kind == "layer" or is_layer(dep):
+                    if kind == "layer":
+                        arcs.add(dep)
+                    queue.append((dep, path))
+                else:
+                    seen.add(dep)
+                    if dep.is_file():
+                        out.assets.append(dep)
+    return out
+
+
+def read_files(paths) -> list[pathlib.Path]:
+    """The real paths of ``paths`` and of every file the USD ones among them read (:func:`walk`)."""
+    paths = [pathlib.Path(os.fspath(p)) for p in paths]
+    usd = [p for p in paths if is_layer(p)]
+    found = walk(usd).files if usd else []
+    return list(dict.fromkeys([*(real(p) for p in paths), *found]))
