@@ -60,6 +60,10 @@ def add_stage_command(sub, stage) -> None:
         kwargs = dict(dest=f"param_{f.name}", default=None, help=_help(f))
         if t is bool:
             p.add_argument(_flag(f), action="store_const", const=True, **kwargs)
+            if f.default is True:  # a switch that is on by default can be turned off
+                name = _flag(f)[2:]
+                p.add_argument(f"--no-{name}", dest=f"param_{f.name}", action="store_const", const=False,
+                               default=None, help=f"do not: {f.metadata.get('help', name)}".replace("%", "%%"))
             continue
         if typing.get_origin(t) is tuple:
             kwargs["nargs"] = len(typing.get_args(t))

@@ -620,6 +620,8 @@ class ComposeParams:
                 seconds = float("nan")
             if not sep or not name.strip() or seconds != seconds or abs(seconds) > 1e6:
                 raise UsdFaceError(f"offsets: {contract._fmt(item)!r} is not LAYER=SECONDS")
+            if name.strip() in out:
+                raise UsdFaceError(f"offsets: {contract._fmt(name.strip())!r} is given twice")
             out[name.strip()] = seconds
         return out
 
@@ -700,7 +702,10 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             raise UsdFaceError(f"--set {contract._fmt(key)}: use STAGE.NAME=VALUE with a stage of the recipe "
                                f"({', '.join(steps_doc)})", path)
         step = steps_doc[sid]
-        stage = get_stage(step.get("stage", sid))
+        try:
+            stage = get_stage(step.get("stage", sid))
+        except UsdFaceError as exc:
+            raise UsdFaceError(f"stages.{sid}: {exc}", path) from None
         if name in stage.inputs:
             step.setdefault("inputs", {})[name] = _override_input(value, stage.inputs[name])
         else:
@@ -713,7 +718,10 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         bad = sorted(set(step) - _STEP_KEYS)
         if bad:
             raise UsdFaceError(f"{where}unknown key {bad[0]!r} (use {', '.join(sorted(_STEP_KEYS))})")
-        stage = get_stage(step.get("stage", sid))
+        try:
+            stage = get_stage(step.get("stage", sid))
+        except UsdFaceError as exc:
+            raise UsdFaceError(f"{where}{exc}") from None
         output = step.get("output", stage.output)
         if not isinstance(output, str) or os.path.isabs(output) or ".." in pathlib.PurePosixPath(output).parts:
             raise UsdFaceError(f"{where}output must be a path inside the build folder, got {contract._fmt(output)!r}")

@@ -176,7 +176,8 @@ def test_bad_inputs(cli, tmp_path, setup, take):
     root.write_text('#usda 1.0\n(\n    subLayers = [@./bad.usda@, @./rest.usda@]\n)\n')
     res = cli("track", *fr[:3], "--camera", d / "camera.json", "--hat", d / "hat.json", "-o", tmp_path / "bad.usda",
               "--face", root)
-    assert res.returncode != 0 and "face.usda" in res.stderr and "includes bad.usda" in res.stderr, res.stderr
+    # the runner's check: bad.usda is read through face.usda's sublayers
+    assert res.returncode != 0 and "would overwrite the input" in res.stderr and "bad.usda" in res.stderr, res.stderr
     assert (tmp_path / "bad.usda").read_text().count("Face") == 2  # untouched
     assert rest.exists()
 

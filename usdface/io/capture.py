@@ -46,12 +46,15 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 from usdface.files import atomic_path
-from usdface.io.common import read_json, short
+from usdface.io.common import read_json
 
 #: OpenCV's predefined ArUco dictionaries and how many markers each holds.
 DICTIONARIES = {f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)}
 DICTIONARIES.update({"DICT_ARUCO_ORIGINAL": 1024, "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35,
                      "DICT_APRILTAG_36h10": 2320, "DICT_APRILTAG_36h11": 587, "DICT_ARUCO_MIP_36h12": 250})
+
+#: The largest image side a camera description may give, pixels.
+MAX_IMAGE_SIDE = 100_000
 
 #: The range of a board's square size, millimetres: a tenth of a millimetre (a microscope target) to ten metres.
 SQUARE_MM = (0.1, 10_000.0)
@@ -310,7 +313,7 @@ def _load_json(path, kind: str) -> dict:
     data = read_json(path, kind, MAX_JSON_BYTES)
     tag = data.get("usdface")
     if tag is not None and tag != kind:
-        raise UsdFaceError(f"is a usdface {short(str(tag), 30)!r} file, not a {kind} file", path)
+        raise UsdFaceError(f"is a usdface {str(tag)[:30]!r} file, not a {kind} file", path)
     return data
 
 
@@ -383,7 +386,16 @@ def read_camera(path: str | os.PathLike) -> Camera:
 def read_camera_dict(data: dict, path=None) -> Camera:
     """A :class:`Camera` from the fields of a ``camera.json`` (as :meth:`Camera.to_dict` writes them)."""
     w, h = _pair(data, "image_size", path, "", integer=True, positive=True)
+    if max(w, h) > MAX_IMAGE_SIDE:
+        raise UsdFaceError(f"'image_size' {w} x {h} is larger than any camera's ({MAX_IMAGE_SIDE} px a side at most)",
+                           path)
     fx, fy = _pair(data, "focal_px", path, "", positive=True)
+    side = max(w, h)
+    for name, f in (("fx", fx), ("fy", fy)):
+        # a field of view from about 0.01 to 179.5 degrees across the image's longer side
+        if not side / 500.0 <= f <= 1e4 * side:
+            raise UsdFaceError(f"'focal_px' {name} = {f:g} px is no lens's on a {w} x {h} image (from {side / 500:g} "
+                               f"to {1e4 * side:g} px: fields of view of 179.5 to 0.01 degrees)", path)
     cx, cy = _pair(data, "principal_px", path, "")
     dist = data.get("distortion", {})
     if isinstance(dist, list):

@@ -456,7 +456,8 @@ def read_json(path, kind: str, max_bytes: int = 16 << 20, *, unique_keys: bool =
     except _DuplicateKey as exc:
         raise UsdFaceError(f"the key {short(str(exc.args[0]), 30)!r} appears twice in one object", path) from None
     except json.JSONDecodeError as exc:
-        raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})", path) from None
+        raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}): not a valid "
+                           f"{kind} JSON file", path) from None
     except RecursionError:  # the depth check counts brackets; this is the parser's own limit
         raise UsdFaceError(f"is not a {kind} file: its JSON is nested too deeply", path) from None
     if object_only and not isinstance(data, dict):

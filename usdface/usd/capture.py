@@ -268,6 +268,12 @@ def read_head_motion(path: str | os.PathLike) -> dict:
         g = o_attr.Get(t)
         im = g.GetImaginary()
         quats[i] = [im[0], im[1], im[2], g.GetReal()]
+    bad = np.flatnonzero(~np.isfinite(M[:, :3, 3]).all(axis=1) | ~np.isfinite(quats).all(axis=1)
+                         | (np.linalg.norm(quats, axis=1) < 1e-9))
+    if len(bad):
+        raise UsdFaceError(f"/Face's pose at time {times[bad[0]]:g} is not a rigid motion (a NaN or infinite "
+                           f"translation, or an orientation quaternion that is NaN or zero; {len(bad)} such "
+                           f"times)", path)
     M[:, :3, :3] = Rotation.from_quat(quats).as_matrix()
 
     def samples(name, dtype, fill):
@@ -295,5 +301,9 @@ def read_head_motion(path: str | os.PathLike) -> dict:
         out["cam_to_world"] = m @ CV_TO_USD_CAMERA
         js = cam.GetAttribute(CAMERA_JSON)
         if js and js.Get():
-            out["camera"] = read_camera_dict(json.loads(js.Get()), path)
+            try:
+                doc = json.loads(js.Get())
+            except (ValueError, RecursionError):
+                raise UsdFaceError(f"{CAMERA_JSON} on {CAPTURE_CAMERA} is not a camera's JSON", path) from None
+            out["camera"] = read_camera_dict(doc, path)
     return out

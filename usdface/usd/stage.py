@@ -301,6 +301,22 @@ def _new_layer(suffix: str, rate: float):
     return layer
 
 
+def _check_one_frame(layers, stages) -> None:
+    """Every layer that says its unit and up axis says the same ones: a root over layers in millimetres and in
+    metres (or Y and Z up) would compose them at scales or orientations a thousand-fold or 90 degrees apart."""
+    from pxr import UsdGeom
+
+    seen: dict[str, tuple] = {}
+    for layer_path, st in zip(layers, stages):
+        for key, value in (("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st)), ("upAxis", UsdGeom.GetStageUpAxis(st))):
+            if not st.HasAuthoredMetadata(key):
+                continue
+            first = seen.setdefault(key, (value, layer_path))
+            if first[0] != value:
+                raise UsdFaceError(f"its {key} is {value}, but {first[1]} says {first[0]}: the layers of one asset "
+                                   f"share one unit and up axis (convert the layer first)", layer_path)
+
+
 def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fps: float | None = None,
                 offsets: Mapping[str, float] | None = None, asset_name: str | None = None,
                 version: str | None = None, payload: bool = True) -> RootLayers:
@@ -335,9 +351,14 @@ def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fp
     unknown = sorted(set(offsets) - set(names))
     if unknown:
         raise UsdFaceError(f"offsets name {unknown[0]!r}, which is not one of the layers ({', '.join(names)})")
+    ambiguous = sorted(n for n in offsets if names.count(n) > 1)
+    if ambiguous:
+        raise UsdFaceError(f"offsets name {ambiguous[0]!r}, the file name of {names.count(ambiguous[0])} of the "
+                           f"layers: rename one so that the offset says which")
     # each layer composes and reads (its own sublayers too), named if not; held while the root is made
     stages = [open_stage(layer_path) for layer_path in layers]
     opened = [st.GetRootLayer() for st in stages]  # handles: valid while their stages are held
+    _check_one_frame(layers, stages)
     takes = [layer_time_range(p) for p in layers]
     rate, start, end, offs = take_placement(takes, fps, [offsets.get(n, 0.0) for n in names])
     heavy = [is_heavy(layer) for layer in opened] if payload else [False] * len(layers)

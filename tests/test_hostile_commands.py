@@ -142,3 +142,69 @@ def test_a_base_mesh_whose_structure_names_missing_vertices(tmp_path, capsys, at
         from pxr import UsdGeom
 
         usdmesh.read_loop_mesh(UsdGeom.Mesh(s.GetPrimAtPath(mesh.GetPath())), source=base)
+
+
+def test_compose_refuses_layers_in_other_units_and_doubled_offsets(tmp_path, capsys):
+    from pxr import Usd, UsdGeom
+
+    geo, _ = _layers(tmp_path)
+    metres = tmp_path / "metres.usda"
+    s = Usd.Stage.CreateNew(str(metres))
+    UsdGeom.SetStageMetersPerUnit(s, 1.0)
+    s.GetRootLayer().Save()
+    status, err = _main(capsys, "compose", metres, geo, "-o", tmp_path / "face.usda")
+    assert status == 1 and len(err) == 1 and "metersPerUnit" in err[0] and "metres.usda" in err[0], err
+    status, err = _main(capsys, "compose", geo, "--offsets", "geometry.usda=1,geometry.usda=2",
+                        "-o", tmp_path / "face.usda")
+    assert status == 1 and len(err) == 1 and "given twice" in err[0], err
+    assert not (tmp_path / "face.usda").exists()
+
+
+def test_switches_on_by_default_can_be_turned_off(tmp_path, capsys):
+    import json as _json
+
+    status, _ = _main(capsys, "hat", "--no-top", "--no-front-sides", "-o", tmp_path / "hat.json")
+    assert status == 0
+    names = {t["name"] for t in _json.loads((tmp_path / "hat.json").read_text())["targets"]}
+    assert names and "top" not in names and not any("front_" in n or "front-" in n for n in names), names
+    status, _ = _main(capsys, "hat", "-o", tmp_path / "hat2.json")
+    assert status == 0 and len(_json.loads((tmp_path / "hat2.json").read_text())["targets"]) > len(names)
+
+
+def test_an_unknown_stage_names_the_recipe_and_its_entry(tmp_path, capsys):
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[stages.x]\nstage = "nosuch"\n')
+    status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
+    assert status == 1 and len(err) == 1 and "r.toml" in err[0] and "stages.x" in err[0] and "nosuch" in err[0], err
+
+
+@pytest.mark.parametrize("focal", [1e300, 1e-3, 1e9])
+def test_a_camera_with_no_lens_s_focal_length_is_refused(tmp_path, focal):
+    path = tmp_path / "camera.json"
+    path.write_text(json.dumps({"usdface": "camera", "image_size": [1280, 720], "focal_px": [focal, 1400],
+                                "principal_px": [640, 360]}))
+    with pytest.raises(UsdFaceError, match="no lens's"):
+        capture.read_camera(path)
+
+
+@pytest.mark.parametrize("quat", [(0.0, 0.0, 0.0, 0.0), (float("nan"), 0.0, 0.0, 1.0)])
+def test_a_head_layer_whose_orientation_is_no_rotation_is_refused(tmp_path, quat):
+    """A zero or NaN orientation quaternion in a head-motion layer (the albedo and motion stages read them)
+    is the layer's error, not a scipy ValueError or a NaN pose."""
+    import numpy as np
+    from pxr import Gf, Usd
+
+    from usdface.usd import capture as usdcapture
+    from usdface.usd import stage as usdstage
+
+    path = tmp_path / "head.usda"
+    stage = usdstage.new_stage()
+    usdcapture.write_head_motion(stage, np.arange(3.0), np.tile(np.eye(4), (3, 1, 1)),
+                                 {"corners": np.full(3, 10), "rms_px": np.full(3, 0.2),
+                                  "interpolated": np.zeros(3, bool)}, 30.0)
+    usdstage.save_atomic(stage, path)
+    s = Usd.Stage.Open(str(path))
+    s.GetPrimAtPath("/Face").GetAttribute("xformOp:orient").Set(Gf.Quatd(quat[3], *quat[:3]), 1.0)
+    s.Save()
+    with pytest.raises(UsdFaceError, match="not a rigid motion"):
+        usdcapture.read_head_motion(path)
