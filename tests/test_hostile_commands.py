@@ -208,3 +208,90 @@ def test_a_head_layer_whose_orientation_is_no_rotation_is_refused(tmp_path, quat
     s.Save()
     with pytest.raises(UsdFaceError, match="not a rigid motion"):
         usdcapture.read_head_motion(path)
+
+
+EMPTY_MESH = """#usda 1.0
+(
+    defaultPrim = "Face"
+    metersPerUnit = 0.001
+    upAxis = "Y"
+)
+def Xform "Face" (kind = "component")
+{
+    def Mesh "Mesh"
+    {
+        point3f[] points = [POINTS]
+        int[] faceVertexCounts = []
+        int[] faceVertexIndices = []
+        uniform token subdivisionScheme = "SCHEME"
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("scheme, points, errors", [
+    ("loop", "", 1),                                  # a control mesh with nothing: broken
+    ("loop", "(0, 0, 0), (1, 0, 0), (0, 1, 0)", 1),   # a control mesh with points and no faces
+    ("none", "(0, 0, 0), (1, 0, 0), (0, 1, 0)", 1),   # any defined mesh with points and no faces
+    ("none", "", 0),                                  # an empty plain mesh: nothing to check
+])
+def test_check_refuses_empty_control_meshes(tmp_path, capsys, scheme, points, errors):
+    path = tmp_path / "m.usda"
+    path.write_text(EMPTY_MESH.replace("POINTS", points).replace("SCHEME", scheme))
+    capsys.readouterr()
+    status = cli.main(["check", str(path)])
+    out = capsys.readouterr().out
+    assert status == (1 if errors else 0) and f"{errors} errors" in out, out
+
+
+@pytest.mark.parametrize("body", [
+    'def Xform "Face" (kind = "component") {}',                                     # nothing to show
+    EMPTY_MESH.split(")\n", 1)[1].replace("POINTS", "").replace("SCHEME", "none"),  # an empty mesh
+])
+def test_previews_errors_name_the_stage(tmp_path, capsys, body):
+    path = tmp_path / "s.usda"
+    path.write_text('#usda 1.0\n(\n    defaultPrim = "Face"\n    metersPerUnit = 0.001\n    upAxis = "Y"\n)\n' + body)
+    status, err = _main(capsys, "preview", path, "-o", tmp_path / "p.png")
+    assert status == 1 and len(err) == 1 and "s.usda" in err[0], err
+
+
+@pytest.mark.parametrize("entry, message", [
+    ({"position": [0, 0, 0], "intensity": 1e300}, "'intensity' 1e\\+300 is over"),
+    ({"position": [1e30, 0, 0]}, "'position' is more than"),
+])
+def test_a_light_beyond_any_rig_is_the_lights_files_error(tmp_path, entry, message):
+    path = tmp_path / "lights.json"
+    path.write_text(json.dumps({"usdface": "lights", "lights": [{"name": "key", **entry}]}))
+    with pytest.raises(UsdFaceError, match=message) as e:
+        lights.read_lights(path)
+    assert "lights.json" in str(e.value)
+
+
+def test_calibrate_refuses_copies_of_one_photograph(tmp_path, capsys):
+    """Five copies of one photograph are one view, not five: calibrate refuses them before detecting anything."""
+    photos = []
+    for k in range(5):
+        photos.append(tmp_path / f"view_{k}.jpg")
+        photos[-1].write_bytes(b"\xff\xd8 the same photograph")
+    status, err = _main(capsys, "calibrate", *photos, "-o", tmp_path / "camera.json")
+    assert status == 1 and len(err) == 1 and "view_1.jpg" in err[0] and "same bytes as" in err[0], err
+    assert not (tmp_path / "camera.json").exists()
+
+
+@pytest.mark.parametrize("suffix", [".c3d", ".trc"])
+def test_a_wild_marker_position_is_a_gap_not_a_motion(tmp_path, suffix):
+    """A marker 1e30 mm away in one frame (a capture glitch) is read as a gap in that frame, with a note;
+    the head layer is never translated by 1e30 mm."""
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    pos = rng.normal(0.0, 50.0, (6, 4, 3))
+    pos[2, 1] = [1e30, 0.0, 0.0]
+    path = tmp_path / f"take{suffix}"
+    (markers.write_c3d if suffix == ".c3d" else markers.write_trc)(path, ["A", "B", "C", "D"], pos, 60.0)
+    take = markers.read_markers(path)
+    got = take.read_all()
+    assert np.isnan(got[2, 1]).all() and np.isfinite(np.delete(got.reshape(-1, 3), 2 * 4 + 1, axis=0)).all()
+    assert take.present.tolist() == [6, 5, 6, 6]
+    assert any("from the origin read as gaps" in n for n in take.notes), take.notes
+    assert all(np.isnan(p[2 - s, 1]).all() for s, p in take.chunks(2) if s <= 2 < s + len(p))

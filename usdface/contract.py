@@ -78,6 +78,9 @@ class Input:
         ``"resource:NAME"`` for a file shipped with usdface.
     positional : bool
         Given on the command line without a flag (``usdface fit SCAN``).
+    distinct : bool
+        With ``many``: no two of the files may hold the same bytes (the same photograph twice would count
+        as two views).
     """
 
     help: str
@@ -86,6 +89,7 @@ class Input:
     many: bool = False
     default: str | None = None
     positional: bool = False
+    distinct: bool = False
 
 
 @dataclass

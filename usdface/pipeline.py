@@ -407,6 +407,13 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
         reads = depends.read_files(in_files)
         files.check_not_an_input(products.values(), reads)
         hashes, record = _input_record(inputs, output.parent)
+        for role, spec in stage.inputs.items():
+            if spec.distinct and isinstance(hashes.get(role), list):
+                first: dict[str, pathlib.Path] = {}
+                for p, h in zip(inputs[role], hashes[role]):
+                    if first.setdefault(h, p) is not p:
+                        raise UsdFaceError(f"holds the same bytes as {first[h]}: each of the {role} must be a "
+                                           f"different file (a copy counts as a second view of the same one)", p)
     except BaseException:
         remove_empty_folders(created)
         raise

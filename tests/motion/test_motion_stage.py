@@ -211,6 +211,12 @@ def test_bad_input_is_one_line_and_writes_nothing(take, tmp_path, cli):
 
     lacking = _c3d(tmp_path / "lacking.c3d", take, lambda n, p: (n[1:], p[:, 1:]))
     print(fails(lacking, match="M001"))
+    typo = tmp_path / "typo.json"  # a feature the face does not have is the map's error, not silently dropped
+    feats = dict(mp["features"])
+    name, marker = next(iter(feats.items()))
+    typo.write_text(json.dumps({**mp, "features": {**{k: v for k, v in feats.items() if k != name},
+                                                   name + "_x": marker}}))
+    assert name + "_x" in fails(take["c3d"], typo, match="does not have")
     few = tmp_path / "few.json"
     few.write_text(json.dumps({**mp, "features": dict(list(mp["features"].items())[:5])}))
     print(fails(take["c3d"], few, match="few.json.*6"))

@@ -209,7 +209,7 @@ def _run_calibrate(inputs: dict, output: Output, params: CalibrateParams) -> Sta
 CALIBRATE = Stage(
     name="calibrate", help="calibrate a camera from photographs of a ChArUco board (intrinsics and lens distortion)",
     params=CalibrateParams,
-    inputs={"photos": Input("photographs of the board (JPEG, PNG, TIFF, EXR)", PHOTO_SUFFIXES, many=True,
+    inputs={"photos": Input("photographs of the board (JPEG, PNG, TIFF, EXR)", PHOTO_SUFFIXES, many=True, distinct=True,
                             positional=True),
             "board": Input("the board photographed (default: the shipped board)", (".json",), default=DEFAULT_BOARD)},
     output="camera.json", suffixes=(".json",), run=_run_calibrate)

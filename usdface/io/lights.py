@@ -180,6 +180,12 @@ class Rig:
         return d
 
 
+#: The largest radiant intensity a light may have (relative units; past it the irradiance overflows).
+MAX_INTENSITY = 1e12
+
+#: The farthest a light may be from the rig's origin, millimetres (a kilometre).
+MAX_POSITION_MM = 1e6
+
 def _list(v) -> list:
     return [round(float(x), 9) for x in np.asarray(v, np.float64).ravel()]
 
@@ -234,6 +240,13 @@ def light_from_dict(entry, path=None, index: int = 0) -> Light:
     intensity = _vector(entry, "intensity", path, where, default=(1.0, 1.0, 1.0))
     if np.any(intensity < 0) or not np.any(intensity > 0):
         raise UsdFaceError(f"{where}'intensity' must be non-negative and not all zero", path)
+    if np.any(intensity > MAX_INTENSITY):
+        # relative units: only ratios matter, and past this the irradiance of a photograph overflows
+        raise UsdFaceError(f"{where}'intensity' {float(intensity.max()):g} is over {MAX_INTENSITY:g} (relative "
+                           f"units: scale the rig's intensities together)", path)
+    if np.any(np.abs(position) > MAX_POSITION_MM):
+        raise UsdFaceError(f"{where}'position' is more than {MAX_POSITION_MM / 1000:g} m from the rig's origin "
+                           f"(millimetres)", path)
     radius, size, normal, up = 0.0, (0.0, 0.0), None, None
     if shape in ("sphere", "disk"):
         radius = _positive(entry, "radius", path, where)

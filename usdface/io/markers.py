@@ -75,6 +75,23 @@ def marker_units(units, path, what: str = "units") -> str:
 # --------------------------------------------------------------------------------------------------- the take
 
 
+#: A marker position farther than this from the capture volume's origin (millimetres: 10 km) is no body's:
+#: a glitch of the capture system (a 1e30 coordinate), read as a gap in that frame, not as a motion.
+MAX_MARKER_MM = 1e7
+
+
+def _wild(pos: np.ndarray) -> np.ndarray:
+    """(F, M) bool: positions (F, M, 3) mm farther than :data:`MAX_MARKER_MM` along an axis."""
+    with np.errstate(invalid="ignore"):
+        return (np.abs(pos) > MAX_MARKER_MM).any(axis=2)
+
+
+def _note_wild(n: int, notes: list) -> None:
+    if n:
+        notes.append(f"{n} marker position{'s' if n > 1 else ''} more than {MAX_MARKER_MM / 1000:g} m from the "
+                     f"origin read as gaps (capture glitches)")
+
+
 @dataclass
 class MarkerTake:
     """A marker take: M named markers over F frames.
@@ -316,7 +333,11 @@ def _read_c3d(path, override_units, override_rate) -> MarkerTake:
         if res is not None and res.shape == (1, n_m, n_f):
             gap |= res[0].T < 0
         out = (pos * scale).astype(np.float32)
-    out[gap | ~np.isfinite(out).all(axis=2)] = np.nan
+    gap |= ~np.isfinite(out).all(axis=2)
+    wild = _wild(out) & ~gap
+    gap |= wild
+    out[gap] = np.nan
+    _note_wild(int(wild.sum()), notes)
     first = c["first_frame"] + 1            # ezc3d counts from 0; the file from 1
     return MarkerTake(names, rate, units, n_f, first, notes, os.fspath(path),
                       present=(~gap).sum(axis=0).astype(np.int64), _cache=out)
@@ -530,9 +551,13 @@ def _text_take(path, names, offset, line0, delim, lead, units, scale, rate, note
     # The checking pass: every line once; positions kept when they fit the cache.
     present = np.zeros(n_m, np.int64)
     kept, n_f, first, budget = [], 0, None, CACHE_BYTES
+    n_wild = 0
     for f0, pos in blocks(True):
         first = int(f0) if first is None else first
         gap = np.isnan(pos).any(axis=2)
+        wild = _wild(pos) & ~gap
+        n_wild += int(wild.sum())
+        gap |= wild
         pos[gap] = np.nan
         present += (~gap).sum(axis=0)
         n_f += len(pos)
@@ -542,10 +567,11 @@ def _text_take(path, names, offset, line0, delim, lead, units, scale, rate, note
             kept = None
     if n_f == 0:
         raise UsdFaceError("the file has no frames (no data lines after the header)", path)
+    _note_wild(n_wild, notes)
 
     def stream():
         for _, pos in blocks(False):
-            pos[np.isnan(pos).any(axis=2)] = np.nan
+            pos[np.isnan(pos).any(axis=2) | _wild(pos)] = np.nan
             yield pos
 
     cache = np.concatenate(kept) if kept is not None else None

@@ -334,6 +334,12 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         notes.append(f"{len(filled)} marker(s) missing in the rest frame {rest_frame} taken from the nearest frame "
                      f"showing them: " + ", ".join(f"{take.names[i]} (frame {k})" for i, k in list(filled.items())[:6]))
     # similarity markers -> face from the mapped features, then each marker onto the surface: its sample point
+    unknown = sorted(set(mmap.features) - set(rest["feature_index"]))
+    if unknown:  # a typo, or a map for another face: the marker would be aligned to nothing
+        names = ", ".join(n[:30] for n in unknown[:4])
+        known = ", ".join(sorted(rest["feature_index"])[:8])
+        raise UsdFaceError(f"the map names the feature{'s' if len(unknown) > 1 else ''} {names}, which the face "
+                           f"does not have (its features: {known} ...)", inputs["map"])
     mapped = [(index[m], rest["feature_index"][f]) for f, m in mmap.features.items() if f in rest["feature_index"]]
     if len(mapped) < MIN_MAPPED:
         lacking = sorted(set(mmap.features) - set(rest["features"]))

@@ -295,6 +295,7 @@ class PreviewParams:
 
 
 def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageResult:
+    from usdface.errors import UsdFaceError
     from usdface.render import frames, preview
     from usdface.io import image as images
     from usdface.usd import stage as usdstage
@@ -303,9 +304,14 @@ def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageRe
     times = frames.parse_frames(params.frames, max_frames=1024) if params.frames else [None]
     size = tuple(params.size) if params.size[0] else ((512, 512) if len(times) == 1 else (256, 256))
     shots = []
-    for t in times:
-        p, f, n = frames.preview_meshes(usd, t)
-        shots.append(preview.render_mesh(p, f, n, size=size))
+    try:
+        for t in times:  # a loop over frames
+            p, f, n = frames.preview_meshes(usd, t)
+            shots.append(preview.render_mesh(p, f, n, size=size))
+    except UsdFaceError as exc:
+        if exc.path is not None:
+            raise
+        raise UsdFaceError(exc.message, inputs["stage"]) from None  # what is wrong is the stage's
     meta = {"stage": pathlib.Path(inputs["stage"]).name,
             "frames": "default" if times == [None] else f"{times[0]:g}:{times[-1]:g} ({len(times)})"}
     images.write_png(frames.contact_sheet(shots), output.temp(), meta)

@@ -308,7 +308,8 @@ def _check_one_frame(layers, stages) -> None:
 
     seen: dict[str, tuple] = {}
     for layer_path, st in zip(layers, stages):
-        for key, value in (("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st)), ("upAxis", UsdGeom.GetStageUpAxis(st))):
+        said = (("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st)), ("upAxis", UsdGeom.GetStageUpAxis(st)))
+        for key, value in said:
             if not st.HasAuthoredMetadata(key):
                 continue
             first = seen.setdefault(key, (value, layer_path))

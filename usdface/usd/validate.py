@@ -283,7 +283,7 @@ def mesh_problems(mesh) -> list[Problem]:
     """A mesh's problems: polygons (every mesh: counts of at least 3 that add up to the indices,
     indices in range, finite points at every time sample, each sample as long as the first) and,
     for Loop and FaceMeshAPI meshes, triangles, manifold topology, sharp edges and the face structure."""
-    from pxr import UsdGeom
+    from pxr import Sdf, UsdGeom
 
     from usdface.geometry import loop
     from usdface.usd import mesh as usdmesh
@@ -300,7 +300,20 @@ def mesh_problems(mesh) -> list[Problem]:
                 usdmesh.check_points(value, len(points), where, when=f" at time {t:g}")
     except UsdFaceError as exc:
         if "has no points or faces" in exc.message:
-            return []  # an empty mesh (or an over that authors no topology): nothing to check
+            # an over that authors no topology (or an empty plain mesh) has nothing to check; a control mesh
+            # (Loop, FaceMeshAPI) without points or faces, or points without faces (or the reverse), is broken
+            lens = {a: len(prim.GetAttribute(a).Get() or []) for a in ("points", "faceVertexCounts",
+                                                                       "faceVertexIndices")
+                    if prim.GetAttribute(a).HasAuthoredValue()}
+            control = prim.HasAPI(schema.FACE_MESH_API) or mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop
+            defined = prim.GetSpecifier() == Sdf.SpecifierDef  # an over may author some of a mesh, not all
+            if control and defined:
+                return [Problem(ERROR, where, "a control mesh (Loop subdivision or FaceMeshAPI) with no points or "
+                                "faces")]
+            if defined and any(lens.values()):
+                return [Problem(ERROR, where, "authors " + ", ".join(f"{n} {a}" for a, n in lens.items())
+                                + ": a mesh needs points, faceVertexCounts and faceVertexIndices")]
+            return []
         return [Problem(ERROR, where, exc.message)]
     problems = []
     is_loop = mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop
