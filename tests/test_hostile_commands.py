@@ -295,3 +295,20 @@ def test_a_wild_marker_position_is_a_gap_not_a_motion(tmp_path, suffix):
     assert take.present.tolist() == [6, 5, 6, 6]
     assert any("from the origin read as gaps" in n for n in take.notes), take.notes
     assert all(np.isnan(p[2 - s, 1]).all() for s, p in take.chunks(2) if s <= 2 < s + len(p))
+
+
+def test_edit_refuses_a_singular_export_transform(tmp_path, capsys):
+    """An export whose face was scaled to zero in the DCC tool has no inverse transform: one line, not a
+    LinAlgError."""
+    from pxr import Usd, UsdGeom
+
+    asset = tmp_path / "asset.usda"
+    shutil.copy(resource_path("base.usda"), asset)
+    export = tmp_path / "export.usda"
+    shutil.copy(resource_path("base.usda"), export)
+    stage = Usd.Stage.Open(str(export))
+    UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddScaleOp().Set((0.0, 0.0, 0.0))
+    stage.Save()
+    status, err = _main(capsys, "edit", export, "--asset", asset, "-o", tmp_path / "edit.usda")
+    assert status == 1 and len(err) == 1 and "singular" in err[0] and "export.usda" in err[0], err
+    assert not (tmp_path / "edit.usda").exists()

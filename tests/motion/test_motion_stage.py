@@ -211,6 +211,12 @@ def test_bad_input_is_one_line_and_writes_nothing(take, tmp_path, cli):
 
     lacking = _c3d(tmp_path / "lacking.c3d", take, lambda n, p: (n[1:], p[:, 1:]))
     print(fails(lacking, match="M001"))
+    # every marker at one point (a broken take): one line at the rest frame's alignment, and in any later frame
+    one = _c3d(tmp_path / "one.c3d", take, lambda n, p: (n, np.broadcast_to(p[:1, :1], p.shape).copy()))
+    assert "at one point" in fails(one)
+    late = _c3d(tmp_path / "late.c3d", take, lambda n, p: (n, np.concatenate([p[:3], np.broadcast_to(
+        p[3:4, :1], p[3:].shape)])))
+    assert "stabilising markers are at one point" in fails(late)
     typo = tmp_path / "typo.json"  # a feature the face does not have is the map's error, not silently dropped
     feats = dict(mp["features"])
     name, marker = next(iter(feats.items()))
@@ -239,6 +245,12 @@ def test_bad_input_is_one_line_and_writes_nothing(take, tmp_path, cli):
     r = cli("motion", tmp_path / "nan.c3d", "--face", take["face"], "--map", take["map"], "-o", out)
     assert r.returncode != 0 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert out.read_bytes() == before
+    # the head companion's path is a folder: refused before the commit, nothing half-written, no journal left
+    (tmp_path / "motion.head.usda").mkdir()
+    with pytest.raises(UsdFaceError, match="folder"):
+        run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]}, out, frames="0:3")
+    assert out.read_bytes() == before and not list((tmp_path / "motion.head.usda").iterdir())
+    assert not [p for p in tmp_path.rglob("*") if "usdface~" in p.name or p.name.startswith("journal")]
 
 
 def test_a_real_style_take_with_only_its_map(take, cli, tmp_path):

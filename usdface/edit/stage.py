@@ -46,8 +46,17 @@ def _matrix(prim, time=None):
     import numpy as np
     from pxr import Usd, UsdGeom
 
+    from usdface.errors import UsdFaceError
+
     time = Usd.TimeCode.EarliestTime() if time is None else time
-    return np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time), np.float64)
+    m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time), np.float64)
+    # every transform is inverted (points carried back, normals by the inverse transpose): a singular one
+    # (a zero scale) or a NaN has no inverse, and would be a LinAlgError or NaN points
+    if not np.isfinite(m).all() or np.linalg.cond(m[:3, :3]) > 1e12:
+        layer = prim.GetStage().GetRootLayer()
+        raise UsdFaceError(f"{prim.GetPath()}'s transform is singular or not finite (a zero scale?): its points "
+                           f"cannot be carried between the export and the asset", layer.realPath or None)
+    return m
 
 
 def _component_root(prim):

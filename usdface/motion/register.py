@@ -56,6 +56,19 @@ def stabilise(stab, rest, threshold=2.5, floor_mm=1.0, iterations=6, return_used
                            f"({int(few.sum())} such frames)", source)
     dst = np.where(present[..., None], stab, 0.0)
     w = present.astype(np.float64)
+    # a rotation needs markers that span a plane: the spread of each frame's present markers (the singular
+    # values of their covariance, vectorised over frames) must not collapse to a point or a line
+    n = present.sum(axis=1)[:, None, None]
+    centred = np.where(present[..., None], dst - dst.sum(axis=1, keepdims=True) / n, 0.0)
+    sv = np.linalg.svd(np.einsum("fki,fkj->fij", centred, centred) / n, compute_uv=False)  # (F, 3) mm^2
+    flat = ~((sv[:, 0] > 1e-6) & (sv[:, 1] > 1e-6 * sv[:, 0]))
+    if flat.any():
+        f = int(np.flatnonzero(flat)[0])
+        shape = "at one point" if sv[f, 0] <= 1e-6 else "on one line"
+        err = UsdFaceError(f"frame {f}'s stabilising markers are {shape} ({int(flat.sum())} such frames): the "
+                           f"head's rotation there is unknown", source)
+        err.frame, err.shape, err.count = f, shape, int(flat.sum())
+        raise err
     for _ in range(iterations):
         R, t = _weighted_kabsch(rest, dst, w)
         res = np.linalg.norm(np.einsum("fij,kj->fki", R, rest) + t[:, None] - dst, axis=2)

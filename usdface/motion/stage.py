@@ -346,6 +346,12 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         raise UsdFaceError(f"{len(mapped)} of the map's features are on the rest face (at least {MIN_MAPPED} are "
                            f"needed; the face lacks {', '.join(lacking[:4])})", inputs["map"])
     m_idx = np.array([i for i, _ in mapped])
+    spread = np.linalg.svd(rest_markers[m_idx] - rest_markers[m_idx].mean(axis=0), compute_uv=False)
+    if not (spread[0] > 1e-3 and spread[1] > 1e-3 * spread[0]):  # the similarity needs a plane of markers
+        shape = "at one point" if spread[0] <= 1e-3 else "on one line"
+        raise UsdFaceError(f"the {len(mapped)} mapped markers are {shape} at the rest frame {rest_frame}: the face "
+                           f"cannot be aligned to them (a broken take, or --rest-frame a frame before the capture "
+                           f"started)", markers)
     s, R, t = register.align_to_face(rest_markers, (m_idx, points[[v for _, v in mapped]]))
     aligned = s * rest_markers[used] @ R.T + t
     feature_rms = float(np.sqrt(np.mean(np.sum((s * rest_markers[m_idx] @ R.T + t
@@ -363,6 +369,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     try:
         heads, rms, n_used = register.stabilise(stab_pos, rest_markers[stab], return_used=True, source=markers)
     except UsdFaceError as e:  # name the take's own frame number, not the index among the kept frames
+        if hasattr(e, "shape"):  # markers collapsed to a point or a line
+            raise UsdFaceError(f"frame {int(times[kept[e.frame]])}'s stabilising markers are {e.shape} ({e.count} "
+                               f"such frames): the head's rotation there is unknown", markers) from None
         few = np.flatnonzero(np.isfinite(stab_pos).all(axis=2).sum(axis=1) < 3)
         raise UsdFaceError(f"frame {int(times[kept[few[0]]]) if len(few) else '?'} has fewer than 3 of the "
                            f"{len(stab)} stabilising markers ({len(few)} such frames)", markers) from e
