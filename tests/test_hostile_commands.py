@@ -312,3 +312,48 @@ def test_edit_refuses_a_singular_export_transform(tmp_path, capsys):
     status, err = _main(capsys, "edit", export, "--asset", asset, "-o", tmp_path / "edit.usda")
     assert status == 1 and len(err) == 1 and "singular" in err[0] and "export.usda" in err[0], err
     assert not (tmp_path / "edit.usda").exists()
+
+
+@pytest.mark.parametrize("key, value, message", [("metersPerUnit", 1.0, "metersPerUnit is 1, not 0.001"),
+                                                 ("upAxis", "Z", "upAxis is Z, not Y")])
+def test_eyes_refuses_a_geometry_layer_in_another_frame(tmp_path, capsys, key, value, message):
+    from pxr import Usd, UsdGeom
+
+    geo = tmp_path / "geometry.usda"
+    shutil.copy(resource_path("base.usda"), geo)
+    stage = Usd.Stage.Open(str(geo))
+    (UsdGeom.SetStageMetersPerUnit if key == "metersPerUnit" else UsdGeom.SetStageUpAxis)(stage, value)
+    stage.Save()
+    status, err = _main(capsys, "eyes", geo, "-o", tmp_path / "eyes.usdc")
+    assert status == 1 and len(err) == 1 and message in err[0] and "geometry.usda" in err[0], err
+
+
+@pytest.mark.parametrize("spoil, message", [
+    ("a text file called .exr", "is not an EXR image"),
+    ("a texture that is a device", "is a device"),
+    ("a NaN point", "does not pass usdface check"),
+])
+def test_package_refuses_an_asset_it_would_ship_broken(tmp_path, capsys, spoil, message):
+    import os
+
+    from pxr import Usd, UsdGeom
+
+    from tests.test_no_overwrite import _asset
+
+    d = tmp_path / "asset"
+    root = _asset(d)
+    if spoil == "a text file called .exr":
+        (d / "tex.exr").write_text("not an image")
+    elif spoil == "a texture that is a device":
+        (d / "tex.exr").unlink()
+        os.symlink("/dev/null", d / "tex.exr")
+    else:
+        stage = Usd.Stage.Open(str(d / "geo.usda"))
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+        pts = list(mesh.GetPointsAttr().Get())
+        pts[0] = (float("nan"), 0.0, 0.0)
+        mesh.GetPointsAttr().Set(pts)
+        stage.Save()
+    status, err = _main(capsys, "package", root, "-o", tmp_path / "face.usdz")
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "face.usdz").exists()

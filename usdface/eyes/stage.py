@@ -152,6 +152,7 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
     t0 = time.perf_counter()
     source = inputs["geometry"]
     geometry = usdstage.open_stage(source)
+    usdstage.check_frame(geometry, source)
     face = read_face(geometry, source)
     model = eyemodel.EyeModel(pupil_diameter=params.pupil)
     result = stitch_eyes(face, model)

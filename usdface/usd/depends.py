@@ -137,8 +137,11 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
                     queue.append((dep, path))
                 else:
                     seen.add(dep)
-                    if dep.is_file():
-                        out.assets.append(dep)
+                    try:
+                        files.check_input_file(dep)  # a texture that is a device or a FIFO is named, never read
+                    except UsdFaceError as exc:
+                        raise UsdFaceError(f"a file it uses, {dep}, {exc.message}", path) from None
+                    out.assets.append(dep)
     return out
 
 

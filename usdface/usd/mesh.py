@@ -562,6 +562,7 @@ def read_rest_skin(face_path, *, corneas: bool = True) -> tuple[dict, list]:
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(face_path)
+    usdstage.check_frame(stage, face_path)
     prim = stage.GetPrimAtPath(usdstage.RENDER)
     if not prim or not prim.IsA(UsdGeom.Mesh):
         raise UsdFaceError(f"has no skin mesh at {usdstage.RENDER}: give the rest asset (fit + eyes)", face_path)

@@ -80,6 +80,24 @@ def dependencies(root) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
     return found.layers, found.assets
 
 
+#: The first bytes of each image format a package may hold.
+_MAGIC = {".png": (b"\x89PNG\r\n\x1a\n",), ".jpg": (b"\xff\xd8\xff",), ".jpeg": (b"\xff\xd8\xff",),
+          ".exr": (b"\x76\x2f\x31\x01",)}
+
+
+def _check_image(path: pathlib.Path, root) -> None:
+    """Refuse an image whose bytes are not of the format its suffix names (a text file called ``.png``)."""
+    magic = _MAGIC.get(path.suffix.lower())
+    if magic is None:
+        return
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if not any(head.startswith(m) for m in magic):
+        kind = {".png": "a PNG", ".exr": "an EXR"}.get(path.suffix.lower(), "a JPEG")
+        raise UsdFaceError(f"{path.name}, which the asset uses, is not {kind} image (its first bytes are not that "
+                           f"format's)", root)
+
+
 def _asset_values(value):
     from pxr import Sdf
 
@@ -316,6 +334,14 @@ def package(root, output, arkit: bool = False, log=None) -> dict:
     root = _real(root)
     layers, assets = dependencies(root)
     files.check_not_an_input([output], layers + assets)
+    for asset in assets:
+        _check_image(asset, root)
+    from usdface.usd import validate
+
+    errors = [p for p in validate.check_file(root) if p.severity == validate.ERROR]
+    if errors:  # a package is what others receive: never of an asset usdface check fails
+        raise UsdFaceError(f"the asset does not pass usdface check: {errors[0]}"
+                           + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""), root)
     notes: list[str] = []
     with tempfile.TemporaryDirectory(prefix="usdface-package-") as scratch:
         entries = (_arkit_entries if arkit else _entries)(root, pathlib.Path(scratch), notes)

@@ -427,6 +427,21 @@ def compose_root(path: str | os.PathLike, layers: Sequence[str | os.PathLike], *
     return save_atomic(root, path)
 
 
+def check_frame(stage, path) -> None:
+    """Refuse a stage that says it is in another unit than millimetres or another up axis than Y (usdface's
+    frame: DESIGN.md); a stage that says neither is taken to be usdface's."""
+    from pxr import UsdGeom
+
+    if stage.HasAuthoredMetadata("metersPerUnit"):
+        mpu = UsdGeom.GetStageMetersPerUnit(stage)
+        if not math.isclose(mpu, 0.001, rel_tol=1e-6):
+            raise UsdFaceError(f"its metersPerUnit is {mpu:g}, not 0.001: usdface reads layers in millimetres "
+                               f"(scale it to millimetres first)", path)
+    if stage.HasAuthoredMetadata("upAxis") and UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.y:
+        raise UsdFaceError(f"its upAxis is {UsdGeom.GetStageUpAxis(stage)}, not Y: usdface reads layers Y up "
+                           f"(rotate it first)", path)
+
+
 def open_stage(path: str | os.PathLike):
     """Open a USD file as a stage, raising :class:`UsdFaceError` (one line, not a USD traceback) if it is
     unreadable, corrupt, fails to compose (missing, cyclic or self sublayers) or authors a value of the
