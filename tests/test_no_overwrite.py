@@ -147,3 +147,17 @@ def test_a_fifo_dependency_is_refused_not_opened(tmp_path, command):
         return
     assert r.returncode == 1 and len(lines) == 1 and "FIFO" in lines[0] and "pipe.usda" in lines[0], r.stderr
     assert not (tmp_path / out).exists()
+
+
+def test_a_root_written_where_its_own_input_names_it_is_refused(tmp_path, capsys):
+    """An input that sublayers a file not written yet, and the output at that very path: the new layer would
+    sublayer the input that sublayers it (a cycle through the output)."""
+    d = tmp_path / "asset"
+    _asset(d)
+    (d / "a.usda").write_text("#usda 1.0\n(\n    subLayers = [@./cyc.usda@]\n)\n")
+    before = _snapshot(tmp_path)
+    capsys.readouterr()
+    assert cli.main(["compose", str(d / "a.usda"), str(d / "geo.usda"), "-o", str(d / "cyc.usda")]) == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+    assert len(err) == 1 and "a cycle" in err[0] and "cyc.usda" in err[0], err
+    assert _snapshot(tmp_path) == before

@@ -92,9 +92,10 @@ def same_file(a, b) -> bool:
         return False
 
 
-def check_not_an_input(outputs: Iterable, reads: Iterable) -> None:
+def check_not_an_input(outputs: Iterable, reads: Iterable, named: Iterable = ()) -> None:
     """Refuse to write any of ``outputs`` over a file of ``reads`` (every file a command reads: its inputs
-    and what they pull in), symlinks and hard links seen through.
+    and what they pull in), symlinks and hard links seen through, or where an input names a file that does
+    not exist yet (``named``: the product would be read by what it is made from).
 
     Raises
     ------
@@ -110,6 +111,11 @@ def check_not_an_input(outputs: Iterable, reads: Iterable) -> None:
         if hit is not None:
             raise UsdFaceError(f"the output would overwrite the input {hit} (a file this command reads; "
                                f"choose another output name)", out)
+    names = {os.path.realpath(os.fspath(n)) for n in named}
+    for out in outputs:
+        if os.path.realpath(os.fspath(out)) in names:
+            raise UsdFaceError("an input names this file, which does not exist yet: written here, it would be read "
+                               "by the input it is made from (a cycle); choose another output name", out)
 
 #: The largest input file read without the caller raising the cap (``max_bytes``): readers
 #: hold a file in memory, and a file this large is far beyond any face scan.

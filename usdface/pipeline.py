@@ -404,8 +404,8 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
         in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
         # every file the inputs read (a layer's sublayers, references, payloads, clips, textures, shader
         # definition), checked before USD opens any of them: no product may be written over one
-        reads = depends.read_files(in_files)
-        files.check_not_an_input(products.values(), reads)
+        reads, named = depends.reads_and_names(in_files)
+        files.check_not_an_input(products.values(), reads, named)
         hashes, record = _input_record(inputs, output.parent)
         for role, spec in stage.inputs.items():
             if spec.distinct and isinstance(hashes.get(role), list):

@@ -145,9 +145,25 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
     return out
 
 
+def named_files(found: Dependencies) -> list[pathlib.Path]:
+    """Where the unresolved asset paths of ``found`` would be, anchored at the layers that name them: a file
+    written there later is read by those layers (a root written where a sublayer names it closes a cycle)."""
+    out = []
+    for name, layer in found.unresolved:
+        p = pathlib.Path(name)
+        out.append(real(p if p.is_absolute() else layer.parent / p))
+    return out
+
+
 def read_files(paths) -> list[pathlib.Path]:
     """The real paths of ``paths`` and of every file the USD ones among them read (:func:`walk`)."""
+    return reads_and_names(paths)[0]
+
+
+def reads_and_names(paths) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
+    """(:func:`read_files` of ``paths``, :func:`named_files` of their walk): what they read, and where the
+    files they name that do not exist would be."""
     paths = [pathlib.Path(os.fspath(p)) for p in paths]
     usd = [p for p in paths if is_layer(p)]
-    found = walk(usd).files if usd else []
-    return list(dict.fromkeys([*(real(p) for p in paths), *found]))
+    found = walk(usd) if usd else Dependencies()
+    return list(dict.fromkeys([*(real(p) for p in paths), *found.files])), named_files(found)
