@@ -169,8 +169,19 @@ def test_bad_inputs(cli, tmp_path, setup, take):
     cv2.imwrite(str(tmp_path / "small.png"), np.full((270, 480), 120, np.uint8))
     msg = _bad(cli, tmp_path, setup, frames=[fr[0], tmp_path / "small.png"])
     assert "small.png" in msg and "same size" in msg
-    # --face: a root layer that includes the output
+    # stills: the same photograph twice; clicks: a click far outside the frame (another image's, other units)
+    import shutil
+
+    shutil.copy(fr[1], tmp_path / "copy.png")
+    msg = _bad(cli, tmp_path, setup, "--fps", "0", frames=[fr[0], fr[1], tmp_path / "copy.png"])
+    assert "copy.png" in msg and "same bytes as" in msg
     rest = _rest_asset(tmp_path / "rest.usda")
+    name = next(iter(FACE_FEATURES))
+    (tmp_path / "far.json").write_text(json.dumps({"units": "px", "frames": [
+        {"frame": 0, "points": {name: [1e5, 10.0]}}]}))
+    msg = _bad(cli, tmp_path, setup, "--clicks", tmp_path / "far.json", "--face", rest)
+    assert "far.json" in msg and "outside the" in msg and name in msg
+    # --face: a root layer that includes the output
     (tmp_path / "bad.usda").write_text('#usda 1.0\n(\n    defaultPrim = "Face"\n)\ndef Xform "Face" {}\n')
     root = tmp_path / "face.usda"
     root.write_text('#usda 1.0\n(\n    subLayers = [@./bad.usda@, @./rest.usda@]\n)\n')

@@ -422,6 +422,23 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
                            f"{camera.image_size[0]} x {camera.image_size[1]} (calibrate at this size)",
                            src.paths[0])
     stills = not src.is_video and params.fps == 0
+    if stills and len(src.paths) > 1:  # the same photograph twice would count as two views of the head
+        from usdface.files import file_sha256
+
+        first: dict[str, pathlib.Path] = {}
+        for p in src.paths:
+            digest = file_sha256(p)
+            if first.setdefault(digest, p) is not p:
+                raise UsdFaceError(f"holds the same bytes as {pathlib.Path(first[digest]).name}: each still must be a "
+                                   f"different photograph", p)
+    w, h = camera.image_size
+    for c in clicks or []:  # a click is a pixel of the frame it names: one far outside is a wrong file or units
+        out = np.flatnonzero(~((c["uv"][:, 0] >= -0.5) & (c["uv"][:, 0] <= w - 0.5)
+                               & (c["uv"][:, 1] >= -0.5) & (c["uv"][:, 1] <= h - 0.5)))
+        if len(out):
+            name, (u, v) = c["names"][out[0]], c["uv"][out[0]]
+            raise UsdFaceError(f"the click of {name!r} at ({u:g}, {v:g}) px is outside the {w} x {h} frame "
+                               f"({len(out)} such clicks in that frame)", inputs["clicks"])
     keys = [(c["key"], inputs["clicks"]) for c in clicks] if clicks else []
     if pose is not None:
         keys.append((pose["key"], inputs["head_pose"]))
