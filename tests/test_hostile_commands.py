@@ -357,3 +357,18 @@ def test_package_refuses_an_asset_it_would_ship_broken(tmp_path, capsys, spoil, 
     status, err = _main(capsys, "package", root, "-o", tmp_path / "face.usdz")
     assert status == 1 and len(err) == 1 and message in err[0], err
     assert not (tmp_path / "face.usdz").exists()
+
+
+@pytest.mark.parametrize("word, value, message", [(2, 7, "declares 7 points"), (8, 3, "declares 3 frames")])
+def test_a_c3d_whose_header_contradicts_its_parameters(tmp_path, word, value, message):
+    """The header's point count (word 2) or last frame (word 5) against POINT:USED and the data section."""
+    import numpy as np
+
+    path = tmp_path / "take.c3d"
+    markers.write_c3d(path, ["A", "B", "C", "D"], np.random.default_rng(0).normal(0, 50, (6, 4, 3)), 60.0)
+    raw = bytearray(path.read_bytes())
+    raw[word:word + 2] = int(value).to_bytes(2, "little")
+    path.write_bytes(bytes(raw))
+    with pytest.raises(UsdFaceError, match=message) as e:
+        markers.read_markers(path)
+    assert "take.c3d" in str(e.value)

@@ -212,9 +212,10 @@ def _finish_rate(declared: float | None, override: float | None, path, notes: li
 # --------------------------------------------------------------------------------------------------- C3D
 
 
-def _check_c3d_header(path) -> int | None:
+def _check_c3d_header(path) -> tuple[int | None, int]:
     """Check the C3D header's fixed bytes (before ezc3d opens it, so a non-C3D file gets a clear message);
-    return the frame count the header declares (None where it cannot: 65,535 frames or more)."""
+    return the frame count the header declares (None where it cannot: 65,535 frames or more) and its
+    number of 3D points."""
     with open(path, "rb") as f:
         head = f.read(512)
         size = os.fstat(f.fileno()).st_size
@@ -227,7 +228,8 @@ def _check_c3d_header(path) -> int | None:
         proc = f.read(4)[3:4]
     order = "big" if proc == b"\x56" else "little"            # processor 86 = MIPS (big-endian); 84 Intel, 85 DEC
     first, last = (int.from_bytes(head[k:k + 2], order) for k in (6, 8))
-    return last - first + 1 if 0 < first <= last < 65535 else None
+    n_points = int.from_bytes(head[2:4], order)
+    return (last - first + 1 if 0 < first <= last < 65535 else None), n_points
 
 
 def _c3d_contents(path) -> dict:
@@ -298,7 +300,7 @@ def _read_c3d_isolated(path) -> dict:
 
 def _read_c3d(path, override_units, override_rate) -> MarkerTake:
     """A C3D take through ezc3d (the whole file is read: ezc3d has no partial read)."""
-    declared = _check_c3d_header(path)
+    declared, header_points = _check_c3d_header(path)
     c = _read_c3d_isolated(path)
     if "error" in c:
         raise UsdFaceError(f"not a readable C3D file ({short(c['error'], 80)})", path)
@@ -312,6 +314,12 @@ def _read_c3d(path, override_units, override_rate) -> MarkerTake:
     if declared is not None and n_f < declared:
         raise UsdFaceError(f"the C3D file is truncated: its header declares {declared} frames, "
                            f"the data section holds {n_f}", path)
+    if declared is not None and n_f > declared:
+        raise UsdFaceError(f"the C3D file contradicts itself: its header declares {declared} frames, its data "
+                           f"section holds {n_f} (a corrupt or hand-edited file)", path)
+    if header_points != n_m:
+        raise UsdFaceError(f"the C3D file contradicts itself: its header declares {header_points} points, its "
+                           f"POINT:USED parameter {n_m} (a corrupt or hand-edited file)", path)
     if c["data_start"] and c["scale"]:
         word = 4 if c["scale"][0] < 0 else 2
         need = (c["data_start"][0] - 1) * 512 + (n_f * n_m * 4 + c["n_analog"]) * word
