@@ -161,3 +161,28 @@ def test_a_root_written_where_its_own_input_names_it_is_refused(tmp_path, capsys
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
     assert len(err) == 1 and "a cycle" in err[0] and "cyc.usda" in err[0], err
     assert _snapshot(tmp_path) == before
+
+
+def test_dependencies_are_found_where_usd_looks(tmp_path):
+    """Through a symlinked layer, relative paths anchor at the link's folder (as USD anchors them); UDIM
+    tiles are listed; a hostile crate sublayer is refused before USD parses it."""
+    from usdface.errors import UsdFaceError
+    from usdface.usd import depends
+
+    (tmp_path / "A").mkdir()
+    (tmp_path / "B").mkdir()
+    (tmp_path / "A" / "a.usda").write_text("#usda 1.0\n(\n    subLayers = [@./s.usda@]\n)\n")
+    os.symlink("../A/a.usda", tmp_path / "B" / "a.usda")
+    (tmp_path / "B" / "s.usda").write_text("#usda 1.0\n")
+    found = depends.walk([tmp_path / "B" / "a.usda"])
+    assert (tmp_path / "B" / "s.usda").resolve() in found.layers and not found.unresolved
+    (tmp_path / "t.usda").write_text('#usda 1.0\ndef "X"\n{\n    asset inputs:file = @./tex.<UDIM>.png@\n}\n')
+    for tile in (1001, 1002):
+        (tmp_path / f"tex.{tile}.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    assert {p.name for p in depends.walk([tmp_path / "t.usda"]).assets} == {"tex.1001.png", "tex.1002.png"}
+    from tests.usd import hostile
+
+    bad = hostile.huge_path_count(tmp_path)
+    (tmp_path / "r.usda").write_text(f"#usda 1.0\n(\n    subLayers = [@./{pathlib.Path(bad).name}@]\n)\n")
+    with pytest.raises(UsdFaceError, match="corrupt crate"):
+        depends.walk([tmp_path / "r.usda"])

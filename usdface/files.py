@@ -104,10 +104,19 @@ def check_not_an_input(outputs: Iterable, reads: Iterable, named: Iterable = ())
     """
     reads = list(reads)
     real = {os.path.realpath(os.fspath(r)): r for r in reads}
+    inodes = None  # (device, inode) of every file read, made once when an existing output needs it
     for out in outputs:
         hit = real.get(os.path.realpath(os.fspath(out)))
-        if hit is None and os.path.exists(out):
-            hit = next((r for r in reads if same_file(out, r)), None)
+        if hit is None and os.path.exists(out):  # a hard link has another path: compare the inodes
+            if inodes is None:
+                inodes = {}
+                for r in reads:
+                    with contextlib.suppress(OSError, ValueError):
+                        st = os.stat(r)
+                        inodes[(st.st_dev, st.st_ino)] = r
+            with contextlib.suppress(OSError, ValueError):
+                st = os.stat(out)
+                hit = inodes.get((st.st_dev, st.st_ino))
         if hit is not None:
             raise UsdFaceError(f"the output would overwrite the input {hit} (a file this command reads; "
                                f"choose another output name)", out)

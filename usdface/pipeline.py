@@ -134,20 +134,32 @@ class Workspace:
         # the folder itself must exist: a run never creates the folder it was asked to write into (build and
         # demo create theirs, a stage command refuses a missing one before this)
         files.check_output_folder(self.folder)
-        fresh = not self.state_dir.exists()
-        try:
-            self.state_dir.mkdir(exist_ok=True)
-            f = open(self.state_dir / "lock", "a+")
-        except OSError as exc:
-            raise UsdFaceError(f"cannot write the build state ({exc.strerror})", self.state_dir) from None
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
+        for attempt in range(5):
+            fresh = not self.state_dir.exists()
+            try:
+                self.state_dir.mkdir(exist_ok=True)
+                f = open(self.state_dir / "lock", "a+")
+            except FileNotFoundError:  # a failed first run removed its state folder between our two calls
+                continue
+            except OSError as exc:
+                raise UsdFaceError(f"cannot write the build state ({exc.strerror})", self.state_dir) from None
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                f.close()
+                if exc.errno in (errno.EAGAIN, errno.EACCES):
+                    raise UsdFaceError("another usdface run is writing into this folder; wait for it to finish",
+                                       self.folder) from None
+                raise
+            try:  # the lock held is the lock file's (a failed first run may have removed the one opened)
+                if os.fstat(f.fileno()).st_ino == os.stat(self.state_dir / "lock").st_ino:
+                    break
+            except OSError:
+                pass
+            fcntl.flock(f, fcntl.LOCK_UN)
             f.close()
-            if exc.errno in (errno.EAGAIN, errno.EACCES):
-                raise UsdFaceError("another usdface run is writing into this folder; wait for it to finish",
-                                   self.folder) from None
-            raise
+        else:
+            raise UsdFaceError("cannot take the folder's lock (another run keeps replacing it)", self.folder)
         self._lock_file = f
         self._depth = 1
         try:

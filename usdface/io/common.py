@@ -425,16 +425,17 @@ def _json_depth(raw: bytes) -> int:
         return 0
     quote = b == ord('"')
     # a quote escaped by an odd run of backslashes before it does not open or close a string
-    bs = (b == ord("\\")).astype(np.int64)
-    run = np.zeros(len(b), np.int64)
+    bs = b == ord("\\")
     if bs.any():
-        c = np.cumsum(bs)
-        reset = np.maximum.accumulate(np.where(bs == 0, c, 0))
-        run[1:] = (c - reset)[:-1]
-    quote &= run % 2 == 0
-    inside = (np.cumsum(quote) - quote) % 2 == 1
-    step = np.where(inside, 0, (b == ord("[")).astype(np.int64) + (b == ord("{")) - (b == ord("]")) - (b == ord("}")))
-    return int(np.cumsum(step).max())
+        c = np.cumsum(bs, dtype=np.int32)
+        reset = np.maximum.accumulate(np.where(bs, 0, c))
+        odd = np.zeros(len(b), bool)
+        odd[1:] = ((c - reset)[:-1] & 1).astype(bool)
+        quote &= ~odd
+    inside = (np.cumsum(quote, dtype=np.int32) - quote) & 1
+    step = (b == ord("[")).astype(np.int8) + (b == ord("{")) - (b == ord("]")) - (b == ord("}"))
+    step[inside.astype(bool)] = 0
+    return int(np.cumsum(step, dtype=np.int32).max())
 
 
 def read_json(path, kind: str, max_bytes: int = 16 << 20, *, unique_keys: bool = True, object_only: bool = True):

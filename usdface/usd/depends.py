@@ -15,6 +15,7 @@ the command is reading; and the packager reads the dependency list of a root wit
 
 from __future__ import annotations
 
+import glob
 import os
 import pathlib
 from dataclasses import dataclass, field
@@ -88,9 +89,24 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
     out = Dependencies()
     seen: set[pathlib.Path] = set()
     arcs: set[pathlib.Path] = set()  # sublayers and payloads: USD opens them with the layer that names them
-    queue = [(real(r), None) for r in roots]
+    # each entry: (the path as USD names it, absolute but symlinks kept: relative asset paths are anchored
+    # there, as USD anchors them; the layer that names it); what is reported and compared is the real path
+    queue = [(pathlib.Path(os.path.abspath(os.fspath(r))), None) for r in roots]
+
+    def asset(dep_abs: pathlib.Path, named_by: pathlib.Path) -> None:
+        dep = real(dep_abs)
+        if dep in seen:
+            return
+        seen.add(dep)
+        try:
+            files.check_input_file(dep_abs)  # a texture that is a device or a FIFO is named, never read
+        except UsdFaceError as exc:
+            raise UsdFaceError(f"a file it uses, {dep_abs}, {exc.message}", named_by) from None
+        out.assets.append(dep)
+
     while queue:
-        path, used_by = queue.pop(0)
+        where, used_by = queue.pop(0)
+        path = real(where)
         if path in seen:
             continue
         seen.add(path)
@@ -100,17 +116,18 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
         if len(out.layers) >= max_layers:
             raise UsdFaceError(f"uses more than {max_layers} layers", used_by or path)
         try:
-            files.check_input_file(path)
+            files.check_input_file(where)
+            reading.check_crate_layout(where)  # a crate claiming 1e9 paths is refused before USD parses it
         except UsdFaceError as exc:
             if used_by is None:
                 raise
-            raise UsdFaceError(f"a layer it uses, {path}, {exc.message}", used_by) from None
+            raise UsdFaceError(f"a layer it uses, {where}, {exc.message}", used_by) from None
         if path.suffix.lower() == ".usdz":
             out.layers.append(path)
             continue  # a package holds its own files: nothing outside it is read through it
         try:
-            with reading.guarded(path, "cannot open as USD" + (f" (used by {used_by.name})" if used_by else "")):
-                sublayers, references, payloads = UsdUtils.ExtractExternalReferences(os.fspath(path))
+            with reading.guarded(where, "cannot open as USD" + (f" (used by {used_by.name})" if used_by else "")):
+                sublayers, references, payloads = UsdUtils.ExtractExternalReferences(os.fspath(where))
         except UsdFaceError:
             if used_by is None or path in arcs:
                 raise
@@ -119,29 +136,29 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
             out.assets.append(path)
             continue
         out.layers.append(path)
-        anchor = Ar.ResolvedPath(os.fspath(path))
+        anchor = Ar.ResolvedPath(os.fspath(where))
         for kind, names in (("layer", sublayers), ("asset", references), ("layer", payloads)):
             for name in names:
-                if not name or "<UDIM>" in name or "[" in name:  # texture sets, paths inside packages
+                if not name or Ar.IsPackageRelativePath(name):  # a file inside a package: the package is read
+                    continue
+                if "<UDIM>" in name:  # a texture set: every tile present
+                    template = resolver.CreateIdentifier(name, anchor)
+                    for tile in sorted(glob.glob(glob.escape(template).replace(glob.escape("<UDIM>"), "[0-9]" * 4))):
+                        asset(pathlib.Path(tile), where)
                     continue
                 resolved = resolver.Resolve(resolver.CreateIdentifier(name, anchor))
                 if not resolved:
-                    out.unresolved.append((name, path))
+                    out.unresolved.append((name, where))
                     continue
-                dep = real(str(resolved))
-                if dep in seen:
+                dep_abs = pathlib.Path(os.path.abspath(str(resolved)))
+                if real(dep_abs) in seen:
                     continue
-                if kind == "layer" or is_layer(dep):
+                if kind == "layer" or is_layer(dep_abs):
                     if kind == "layer":
-                        arcs.add(dep)
-                    queue.append((dep, path))
+                        arcs.add(real(dep_abs))
+                    queue.append((dep_abs, where))
                 else:
-                    seen.add(dep)
-                    try:
-                        files.check_input_file(dep)  # a texture that is a device or a FIFO is named, never read
-                    except UsdFaceError as exc:
-                        raise UsdFaceError(f"a file it uses, {dep}, {exc.message}", path) from None
-                    out.assets.append(dep)
+                    asset(dep_abs, where)
     return out
 
 
