@@ -152,6 +152,7 @@ def test_motion_sample_stage(tmp_path):
     from conftest import run_stage
 
     out = tmp_path / "sample" / "markers.c3d"
+    out.parent.mkdir()  # a stage run never creates the folder it writes into
     r = run_stage("motion-sample", {}, out, seed=2, frames=30, rate=100.0, markers=120, gaps=2.0)
     c = ezc3d.c3d(str(out))
     labels = list(c["parameters"]["POINT"]["LABELS"]["value"])
