@@ -401,15 +401,16 @@ JSON_INT_DIGITS = 18
 JSON_MAX_DEPTH = 64
 
 
-class _DuplicateKey(ValueError):
-    pass
+class DuplicateKey(ValueError):
+    """A key repeated in one JSON object (raised by :func:`reject_repeated_keys`; ``args[0]`` is the key)."""
 
 
-def _unique_keys(pairs):
+def reject_repeated_keys(pairs):
+    """A ``json.loads`` ``object_pairs_hook``: the object as a dict, :class:`DuplicateKey` on a repeated key."""
     out = {}
     for k, v in pairs:
         if k in out:
-            raise _DuplicateKey(k)
+            raise DuplicateKey(k)
         out[k] = v
     return out
 
@@ -453,8 +454,9 @@ def read_json(path, kind: str, max_bytes: int = 16 << 20, *, unique_keys: bool =
     if _json_depth(raw) > JSON_MAX_DEPTH:
         raise UsdFaceError(f"is not a {kind} file: its JSON is nested more than {JSON_MAX_DEPTH} deep", path)
     try:
-        data = json.loads(text, parse_int=_json_int, object_pairs_hook=_unique_keys if unique_keys else None)
-    except _DuplicateKey as exc:
+        hook = reject_repeated_keys if unique_keys else None
+        data = json.loads(text, parse_int=_json_int, object_pairs_hook=hook)
+    except DuplicateKey as exc:
         raise UsdFaceError(f"the key {short(str(exc.args[0]), 30)!r} appears twice in one object", path) from None
     except json.JSONDecodeError as exc:
         raise UsdFaceError(f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}): not a valid "

@@ -21,7 +21,8 @@ from typing import NamedTuple
 import numpy as np
 
 from usdface.errors import UsdFaceError
-from usdface.io.common import UNIT_SCALE, fmt_float, normalize_units, read_bytes, short
+from usdface.io.common import (UNIT_SCALE, DuplicateKey, fmt_float, normalize_units, read_bytes, reject_repeated_keys,
+                               short)
 
 
 class Landmarks(NamedTuple):
@@ -76,14 +77,14 @@ def read_landmarks(path: str | os.PathLike, units: str | None = None, *,
     try:
         # Numbers become floats as they are parsed (an integer of 5000 digits is then inf, not a
         # ValueError; NaN and Infinity literals stay, and are reported below).
-        doc = json.loads(raw.decode("utf-8-sig"), object_pairs_hook=_no_duplicates, parse_int=float)
+        doc = json.loads(raw.decode("utf-8-sig"), object_pairs_hook=reject_repeated_keys, parse_int=float)
     except UnicodeDecodeError:
         raise UsdFaceError("not a landmarks JSON file: it is not UTF-8 text", path) from None
     except json.JSONDecodeError as e:
         raise UsdFaceError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path) from None
     except RecursionError:
         raise UsdFaceError("not a landmarks file: its JSON is nested too deeply", path) from None
-    except _Duplicate as e:
+    except DuplicateKey as e:
         raise UsdFaceError(f"the name {short(e.args[0])} appears twice", path) from None
     if not isinstance(doc, dict) or "points" not in doc:
         raise UsdFaceError('expected an object like {"units": "mm", "points": {"pronasale": [x, y, z], ...}}', path)
@@ -221,16 +222,3 @@ def _value(value) -> str:
     if isinstance(value, str):
         return json.dumps(value[:30]) + (f"... ({len(value)} characters)" if len(value) > 30 else "")
     return short(value, 30)
-
-
-class _Duplicate(Exception):
-    pass
-
-
-def _no_duplicates(pairs):
-    seen = {}
-    for key, value in pairs:
-        if key in seen:
-            raise _Duplicate(key)
-        seen[key] = value
-    return seen

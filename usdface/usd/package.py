@@ -175,9 +175,10 @@ def _packed_layer(path: pathlib.Path, folder: pathlib.Path, scratch: pathlib.Pat
     return out
 
 
-def _entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]) -> list[tuple[pathlib.Path, str]]:
-    """``(file to store, name in the archive)`` for the package of ``root``, the root first."""
-    layers, assets = dependencies(root)
+def _entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str], layers,
+             assets) -> list[tuple[pathlib.Path, str]]:
+    """``(file to store, name in the archive)`` for the package of ``root``, the root first; ``layers`` and
+    ``assets`` are its :func:`dependencies`."""
     folder = root.parent
     for p in layers + assets:
         if not p.is_relative_to(folder):
@@ -202,7 +203,7 @@ def _connected_sources(stage) -> set[str]:
     return out
 
 
-def _arkit_entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]):
+def _arkit_entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str], layers, assets):
     """The ARKit profile: one flattened ``.usdc`` root (preview material only, no custom schemas) and its
     PNG/JPEG textures (an EXR that a preview network reads becomes an 8-bit sRGB PNG)."""
     from pxr import Sdf, Usd, UsdShade, UsdUtils
@@ -210,8 +211,7 @@ def _arkit_entries(root: pathlib.Path, scratch: pathlib.Path, notes: list[str]):
     from usdface.io import image
     from usdface.usd import reading
 
-    dependencies(root)  # every dependency present (one-line error otherwise)
-    folder = root.parent
+    folder = root.parent  # every dependency is present: package() walked them (``layers``, ``assets``)
     with reading.guarded(root, "cannot flatten"):
         layer = Usd.Stage.Open(os.fspath(root)).Flatten()
     flat = Usd.Stage.Open(layer)
@@ -344,7 +344,7 @@ def package(root, output, arkit: bool = False, log=None) -> dict:
                            + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""), root)
     notes: list[str] = []
     with tempfile.TemporaryDirectory(prefix="usdface-package-") as scratch:
-        entries = (_arkit_entries if arkit else _entries)(root, pathlib.Path(scratch), notes)
+        entries = (_arkit_entries if arkit else _entries)(root, pathlib.Path(scratch), notes, layers, assets)
         with files.atomic_path(output) as tmp:
             writer = Sdf.ZipFileWriter.CreateNew(os.fspath(tmp))
             for src, name in entries:

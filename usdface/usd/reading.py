@@ -350,8 +350,8 @@ def open_checked(path: str | os.PathLike):
 
     path = _check_path(path)
     findings: list[Finding] = []
-    check_crate_layout(path)
-    depends.walk([path])  # every layer it uses a regular file, before USD opens one (a FIFO would block it)
+    # every layer it uses a regular file with a sane crate layout (its own too), before USD opens one
+    depends.walk([path])
     with guarded(path, "cannot open as USD") as notes:
         # payloads loaded: the layers behind the root's payload are read and checked like its sublayers
         stage = Usd.Stage.Open(os.fspath(path), Usd.Stage.LoadAll)
