@@ -59,9 +59,11 @@ def pytest_runtest_makereport(item, call):
 
 
 def run_cli(*args, cwd=None):
-    """Run ``python -m usdface.cli ARGS`` in a fresh process; returns the CompletedProcess."""
-    return subprocess.run([sys.executable, "-m", "usdface.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd or REPO, timeout=300)
+    """Run ``python -m usdface.cli ARGS`` in a fresh process (forked from tests/cli_server.py, which has
+    already imported what every run imports); returns the CompletedProcess."""
+    import forkcli
+
+    return forkcli.run(args, cwd or REPO, 300, shared.folder_of("cli"))
 
 
 def octahedron():

@@ -202,7 +202,7 @@ def test_bad_input_is_one_line_and_writes_nothing(take, tmp_path, cli):
     mp = json.loads(take["map"].read_text())
     stab = mp["stabilise"]
 
-    def fails(c3d, mapping=None, match="", **params):
+    def fails(c3d, mapping=None, match=None, **params):
         with pytest.raises(UsdFaceError, match=match) as e:
             run_stage("motion", {"markers": c3d, "face": take["face"], "map": mapping or take["map"]}, out, **params)
         assert "\n" not in str(e.value)
