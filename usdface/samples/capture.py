@@ -265,8 +265,11 @@ def _pyrender():
 def render_head(seed: int, max_faces: int = 120_000, below_mm: float = -170.0):
     """The subject's head for rasterising: the truth skin above the shoulders, decimated.
 
-    Returns (points (V, 3), faces (F, 3)) in the head frame (quadric edge collapse with
-    pymeshlab to at most ``max_faces`` triangles; the silhouette moves by well under 0.5 mm).
+    Returns (points (V, 3), faces (F, 3)) in the head frame: quadric edge collapse (fast-simplification,
+    Garland-Heckbert quadrics, to at most ``max_faces`` triangles; about 0.5 s where pymeshlab's filter took
+    5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.05 mm of the decimated surface and
+    every decimated vertex within 0.05 mm of the truth (tests/samples/test_capture_sim.py): the silhouette
+    does not move visibly. The cut's own rim (an open boundary the quadrics do not pin) may move by a few mm.
     """
     from usdface.samples.subject import subject_head
 
@@ -276,14 +279,11 @@ def render_head(seed: int, max_faces: int = 120_000, below_mm: float = -170.0):
     used, inv = np.unique(faces, return_inverse=True)
     pts, faces = s.points[used], inv.reshape(-1, 3)
     if len(faces) > max_faces:
-        import pymeshlab
+        import fast_simplification
 
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(pts, faces))
-        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(max_faces), preservenormal=True,
-                                                    preserveboundary=True)
-        m = ms.current_mesh()
-        pts, faces = m.vertex_matrix(), m.face_matrix()
+        pts, faces = fast_simplification.simplify(np.ascontiguousarray(pts, np.float32),
+                                                  np.ascontiguousarray(faces, np.int32),
+                                                  target_count=int(max_faces))
     return np.asarray(pts, np.float64), np.asarray(faces, np.int64)
 
 
