@@ -49,11 +49,11 @@ def read_image(path: str | os.PathLike, color_space: str = "auto") -> np.ndarray
     img, spec = _read(path, "texture")
     srgb = color_space == "sRGB" or (color_space == "auto" and spec.format.basetype in (oiio.UINT8, oiio.INT8))
     if srgb:
-        import colour
+        from usdface.io.colour import srgb_decode
 
         c = min(img.shape[2], 3)
         img = img.copy()
-        img[..., :c] = colour.cctf_decoding(np.clip(img[..., :c], 0, 1), function="sRGB").astype(np.float32)
+        img[..., :c] = srgb_decode(img[..., :c])
     return img
 
 

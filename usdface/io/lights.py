@@ -296,27 +296,11 @@ def patch_from_dict(entry, path=None, key: str = "reference_sample") -> Patch:
 
 
 def patch_reflectance(name: str, chart: str = "ColorChecker N Ohta", path=None, where: str = "") -> np.ndarray:
-    """A ColorChecker patch's linear sRGB reflectance under D65 (colour-science's spectral data)."""
-    import warnings
+    """A ColorChecker patch's linear sRGB reflectance under D65 (colour-science's spectral data, tabulated:
+    :func:`usdface.io.colour.patch_reflectance`)."""
+    from usdface.io import colour
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # colour warns without matplotlib (harmless)
-        import colour
-
-    sds = colour.SDS_COLOURCHECKERS.get(chart)
-    if sds is None:
-        raise UsdFaceError(f"{where}unknown chart {chart!r} (colour-science has "
-                           f"{', '.join(sorted(colour.SDS_COLOURCHECKERS))})", path)
-    if name not in sds:
-        raise UsdFaceError(f"{where}chart {chart!r} has no patch {name!r} (it has {', '.join(sorted(sds))})", path)
-    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
-    d65 = colour.SDS_ILLUMINANTS["D65"]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # spectral shape alignment notices
-        xyz = colour.sd_to_XYZ(sds[name], cmfs, d65) / 100.0
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-    return np.asarray(colour.XYZ_to_RGB(xyz, srgb, srgb.whitepoint, chromatic_adaptation_transform=None,
-                                        apply_cctf_encoding=False), dtype=np.float64)
+    return colour.patch_reflectance(name, chart, path, where)
 
 
 def rig_from_dict(data: dict, path=None) -> Rig:

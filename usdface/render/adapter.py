@@ -36,6 +36,7 @@ first or last sample); the adapter warns when that happens.
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 import warnings
 from dataclasses import dataclass, field
@@ -195,13 +196,26 @@ def renderable_prims(stage, time):
     return out, skipped
 
 
+def _static(prim) -> bool:
+    """True when no attribute of the mesh ``prim`` or of its GeomSubsets may vary with time."""
+    from pxr import UsdGeom
+
+    prims = [prim, *(c for c in prim.GetChildren() if c.IsA(UsdGeom.Subset))]
+    return not any(a.ValueMightBeTimeVarying() for q in prims for a in q.GetAttributes())
+
+
 class MeshReader:
-    """Reads meshes into world-space triangles; caches Loop operators across time codes."""
+    """Reads meshes into world-space triangles. One reader serves the frames of one stage: it caches Loop
+    operators across time codes, the triangulation of a polygonal mesh none of whose attributes is time-varying
+    (only its transform is applied per frame), and the texture bitmaps (``bitmaps``, for
+    :class:`usdface.render.materials.MaterialResolver`)."""
 
     def __init__(self, loop_level=DEFAULT_LOOP_LEVEL, source=None):
         self.loop_level = int(loop_level)
         self.source = source
         self._loop_cache: dict = {}
+        self._static: dict = {}
+        self.bitmaps: dict = {}
 
     def read(self, prim, time) -> list[MeshData]:
         from pxr import UsdGeom
@@ -213,10 +227,20 @@ class MeshReader:
         if scheme == UsdGeom.Tokens.loop and self.loop_level > 0:
             parts = [self._loop(mesh, time)]
         else:
-            parts = self._poly(mesh, time, smooth=scheme not in (UsdGeom.Tokens.none,))
-            if scheme not in (UsdGeom.Tokens.none, UsdGeom.Tokens.loop):
-                parts[0].note = (f"mesh {prim.GetPath()}: subdivisionScheme {scheme} is not refined "
-                                 f"(rendered as its triangulated cage with smooth normals)")
+            key = (str(prim.GetPath()), str(scheme))
+            if key in self._static:
+                parts = [dataclasses.replace(p) for p in self._static[key]]
+            else:
+                parts = self._poly(mesh, time, smooth=scheme not in (UsdGeom.Tokens.none,))
+                if scheme not in (UsdGeom.Tokens.none, UsdGeom.Tokens.loop) and parts:
+                    parts[0].note = (f"mesh {prim.GetPath()}: subdivisionScheme {scheme} is not refined "
+                                     f"(rendered as its triangulated cage with smooth normals)")
+                if _static(prim):
+                    for p in parts:  # shared by later frames: read-only, so that nothing edits them in place
+                        for a in (p.points, p.faces, p.normals, p.uv):
+                            if a is not None:
+                                a.setflags(write=False)
+                    self._static[key] = [dataclasses.replace(p) for p in parts]
         for p in parts:
             p.points = p.points @ m[:3, :3].T + m[:3, 3]
             if p.normals is not None:
@@ -520,7 +544,7 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
     built_warnings: list[str] = []
     tc = resolve_time(stage, time)
     reader = reader or MeshReader(loop_level, source)
-    resolver = MaterialResolver(tc, _have_lafortune(mi))
+    resolver = MaterialResolver(tc, _have_lafortune(mi), bitmaps=reader.bitmaps)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         prims, skipped = renderable_prims(stage, tc)

@@ -74,14 +74,11 @@ class LightInfo:
 
 
 def blackbody_rgb(kelvin: float) -> np.ndarray:
-    """Linear sRGB colour of a blackbody at ``kelvin``, scaled to unit luminance (Y = 1)."""
-    import colour
+    """Linear sRGB colour of a blackbody at ``kelvin``, scaled to unit luminance (Y = 1)
+    (:func:`usdface.io.colour.blackbody_rgb`)."""
+    from usdface.io import colour
 
-    kelvin = float(np.clip(kelvin, 1667.0, 25000.0))
-    xy = colour.temperature.CCT_to_xy(kelvin, method="Kang 2002")
-    xyz = colour.xy_to_XYZ(xy)
-    rgb = colour.XYZ_to_RGB(xyz, colour.RGB_COLOURSPACES["sRGB"], apply_cctf_encoding=False)
-    return np.clip(np.asarray(rgb, np.float64), 0.0, None)
+    return colour.blackbody_rgb(kelvin)
 
 
 def _scale_area(m: np.ndarray, kind: str) -> float:

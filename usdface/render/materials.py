@@ -98,11 +98,13 @@ def _shader_id(shader) -> str:
 class MaterialResolver:
     """Resolves the material bound to each mesh into Mitsuba dicts (cached per material)."""
 
-    def __init__(self, time, have_lafortune: bool = True):
+    def __init__(self, time, have_lafortune: bool = True, bitmaps: dict | None = None):
         self.time = time
         self.have_lafortune = have_lafortune
         self.cache: dict[str, MaterialInfo] = {}
-        self.bitmaps: dict[tuple, object] = {}
+        #: texture bitmaps by file (its size and modification time), colour space, scale, bias and channels;
+        #: a dict shared by the resolvers of several frames (``MeshReader.bitmaps``) reads each file once
+        self.bitmaps: dict[tuple, object] = {} if bitmaps is None else bitmaps
         self.warned: set[str] = set()
 
     def warn(self, message: str) -> None:
@@ -232,7 +234,12 @@ class MaterialResolver:
         if "black" in (wrap_s, wrap_t):
             self.warn(f"texture {where}: wrap mode black is not supported; using clamp")
         scale, bias = scale * np.float32(gain), bias * np.float32(gain)
-        key = (path, cs, tuple(scale), tuple(bias), output, channels)
+        try:
+            st = os.stat(path)
+            stamp = (st.st_size, st.st_mtime_ns)
+        except OSError:  # inside a package: the package's own stamp is not needed within one run
+            stamp = None
+        key = (path, stamp, cs, tuple(scale), tuple(bias), output, channels)
         if key not in self.bitmaps:
             from usdface.usd.package import local_file
 

@@ -38,7 +38,7 @@ import numpy as np
 from usdface.io.capture import Camera
 from usdface.io.lights import Light, Patch, Rig, patch_reflectance
 
-#: The reference sample: a ColorChecker neutral patch (linear reflectance about 0.19).
+#: The reference sample: a ColorChecker neutral patch (density 0.44: linear reflectance about 0.36).
 REFERENCE_PATCH, REFERENCE_CHART = "neutral 6.5 (.44 D)", "ColorChecker N Ohta"
 #: The white card's reflectance and the backdrop's (black velvet).
 CARD_REFLECTANCE, BACKDROP_REFLECTANCE = 0.9, 0.01
