@@ -199,6 +199,35 @@ def test_time_codes_move_points_and_xforms():
     assert lit10.any(axis=1).sum() > 1.6 * lit1.any(axis=1).sum()  # twice as tall
 
 
+def test_one_reader_across_frames_caches_only_what_cannot_change(tmp_path):
+    """A reader shared by the frames of a render keeps a static mesh's triangulation (its transform is still
+    applied per frame) and the texture bitmaps, never a mesh with time samples, and reads a texture file again
+    once it has changed."""
+    from usdface.render import adapter
+
+    s = _animated_stage()
+    reader = adapter.MeshReader(0)
+    card, back = s.GetPrimAtPath("/Face/Card"), s.GetPrimAtPath("/Face/Back")
+    (c1,), (c10,) = reader.read(card, 1), reader.read(card, 10)
+    (b1,), (b10,) = reader.read(back, 1), reader.read(back, 10)
+    assert [k[0] for k in reader._static] == ["/Face/Back"]
+    assert np.ptp(c10.points[:, 1]) == pytest.approx(2 * np.ptp(c1.points[:, 1]))  # taller at frame 10
+    assert np.allclose(c10.points.mean(axis=0) - c1.points.mean(axis=0), [120.0, 0.0, 0.0])
+    np.testing.assert_array_equal(b1.points, b10.points)
+    # the texture: read once for two frames, again when the file changes
+    tex = tmp_path / "checker.png"
+    _checker_png(tex)
+    st = _textured_stage(tex)
+    reader = adapter.MeshReader(0)
+    for _ in range(2):
+        adapter.build_scene(st, resolution=(16, 16), spp=1, reader=reader)
+    assert len(reader.bitmaps) == 1
+    _checker_png(tex, n=8, size=32)
+    b = adapter.build_scene(st, resolution=(16, 16), spp=1, reader=reader)
+    assert len(reader.bitmaps) == 2
+    assert np.asarray(list(reader.bitmaps.values())[-1]).shape[:2] == (32, 32) and b.resolution == (16, 16)
+
+
 def test_time_outside_samples_is_clamped_with_warning():
     from usdface.render import adapter
 
