@@ -27,6 +27,25 @@ def _error(recovered, truth):
     return float(np.abs(r[LO:HI + 1] / t[LO:HI + 1] - 1.0).max())
 
 
+def test_codes_by_thresholds_are_the_rounded_response():
+    """CameraResponse.codes (a search of the code steps) against round(255 f(X)) evaluated directly, float32
+    and float64 input, over the whole range and the steep shadows: a code differs only at a near-tie (float32
+    rounding of f before the rounding to codes), by one, and nowhere in float64."""
+    resp = ph.CameraResponse.random(np.random.default_rng(np.random.SeedSequence([3, 7])))
+    rng = np.random.default_rng(5)
+    for x in (rng.uniform(-0.1, 1.2, (400, 500, 3)), rng.uniform(0.0, 0.003, (400, 500, 3))):
+        direct = np.round(255.0 * resp.forward(x)).astype(np.uint8)
+        np.testing.assert_array_equal(resp.codes(x), direct)
+        x32 = x.astype(np.float32)
+        got = resp.codes(x32).astype(int)
+        want = np.round(resp.forward(x32).astype(np.float32) * np.float32(255.0)).astype(int)
+        assert np.abs(got - want).max() <= 1 and (got != want).mean() < 1e-5
+    t = resp.thresholds()
+    assert t.shape == (255, 3) and np.all(np.diff(t, axis=0) > 0)
+    levels = np.broadcast_to(np.arange(255)[:, None] + 0.5, t.shape)
+    np.testing.assert_allclose(255.0 * resp.forward(t), levels, atol=1e-9)
+
+
 def test_solver_recovers_an_exact_response_from_noise_free_samples():
     rng = np.random.default_rng(1)
     resp = ph.CameraResponse.random(rng)

@@ -303,7 +303,7 @@ def test_missing_texture_names_the_file(tmp_path):
 
 
 def test_unknown_shader_is_grey_diffuse_with_warning():
-    from pxr import Sdf, UsdShade
+    from pxr import UsdShade
 
     from usdface.render import adapter
 

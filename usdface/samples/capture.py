@@ -559,33 +559,44 @@ def hat_mesh_head(hat: Hat, hat_to_head):
     return p @ M[:3, :3].T + M[:3, 3], np.concatenate(faces)
 
 
-def visible_features(subject, hat: Hat, hat_to_head, head_to_cam, camera: Camera, occluders=(), margin_px=2.0):
+class _FeatureScene:
+    """What :func:`visible_features` needs of a subject and its hat, whatever the pose (head frame): the
+    features (names, (n, 3) points), their triangles' normals, and a ray caster over the skin and the hat."""
+
+    def __init__(self, subject, hat: Hat, hat_to_head):
+        from usdface.geometry.query import RayCaster, closest_points, face_normals
+
+        self.names = list(subject.features)
+        self.points = np.array([subject.features[k] for k in self.names], np.float64).reshape(-1, 3)
+        _, face, _, _ = closest_points(self.points, subject.points, subject.faces)
+        self.normals = face_normals(subject.points, subject.faces[face])
+        hp, hf = hat_mesh_head(hat, hat_to_head)
+        self.caster = RayCaster(np.concatenate([subject.points, hp]),
+                                np.concatenate([subject.faces, hf + len(subject.points)]))
+
+
+def visible_features(subject, hat: Hat, hat_to_head, head_to_cam, camera: Camera, occluders=(), margin_px=2.0,
+                     scene: _FeatureScene | None = None):
     """Which of ``subject.features`` a camera sees: in the image, facing it, and not hidden.
 
     Facing: the skin's normal at the feature (its triangle's) points towards the camera. Hidden:
     a ray from the camera's centre to the feature meets the head, the hat or an occluding sphere
-    (camera frame ``(centre, radius)``) more than 0.5 mm before it.
+    (camera frame ``(centre, radius)``) more than 0.5 mm before it. ``scene``: the subject's and hat's
+    :class:`_FeatureScene`, made once for several poses (built here when None).
 
     Returns
     -------
     names : list of str
     uv : (n, 2) float array, the true (distorted) pixel positions of the visible features
     """
-    from usdface.geometry.query import RayCaster, closest_points, face_normals
-
-    names = list(subject.features)
-    p = np.array([subject.features[k] for k in names], np.float64)
+    scene = scene or _FeatureScene(subject, hat, hat_to_head)
+    p, n = scene.points, scene.normals
     M = np.asarray(head_to_cam, np.float64)
     eye = np.linalg.inv(M)[:3, 3]  # the camera's centre in the head frame
-    _, face, _, _ = closest_points(p, subject.points, subject.faces)
-    n = face_normals(subject.points, subject.faces[face])
     ray = p - eye
     dist = np.linalg.norm(ray, axis=1)
     facing = np.einsum("ij,ij->i", n, -ray) > 0
-    hp, hf = hat_mesh_head(hat, hat_to_head)
-    V = np.concatenate([subject.points, hp])
-    F = np.concatenate([subject.faces, hf + len(subject.points)])
-    t, _, _ = RayCaster(V, F).intersect(np.tile(eye, (len(p), 1)), ray / dist[:, None])
+    t, _, _ = scene.caster.intersect(np.tile(eye, (len(p), 1)), ray / dist[:, None])
     clear = t >= dist - 0.5
     pc = p @ M[:3, :3].T + M[:3, 3]
     for centre, radius in occluders:  # ray-sphere tests in the camera frame (rays from the origin)
@@ -599,7 +610,7 @@ def visible_features(subject, hat: Hat, hat_to_head, head_to_cam, camera: Camera
     inside = (pc[:, 2] > 0) & np.all(uv >= -0.5 + margin_px, axis=1) & (uv[:, 0] < W - 0.5 - margin_px) & (
         uv[:, 1] < H - 0.5 - margin_px)
     keep = facing & clear & inside
-    return [k for k, v in zip(names, keep) if v], uv[keep]
+    return [k for k, v in zip(scene.names, keep) if v], uv[keep]
 
 
 def click_frames(truth: dict, n: int = 1) -> list[int]:
@@ -624,10 +635,12 @@ def click_features(truth: dict, frames, rng, sigma_px: float = 1.0, max_px: floa
     dict ``{"units": "px", "frames": [{"frame": k, "points": {name: [u, v]}}]}`` (clicks.json)
     """
     out = []
+    scene = _FeatureScene(truth["subject"], truth["hat"], truth["hat_to_head"]) if len(frames) else None
     for k in frames:
         M = truth["head_to_cam"][k]
         occ = occluders_at(truth["events"], k, (M @ truth["hat_to_head"])[:3, 3])
-        names, uv = visible_features(truth["subject"], truth["hat"], truth["hat_to_head"], M, truth["camera"], occ)
+        names, uv = visible_features(truth["subject"], truth["hat"], truth["hat_to_head"], M, truth["camera"], occ,
+                                     scene=scene)
         err = rng.normal(0.0, sigma_px, uv.shape)
         for _ in range(20):
             bad = np.linalg.norm(err, axis=1) > max_px

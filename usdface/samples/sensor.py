@@ -168,10 +168,9 @@ def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray
     std = np.sqrt(np.float32(noise) ** 2 + img / np.float32(full_well))
     img = img + rng.standard_normal(img.shape, dtype=np.float32) * std
     if response is not None:
-        img = response.forward(img if img.ndim == 3 else img[..., None]).astype(np.float32).reshape(img.shape)
+        out = response.codes(img if img.ndim == 3 else img[..., None]).reshape(img.shape)
     else:
-        img = np.clip(img, 0.0, 1.0) ** np.float32(1.0 / response_gamma)
-    out = np.round(img * 255.0).astype(np.uint8)
+        out = np.round(np.clip(img, 0.0, 1.0) ** np.float32(1.0 / response_gamma) * 255.0).astype(np.uint8)
     if jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out if out.ndim == 2 else out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY,
                                                                                    int(jpeg_quality)])
