@@ -24,40 +24,49 @@ def reference():
     return shared.small_build()
 
 
-_build = shared.run_build
-
-
 def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp_path):
+    """SIGKILL at random moments of the recipe's stages up to the motion stage (``--only motion``: subject,
+    basemesh, fit, eyes, gaze, mocap, motion, which write every kind of product: PLY, JSON, crate layers, EXR
+    textures, C3D, value clips); each run resumes the last, and after the first the kill falls at a random
+    moment after the run's first stage that ran, so that the kills spread over the stages instead of all
+    landing in the first (a fixed 0.5-5 s delay never got past the 10 s subject stage). The finished build is
+    byte-identical to the session's uninterrupted build of the same stages. (The stages after motion are
+    compared with an uninterrupted build by tests/test_wheel.py.)"""
     out = tmp_path / "build"
     rng = np.random.default_rng(7)
-    args = shared.build_args(f"{REPO}/pipelines/sample.toml", out)
-    kills = 0
-    for _ in range(8):  # each run resumes the last; kill it at a random moment until one finishes by itself
-        p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=shared.build_env())
-        time.sleep(rng.uniform(0.5, 5.0))
+    args = shared.build_args(f"{REPO}/pipelines/sample.toml", out) + ["--only", "motion"]
+    env = {**shared.build_env(), "PYTHONUNBUFFERED": "1"}
+    kills, ran_before_kills = 0, []
+    for attempt in range(12):  # until a run finishes by itself
+        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        ran = []
+        if attempt == 0:
+            time.sleep(rng.uniform(0.5, 5.0))  # in the start-up or the first stage
+        else:
+            for line in p.stdout:  # blocks until the run's next stage has run (or the run ends)
+                if ": ran " in line:
+                    ran.append(line.split(":")[0].split("] ")[1])
+                    break
+            time.sleep(rng.uniform(0.0, 2.5))  # then a random moment of the next stage (or of its commit)
         if p.poll() is not None:
-            assert p.returncode == 0, p.stderr.read()
+            _, err = p.communicate()
+            assert p.returncode == 0, err
             break
         p.send_signal(signal.SIGKILL)
-        p.wait()
+        p.communicate()
         kills += 1
-    assert kills >= 2
-    _build(out)
-    got, want = shared.products(out), shared.products(reference)
-    # Every layer and texture is byte-identical. The picture is not: Mitsuba accumulates samples with parallel
-    # atomic adds (the last bits differ between any two renders: up to 4e-7 measured with `direct`), and a scene
-    # with a cornea renders with `volpath`, whose llvm wavefront draws its random numbers in an order that varies
-    # from run to run (measured: differences of the size of the Monte Carlo noise at 2 spp). So the picture is
-    # compared as a picture: same metadata and size, the same mean radiance within the noise.
-    pictures = [k for k in want if k in ("frame.exr", "frame.png")]
-    assert {k: v for k, v in got.items() if k not in pictures} == {k: v for k, v in want.items() if k not in pictures}
-    from usdface.io import image
-
-    (a, meta_a), (b, meta_b) = image.read_exr(out / "frame.exr"), image.read_exr(reference / "frame.exr")
-    assert meta_a == meta_b and a.shape == b.shape
-    assert abs(float(a.mean()) - float(b.mean())) < 0.03 * float(b.mean())
+        ran_before_kills += ran
+    assert kills >= 3
+    assert len(set(ran_before_kills)) >= 2, ran_before_kills  # the kills fell in several stages, not one
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got = shared.products(out)
+    want = shared.products(reference)
+    assert {"subject/scan.ply", "geometry.usdc", "eyes.usdc", "mocap/markers.c3d", "motion.usdc"} <= set(got)
+    assert [k for k in got if got[k] != want.get(k)] == []
     assert not [p for p in out.rglob(f"*{files.TEMP_MARK}*")]  # the resumed run cleaned the killed ones' temps
     assert not list((out / ".usdface").glob("journal-*"))
+    print(f"{kills} kills; stages finished by the killed runs: {ran_before_kills}")
 
 
 def test_fit_killed_over_existing_outputs_leaves_a_consistent_pair(reference, tmp_path):
