@@ -252,7 +252,15 @@ def _files(folder: pathlib.Path) -> dict[str, bytes]:
             if p.is_file() and ".usdface" not in p.relative_to(folder).parts[:1]}
 
 
-def _check_contract(argv, rc, out, err, folder, before):
+def _dirs(folder: pathlib.Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_dir()
+                  and ".usdface" not in p.relative_to(folder).parts[:1])
+
+
+def _check_contract(argv, rc, out, err, folder, before, dirs_before=None, writes=True):
+    """The CLI contract for one run (module docstring); ``dirs_before``: the folders before the run, which a
+    failed run must not add to (no output folder made for a run that fails); ``writes``: a success writes
+    something."""
     STATS["cases"] += 1
     STATS["by_rc"][rc] = STATS["by_rc"].get(rc, 0) + 1
     where = f"argv={argv!r}\nstdout={out[-2000:]!r}\nstderr={err[-2000:]!r}"
@@ -271,7 +279,9 @@ def _check_contract(argv, rc, out, err, folder, before):
         assert not others, where
     if rc != 0:
         assert _files(folder) == before, f"a failed run changed the folder\n{where}"
-    else:
+        if dirs_before is not None:
+            assert _dirs(folder) == dirs_before, f"a failed run made folders\n{where}"
+    elif writes:
         assert _files(folder) != before, f"exit 0 but nothing written\n{where}"
 
 
@@ -309,11 +319,11 @@ def _make_test(name):
                 (folder / output).parent.mkdir(parents=True, exist_ok=True)
                 with contextlib.suppress(OSError):
                     (folder / output).write_bytes(b"old output")
-            before = _files(folder)
+            before, dirs = _files(folder), _dirs(folder)
             argv = [name, *_stage_args(name, inputs), "-o", str(folder / output) if output else "",
                     *BASE_OPTIONS.get(name, []), *options]
             rc, out, err = _run(capsys, argv)
-            _check_contract(argv, rc, out, err, folder, before)
+            _check_contract(argv, rc, out, err, folder, before, dirs)
 
     test.__name__ = f"test_fuzz_{name}_options"
     return test
@@ -321,6 +331,154 @@ def _make_test(name):
 
 for _name in pipeline.REGISTRY:
     globals()[f"test_fuzz_{_name}_options"] = _make_test(_name)
+
+
+# --------------------------------------------------------------------------- -o naming an input
+
+#: Examples per stage of the overwrite property (stages with file inputs).
+OVERWRITE_EXAMPLES = 6
+_COPIES: dict[str, pathlib.Path] = {}
+
+
+def _inputs_copy(inputs: pathlib.Path, name: str) -> pathlib.Path:
+    """A copy of the module's inputs for one stage's overwrite property (made once per stage), so that a run
+    that did overwrite an input cannot spoil the inputs of the other tests."""
+    if name not in _COPIES:
+        _COPIES[name] = pathlib.Path(shutil.copytree(inputs, inputs.parent / f"{inputs.name}-{name}", symlinks=True))
+    return _COPIES[name]
+
+
+def _spell(target: pathlib.Path, folder: pathlib.Path, how: str) -> str:
+    """``-o`` naming ``target``: the path itself, through ``..``, a symbolic link or a hard link to it."""
+    if how == "same":
+        return str(target)
+    if how == "dotdot":
+        return str(target.parent / "x" / ".." / target.name) if (target.parent / "x").is_dir() else \
+            str(target.parent / "." / target.name)
+    link = folder / ("link-" + target.name)
+    if how == "symlink":
+        link.symlink_to(target)
+    else:
+        os.link(target, link)
+    return str(link)
+
+
+def _make_overwrite_test(name):
+    stage = pipeline.get_stage(name)
+
+    @settings(max_examples=OVERWRITE_EXAMPLES * SCALE,
+              suppress_health_check=[*settings.default.suppress_health_check, HealthCheck.function_scoped_fixture])
+    @given(pick=st.integers(0, 50), how=st.sampled_from(["same", "dotdot", "symlink", "hardlink"]),
+           options=_options(stage))
+    def test(inputs, capsys, pick, how, options):
+        work = _inputs_copy(inputs, name)
+        args = _stage_args(name, work)
+        files = [a for a in args if os.path.isfile(a)]
+        target = pathlib.Path(files[pick % len(files)])
+        with _folder(inputs.parent) as folder:
+            before = target.read_bytes()
+            out = _spell(target, folder, how)
+            argv = [name, *args, "-o", out, *BASE_OPTIONS.get(name, []), *options]
+            rc, stdout, err = _run(capsys, argv)
+            where = f"argv={argv!r}\nstdout={stdout[-2000:]!r}\nstderr={err[-2000:]!r}"
+            assert rc in (1, 2), f"-o naming an input ({how}) was not refused\n{where}"
+            assert target.read_bytes() == before, f"the input was overwritten\n{where}"
+            assert "Traceback" not in stdout + err, where
+            if rc == 1:
+                assert len([ln for ln in err.splitlines() if ln.startswith("usdface: error:")]) == 1, where
+            assert not [p for p in work.rglob("*") if TEMP_MARK in p.name], where
+
+    test.__name__ = f"test_fuzz_{name}_output_naming_an_input"
+    return test
+
+
+for _name in pipeline.REGISTRY:
+    if any(os.path.sep in a or a.endswith((".usda", ".json", ".png", ".jpg", ".ply"))
+           for a in _stage_args(_name, pathlib.Path("/inputs"))):
+        globals()[f"test_fuzz_{_name}_output_naming_an_input"] = _make_overwrite_test(_name)
+
+
+# --------------------------------------------------------------------------- the hand-written commands
+# (not registered stages: subdivide, package, check, env, build; demo is a whole build of the sample, and
+# fails fast only on what argparse refuses)
+
+HAND = {
+    "subdivide": lambda d: st.tuples(_outputs_named("base2.usda", ".usda"),
+                                     st.lists(st.one_of(_number(int, {"min": 0, "max": 3}, (0, 2)).map(
+                                         lambda v: ["--level", v]), st.just(["--limit"]),
+                                         _number(int, {"min": 1}, (1, 10 ** 7)).map(lambda v: ["--max-triangles", v])),
+                                         max_size=3)).map(
+        lambda t: ["subdivide", str(d / "base.usda"), "-o", t[0], *[w for c in t[1] for w in c]]),
+    "package": lambda d: st.tuples(st.sampled_from(["base.usda", "shot.usda", "scan.ply", "nothere.usda"]),
+                                   _outputs_named("face.usdz", ".usdz"), st.booleans()).map(
+        lambda t: ["package", str(d / t[0]), "-o", t[1], *(["--arkit"] if t[2] else [])]),
+    "check": lambda d: st.tuples(st.sampled_from(["base.usda", "shot.usda", "eyes.usda", "scan.ply", "nothere.usda",
+                                                  "landmarks.json", ""]), st.booleans()).map(
+        lambda t: ["check", str(d / t[0]) if t[0] else "", *(["-v"] if t[1] else [])]),
+    "env": lambda d: st.one_of(st.just([]), st.sampled_from(["sh", "fish"]).map(lambda v: ["--shell", v]),
+                               TEXT.map(lambda v: ["--shell", v])).map(lambda w: ["env", *w]),
+    "build": lambda d: st.tuples(
+        _outputs_named("build", ""),
+        st.lists(st.one_of(
+            st.tuples(st.sampled_from(["basemesh", "material", "compose", "nosuch", "", "basemesh.x"]),
+                      st.sampled_from(["level", "output", "inputs", "params", "seed", "", "x" * 300]),
+                      TEXT).map(lambda t: ["--set", f"{t[0]}.{t[1]}={t[2]}"]),
+            TEXT.map(lambda v: ["--set", v]),
+            st.sampled_from(["basemesh", "material", "compose", "nosuch", ""]).map(lambda v: ["--only", v]),
+            st.just(["--force"])), max_size=3)).map(
+        lambda t: ["build", str(d / "tiny.toml"), "-o", t[0], *[w for c in t[1] for w in c]]),
+}
+HAND_EXAMPLES = {"subdivide": 25, "package": 15, "check": 20, "env": 15, "build": 25}
+#: A recipe of three cheap stages for ``build``.
+TINY_RECIPE = """[recipe]
+description = "three cheap stages"
+
+[stages.basemesh]
+output = "base.usda"
+
+[stages.material]
+output = "material.usda"
+
+[stages.compose]
+output = "face.usda"
+inputs = { layers = ["@basemesh", "@material"] }
+"""
+
+
+def _outputs_named(main: str, suffix: str) -> st.SearchStrategy:
+    """A relative ``-o`` (resolved in the example's folder): mostly ``main``, sometimes a bad name."""
+    return st.one_of(st.just(main), st.just(main), st.sampled_from(
+        ["missing/" + main, "sub", "", "x" * 300 + suffix, "é" + main, main + ".txt"]))
+
+
+def _make_hand_test(command):
+    @settings(max_examples=HAND_EXAMPLES[command] * SCALE,
+              suppress_health_check=[*settings.default.suppress_health_check, HealthCheck.function_scoped_fixture])
+    @given(data=st.data())
+    def test(inputs, capsys, data):
+        if not (inputs / "tiny.toml").exists():
+            (inputs / "tiny.toml").write_text(TINY_RECIPE)
+        argv = data.draw(HAND[command](inputs))
+        with _folder(inputs.parent) as folder:
+            (folder / "sub").mkdir()
+            if "-o" in argv:
+                i = argv.index("-o") + 1
+                argv[i] = str(folder / argv[i]) if argv[i] else ""
+            before, dirs = _files(folder), _dirs(folder)
+            rc, out, err = _run(capsys, argv)
+            if command == "build":  # a build that fails at a later stage keeps the stages it finished
+                before = _files(folder) if rc != 0 else before
+                dirs = _dirs(folder) if rc != 0 else dirs
+            _check_contract(argv, rc, out, err, folder, before, dirs, writes=command not in ("check", "env"))
+            if command in ("check", "env"):
+                assert _files(folder) == before, argv
+
+    test.__name__ = f"test_fuzz_{command}_command"
+    return test
+
+
+for _command in HAND:
+    globals()[f"test_fuzz_{_command}_command"] = _make_hand_test(_command)
 
 
 @pytest.fixture(scope="module", autouse=True)

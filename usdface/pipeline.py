@@ -942,23 +942,25 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     -------
     BuildResult
     """
+    if not str(out_dir).strip():  # "" is the current folder to pathlib: a build would write the recipe there
+        raise UsdFaceError("-o: the build folder's name is empty")
     if not isinstance(recipe, Recipe):
         recipe = load_recipe(recipe, overrides)
     out = pathlib.Path(out_dir)
     if out.exists() and not out.is_dir():
         raise UsdFaceError("the build folder is a file", out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsdFaceError(f"cannot create the build folder ({exc.strerror})", out) from None
     steps = recipe.steps
     if only:
         wanted = _closure(steps, only, recipe.path)
         steps = [s for s in steps if s.id in wanted]
-    workspace = Workspace(out)
     results: dict[str, StageResult] = {}
     outputs = {s.id: out / s.output for s in recipe.steps}
-    _preflight(recipe, steps, outputs)
+    _preflight(recipe, steps, outputs)  # before the folder is made: a build refused here leaves nothing
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsdFaceError(f"cannot create the build folder ({exc.strerror})", out) from None
+    workspace = Workspace(out)
     with workspace.locked():
         for i, step in enumerate(steps, 1):
             inputs = {}

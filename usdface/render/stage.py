@@ -76,10 +76,13 @@ class RenderParams:
 
         if self.time is not None and self.frames:
             raise UsdFaceError("give either --time or --frames, not both")
+        from usdface.contract import _fmt
+
         if self.workers and self.scheduler:
-            raise UsdFaceError(f"give either --workers {self.workers} or --scheduler {self.scheduler}, not both")
+            raise UsdFaceError(f"give either --workers {self.workers} or --scheduler {_fmt(self.scheduler)}, "
+                               "not both")
         if self.scheduler and ("://" not in self.scheduler and ":" not in self.scheduler):
-            raise UsdFaceError(f"--scheduler {self.scheduler!r}: give the scheduler's address, e.g. "
+            raise UsdFaceError(f"--scheduler {_fmt(repr(self.scheduler))}: give the scheduler's address, e.g. "
                                "tcp://host:8786")
         w, h = self.resolution
         if (w == 0) != (h == 0):
