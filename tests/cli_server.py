@@ -1,9 +1,13 @@
 """A fork server for the tests' command-line runs (tests/conftest.py ``run_cli``): ``python -m usdface.cli``
 costs about 0.7 s of start-up a call (importing pxr, numpy, scipy and every stage to build the parser), and the
-suite runs the command line several hundred times. This process imports what every ``usdface`` run imports
-before it reads its arguments (``usdface.cli`` and its parser), once, and then forks one child per run: each
-child is a process of its own (its own globals, signal handlers, file descriptors, exit status), so a run
-sees what a fresh ``python -m usdface.cli ARGS`` sees, less the start-up.
+suite runs the command line a couple of hundred times. This process imports, once, what every ``usdface`` run
+imports before it reads its arguments (``usdface.cli`` and its parser, numpy) and what every command then
+imports (pxr's Usd, Sdf and UsdGeom), and forks one child per run: each child is a process of its own (its own
+globals, signal handlers, file descriptors, exit status), so a run sees what a fresh ``python -m usdface.cli
+ARGS`` sees, less the start-up. What a fork cannot give a run: what Python and pxr read from the environment
+at their start-up (``PYTHON*`` variables such as ``PYTHONHASHSEED``, so every child has the server's hash
+seed; ``PXR_PLUGINPATH_NAME``) is the server's, from the worker's environment when it started. A test that
+needs those, or compares two runs for hash-order effects, runs ``forkcli.subprocess_run``.
 
 Protocol: one JSON request a line on stdin (``argv``, ``cwd``, ``env``, ``stdout`` and ``stderr`` file paths,
 ``timeout`` seconds); one JSON reply a line on stdout (``returncode``, negative for a signal as in
@@ -19,10 +23,15 @@ import signal
 import sys
 
 
+#: The child's status when it could not set itself up (folder, files): the client raises instead of reporting
+#: a run that never happened.
+SETUP_FAILED = 197
+
+
 def _child(req: dict) -> None:
     """In the forked child: the request's environment, folder and files, then ``usdface.cli.main``; never
     returns (``os._exit`` with the status a Python process would exit with)."""
-    code = 1
+    code = SETUP_FAILED
     try:
         os.environ.clear()
         os.environ.update(req["env"])
@@ -37,10 +46,12 @@ def _child(req: dict) -> None:
             os.dup2(fd, target)
             os.close(fd)
         # fresh text streams on the new descriptors, as a new interpreter makes them
-        sys.stdin = open(0, "r", closefd=False)
-        sys.stdout = open(1, "w", buffering=-1, closefd=False)
-        sys.stderr = open(2, "w", buffering=1, errors="backslashreplace", closefd=False)
+        sys.stdin = sys.__stdin__ = open(0, "r", closefd=False)
+        sys.stdout = sys.__stdout__ = open(1, "w", buffering=-1, closefd=False)
+        sys.stderr = sys.__stderr__ = open(2, "w", buffering=1, errors="backslashreplace", closefd=False)
         sys.argv = [cli.__file__, *req["argv"]]
+        sys.path[0] = os.getcwd()  # `python -m` puts the current folder first
+        code = 1
         try:
             code = cli.main(req["argv"])
             code = 0 if code is None else code
@@ -58,7 +69,9 @@ def _child(req: dict) -> None:
             traceback.print_exc()
             code = 1
         import atexit
+        import threading
 
+        threading._shutdown()  # the interpreter joins non-daemon threads, then runs the exit functions
         atexit._run_exitfuncs()
     finally:
         try:
@@ -91,6 +104,7 @@ if __name__ == "__main__":
     from usdface import cli
 
     cli.build_parser()  # imports every stage's module, as each run's parser does before it reads its arguments
+    from pxr import Sdf, Usd, UsdGeom  # noqa: F401  (every command's first use of USD)
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     _serve()

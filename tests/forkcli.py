@@ -78,6 +78,8 @@ def run(args, cwd, timeout: float, scratch: pathlib.Path) -> subprocess.Complete
         texts.append(text.replace("\r\n", "\n").replace("\r", "\n"))  # text mode's universal newlines
         path.unlink(missing_ok=True)
     full = [sys.executable, "-m", "usdface.cli", *argv]
+    if reply["returncode"] == 197 and not any(texts):  # cli_server.SETUP_FAILED: the run never started
+        raise RuntimeError(f"tests/cli_server.py could not start {argv!r} in {cwd} (a missing folder?)")
     if reply["timeout"]:
         raise subprocess.TimeoutExpired(full, timeout, output=texts[0], stderr=texts[1])
     return subprocess.CompletedProcess(full, reply["returncode"], texts[0], texts[1])

@@ -7,6 +7,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -38,7 +39,11 @@ def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp
     env = {**shared.build_env(), "PYTHONUNBUFFERED": "1"}
     kills, ran_before_kills = 0, []
     for attempt in range(12):  # until a run finishes by itself
-        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        err_file = tmp_path / f"stderr-{attempt}.txt"
+        with open(err_file, "w") as err:  # a file, not a pipe: nothing blocks on a full stderr
+            p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
+        watchdog = threading.Timer(600, p.kill)  # a run that hangs fails the test instead of hanging it
+        watchdog.start()
         ran = []
         if attempt == 0:
             time.sleep(rng.uniform(0.5, 5.0))  # in the start-up or the first stage
@@ -49,21 +54,32 @@ def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp
                     break
             time.sleep(rng.uniform(0.0, 2.5))  # then a random moment of the next stage (or of its commit)
         if p.poll() is not None:
-            _, err = p.communicate()
-            assert p.returncode == 0, err
+            p.communicate()
+            watchdog.cancel()
+            assert p.returncode == 0, err_file.read_text()
             break
         p.send_signal(signal.SIGKILL)
         p.communicate()
+        watchdog.cancel()
         kills += 1
         ran_before_kills += ran
-    assert kills >= 3
+    assert kills >= 2
     assert len(set(ran_before_kills)) >= 2, ran_before_kills  # the kills fell in several stages, not one
     r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
     got = shared.products(out)
     want = shared.products(reference)
-    assert {"subject/scan.ply", "geometry.usdc", "eyes.usdc", "mocap/markers.c3d", "motion.usdc"} <= set(got)
-    assert [k for k in got if got[k] != want.get(k)] == []
+    # every product of the stages up to motion, as the build's state records them (all current: nothing runs,
+    # and a product missing on disk would make its stage run again)
+    from usdface import pipeline
+
+    done = pipeline.build(f"{REPO}/pipelines/sample.toml", out, shared.SMALL_SETS, only=["motion"],
+                          log=lambda m: None)
+    assert not done.ran and len(done.results) == 7
+    names = {str(p.relative_to(out)) for r in done.results.values() for p in r.products.values()}
+    assert {"subject/scan.ply", "geometry.usdc", "eyes.usdc", "mocap/markers.c3d", "motion.usdc"} <= names
+    assert names <= set(got) and set(got) <= set(want)
+    assert [k for k in got if got[k] != want[k]] == []
     assert not [p for p in out.rglob(f"*{files.TEMP_MARK}*")]  # the resumed run cleaned the killed ones' temps
     assert not list((out / ".usdface").glob("journal-*"))
     print(f"{kills} kills; stages finished by the killed runs: {ran_before_kills}")

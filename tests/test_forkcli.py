@@ -59,3 +59,11 @@ def test_timeout_kills_the_run(tmp_path):
     # the server serves the next call
     r = forkcli.run(["check", "nothere.usda"], tmp_path, 120, shared.folder_of("cli"))
     assert r.returncode == 1 and r.stderr.startswith("usdface: error: ")
+
+
+def test_a_run_that_cannot_start_raises(tmp_path):
+    """A missing folder: subprocess.run raises (FileNotFoundError); so does the fork, instead of a status."""
+    with pytest.raises(FileNotFoundError):
+        forkcli.subprocess_run(["--help"], tmp_path / "nothere", 60)
+    with pytest.raises(RuntimeError, match="could not start"):
+        forkcli.run(["--help"], tmp_path / "nothere", 60, shared.folder_of("cli"))

@@ -28,22 +28,23 @@ def _error(recovered, truth):
 
 
 def test_codes_by_thresholds_are_the_rounded_response():
-    """CameraResponse.codes (a search of the code steps) against round(255 f(X)) evaluated directly, float32
-    and float64 input, over the whole range and the steep shadows: a code differs only at a near-tie (float32
-    rounding of f before the rounding to codes), by one, and nowhere in float64."""
+    """CameraResponse.codes (a search of the code steps) against the sensor's direct rounding, round(255 f(X))
+    with f cast to float32, on float32 and float64 exposures over the whole range, the steep shadows and
+    values next to every threshold: the same codes everywhere; NaN gives 0."""
     resp = ph.CameraResponse.random(np.random.default_rng(np.random.SeedSequence([3, 7])))
     rng = np.random.default_rng(5)
-    for x in (rng.uniform(-0.1, 1.2, (400, 500, 3)), rng.uniform(0.0, 0.003, (400, 500, 3))):
-        direct = np.round(255.0 * resp.forward(x)).astype(np.uint8)
-        np.testing.assert_array_equal(resp.codes(x), direct)
-        x32 = x.astype(np.float32)
-        got = resp.codes(x32).astype(int)
-        want = np.round(resp.forward(x32).astype(np.float32) * np.float32(255.0)).astype(int)
-        assert np.abs(got - want).max() <= 1 and (got != want).mean() < 1e-5
-    t = resp.thresholds()
-    assert t.shape == (255, 3) and np.all(np.diff(t, axis=0) > 0)
-    levels = np.broadcast_to(np.arange(255)[:, None] + 0.5, t.shape)
-    np.testing.assert_allclose(255.0 * resp.forward(t), levels, atol=1e-9)
+    for dtype in (np.float32, np.float64):
+        t = resp.thresholds(dtype)
+        assert t.shape == (255, 3) and t.dtype == dtype and np.all(np.diff(t, axis=0) >= 0)
+        near = np.concatenate([t, np.nextafter(t, dtype(0)), np.nextafter(t, dtype(2))])
+        for x in (rng.uniform(-0.1, 1.2, (400, 500, 3)).astype(dtype), rng.uniform(0.0, 0.003, (400, 500, 3)).astype(
+                dtype), near):
+            want = resp._rounded(x).astype(np.uint8)
+            np.testing.assert_array_equal(resp.codes(x), want)
+    x = np.full((2, 3), np.nan, np.float32)
+    np.testing.assert_array_equal(resp.codes(x), 0)
+    with pytest.raises(ValueError, match="3 channels"):
+        resp.codes(np.zeros((4, 5), np.float32))
 
 
 def test_solver_recovers_an_exact_response_from_noise_free_samples():

@@ -18,9 +18,15 @@ with warnings.catch_warnings():
 
 
 def test_srgb_decode_is_colour_sciences():
-    x = np.concatenate([np.linspace(-0.1, 1.1, 10001), [0.04045, 0.04045 + 1e-7]])
-    want = colour.cctf_decoding(np.clip(x, 0, 1), function="sRGB")
-    np.testing.assert_allclose(C.srgb_decode(x), want, rtol=2e-6, atol=1e-7)
+    """Bit for bit (as float32, what read_image keeps) on every 8-bit and 16-bit code, as read_image gives them
+    (float32 code / (2^n - 1)), and on values around the break point and outside [0, 1]."""
+    for bits in (8, 16):
+        x = (np.arange(2 ** bits) / np.float32(2 ** bits - 1)).astype(np.float32)
+        want = colour.cctf_decoding(np.clip(x, 0, 1), function="sRGB").astype(np.float32)
+        np.testing.assert_array_equal(C.srgb_decode(x), want)
+    x = np.concatenate([np.linspace(-0.1, 1.1, 10001), 12.92 * 0.0031308 + np.array([-1e-9, 0.0, 1e-9])])
+    want = colour.cctf_decoding(np.clip(x, 0, 1), function="sRGB").astype(np.float32)
+    np.testing.assert_array_equal(C.srgb_decode(x), want)
     assert C.srgb_decode(x).dtype == np.float32
 
 
@@ -61,6 +67,16 @@ def test_shipped_patch_table_is_colour_sciences():
     # the reference sample of the albedo stage: neutral 6.5, of density 0.44, reflects 10^-0.44 = 36 %
     grey = C.patch_reflectance("neutral 6.5 (.44 D)", "ColorChecker N Ohta")
     assert np.all(np.abs(grey - 10 ** -0.44) < 0.01) and np.ptp(grey) < 0.002
+
+
+def test_names_are_looked_up_as_colour_science_does():
+    """Case and punctuation aside, as colour-science's CanonicalMapping (which rig files may have relied on)."""
+    want = C.patch_reflectance("neutral 6.5 (.44 D)", "ColorChecker N Ohta")
+    for chart, patch in (("colorchecker n ohta", "Neutral 6.5 (.44 D)"), ("colorchecker-n-ohta", "neutral6544d"),
+                         ("colorcheckernohta", "neutral 6.5 (.44 d)")):
+        np.testing.assert_array_equal(C.patch_reflectance(patch, chart), want)
+        sds = colour.SDS_COLOURCHECKERS[chart]
+        assert patch in sds  # colour-science finds it too
 
 
 def test_unknown_chart_or_patch_is_one_line():

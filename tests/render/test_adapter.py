@@ -210,7 +210,7 @@ def test_one_reader_across_frames_caches_only_what_cannot_change(tmp_path):
     card, back = s.GetPrimAtPath("/Face/Card"), s.GetPrimAtPath("/Face/Back")
     (c1,), (c10,) = reader.read(card, 1), reader.read(card, 10)
     (b1,), (b10,) = reader.read(back, 1), reader.read(back, 10)
-    assert [k[0] for k in reader._static] == ["/Face/Back"]
+    assert [k[1] for k in reader._static] == ["/Face/Back"]
     assert np.ptp(c10.points[:, 1]) == pytest.approx(2 * np.ptp(c1.points[:, 1]))  # taller at frame 10
     assert np.allclose(c10.points.mean(axis=0) - c1.points.mean(axis=0), [120.0, 0.0, 0.0])
     np.testing.assert_array_equal(b1.points, b10.points)

@@ -26,11 +26,11 @@ PATCHES_PATH = pathlib.Path(__file__).resolve().parent.parent / "resources" / "c
 
 
 def srgb_decode(encoded: np.ndarray) -> np.ndarray:
-    """The inverse sRGB transfer function (IEC 61966-2-1) of values in [0, 1] (clipped), float32:
-    ``x / 12.92`` up to 0.04045, ``((x + 0.055) / 1.055) ^ 2.4`` above."""
-    x = np.clip(np.asarray(encoded, np.float32), 0.0, 1.0)
-    return np.where(x <= 0.04045, x / np.float32(12.92),
-                    np.power((x + np.float32(0.055)) / np.float32(1.055), np.float32(2.4))).astype(np.float32)
+    """The inverse sRGB transfer function (IEC 61966-2-1) of values in [0, 1] (clipped): ``x / 12.92`` up to
+    12.92 x 0.0031308 (the encoding's own break point), ``((x + 0.055) / 1.055) ^ 2.4`` above; computed in
+    float64 and returned as float32, as colour-science's ``cctf_decoding`` (bit for bit)."""
+    x = np.clip(np.asarray(encoded, np.float64), 0.0, 1.0)
+    return np.where(x <= 12.92 * 0.0031308, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def _xyz_of_xy(xy: np.ndarray) -> np.ndarray:
@@ -79,12 +79,30 @@ def patch_reflectance(name: str, chart: str = "ColorChecker N Ohta", path=None, 
     """A ColorChecker patch's linear sRGB reflectance under D65 (3,): colour-science's spectral data
     integrated with the CIE 1931 2-degree observer, tabulated (:func:`tabulate_patches`)."""
     table = _patches()
-    if chart not in table:
+    key = _lookup(table, chart)
+    if key is None:
         raise UsdFaceError(f"{where}unknown chart {chart!r} (colour-science has {', '.join(sorted(table))})", path)
-    if name not in table[chart]:
-        raise UsdFaceError(f"{where}chart {chart!r} has no patch {name!r} (it has {', '.join(sorted(table[chart]))})",
+    patch = _lookup(table[key], name)
+    if patch is None:
+        raise UsdFaceError(f"{where}chart {chart!r} has no patch {name!r} (it has {', '.join(sorted(table[key]))})",
                            path)
-    return np.asarray(table[chart][name], np.float64)
+    return np.asarray(table[key][patch], np.float64)
+
+
+def _canonical(name: str) -> str:
+    return "".join(c for c in str(name).lower() if c.isalnum())
+
+
+def _lookup(table: dict, name: str):
+    """The key of ``table`` that ``name`` names: exactly, ignoring case, or ignoring case, spaces and
+    punctuation (as colour-science's ``CanonicalMapping`` looks names up); None when none does."""
+    if name in table:
+        return name
+    for fold in (str.lower, _canonical):
+        hits = [k for k in table if fold(k) == fold(str(name))]
+        if len(hits) == 1:
+            return hits[0]
+    return None
 
 
 def tabulate_patches() -> dict:

@@ -227,7 +227,7 @@ class MeshReader:
         if scheme == UsdGeom.Tokens.loop and self.loop_level > 0:
             parts = [self._loop(mesh, time)]
         else:
-            key = (str(prim.GetPath()), str(scheme))
+            key = (prim.GetStage().GetRootLayer().identifier, str(prim.GetPath()), str(scheme))
             if key in self._static:
                 parts = [dataclasses.replace(p) for p in self._static[key]]
             else:

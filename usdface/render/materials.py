@@ -102,7 +102,7 @@ class MaterialResolver:
         self.time = time
         self.have_lafortune = have_lafortune
         self.cache: dict[str, MaterialInfo] = {}
-        #: texture bitmaps by file (its size and modification time), colour space, scale, bias and channels;
+        #: texture bitmaps by file (its inode, size and modification time), colour space, scale, bias, channels;
         #: a dict shared by the resolvers of several frames (``MeshReader.bitmaps``) reads each file once
         self.bitmaps: dict[tuple, object] = {} if bitmaps is None else bitmaps
         self.warned: set[str] = set()
@@ -236,7 +236,7 @@ class MaterialResolver:
         scale, bias = scale * np.float32(gain), bias * np.float32(gain)
         try:
             st = os.stat(path)
-            stamp = (st.st_size, st.st_mtime_ns)
+            stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
         except OSError:  # inside a package: the package's own stamp is not needed within one run
             stamp = None
         key = (path, stamp, cs, tuple(scale), tuple(bias), output, channels)

@@ -266,8 +266,8 @@ def render_head(seed: int, max_faces: int = 120_000, below_mm: float = -170.0):
     """The subject's head for rasterising: the truth skin above the shoulders, decimated.
 
     Returns (points (V, 3), faces (F, 3)) in the head frame: quadric edge collapse (fast-simplification,
-    Garland-Heckbert quadrics, to at most ``max_faces`` triangles; about 0.5 s where pymeshlab's filter took
-    5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.05 mm of the decimated surface and
+    Garland-Heckbert quadrics, to about ``max_faces`` triangles: it stops after 100 passes; about 0.5 s where
+    pymeshlab's filter took 5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.05 mm of the decimated surface and
     every decimated vertex within 0.05 mm of the truth (tests/samples/test_capture_sim.py): the silhouette
     does not move visibly. The cut's own rim (an open boundary the quadrics do not pin) may move by a few mm.
     """

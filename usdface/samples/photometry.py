@@ -40,30 +40,41 @@ class CameraResponse:
         ya = y ** self.contrast
         return ya / (ya + self.shift * (1.0 - y) ** self.contrast)
 
-    def thresholds(self) -> np.ndarray:
-        """(255, C) float64: the exposure at which each channel's 8-bit code steps up, ``t[k]`` the least X with
-        ``255 f(X) >= k + 1/2`` (f is monotone: found by 64 bisections of [0, 1], to float64 resolution)."""
-        level = (np.arange(255) + 0.5)[:, None] / 255.0
-        lo = np.zeros((255, len(self.gamma)))
-        hi = np.ones_like(lo)
-        for _ in range(64):  # bisection steps (not a loop over data)
-            mid = 0.5 * (lo + hi)
-            up = self.forward(mid) >= level
+    def _rounded(self, x: np.ndarray) -> np.ndarray:
+        """The 8-bit codes as the sensor rounds them: f evaluated, cast to float32, times 255, rounded."""
+        return np.round(self.forward(x).astype(np.float32) * np.float32(255.0))
+
+    def thresholds(self, dtype=np.float32) -> np.ndarray:
+        """(255, C) values of ``dtype``: ``t[k]`` the least value X of that type whose code
+        (:meth:`_rounded`) exceeds k. The codes of non-negative values of one type are ordered as the
+        values' bit patterns, and f is monotone, so a bisection over the bit patterns finds each threshold
+        exactly (31 or 63 steps)."""
+        dtype = np.dtype(dtype)
+        ints = np.int32 if dtype == np.float32 else np.int64
+        lo = np.zeros((255, len(self.gamma)), ints)  # the bits of 0.0: code 0
+        hi = np.full_like(lo, np.array(1.0, dtype).view(ints))  # the bits of 1.0: code 255
+        want = np.arange(1, 256)[:, None]
+        while np.any(hi - lo > 1):  # bisection steps (a few dozen), not a loop over data
+            mid = lo + (hi - lo) // 2
+            up = self._rounded(mid.view(dtype)) >= want
             hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
-        return hi
+        return hi.view(dtype)
 
     def codes(self, x: np.ndarray) -> np.ndarray:
-        """8-bit codes ``round(255 f(X))`` (uint8, the shape of ``x`` (..., C)) by searching :meth:`thresholds`:
-        the same codes as evaluating f (a tie at exactly half a code aside), about ten times faster than
-        :meth:`forward` on a photograph."""
+        """8-bit codes (uint8, the shape of ``x`` (..., C)) of exposures ``x``: ``round(255 f(X))`` as
+        :meth:`_rounded` gives them, found by searching :meth:`thresholds` of ``x``'s type (float32 or
+        float64; others as float64): the same codes, about twice as fast on a photograph. Values below 0
+        give 0, above 1 give 255, NaN gives 0."""
         x = np.asarray(x)
-        t = self.thresholds()
-        if x.dtype == np.float32:  # compare in float32: each threshold rounded up to the next float32 (exact)
-            t32 = t.astype(np.float32)
-            t = np.where(t32 < t, np.nextafter(t32, np.float32(np.inf)), t32)
+        if x.ndim == 0 or x.shape[-1] != len(self.gamma):
+            raise ValueError(f"exposures of shape {x.shape} for a response of {len(self.gamma)} channels")
+        if x.dtype not in (np.float32, np.float64):
+            x = x.astype(np.float64)
+        t = self.thresholds(x.dtype)
         out = np.empty(x.shape, np.uint8)
         for c in range(x.shape[-1]):  # a loop over the 3 channels
-            out[..., c] = np.searchsorted(t[:, c], x[..., c], side="right")
+            out[..., c] = np.searchsorted(t[:, c], np.ascontiguousarray(x[..., c]), side="right")
+        out[np.isnan(x)] = 0
         return out
 
     def inverse(self, codes: np.ndarray | None = None) -> np.ndarray:
