@@ -205,3 +205,28 @@ def test_photographs_of_different_sizes(cli, photos, tmp_path):
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "small.png" in r.stderr and "320 x 240" in r.stderr and "one image size" in r.stderr, r.stderr
     assert out.read_text() == "kept"
+
+
+def test_a_photograph_saved_again_is_the_same_view(cli, photos, tmp_path):
+    """A copy of a photograph saved again (JPEG at quality 85: other bytes, so not refused as a repeated file)
+    is skipped as the same view, named with its twin, and the camera is the one calibrated without it; a view
+    of another pose is never taken for a copy."""
+    import cv2
+
+    out, ref = tmp_path / "camera.json", tmp_path / "ref.json"
+    assert cli("calibrate", *photos["paths"], "-o", ref).returncode == 0
+    want = read_camera(ref)
+    name = next(v["file"] for v in want.views if v["used"])
+    src = photos["dir"] / name
+    copy = tmp_path / "again.jpg"
+    cv2.imwrite(str(copy), cv2.imread(str(src)), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    assert copy.read_bytes() != src.read_bytes()
+    r = cli("calibrate", *photos["paths"], copy, "-o", out)
+    assert r.returncode == 0, r.stderr
+    cam = read_camera(out)
+    views = {v["file"]: v for v in cam.views}
+    assert not views["again.jpg"]["used"] and views["again.jpg"]["corners"] >= 8
+    assert views["again.jpg"]["why"].startswith(f"the same view as {name}"), views["again.jpg"]
+    assert f"skipped again.jpg: the same view as {name}" in r.stdout
+    np.testing.assert_allclose(cam.focal_px, want.focal_px, rtol=1e-9)
+    assert sum(v["why"].startswith("the same view") for v in cam.views) == 1

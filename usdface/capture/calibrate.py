@@ -146,6 +146,19 @@ def usable_view(ids: np.ndarray, corners: np.ndarray, board: Board, min_corners:
     return ""
 
 
+def _same_view(ids, corners, earlier, limit_px: float) -> str:
+    """Why a view is the same as one of ``earlier`` ((name, (ids, corners)) of the views used so far), or ""."""
+    for name, (ids2, corners2) in earlier:  # a loop over the views used so far
+        ids2 = np.asarray(ids2, np.int64).reshape(-1)
+        common, a, b = np.intersect1d(ids, ids2, return_indices=True)
+        if len(common) < 0.9 * max(len(ids), len(ids2)):
+            continue
+        d = float(np.median(np.linalg.norm(corners[a] - np.asarray(corners2, np.float64).reshape(-1, 2)[b], axis=1)))
+        if d < limit_px:
+            return f"the same view as {name} (its {len(common)} corners {d:.3f} px apart in the median): a copy"
+    return ""
+
+
 def calibrate(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: Board, image_size: tuple[int, int],
               names: Sequence[str], **options) -> Camera:
     """Calibrate a camera from the ChArUco corners found in several photographs (:func:`calibrate_info`'s camera)."""
@@ -155,7 +168,7 @@ def calibrate(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: Board,
 def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: Board, image_size: tuple[int, int],
                    names: Sequence[str], *, board_path=None, min_corners: int = 8, min_views: int = 4,
                    model: str = "k1 k2 p1 p2 k3", reject_factor: float = 3.0,
-                   reject_floor_px: float = 0.25) -> tuple[Camera, dict]:
+                   reject_floor_px: float = 0.25, same_view_px: float = 0.1) -> tuple[Camera, dict]:
     """Calibrate a camera from the ChArUco corners found in several photographs (Zhang's method).
 
     Parameters
@@ -169,6 +182,10 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
     model : the coefficients estimated, one of :data:`MODEL_PARAMS`'s names (module docstring)
     reject_factor, reject_floor_px : a view is an outlier when its RMS exceeds
         ``max(reject_factor x median view RMS, reject_floor_px)``
+    same_view_px : a view whose corners are an earlier used view's (nine in ten of the same corners, their
+        median distance under this) is skipped as the same view: a copy of a photograph saved again (another
+        JPEG quality, another format) adds no pose, and a view counted twice weighs double and always
+        predicts its twin in the leave-one-out outlier test
 
     Returns
     -------
@@ -201,6 +218,8 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
                 cb_check = cv_board(board)
             if cb_check.checkCharucoCornersCollinear(ids.astype(np.int32).reshape(-1, 1)):
                 why = f"its {len(ids)} corners lie on one line"
+        if not why:
+            why = _same_view(ids, corners, [(names[j], detections[j]) for j in index], same_view_px)
         if why:
             views[i]["why"] = why
             notes.append(f"skipped {names[i]}: {why}")
