@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 import pathlib
 
+import numpy as np
+
 from usdface import files
 from usdface.errors import UsdFaceError
 from usdface.geometry.facemesh import FaceMesh
@@ -48,6 +50,11 @@ def base_mesh_stage(mesh: FaceMesh):
     return stage
 
 
+#: The extents (largest side of the bounding box, mm) a face's base mesh may have: a head is 150-300 mm; a
+#: layer outside these is scaled or mislabelled (a 1e30 mm "face" once passed unnoticed).
+MIN_EXTENT_MM, MAX_EXTENT_MM = 20.0, 2000.0
+
+
 def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
     """Read a base (or fitted) face mesh: the control mesh at ``/Face/Skin/Control`` of a usdface layer.
 
@@ -66,4 +73,9 @@ def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
     data = usdmesh.read_loop_mesh(UsdGeom.Mesh(prim), source=path)
     if data.face is None:
         raise UsdFaceError(f"{usdstage.CONTROL} is not a usdface face mesh (no FaceMeshAPI)", path)
+    extent = float(np.ptp(np.asarray(data.face.points, np.float64), axis=0).max()) if len(data.face.points) else 0.0
+    if not MIN_EXTENT_MM <= extent <= MAX_EXTENT_MM:
+        raise UsdFaceError(f"{usdstage.CONTROL} spans {extent:.4g} mm: a face's base mesh spans about 150-300 mm "
+                           f"(between {MIN_EXTENT_MM:g} and {MAX_EXTENT_MM:g} accepted); is it scaled, or in other "
+                           "units than its metersPerUnit says?", path)
     return data.face
