@@ -58,6 +58,8 @@ def test_a_base_mesh_of_the_wrong_size_is_refused(tmp_path, cli):
             lines = r.stderr.strip().splitlines()
             assert r.returncode == 1 and len(lines) == 1 and "spans" in lines[0] and bad.name in lines[0], r.stderr
             assert shown in lines[0] and not out.exists()
+        r = cli("check", bad)  # and check warns of it (a layer need not be a base mesh to be valid USD)
+        assert any(": warning: " in ln and shown in ln for ln in r.stdout.splitlines()), r.stdout
     ok = tmp_path / "ok.usda"  # the shipped mesh's own size passes
     usdstage.save_atomic(basemesh.base_mesh_stage(shipped), ok)
     assert cli("basemesh", "--base", ok, "-o", tmp_path / "o.usda").returncode == 0
