@@ -265,7 +265,8 @@ def coerce_param(params_type, name: str, value, where: str = ""):
         raise UsdFaceError(f"{where}unknown parameter {_fmt(name)!r} (known: {known})")
     f = fields[name]
     meta = f.metadata
-    label = f"{where}{name}"
+    # on the command line (where "--") the option as the user typed it (--texture-size, not --texture_size)
+    label = (meta.get("flag") or "--" + name.replace("_", "-")) if where == "--" else f"{where}{name}"
     ftype = _field_type(params_type, f)
     origin = typing.get_origin(ftype)
     if origin is tuple:
