@@ -93,7 +93,8 @@ def test_the_cli_options_come_from_params(cli, tmp_path):
     scan.write_text("ply\n")
     lm.write_text("{}")
     for args, needle in ((["--lambda", "0", "0"], "--lambda must be > 0"), (["--lambda", "nan", "1"], "finite"),
-                         (["--mu", "-1", "1"], "--mu must be > 0"), (["--iterations", "0"], "--iterations must be >= 1"),
+                         (["--mu", "-1", "1"], "--mu must be > 0"),
+                         (["--iterations", "0"], "--iterations must be >= 1"),
                          (["--bound", "-1"], "--bound must be > 0"), (["--smooth", "-1"], "--smooth must be >= 0"),
                          (["--level", "9"], "--level must be <= 6"), (["--level", "5"], "USDFACE_ALLOW_LARGE=1"),
                          (["--project-level", "0"], ">= 1"),
