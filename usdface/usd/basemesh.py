@@ -73,9 +73,18 @@ def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
     data = usdmesh.read_loop_mesh(UsdGeom.Mesh(prim), source=path)
     if data.face is None:
         raise UsdFaceError(f"{usdstage.CONTROL} is not a usdface face mesh (no FaceMeshAPI)", path)
-    extent = float(np.ptp(np.asarray(data.face.points, np.float64), axis=0).max()) if len(data.face.points) else 0.0
-    if not MIN_EXTENT_MM <= extent <= MAX_EXTENT_MM:
-        raise UsdFaceError(f"{usdstage.CONTROL} spans {extent:.4g} mm: a face's base mesh spans about 150-300 mm "
-                           f"(between {MIN_EXTENT_MM:g} and {MAX_EXTENT_MM:g} accepted); is it scaled, or in other "
-                           "units than its metersPerUnit says?", path)
+    wrong = extent_problem(data.face.points)
+    if wrong:
+        raise UsdFaceError(f"{usdstage.CONTROL} {wrong}", path)
     return data.face
+
+
+def extent_problem(points) -> str:
+    """Why (V, 3) control points in mm cannot be a face's base mesh by their size, or "" (finite points whose
+    bounding box's largest side lies in [MIN_EXTENT_MM, MAX_EXTENT_MM])."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    extent = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+    if MIN_EXTENT_MM <= extent <= MAX_EXTENT_MM:
+        return ""
+    return (f"spans {extent:.4g} mm: a face's base mesh spans about 150-300 mm (between {MIN_EXTENT_MM:g} and "
+            f"{MAX_EXTENT_MM:g} accepted); is it scaled, or in other units than its metersPerUnit says?")

@@ -238,15 +238,13 @@ def face_problems(stage) -> list[Problem]:
                        f"instead (usdface edit)")
         if role != "control":
             continue
-        from usdface.usd.basemesh import MAX_EXTENT_MM, MIN_EXTENT_MM
+        from usdface.usd.basemesh import extent_problem
 
         pts = np.asarray(_value(mesh.GetPointsAttr()) or [], np.float64).reshape(-1, 3)
         if len(pts) and np.isfinite(pts).all():  # (NaN points are mesh_problems' error)
-            extent = float(np.ptp(pts, axis=0).max())
-            if not MIN_EXTENT_MM <= extent <= MAX_EXTENT_MM:
-                warn(prim, f"spans {extent:.4g} mm: a face's control mesh "
-                           f"spans about 150-300 mm (fit and basemesh refuse it); is it scaled, or in other units "
-                           f"than the layer's metersPerUnit says?")
+            wrong = extent_problem(pts)
+            if wrong:
+                warn(prim, f"{wrong} (fit and basemesh refuse it)")
         scheme = _value(mesh.GetSubdivisionSchemeAttr()) or UsdGeom.Tokens.catmullClark  # USD's fallback
         if scheme != UsdGeom.Tokens.loop and not prim.HasAPI(schema.FACE_MESH_API):  # else an error above
             warn(prim, f"subdivisionScheme is {scheme}, not loop: usdface's control mesh is a Loop surface")
