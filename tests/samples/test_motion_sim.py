@@ -57,7 +57,7 @@ def test_sequence_spectrum_and_ranges():
         # syllables at 3-6 Hz (the phrases and pauses put the rest below 1 Hz)
         assert spec[(f > 2.0) & (f < 8.0)].sum() > 0.3 * spec.sum()
         above = f > 1.5
-        assert 1.8 < f[above][np.argmax(spec[above])] < 7.0
+        assert 3.0 <= f[above][np.argmax(spec[above])] <= 6.0  # the syllable rates (3-6 Hz; 3.7-5.4 measured)
         c = np.array([s[0] for s in ev["syllables"]])
         r = np.array([s[1] for s in ev["syllables"]])
         same = np.diff(r) == 0                                         # consecutive syllables of one phrase
@@ -77,7 +77,9 @@ def test_sequence_spectrum_and_ranges():
         H = motion.head_motion(seed, int(60 * rate), rate)
         rel = np.linalg.inv(H[0]) @ H
         ang = np.degrees(np.arccos(np.clip((np.einsum("fii->f", rel[:, :3, :3]) - 1) / 2, -1, 1)))
-        assert 1.0 < ang.max() < 12.0 and np.linalg.norm(rel[:, :3, 3], axis=1).max() < 25.0
+        # peaks of 4, 3, 2 degrees and 3 mm a component (head_motion's defaults): 4.1-6.7 degrees and 9.0-11.4 mm
+        # from the first frame measured (the rotation about the pivot moves the head too); half or twice fails
+        assert 3.0 < ang.max() < 9.0 and 5.0 < np.linalg.norm(rel[:, :3, 3], axis=1).max() < 15.0
         x = H[:, 0, 3] - H[:, 0, 3].mean()
         sx = np.abs(np.fft.rfft(x)) ** 2
         assert sx[f > 2.5].sum() < 0.01 * sx.sum()

@@ -63,7 +63,12 @@ def test_photograph_noise_and_jpeg_are_seeded():
     # Mid-image: 0.4 ** (1 / 2.2) * 255 = 168.3, noise ~ 0.02 * 255 / 2.2 / 0.4**(1-1/2.2)... a few DN.
     centre = a[100:140, 140:180].astype(np.float64)
     assert abs(centre.mean() - 0.4 ** (1 / 2.2) * 255) < 1.0
-    assert 1.0 < centre.std() < 8.0
+    # the noise through the response: slope 255 / 2.2 x 0.4^(1/2.2 - 1) times the read and shot noise = 4.13 DN
+    # (4.09-4.31 measured without JPEG); quality 80 smooths it to about three quarters (2.9-3.1 measured)
+    want = 255 / 2.2 * 0.4 ** (1 / 2.2 - 1) * np.sqrt(0.02 ** 2 + 0.4 / sensor.FULL_WELL)
+    raw = sensor.photograph(img, cam, K, np.random.default_rng(1), noise=0.02, jpeg_quality=None)
+    assert abs(raw[100:140, 140:180].astype(np.float64).std() / want - 1.0) < 0.1
+    assert 0.6 < centre.std() / want < 0.9
 
 
 def test_motion_kernel_is_normalised_and_oriented():
