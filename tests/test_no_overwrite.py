@@ -186,3 +186,37 @@ def test_dependencies_are_found_where_usd_looks(tmp_path):
     (tmp_path / "r.usda").write_text(f"#usda 1.0\n(\n    subLayers = [@./{pathlib.Path(bad).name}@]\n)\n")
     with pytest.raises(UsdFaceError, match="corrupt crate"):
         depends.walk([tmp_path / "r.usda"])
+
+
+def test_replacing_an_output_keeps_the_old_companions_still_in_use(tmp_path, capsys):
+    """Writing an output again removes the previous run's companions it no longer writes only when they are
+    certainly that output's own: written by the same stage, not read by this run, and recorded by no other
+    output. So a compose over a material layer's name keeps the shader definition it reads, another
+    stage writing ``a.usda`` keeps the shader ``b.usda`` shares, and a preview written over a board's PNG
+    keeps the board's description."""
+    d = tmp_path / "w"
+    _asset(d)
+    shader = d / "shaders" / "LafortuneSkin.usda"
+
+    def run(*argv):
+        capsys.readouterr()
+        status = cli.main([str(a) for a in argv])
+        assert status == 0, capsys.readouterr().err
+
+    run("material", "-o", d / "a.usda")
+    run("material", "-o", d / "b.usda")
+    assert shader.is_file()
+    run("compose", shader, d / "geo.usda", "-o", d / "a.usda", "--no-payload")  # reads the shader
+    assert shader.is_file()
+    run("material", "-o", d / "a.usda")
+    run("compose", d / "geo.usda", "-o", d / "a.usda", "--no-payload")  # b.usda's state records the shader
+    assert shader.is_file()
+    run("board", "-o", d / "board.png", "--dpi", "25")
+    board_json = (d / "board.json").read_bytes()
+    run("preview", d / "root.usda", "-o", d / "board.png", "--size", "32", "32")  # another stage
+    assert (d / "board.json").read_bytes() == board_json
+    # the rule that still holds: the same stage, run again without a companion, removes its own old one
+    run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "c.usda")
+    assert (d / "c.payload.usda").is_file()
+    run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "c.usda", "--no-payload")
+    assert not (d / "c.payload.usda").exists()

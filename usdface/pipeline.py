@@ -563,14 +563,7 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
     result.timings.setdefault("seconds", time.perf_counter() - t0)
     products = {k: sha256(out.temps[k]) for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
-    # what the previous run of this output recorded and this one no longer writes (a shorter take's clips)
-    now = {os.path.abspath(p) for p in out.products.values()}
-    previous = workspace.read_state(run.output) or {}
-    recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
-    # only files still holding the bytes that run wrote: a file another stage has since written there is not
-    # this output's old product, and is kept
-    stale = [p for k, p in recorded_products(previous, workspace.folder).items()
-             if os.path.abspath(p) not in now and p.is_file() and recorded.get(k) == sha256(p)]
+    stale = _stale_products(run, out, workspace)
     state = {"stage": run.stage.name, "key": run.key, "products": products, "paths": paths,
              "added": list(out.added), "metrics": _jsonable(result.metrics),
              "timings": result.timings, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -581,6 +574,32 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
     pairs = [(out.temps[k], out.products[k]) for k in out.products if k != "main"]
     pairs += [(out.temps["main"], out.products["main"]), (state_tmp, state_path)]
     workspace.commit(pairs, run.output.name, removes=stale)
+
+
+def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> list[pathlib.Path]:
+    """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
+    the payload layer of a compose now run without one): removed at the commit.
+
+    Only what is certainly nobody else's: files the same stage wrote (another stage writing this output
+    leaves the old one's companions, such as a board's ``board.json``, where they are), that still hold the
+    bytes it wrote, that this run does not read (``compose`` of a material layer's own shader definition)
+    and that no other output of the workspace records as its product.
+    """
+    previous = workspace.read_state(run.output) or {}
+    if previous.get("stage") != run.stage.name:
+        return []
+    recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
+    keep = {os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
+    own = workspace.state_path(run.output)
+    for state_file in sorted((workspace.state_dir / "state").glob("*.json")):
+        if state_file != own:
+            try:
+                other = json.loads(state_file.read_text())
+            except (OSError, ValueError):
+                continue
+            keep |= {os.path.realpath(p) for p in recorded_products(other, workspace.folder).values()}
+    return [p for k, p in recorded_products(previous, workspace.folder).items()
+            if os.path.realpath(p) not in keep and p.is_file() and recorded.get(k) == sha256(p)]
 
 
 def _validate(tmp: pathlib.Path, final: pathlib.Path, companions=()) -> None:
