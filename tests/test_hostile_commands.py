@@ -372,3 +372,48 @@ def test_a_c3d_whose_header_contradicts_its_parameters(tmp_path, word, value, me
     with pytest.raises(UsdFaceError, match=message) as e:
         markers.read_markers(path)
     assert "take.c3d" in str(e.value)
+
+
+@pytest.mark.parametrize("command", ["build", "demo"])
+@pytest.mark.parametrize("name, message", [("x" * 300, "name is too long (300 bytes in one part"),
+                                           ("sub/" + "y" * 300 + "/z", "name is too long"),
+                                           ("", "name is empty"), ("  ", "name is empty"),
+                                           ("afile", "is a file")])
+def test_the_folders_build_and_demo_create_are_checked_first(tmp_path, capsys, monkeypatch, command, name, message):
+    """A build folder whose name the file system cannot hold, an empty name, a file: one line, nothing made."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("mine")
+    argv = ["build", "sample", "-o", name] if command == "build" else ["demo", "-o", name]
+    status, err = _main(capsys, *argv)
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"] and (tmp_path / "afile").read_text() == "mine"
+
+
+@pytest.mark.parametrize("failure", ["a stage's error", "an interrupt"])
+def test_a_build_that_commits_nothing_leaves_no_folder(tmp_path, capsys, monkeypatch, failure):
+    """A build stopped before its first stage committed (a stage's error, Ctrl-C in the first seconds)
+    leaves no build folder behind, neither the one named nor the parents it made; one that committed a
+    stage keeps it."""
+    from usdface import pipeline
+
+    bad = tmp_path / "camera.json"
+    bad.write_text("{ not json")
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[stages.material]\noutput = "m/material.usda"\n\n'
+                      '[stages.camera]\noutput = "c/camera.usda"\ninputs = { camera = "camera.json" }\n')
+    if failure == "an interrupt":
+        real = pipeline.run_stage
+
+        def interrupted(stage, *a, **k):
+            if getattr(stage, "name", stage) == "camera":
+                raise KeyboardInterrupt
+            return real(stage, *a, **k)
+        monkeypatch.setattr(pipeline, "run_stage", interrupted)
+    out = tmp_path / "new" / "build"
+    with pytest.raises((UsdFaceError, KeyboardInterrupt)):
+        pipeline.build(recipe, out, ["material.output=m/material.usda"], only=["camera"], log=lambda m: None)
+    assert not (tmp_path / "new").exists()
+    with pytest.raises((UsdFaceError, KeyboardInterrupt)):
+        pipeline.build(recipe, out, log=lambda m: None)  # material commits first, then camera fails
+    assert (out / "m" / "material.usda").is_file() and not (out / "c").exists()
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]

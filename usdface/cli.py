@@ -159,16 +159,10 @@ def demo_sets(level: int = 3, spp: int = 64, seed: int = 0) -> list[str]:
 
 
 def _cmd_demo(args) -> int:
-    from usdface import pipeline
-
-    from usdface.errors import UsdFaceError
+    from usdface import files, pipeline
 
     sets = demo_sets(args.level, args.spp, args.seed)
-    if not args.output.strip():  # pathlib reads "" as the current folder
-        raise UsdFaceError("-o: the demo's folder name is empty")
-    out = pathlib.Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise UsdFaceError("the demo's output must be a folder", out)
+    out = files.check_build_folder(args.output, "the demo folder")
     result = pipeline.build(pipeline.find_recipe("sample"), out, sets, log=print)
     print(f"demo: {len(result.ran)} stages ran, {len(result.skipped)} unchanged; open {out / 'face.usda'}, "
           f"see {out / 'frame.png'}")

@@ -37,6 +37,29 @@ def check_output_folder(folder: str | os.PathLike) -> pathlib.Path:
     return folder
 
 
+def check_build_folder(folder: str | os.PathLike, what: str = "the build folder") -> pathlib.Path:
+    """Check a folder a command creates (``build -o``, ``demo -o``) before anything is made: a name that is
+    not empty, no part of it longer than the file system allows, and not an existing file; return it."""
+    if not str(folder).strip():  # "" is the current folder to pathlib: a build would write its state there
+        raise UsdFaceError(f"-o: {what}'s name is empty")
+    folder = pathlib.Path(folder)
+    try:
+        limit = os.pathconf(".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    long = [part for part in folder.parts if len(os.fsencode(part)) > limit]
+    if long:
+        raise UsdFaceError(f"{what}'s name is too long ({len(os.fsencode(long[0]))} bytes in one part; at most "
+                           f"{limit})", folder)
+    try:
+        exists, is_dir = folder.exists(), folder.is_dir()
+    except OSError as exc:
+        raise UsdFaceError(f"cannot use this name for {what} ({exc.strerror})", folder) from None
+    if exists and not is_dir:
+        raise UsdFaceError(f"{what} is a file", folder)
+    return folder
+
+
 def check_output_file(path: str | os.PathLike, suffixes: Iterable[str] | None = None,
                       wrong_suffix: str | None = None, create_folder: bool = False) -> pathlib.Path:
     """Check an output file name before anything is computed: its suffix, that it is not a folder or a

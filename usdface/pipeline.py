@@ -500,11 +500,24 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
     if isinstance(stage, str):
         stage = get_stage(stage)
     folder = pathlib.Path(output).parent
+    made = []  # the output's folders made here (a build's): removed again when the run fails
     if create_folder and str(folder) and not folder.is_dir() and not folder.exists():
+        made = [d for d in [folder, *folder.parents] if str(d) not in ("", ".") and not d.exists()]
         try:
             folder.mkdir(parents=True)
         except OSError as exc:
             raise UsdFaceError(f"cannot create the folder ({exc.strerror})", folder) from None
+    try:
+        return _run_stage_locked(stage, inputs, output, params, log, workspace, skip_current, where, create_folder)
+    except BaseException:
+        remove_empty_folders(made)
+        raise
+
+
+def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip_current: bool, where: str,
+                      create_folder: bool) -> StageResult:
+    """:func:`run_stage` once the output's folder exists: under the workspace's lock."""
+    folder = pathlib.Path(output).parent
     if workspace is None:
         check_output_file(output)  # the output's folder exists (a stage command never creates it) and is usable
     if not isinstance(workspace, Workspace):
@@ -961,24 +974,31 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     -------
     BuildResult
     """
-    if not str(out_dir).strip():  # "" is the current folder to pathlib: a build would write the recipe there
-        raise UsdFaceError("-o: the build folder's name is empty")
+    out = files.check_build_folder(out_dir)
     if not isinstance(recipe, Recipe):
         recipe = load_recipe(recipe, overrides)
-    out = pathlib.Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise UsdFaceError("the build folder is a file", out)
     steps = recipe.steps
     if only:
         wanted = _closure(steps, only, recipe.path)
         steps = [s for s in steps if s.id in wanted]
-    results: dict[str, StageResult] = {}
     outputs = {s.id: out / s.output for s in recipe.steps}
     _preflight(recipe, steps, outputs)  # before the folder is made: a build refused here leaves nothing
+    made = [d for d in [out, *out.parents] if str(d) not in ("", ".") and not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsdFaceError(f"cannot create the build folder ({exc.strerror})", out) from None
+    try:
+        return _build_steps(recipe, steps, out, outputs, force, log)
+    except BaseException:
+        remove_empty_folders(made)  # a build that failed (or was stopped) before it committed anything
+        raise
+
+
+def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: Mapping[str, pathlib.Path],
+                 force: bool, log: Callable[[str], None]) -> BuildResult:
+    """Run ``steps`` of ``recipe`` into the build folder ``out`` under its lock (see :func:`build`)."""
+    results: dict[str, StageResult] = {}
     workspace = Workspace(out)
     with workspace.locked():
         for i, step in enumerate(steps, 1):
