@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from usdface import cli
@@ -191,7 +192,6 @@ def test_a_camera_with_no_lens_s_focal_length_is_refused(tmp_path, focal):
 def test_a_head_layer_whose_orientation_is_no_rotation_is_refused(tmp_path, quat):
     """A zero or NaN orientation quaternion in a head-motion layer (the albedo and motion stages read them)
     is the layer's error, not a scipy ValueError or a NaN pose."""
-    import numpy as np
     from pxr import Gf, Usd
 
     from usdface.usd import capture as usdcapture
@@ -282,7 +282,6 @@ def test_calibrate_refuses_copies_of_one_photograph(tmp_path, capsys):
 def test_a_wild_marker_position_is_a_gap_not_a_motion(tmp_path, suffix):
     """A marker 1e30 mm away in one frame (a capture glitch) is read as a gap in that frame, with a note;
     the head layer is never translated by 1e30 mm."""
-    import numpy as np
 
     rng = np.random.default_rng(3)
     pos = rng.normal(0.0, 50.0, (6, 4, 3))
@@ -362,7 +361,6 @@ def test_package_refuses_an_asset_it_would_ship_broken(tmp_path, capsys, spoil, 
 @pytest.mark.parametrize("word, value, message", [(2, 7, "declares 7 points"), (8, 3, "declares 3 frames")])
 def test_a_c3d_whose_header_contradicts_its_parameters(tmp_path, word, value, message):
     """The header's point count (word 2) or last frame (word 5) against POINT:USED and the data section."""
-    import numpy as np
 
     path = tmp_path / "take.c3d"
     markers.write_c3d(path, ["A", "B", "C", "D"], np.random.default_rng(0).normal(0, 50, (6, 4, 3)), 60.0)
@@ -417,3 +415,40 @@ def test_a_build_that_commits_nothing_leaves_no_folder(tmp_path, capsys, monkeyp
         pipeline.build(recipe, out, log=lambda m: None)  # material commits first, then camera fails
     assert (out / "m" / "material.usda").is_file() and not (out / "c").exists()
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]
+
+
+FAR_COMMANDS = {
+    "basemesh": ["basemesh", "-o", "{t}/o.usda", "--base", "{far}"],
+    "subdivide": ["subdivide", "{far}", "-o", "{t}/o.usda", "--level", "1"],
+    "shot": ["shot", "{far}", "-o", "{t}/o.usda"],
+    "preview": ["preview", "{far}", "-o", "{t}/o.png", "--size", "16", "16"],
+    "render": ["render", "{far}", "-o", "{t}/o.exr", "--spp", "1", "--resolution", "16", "16"],
+    "edit": ["edit", "{far}", "--asset", "{base}", "-o", "{t}/o.usda"],
+    "check": ["check", "{far}"],
+}
+
+
+@pytest.mark.parametrize("command", list(FAR_COMMANDS))
+def test_a_mesh_scaled_beyond_any_face_is_refused(tmp_path, capsys, command):
+    """The base mesh with every point times 1e30 (finite in float32, a kilometre is the limit): every command
+    that reads it refuses it, naming the file, instead of writing a layer or a picture of overflowed values."""
+    from pxr import Usd, UsdGeom, Vt
+
+    far = tmp_path / "far.usda"
+    shutil.copy(resource_path("base.usda"), far)
+    stage = Usd.Stage.Open(str(far))
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            attr = UsdGeom.Mesh(prim).GetPointsAttr()
+            attr.Set(Vt.Vec3fArray.FromNumpy((np.asarray(attr.Get(), np.float64) * 1e30).astype(np.float32)))
+    stage.Save()
+    argv = [a.format(t=tmp_path, far=far, base=resource_path("base.usda")) for a in FAR_COMMANDS[command]]
+    capsys.readouterr()
+    status = cli.main(argv)
+    out = capsys.readouterr()
+    if command == "check":  # check reports it among the file's problems
+        assert status == 1 and "from its origin" in out.out + out.err, out
+        return
+    err = [line for line in out.err.splitlines() if line.startswith("usdface: error:")]
+    assert status == 1 and len(err) == 1 and "from its origin" in err[0] and "far.usda" in err[0], out.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["far.usda"]

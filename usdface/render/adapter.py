@@ -480,9 +480,13 @@ def integrator_dict(integrator="direct", max_depth=8) -> dict:
     raise UsdFaceError(f"unknown integrator {integrator!r} (use one of {', '.join(INTEGRATORS)})")
 
 
-def stage_bounds(stage, time, reader=None):
-    """World-space box (lo, hi) of the renderable meshes' points (control points for Loop meshes)."""
+def stage_bounds(stage, time, reader=None, source=None):
+    """World-space box (lo, hi) of the renderable meshes' points (the limit surface's for Loop meshes),
+    or None when there are none; a mesh the renderer would refuse (NaN or far points, a Loop mesh that
+    is not triangles) is :class:`UsdFaceError` naming ``source`` now, before anything is framed."""
     from pxr import UsdGeom
+
+    from usdface.usd.mesh import check_points
 
     prims, _ = renderable_prims(stage, time)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
@@ -491,16 +495,14 @@ def stage_bounds(stage, time, reader=None):
         pts = mesh.GetPointsAttr().Get(time)
         if pts is None or len(pts) == 0:
             continue
-        p = np.asarray(pts, np.float64)
+        p = check_points(pts, len(pts), str(prim.GetPath()), source)
         if mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop:
-            try:  # the limit surface lies inside the control cage (for a coarse cage, well inside)
-                from usdface.geometry import loop
-                from usdface.usd.mesh import read_loop_mesh
+            # the limit surface lies inside the control cage (for a coarse cage, well inside)
+            from usdface.geometry import loop
+            from usdface.usd.mesh import read_loop_mesh
 
-                data = read_loop_mesh(mesh, time)
-                p = loop.limit_matrix(data.faces, len(p), data.sharp_edges) @ data.points
-            except UsdFaceError:
-                pass
+            data = read_loop_mesh(mesh, time, source)
+            p = loop.limit_matrix(data.faces, len(p), data.sharp_edges) @ data.points
         m = cammod.usd_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
         p = p @ m[:3, :3].T + m[:3, 3]
         lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
@@ -562,7 +564,7 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
         _check_time(stage, tc, attrs, source)
         cam_prim = cammod.find_camera(stage, camera, tc, source)
         if cam_prim is None:
-            bounds = stage_bounds(stage, tc)
+            bounds = stage_bounds(stage, tc, source=source)
             if bounds is None:
                 raise UsdFaceError("nothing to render: the stage has no renderable meshes", source)
             warnings.warn(_NO_CAMERA.format(stage=source or "the stage"))

@@ -91,7 +91,7 @@ def shot_layer(asset_path, out_path, view_dir=None, time=None):
     out_path = pathlib.Path(out_path)
     asset = usdstage.open_stage(asset_path)
     tc = adapter.resolve_time(asset, time)
-    bounds = adapter.stage_bounds(asset, tc)
+    bounds = adapter.stage_bounds(asset, tc, source=asset_path)
     if bounds is None:
         raise UsdFaceError("no renderable meshes to frame", asset_path)
     lo, hi = bounds

@@ -254,9 +254,14 @@ def read_face_structure(prim, source: str | os.PathLike | None = None) -> tuple[
     return dict(zip(map(str, names), map(int, idx))), pairs
 
 
+#: No coordinate of a face's mesh lies farther from its prim's origin than this (a kilometre): beyond it a
+#: float32 point no longer holds a tenth of a millimetre, and the mesh is in other units or corrupt.
+MAX_COORDINATE_MM = 1e6
+
+
 def check_points(points, n: int, where: str, source=None, when: str = "") -> np.ndarray:
-    """``points`` as a (n, 3) float64 array, or :class:`UsdFaceError` if it has another length or
-    NaN or infinite values."""
+    """``points`` as a (n, 3) float64 array, or :class:`UsdFaceError` if it has another length,
+    NaN or infinite values, or coordinates beyond :data:`MAX_COORDINATE_MM`."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) != n:
         raise UsdFaceError(f"mesh {where}: points{when} have {len(points)} entries, not {n}", source)
@@ -264,6 +269,12 @@ def check_points(points, n: int, where: str, source=None, when: str = "") -> np.
         bad = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
         raise UsdFaceError(f"mesh {where} has NaN or infinite points{when} (point {bad} and "
                            f"{int((~np.isfinite(points).all(axis=1)).sum()) - 1} more)", source)
+    far = np.abs(points).max(axis=1) > MAX_COORDINATE_MM if len(points) else np.zeros(0, bool)
+    if far.any():
+        bad = int(np.flatnonzero(far)[0])
+        raise UsdFaceError(f"mesh {where} has points{when} {np.abs(points[bad]).max():.3g} mm from its origin "
+                           f"(point {bad} and {int(far.sum()) - 1} more; at most {MAX_COORDINATE_MM:g} mm: another "
+                           f"unit, or corrupt values)", source)
     return points
 
 
