@@ -190,7 +190,7 @@ def write_render_mesh(stage, prim_path: str, points, faces, uv=None, uv_indices=
 
 def apply_face_api(mesh, face: FaceMesh, role: str = "control", level: int = 0) -> None:
     """Apply ``FaceMeshAPI`` to a mesh and author the face structure (features, lip pairs)."""
-    from pxr import Gf, Sdf, Vt
+    from pxr import Vt
 
     prim = mesh.GetPrim()
     if not prim.ApplyAPI(schema.FACE_MESH_API):
@@ -478,7 +478,7 @@ def _per_vertex_uv(uv, uv_indices, faces, n_vertices):
 
 def loop_meshes(stage):
     """All ``UsdGeomMesh`` prims of a stage whose ``subdivisionScheme`` is ``loop``."""
-    from pxr import Usd, UsdGeom
+    from pxr import UsdGeom
 
     return [UsdGeom.Mesh(p) for p in stage.Traverse()
             if p.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(p).GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop]
@@ -519,7 +519,7 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     dict with ``levels`` (the loop.Level list), ``limit_points`` (None when ``points_fine`` was given)
     and ``normals`` of the render mesh, ``proxy`` (the proxy's level, or None).
     """
-    from pxr import Sdf, UsdGeom
+    from pxr import UsdGeom
 
     from usdface.geometry import loop
     from usdface.usd import stage as usdstage
