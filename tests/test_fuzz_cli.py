@@ -5,7 +5,7 @@ fields: valid values, the bounds and just past them, NaN, infinities, huge and 4
 negatives, wrong types, empty and very long strings, unicode, a wrong number of values for pairs.
 ``usdface.cli.main`` runs in-process on small valid inputs made once per module, and must
 
-- exit 0, 1 or argparse's 2 (an unparsable command line, with its usage message);
+- exit 0, 1 or argparse's 2 (an unparsable command line: one `usdface: error:` line naming the command's --help);
 - on 1 print exactly one ``usdface: error:`` line under 300 characters (warnings aside), never a
   traceback (an exception escaping ``main`` fails the test);
 - on failure leave nothing behind: no output, no companion, no ``.usdface~`` temporary file.
@@ -57,7 +57,7 @@ CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)}
          "albedo-sample": {"seed": (0, 0), "photos": (1, 1), "width": (64, 96), "height": (64, 96),
                            "texture_size": (16, 32), "spp": (1, 1), "bracket": (0, 1), "board_photos": (0, 0),
                            "clicks": (1, 1)},
-         "albedo": {"size": (16, 32), "samples": (1, 2), "light_rays": (1, 2)}}
+         "albedo": {"size": (16, 32), "samples": (1, 2), "light_rays": (4, 4)}}
 #: Options always given (first, so that a drawn value of the same option overrides them).
 BASE_OPTIONS = {"fit": ["--iterations", "1", "--level", "1", "--project-level", "1"],
                 "render": ["--spp", "1", "--resolution", "8", "8"],
@@ -269,8 +269,8 @@ def _check_contract(argv, rc, out, err, folder, before, dirs_before=None, writes
     temps = [p for p in folder.rglob("*") if TEMP_MARK in p.name]
     assert not temps, f"temporary files left: {temps}\n{where}"
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    if rc == 2:
-        assert "usage:" in err and "error:" in err, where
+    if rc == 2:  # a usage error: one line like every other error, naming the command and its help
+        assert len(lines) == 1 and lines[0].startswith("usdface: error:") and "--help)" in lines[0], where
     if rc == 1:
         errors = [ln for ln in lines if ln.startswith("usdface: error:")]
         assert len(errors) == 1, where

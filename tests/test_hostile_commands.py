@@ -452,3 +452,71 @@ def test_a_mesh_scaled_beyond_any_face_is_refused(tmp_path, capsys, command):
     err = [line for line in out.err.splitlines() if line.startswith("usdface: error:")]
     assert status == 1 and len(err) == 1 and "from its origin" in err[0] and "far.usda" in err[0], out.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["far.usda"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "s.ply", "--landmarks", "l.json", "-o", "{t}/g.usda", "--level", "1", "--proxy-level", "5"],
+     "--proxy-level 5 is not below --level 1"),
+    (["fit", "s.ply", "--landmarks", "l.json", "-o", "{t}/g.usda", "--level", "3", "--proxy-level", "3"],
+     "--proxy-level 3 is not below --level 3"),
+    (["albedo", "p.jpg", "--face", "e.usdc", "--pose", "h.usda", "--camera", "c.json", "--lights", "l.json",
+      "-o", "{t}/a.usda", "--light-rays", "6"],
+     "--light-rays 6 is not a multiple of 4 (the 2 x 2 texel interleave shares them in quarters; use 4 or 8)"),
+    (["capture-sample", "-o", "{t}/s/session.json", "--frames", "2", "--clicks", "3"],
+     "--clicks 3 is more than the video's --frames 2"),
+    (["albedo-sample", "{base}", "-o", "{t}/s/truth.json", "--photos", "1", "--clicks", "2"],
+     "--clicks 2 is more than --photos 1"),
+])
+def test_contradictory_options_are_refused_not_quietly_changed(tmp_path, capsys, argv, message):
+    """Options that contradict each other (a proxy finer than the render mesh, more clicked frames than
+    frames) or that the method cannot honour (shadow points not in quarters) are one line before any work,
+    not a quiet change of what was asked."""
+    (tmp_path / "s").mkdir()
+    status, err = _main(capsys, *[a.format(t=tmp_path, base=resource_path("base.usda")) for a in argv])
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"] and not any((tmp_path / "s").iterdir())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit"], "usdface: error: fit: the following arguments are required: SCAN"),
+    (["nosuch"], "usdface: error: argument COMMAND: invalid choice: 'nosuch'"),
+    (["render", "s.usda", "-o", "f.exr", "--spp", "many"], "usdface: error: --spp must be an integer"),
+    (["shot", "s.usda", "-o", "s.usda", "--bogus"], "usdface: error: shot: unrecognized arguments: --bogus"),
+])
+def test_usage_errors_are_one_line_like_every_error(capsys, argv, message):
+    """argparse's own errors (a missing argument, an unknown command or option) are one ``usdface: error:``
+    line naming the command and its --help, exit status 2; a wrong value is the stage's error, status 1."""
+    capsys.readouterr()
+    try:
+        status = cli.main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and err[0].startswith(message), err
+    assert status == (1 if "must be" in message else 2)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", "-1e9"], "missing.usda: no such file"),
+    (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", "-.5"], "missing.usda: no such file"),
+    (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", ""], "--time: the value is empty"),
+    (["compose", "{t}/missing.usda", "-o", "{t}/c.usda", "--name", " "], "--name: the value is empty"),
+    (["compose", "{t}/missing.usda", "-o", "{t}/c.usda", "--version", ""], "--version: the value is empty"),
+    (["albedo", "p.jpg", "--face", "e.usdc", "--pose", "h.usda", "--camera", "c.json", "--lights", "l.json",
+      "-o", "{t}/a.usda", "--bracket-times", ""], "--bracket-times: the value is empty"),
+    (["eyes", "{t}/g.usda", "-o", "{t}/e.usdc", "--iris", "pink"],
+     "--iris must be one of brown, hazel, green, blue, grey (or empty: the default), got 'pink'"),
+    (["albedo-sample", "{t}/g.usda", "-o", "{t}/t.json", "--texture-size", "100"],
+     "--texture-size 100 is not a power of two (use 64 or 128)"),
+    (["build", "sample", "-o", "{t}/b", "--set", "basemesh.x=1"],
+     "unknown parameter 'x' (this stage has no parameters)"),
+    (["build", "sample", "-o", "{t}/b", "--set", "basemesh.output="], "output must be a path inside the build folder"),
+    (["build", "sample", "-o", "{t}/b", "--set", "material.output=m.txt"], "output 'm.txt' must end in one of"),
+])
+def test_values_typed_on_the_command_line(tmp_path, capsys, argv, message):
+    """Negative numbers in any notation are values (``--time -1e9`` reached the stage's own check); an empty
+    value is refused (no option means the default); messages list only real choices and name the stage's
+    parameters, the option as typed; a build's wrong output names its entry before any stage runs."""
+    status, err = _main(capsys, *[a.format(t=tmp_path) for a in argv])
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert not list(tmp_path.iterdir())

@@ -15,9 +15,37 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import typing
 import warnings
+
+#: A number on the command line, negative ones included (-1e9, -.5, -inf): argparse's own test knows only
+#: -1 and -1.5, so ``--time -1e9`` read the value as an unknown option.
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line like every other error
+    (``usdface: error: COMMAND: ...``, exit status 2), and that reads every negative number as a value."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NUMBER
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:  # blamed on the command they were given to, as its own errors are
+            commands = getattr(self, "commands", {})
+            commands.get(getattr(ns, "command", None), self).error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+    def error(self, message):
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f"{command}: " if command else ""
+        hint = f"usdface {command} --help" if command else "usdface --help"
+        self.exit(2, f"usdface: error: {where}{message} (see {hint})\n")
+
 
 def _flag(f: dataclasses.Field) -> str:
     return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
@@ -75,12 +103,18 @@ def add_stage_command(sub, stage) -> None:
 
 def _run_stage_command(args) -> int:
     from usdface import contract, pipeline
+    from usdface.errors import UsdFaceError
 
     stage = args.stage_spec
     inputs = {role: getattr(args, f"input_{role}") for role in stage.inputs
               if getattr(args, f"input_{role}", None) is not None}
     values = {f.name: getattr(args, f"param_{f.name}") for f in contract.param_fields(stage.params)
               if getattr(args, f"param_{f.name}", None) is not None}
+    for f in contract.param_fields(stage.params):
+        given = values.get(f.name)
+        if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):
+            # an empty value is a typing slip (a variable that was not set): no option means "" on purpose
+            raise UsdFaceError(f"{_flag(f)}: the value is empty (leave the option out for its default)")
     params = contract.make_params(stage.params, values, "--")
     result = pipeline.run_stage(stage, inputs, args.output, params, log=print)
     for name, path in result.products.items():
@@ -173,17 +207,19 @@ def build_parser() -> argparse.ArgumentParser:
     import usdface
     from usdface import pipeline
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="usdface",
         description="Measured faces to layered USD assets (Marschner, Guenter & Raghupathy, EGWR 2000).")
     parser.add_argument("--version", action="version", version=f"usdface {usdface.__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
+    parser.commands = sub.choices
 
     p = sub.add_parser("build", help="run a pipeline recipe (TOML) into a folder, skipping unchanged stages")
     p.add_argument("recipe", metavar="RECIPE.toml", help="a recipe file, or a shipped one by name (sample, scan)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="build folder (created if missing)")
     p.add_argument("--set", action="append", default=[], metavar="STAGE.NAME=VALUE",
-                   help="set a stage's parameter or input (a path relative to the current folder); repeatable")
+                   help="set a stage's parameter, input (a path relative to the current folder) or output "
+                        "(inside the build folder); repeatable")
     p.add_argument("--force", action="store_true", help="rerun every stage, even unchanged ones")
     p.add_argument("--only", action="append", default=None, metavar="STAGE",
                    help="run only this stage (and what it needs); repeatable")

@@ -261,8 +261,8 @@ def coerce_param(params_type, name: str, value, where: str = ""):
     """
     fields = {f.name: f for f in param_fields(params_type)}
     if name not in fields:
-        known = ", ".join(sorted(fields))
-        raise UsdFaceError(f"{where}unknown parameter {_fmt(name)!r} (known: {known})")
+        known = f"known: {', '.join(sorted(fields))}" if fields else "this stage has no parameters"
+        raise UsdFaceError(f"{where}unknown parameter {_fmt(name)!r} ({known})")
     f = fields[name]
     meta = f.metadata
     # on the command line (where "--") the option as the user typed it (--texture-size, not --texture_size)
@@ -323,7 +323,9 @@ def _scalar(t, value, label: str, meta):
         out = value
     choices = meta.get("choices")
     if choices is not None and out not in choices:
-        raise UsdFaceError(f"{label} must be one of {', '.join(map(str, choices))}, got {_fmt(out)!r}")
+        named = ", ".join(str(c) for c in choices if c != "")
+        empty = " (or empty: the default)" if "" in choices else ""
+        raise UsdFaceError(f"{label} must be one of {named}{empty}, got {_fmt(out)!r}")
     lo, hi = meta.get("min"), meta.get("max")
     if lo is not None and (out < lo or (meta.get("min_open") and out == lo)):
         rel = ">" if meta.get("min_open") else ">="

@@ -740,7 +740,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
     path : the recipe file
     overrides : ``["fit.level=2", "fit.scan=/data/scan.ply", ...]`` or ``{"fit.level": 2, ...}``;
         a name that is one of the stage's inputs sets that input (a path relative to the current
-        folder), otherwise a parameter.
+        folder), ``output`` the step's output (inside the build folder), otherwise a parameter.
     """
     path = find_recipe(path)
     doc = _read_toml(path, set())
@@ -757,7 +757,9 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             stage = get_stage(step.get("stage", sid))
         except UsdFaceError as exc:
             raise UsdFaceError(f"stages.{sid}: {exc}", path) from None
-        if name in stage.inputs:
+        if name == "output":  # where the step writes, inside the build folder (checked with the recipe's own)
+            step["output"] = value
+        elif name in stage.inputs:
             step.setdefault("inputs", {})[name] = _override_input(value, stage.inputs[name])
         else:
             step.setdefault("params", {})[name] = value
@@ -774,7 +776,8 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         except UsdFaceError as exc:
             raise UsdFaceError(f"{where}{exc}") from None
         output = step.get("output", stage.output)
-        if not isinstance(output, str) or os.path.isabs(output) or ".." in pathlib.PurePosixPath(output).parts:
+        if (not isinstance(output, str) or not output.strip() or os.path.isabs(output)
+                or ".." in pathlib.PurePosixPath(output).parts):
             raise UsdFaceError(f"{where}output must be a path inside the build folder, got {contract._fmt(output)!r}")
         if pathlib.PurePosixPath(output).parts[:1] == (STATE_DIR,):
             raise UsdFaceError(f"{where}output {contract._fmt(output)!r} is inside {STATE_DIR}/, the build's own "
@@ -1046,6 +1049,10 @@ def _preflight(recipe: Recipe, steps: list[Step], outputs: Mapping[str, pathlib.
                 reads.append(p)
     reads = depends.read_files(reads)
     for step in recipe.steps:
+        suffixes = step.stage.suffixes
+        if suffixes and outputs[step.id].suffix.lower() not in suffixes:
+            raise UsdFaceError(f"{recipe.path.name}: stages.{step.id}: output {step.output!r} must end in one of "
+                               f"{', '.join(suffixes)}")
         products = step.stage.product_paths(outputs[step.id], contract.make_params(step.stage.params, step.params))
         files.check_not_an_input(products.values(), reads)
 

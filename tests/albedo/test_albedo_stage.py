@@ -173,3 +173,14 @@ def test_display_color_skin_variant_holds_the_albedo_at_the_skin_and_proxy_uvs(b
         assert inside.mean() > 0.8 and np.median(rel) < 0.05
         prim.GetVariantSet("displayColor").SetVariantSelection("fitError")
         assert UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor").GetInterpolation() == UsdGeom.Tokens.vertex
+
+
+def test_the_parameters_interleave_is_the_reverse_maps():
+    """AlbedoParams checks --light-rays against its own copy of the interleave (so that the parameters load
+    without the ray tracer); the two must agree, and the points used are at least the samples, in quarters."""
+    from usdface.albedo import reverse
+    from usdface.albedo.stage import LIGHT_RAY_STRIDE, AlbedoParams
+
+    assert LIGHT_RAY_STRIDE == reverse.STRIDE
+    assert [AlbedoParams(samples=s, light_rays=r).shadow_points() for s, r in [(4, 4), (9, 4), (1, 8), (16, 12)]] \
+        == [4, 12, 8, 16]

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import shutil
 
 import numpy as np
 import pytest
@@ -302,6 +301,8 @@ def test_the_proxy_moves_with_the_skin_under_lod_proxy_inline_and_in_clips(take,
     clipped = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
                         tmp_path / "b" / "motion.usdc", frames="0:11", max_frames=5)
     assert inline.metrics["proxy_vertices"] > 0 and clipped.metrics["clips"] == 3
+    # 0:11 of a take that starts at frame 1 reaches before it: cut to the take, and said so
+    assert "--frames 0:11 reaches beyond the take (1:50): wrote its frames 1:11" in inline.notes, inline.notes
     got, times = {}, None
     for name, res in (("inline", inline), ("clips", clipped)):
         stage = _composed(tmp_path, res.path, take["face"], "proxy")

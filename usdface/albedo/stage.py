@@ -31,6 +31,9 @@ from usdface.contract import Input, Output, Stage, StageResult, param
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".exr")
 MAX_SIZE = 16384
+#: The reverse map's interleave of light points over 2 x 2 texels (usdface.albedo.reverse.STRIDE, kept here
+#: so that the parameters are checked without loading the ray tracer; a test holds the two equal).
+LIGHT_RAY_STRIDE = 4
 
 
 @dataclass
@@ -40,8 +43,8 @@ class AlbedoParams:
     size: int = param(2048, "texture size, texels per side (a power of two)", units="texels", min=16,
                       max=MAX_SIZE, soft_max=8192)
     samples: int = param(4, "jittered samples per texel over its footprint", min=1, max=64)
-    light_rays: int = param(4, "points per light each texel's shadow rays test, shared among its samples (at least "
-                            "--samples, a multiple of 4)", min=1, max=64)
+    light_rays: int = param(4, "points per light each texel's shadow rays test, shared among its samples (a "
+                            "multiple of 4; raised to --samples when fewer, with a note)", min=4, max=64)
     c: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95)
     p: float = param(4.0, "merge weight exponent p", min=0.0, max=16.0)
     seed: int = param(0, "seed of the texel jitter", min=0, max=2**32 - 1)
@@ -58,7 +61,17 @@ class AlbedoParams:
         if self.size & (self.size - 1):
             raise UsdFaceError(f"--size {self.size} is not a power of two (use {1 << (self.size.bit_length() - 1)} "
                                f"or {1 << self.size.bit_length()})")
+        if self.light_rays % LIGHT_RAY_STRIDE:
+            lo = self.light_rays // LIGHT_RAY_STRIDE * LIGHT_RAY_STRIDE
+            raise UsdFaceError(f"--light-rays {self.light_rays} is not a multiple of {LIGHT_RAY_STRIDE} (the 2 x 2 "
+                               f"texel interleave shares them in quarters; use {lo} or {lo + LIGHT_RAY_STRIDE})")
         self.times()
+
+    def shadow_points(self) -> int:
+        """The light points a texel's shadow rays test per light: ``light_rays``, at least ``samples`` (each
+        sample tests one), rounded up to a multiple of the interleave (:data:`usdface.albedo.reverse.STRIDE`)."""
+        n = max(self.light_rays, self.samples)
+        return -(-n // LIGHT_RAY_STRIDE) * LIGHT_RAY_STRIDE
 
     def times(self):
         from usdface.errors import UsdFaceError
@@ -267,10 +280,13 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     t0 = time.perf_counter()
     data = load_inputs(inputs, seed=params.seed, bracket_times=params.times(), smoothness=params.smoothness)
     photos, cal, notes = data["photos"], data["calibration"], data["notes"]
+    if params.shadow_points() != params.light_rays:
+        notes.append(f"--light-rays {params.light_rays} raised to {params.shadow_points()}: every one of the "
+                     f"--samples {params.samples} tests a light point of its own")
     t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
                                  data["occluders"], size=params.size, gains=cal.gains, n_samples=params.samples,
-                                 light_rays=params.light_rays, c=params.c, p=params.p, seed=params.seed)
+                                 light_rays=params.shadow_points(), c=params.c, p=params.p, seed=params.seed)
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():
         raise UsdFaceError("no texel of the skin is usable in any photograph (check the poses, the camera and "
@@ -304,6 +320,7 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
                "seen_by_two_or_more": round(float(np.mean(seen >= 2)), 4),
                "filled": round(float(res.filled[chart].mean()), 4), "rays": int(res.rays),
                "rays_per_texel": round(res.rays / max(int(chart.sum()), 1), 2),
+               "light_points": params.shadow_points(),
                "response": "debevec-malik" if cal.response is not None else "none",
                "flat_field": cal.flat is not None, "gains": np.round(cal.gains, 6).tolist(),
                "albedo_median": np.round(np.median(res.albedo[chart & ~res.filled], axis=0), 4).tolist()}

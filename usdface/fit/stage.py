@@ -186,8 +186,8 @@ class Params:
     """Parameters of the fit stage (paper section 3.1); distances in millimetres."""
 
     level: int = param(3, "render mesh subdivision level (level 4: 106k triangles)", min=1, max=6, soft_max=4)
-    proxy_level: int = param(1, "subdivision level of the proxy mesh /Face/Skin/Proxy (purpose proxy; at most "
-                             "--level - 1)", min=0, max=5)
+    proxy_level: int | None = param(None, "subdivision level of the proxy mesh /Face/Skin/Proxy (purpose proxy; "
+                                    "below --level; default 1, 0 with --level 1)", min=0, max=5)
     frame: str = param("head", "output coordinates: head (the base mesh's head frame: origin between the eyes, "
                        "Y up, looking down +Z) or scan (the scanner's)", choices=FRAMES)
     units: str = param("", "units of the scan (mm, cm, dm, m, in; default: from the file, else mm)",
@@ -210,6 +210,18 @@ class Params:
     max_landmark_error: float = param(25.0, "largest landmark residual after the initial similarity before the "
                                       "landmarks are called wrong", units="mm", min=0.0, min_open=True)
     verbose: bool = param(False, "print every iteration", flag="--verbose", cli=True)
+
+    def check(self):
+        from usdface.errors import UsdFaceError
+
+        if self.proxy_level is not None and self.proxy_level >= self.level:
+            raise UsdFaceError(f"--proxy-level {self.proxy_level} is not below --level {self.level}: the proxy is a "
+                               f"coarser mesh than the render mesh (use "
+                               + ("0)" if self.level == 1 else f"0 to {self.level - 1})"))
+
+    def proxy(self) -> int:
+        """The proxy mesh's subdivision level: ``proxy_level``, by default 1 (0 when the render level is 1)."""
+        return min(1, self.level - 1) if self.proxy_level is None else self.proxy_level
 
     def schedule(self):
         """The :class:`usdface.fit.fitting.Schedule` these parameters describe."""
@@ -358,7 +370,7 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
         "direction_source": direction_source,
         "render_vertices": int(fine.n_vertices),
         "render_faces": int(len(fine.faces)),
-        "proxy_level": min(params.proxy_level, params.level - 1),
+        "proxy_level": params.proxy(),
         "frame": params.frame,
         # Row-major 4x4, column vectors: head = M @ scan (scan in millimetres, after the units change).
         "scan_to_head": [float(x) for x in scan_to_head.ravel()],
@@ -369,7 +381,7 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
                        primvars={"displacement": disp, "fitError": fit_error,
                                  "displacementValid": valid.astype(np.float32)},
                        normals_fine=vertex_normals(displaced, fine.faces), display_color=error_colors(fit_error),
-                       proxy_level=min(params.proxy_level, params.level - 1))
+                       proxy_level=params.proxy())
     metrics["history"] = {f"{h['iteration']:02d}": {k: v for k, v in h.items() if k != "iteration"}
                           for h in result.history}
     write_convergence_plot(result.history, output.temp("plot"))

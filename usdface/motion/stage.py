@@ -215,7 +215,9 @@ def _meshes(proxy):
     return None if proxy is None else (usdstage.RENDER, usdstage.PROXY)
 
 
-def _keep(times, params: MotionParams, source):
+def _keep(times, params: MotionParams, source, notes: list):
+    """Which of the take's ``times`` the --frames range keeps; a range reaching past the take is cut to it,
+    with a note (``0:3`` of a take that starts at 1 means its first frames; ``0:99999`` all of it)."""
     from usdface.errors import UsdFaceError
 
     shown = params.frames if len(params.frames) <= 40 else params.frames[:37] + "..."
@@ -223,6 +225,11 @@ def _keep(times, params: MotionParams, source):
     keep = np.ones(len(times), bool) if span is None else (times >= span[0]) & (times <= span[1])
     if not keep.any():
         raise UsdFaceError(f"--frames {shown!r} holds none of the take's frames ({times[0]:g}:{times[-1]:g})", source)
+    slack = 0.5 * float(np.median(np.diff(times))) if len(times) > 1 else 1e-6
+    if span is not None and (span[0] < times[0] - slack or span[1] > times[-1] + slack):
+        kept = times[keep]
+        notes.append(f"--frames {shown} reaches beyond the take ({times[0]:g}:{times[-1]:g}): wrote its frames "
+                     f"{kept[0]:g}:{kept[-1]:g}")
     return keep
 
 
@@ -248,7 +255,8 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     """The gaze layer's lid angles on the rest skin (no markers)."""
     points, faces, weights, poses, angles, fps = _read(inputs["eyes"], inputs["gaze"])
     times = angles[("left", "Upper")][0]
-    keep = _keep(times, params, inputs["gaze"])
+    notes: list[str] = []
+    keep = _keep(times, params, inputs["gaze"], notes)
     first = int(np.flatnonzero(keep)[0])
     times = times[keep]
     moving = _lid_vertices(points, weights, poses)
@@ -280,7 +288,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     output.log(f"motion: lids of {metrics['lid_vertices']} vertices over {len(times)} frames"
                + (f" ({n_clips} value clips)" if n_clips else "") + "; lowest clearance "
                f"from the eyeballs {metrics['lowest_lid_clearance_mm']:.3f} mm")
-    return StageResult(layer=layer, metrics=metrics)
+    return StageResult(layer=layer, metrics=metrics, notes=notes)
 
 
 def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) -> StageResult:
@@ -308,7 +316,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     rest = _read_rest(inputs["face"])
     points, faces = rest["points"], rest["faces"]
     times = take.first_frame + np.arange(take.n_frames, dtype=np.float64)
-    keep = _keep(times, params, markers)
+    keep = _keep(times, params, markers, notes)
     rest_frame = params.rest_frame if params.rest_frame >= 0 else (mmap.rest_frame or 0)
     if rest_frame >= take.n_frames:
         raise UsdFaceError(f"--rest-frame {rest_frame}: the take has {take.n_frames} frames", markers)

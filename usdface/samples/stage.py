@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.errors import UsdFaceError
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 
@@ -83,9 +84,14 @@ class CaptureSampleParams:
     stills: int = param(15, "still photographs on the rotating chair (0: none)", min=0, max=60)
     stills_width: int = param(1600, "still photograph width", units="px", min=64, max=8192, soft_max=4096)
     stills_height: int = param(1200, "still photograph height", units="px", min=64, max=8192, soft_max=4096)
-    clicks: int = param(1, "frames with clicked landmarks (clicks.json)", min=1, max=10)
+    clicks: int = param(1, "frames with clicked landmarks (clicks.json; at most --frames)", min=1, max=10)
     occlusions: bool = param(True, "hands passing in front of the hat")
     motion_blur: bool = param(False, "average sub-frame renders over the open shutter")
+
+    def check(self):
+        if self.clicks > self.frames:
+            raise UsdFaceError(f"--clicks {self.clicks} is more than the video's --frames {self.frames}: landmarks "
+                               f"are clicked in frames of the video")
 
 
 def _capture_products(out, params) -> dict:
@@ -259,7 +265,21 @@ class AlbedoSampleParams:
                          max=9)
     board_photos: int = param(14, "photographs of the ChArUco board (resources/capture/board.json) with the same "
                               "camera, for `usdface calibrate` (0: none)", min=0, max=60)
-    clicks: int = param(2, "photographs with clicked landmarks (clicks.json)", min=1, max=10)
+    clicks: int | None = param(None, "photographs with clicked landmarks (clicks.json; at most --photos; default 2, "
+                               "1 with --photos 1)", min=1, max=10)
+
+    def check(self):
+        size = self.texture_size
+        if size & (size - 1):
+            raise UsdFaceError(f"--texture-size {size} is not a power of two (use {1 << (size.bit_length() - 1)} "
+                               f"or {1 << size.bit_length()})")
+        if self.clicks is not None and self.clicks > self.photos:
+            raise UsdFaceError(f"--clicks {self.clicks} is more than --photos {self.photos}: landmarks are clicked "
+                               f"in the photographs")
+
+    def clicked(self) -> int:
+        """How many photographs have clicked landmarks: ``clicks``, by default 2 (1 of a single photograph)."""
+        return min(2, self.photos) if self.clicks is None else self.clicks
 
 
 def _albedo_products(out, params) -> dict:
@@ -281,15 +301,12 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
 
     import numpy as np
 
-    from usdface.errors import UsdFaceError
     from usdface.io.capture import write_json
     from usdface.io.image import write_exr, write_jpeg
     from usdface.io.lights import write_lights
     from usdface.samples import capture, photos
 
     size = int(params.texture_size)
-    if size & (size - 1):
-        raise UsdFaceError(f"texture_size must be a power of two, got {size}")
     photos.skin_arrays(inputs["face"])  # checks the asset (skin, st) before any rendering
     sim = photos.simulate_photos(inputs["face"], params.seed, params.photos, (params.width, params.height),
                                  texture_size=size, spp=params.spp, bracket=params.bracket, log=output.log)
@@ -318,7 +335,7 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     truth = {"head_to_cam": sim["head_to_cam"], "hat_to_head": sim["hat_to_head"], "hat": sim["hat"],
              "camera": sim["camera"], "subject": subject, "events": [],
              "occluded": np.zeros(len(sim["head_to_cam"]), bool)}
-    frames = capture.click_frames(truth, min(params.clicks, params.photos))
+    frames = capture.click_frames(truth, params.clicked())
     clicks = capture.click_features(truth, frames, np.random.default_rng(np.random.SeedSequence([params.seed, 0xC11])))
     for entry in clicks["frames"]:
         entry["file"] = names[entry.pop("frame")]
