@@ -400,13 +400,16 @@ def test_a_build_that_commits_nothing_leaves_no_folder(tmp_path, capsys, monkeyp
     recipe.write_text('[stages.material]\noutput = "m/material.usda"\n\n'
                       '[stages.camera]\noutput = "c/camera.usda"\ninputs = { camera = "camera.json" }\n')
     if failure == "an interrupt":
-        real = pipeline.run_stage
+        import importlib
+
+        builder = importlib.import_module("usdface.pipeline.build")  # the module (pipeline.build is the function)
+        real = builder.run_stage
 
         def interrupted(stage, *a, **k):
             if getattr(stage, "name", stage) == "camera":
                 raise KeyboardInterrupt
             return real(stage, *a, **k)
-        monkeypatch.setattr(pipeline, "run_stage", interrupted)
+        monkeypatch.setattr(builder, "run_stage", interrupted)
     out = tmp_path / "new" / "build"
     with pytest.raises((UsdFaceError, KeyboardInterrupt)):
         pipeline.build(recipe, out, ["material.output=m/material.usda"], only=["camera"], log=lambda m: None)

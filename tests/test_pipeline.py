@@ -552,11 +552,11 @@ def test_a_run_killed_mid_commit_of_run_time_products_is_finished_by_the_next(tm
 def test_a_product_pattern_expands_to_every_matching_product_in_name_order(tmp_path):
     r = pipeline.load_recipe(f"{REPO}/pipelines/sample.toml", ["capture.board_photos=3"])
     outputs = {s.id: tmp_path / s.output for s in r.steps}
-    got = pipeline._resolve_refs("@capture.board_*", outputs, r.steps)
+    got = pipeline.resolve_refs("@capture.board_*", outputs, r.steps)
     assert [pathlib.Path(p).name for p in got] == ["view_00.jpg", "view_01.jpg", "view_02.jpg"]
-    assert pipeline._resolve_refs("@capture.board", outputs, r.steps) == [str(tmp_path / "capture" / "board.json")]
+    assert pipeline.resolve_refs("@capture.board", outputs, r.steps) == [str(tmp_path / "capture" / "board.json")]
     with pytest.raises(UsdFaceError, match=r"@capture.nothing_\*: no product of stage capture-sample matches"):
-        pipeline._resolve_refs("@capture.nothing_*", outputs, r.steps)
+        pipeline.resolve_refs("@capture.nothing_*", outputs, r.steps)
 
 
 def test_a_shared_temporary_folder_is_never_an_outer_workspace(tmp_path):
@@ -612,3 +612,19 @@ def test_a_failed_run_removes_the_product_folders_it_made(tmp_path):
     assert (tmp_path / "x.textures" / "deep") in made  # the runner had made it for the stage
     assert not (tmp_path / "x.textures").exists()
     assert keep.is_dir() and (keep / "mine.txt").is_file() and len(list(keep.iterdir())) == 1
+
+
+@pytest.mark.parametrize("value, options, want", [
+    ("1:3", {}, (1.0, 3.0, 1.0)), ((2, 5), {}, (2.0, 5.0, 1.0)), ("-1e3:-5", {}, (-1000.0, -5.0, 1.0)),
+    ("1:2:0.5", {"step": True}, (1.0, 2.0, 0.5)), ("4", {"single": True}, (4.0, 4.0, 1.0)),
+    ("1:2:0.5", {}, "use A:B"), ("4", {}, "use A:B"), ("1-3", {"step": True, "single": True}, "(numbers)"),
+    ("nan:1", {}, "must be finite"), ("1:inf", {}, "must be finite"), ("3:1", {}, "runs backwards"),
+    ("1:2:0", {"step": True}, "STEP must be > 0"), ("1:2:3:4", {"step": True}, "use A:B or A:B:STEP"),
+])
+def test_one_frame_range_parser(value, options, want):
+    """contract.parse_range is every command's frame-range reader (render, preview, gaze, motion)."""
+    if isinstance(want, tuple):
+        assert contract.parse_range(value, **options) == want
+    else:
+        with pytest.raises(UsdFaceError, match=want.replace("(", r"\(").replace(")", r"\)")):
+            contract.parse_range(value, **options)

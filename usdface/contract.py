@@ -244,13 +244,48 @@ def _field_type(params_type, f: dataclasses.Field):
     return hints.get(f.name, type(f.default))
 
 
-def _fmt(value) -> str:
+def shown(value) -> str:
+    """``value`` as an error message shows it: floats in ``%g``, tuples space-separated, at most 60
+    characters."""
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, (tuple, list)):
-        return " ".join(_fmt(v) for v in value)
+        return " ".join(shown(v) for v in value)
     text = str(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def parse_range(value, flag: str = "--frames", *, step: bool = False, single: bool = False
+                ) -> tuple[float, float, float]:
+    """A frame range as typed, ``"A:B"`` (inclusive), with ``step`` also ``"A:B:STEP"``, with ``single``
+    also ``"A"`` (a one-frame range), or an (A, B[, STEP]) sequence -> ``(first, last, step)``.
+
+    The one parser of every frame-range option (``render``/``preview`` ``--frames``, ``gaze``'s and
+    ``motion``'s): the numbers are finite, ``first <= last``, ``step > 0`` (1 when not given).
+
+    Raises
+    ------
+    UsdFaceError
+        Naming ``flag`` and the value as typed.
+    """
+    text = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:37]}..."
+    forms = "A:B" + (" or A:B:STEP" if step else "") + (" or A" if single else "")
+    items = list(value) if isinstance(value, (tuple, list)) else str(value).split(":")
+    if len(items) not in ((1, 2, 3) if step and single else (2, 3) if step else (1, 2) if single else (2,)):
+        raise UsdFaceError(f"{flag} {text}: use {forms}")
+    try:
+        parts = [float(x) for x in items]
+    except (TypeError, ValueError):
+        raise UsdFaceError(f"{flag} {text}: use {forms} (numbers)") from None
+    if not all(math.isfinite(v) for v in parts):
+        raise UsdFaceError(f"{flag} {text}: the numbers must be finite")
+    first, last = parts[0], parts[1] if len(parts) > 1 else parts[0]
+    every = parts[2] if len(parts) == 3 else 1.0
+    if last < first:
+        raise UsdFaceError(f"{flag} {text}: the range runs backwards (need A <= B)")
+    if every <= 0:
+        raise UsdFaceError(f"{flag} {text}: STEP must be > 0")
+    return first, last, every
 
 
 def coerce_param(params_type, name: str, value, where: str = ""):
@@ -262,7 +297,7 @@ def coerce_param(params_type, name: str, value, where: str = ""):
     fields = {f.name: f for f in param_fields(params_type)}
     if name not in fields:
         known = f"known: {', '.join(sorted(fields))}" if fields else "this stage has no parameters"
-        raise UsdFaceError(f"{where}unknown parameter {_fmt(name)!r} ({known})")
+        raise UsdFaceError(f"{where}unknown parameter {shown(name)!r} ({known})")
     f = fields[name]
     meta = f.metadata
     # on the command line (where "--") the option as the user typed it (--texture-size, not --texture_size)
@@ -274,7 +309,7 @@ def coerce_param(params_type, name: str, value, where: str = ""):
         if isinstance(value, str):
             value = value.replace(",", " ").split()
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise UsdFaceError(f"{label} needs {len(args)} values, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} needs {len(args)} values, got {shown(value)!r}")
         return tuple(_scalar(a, v, label, meta) for a, v in zip(args, value))
     if origin is typing.Union or (origin is not None and type(None) in typing.get_args(ftype)):
         args = [a for a in typing.get_args(ftype) if a is not type(None)]
@@ -291,11 +326,11 @@ def _scalar(t, value, label: str, meta):
         elif isinstance(value, str) and value.lower() in ("true", "yes", "1", "on", "false", "no", "0", "off"):
             out = value.lower() in ("true", "yes", "1", "on")
         else:
-            raise UsdFaceError(f"{label} must be true or false, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} must be true or false, got {shown(value)!r}")
         return out
     if t is int:
         if isinstance(value, bool):
-            raise UsdFaceError(f"{label} must be an integer, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} must be an integer, got {shown(value)!r}")
         try:
             if isinstance(value, float):
                 if not value.is_integer():
@@ -303,19 +338,19 @@ def _scalar(t, value, label: str, meta):
                 value = int(value)
             out = int(str(value).strip()) if isinstance(value, str) else int(value)
         except (TypeError, ValueError, OverflowError):
-            raise UsdFaceError(f"{label} must be an integer, got {_fmt(value)!r}") from None
+            raise UsdFaceError(f"{label} must be an integer, got {shown(value)!r}") from None
     elif t is float:
         if isinstance(value, bool):
-            raise UsdFaceError(f"{label} must be a number, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} must be a number, got {shown(value)!r}")
         try:
             out = float(value)
         except (TypeError, ValueError, OverflowError):
-            raise UsdFaceError(f"{label} must be a number, got {_fmt(value)!r}") from None
+            raise UsdFaceError(f"{label} must be a number, got {shown(value)!r}") from None
         if meta.get("finite", True) and not math.isfinite(out):
-            raise UsdFaceError(f"{label} must be a finite number, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} must be a finite number, got {shown(value)!r}")
     elif t is str:
         if not isinstance(value, str):
-            raise UsdFaceError(f"{label} must be a string, got {_fmt(value)!r}")
+            raise UsdFaceError(f"{label} must be a string, got {shown(value)!r}")
         out = value
         if len(out) > 4096 or "\n" in out or "\x00" in out:
             raise UsdFaceError(f"{label} must be one short line of text")
@@ -325,17 +360,17 @@ def _scalar(t, value, label: str, meta):
     if choices is not None and out not in choices:
         named = ", ".join(str(c) for c in choices if c != "")
         empty = " (or empty: the default)" if "" in choices else ""
-        raise UsdFaceError(f"{label} must be one of {named}{empty}, got {_fmt(out)!r}")
+        raise UsdFaceError(f"{label} must be one of {named}{empty}, got {shown(out)!r}")
     lo, hi = meta.get("min"), meta.get("max")
     if lo is not None and (out < lo or (meta.get("min_open") and out == lo)):
         rel = ">" if meta.get("min_open") else ">="
-        raise UsdFaceError(f"{label} must be {rel} {_fmt(lo)}, got {_fmt(out)}")
+        raise UsdFaceError(f"{label} must be {rel} {shown(lo)}, got {shown(out)}")
     if hi is not None and out > hi:
-        raise UsdFaceError(f"{label} must be <= {_fmt(hi)}, got {_fmt(out)}")
+        raise UsdFaceError(f"{label} must be <= {shown(hi)}, got {shown(out)}")
     soft = meta.get("soft_max")
     if soft is not None and out > soft and os.environ.get(ALLOW_LARGE_ENV) != "1":
-        raise UsdFaceError(f"{label} = {_fmt(out)} is over the size limit {_fmt(soft)} (set {ALLOW_LARGE_ENV}=1 to "
-                           f"allow up to {_fmt(hi)})")
+        raise UsdFaceError(f"{label} = {shown(out)} is over the size limit {shown(soft)} (set {ALLOW_LARGE_ENV}=1 to "
+                           f"allow up to {shown(hi)})")
     return out
 
 

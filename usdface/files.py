@@ -17,6 +17,11 @@ from collections.abc import Iterable
 
 from usdface.errors import UsdFaceError
 
+#: The suffixes of USD layers usdface reads and writes (a usdz package is read by the commands that
+#: render or package an asset: :data:`USD_READ_SUFFIXES`).
+USD_SUFFIXES = (".usda", ".usdc", ".usd")
+USD_READ_SUFFIXES = (*USD_SUFFIXES, ".usdz")
+
 
 def resource_path(*parts: str) -> pathlib.Path:
     """Path of a data file shipped in the package, below ``usdface/resources/``.

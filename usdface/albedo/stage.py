@@ -27,8 +27,8 @@ import pathlib
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".exr")
 MAX_SIZE = 16384
 #: The reverse map's interleave of light points over 2 x 2 texels (usdface.albedo.reverse.STRIDE, kept here

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 from usdface.errors import UsdFaceError
+from usdface.files import USD_SUFFIXES
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".exr")
 DEFAULT_BOARD = "resource:capture/board.json"
@@ -245,12 +246,11 @@ CAMERA = Stage(
     name="camera", help="a calibrated camera.json as a UsdGeomCamera layer (/Capture/Camera; distortion stays in the "
                         "JSON)",
     params=CameraParams, inputs={"camera": Input("calibrated camera (camera.json)", (".json",), positional=True)},
-    output="camera.usda", suffixes=(".usda", ".usdc", ".usd"), run=_run_camera)
+    output="camera.usda", suffixes=USD_SUFFIXES, run=_run_camera)
 
 
 # ---- tracking
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 #: The default hat's targets (the hat stage's products, one PNG each).
 HAT_TARGETS = ("front", "front_left", "left", "right", "front_right", "top")
 

@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 
 
 @dataclass

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 SIDES = (("left", "Left"), ("right", "Right"))
 EYES_PATH = "/Face/Eyes"
 LID_UPPER = "usdface:lidUpper"
@@ -252,18 +252,13 @@ class GazeParams:
 
     def range(self) -> tuple[float, float]:
         """(first, last) time code of the take, checked."""
+        from usdface.contract import parse_range
         from usdface.errors import UsdFaceError
 
         shown = self.frames if len(self.frames) <= 40 else self.frames[:37] + "..."
-        parts = self.frames.split(":")
-        try:
-            a, b = (float(parts[0]), float(parts[1])) if len(parts) == 2 else (None, None)
-        except ValueError:
-            a = b = None
-        if a is None or not (np.isfinite(a) and np.isfinite(b)):
-            raise UsdFaceError(f"--frames {shown!r}: use A:B (finite numbers)")
-        if b <= a:
-            raise UsdFaceError(f"--frames {shown!r}: the range runs backwards or is empty (need A < B)")
+        a, b, _ = parse_range(self.frames)
+        if b == a:
+            raise UsdFaceError(f"--frames {shown!r}: the range is empty (need A < B)")
         if (b - a) / self.fps > 4 * 3600:
             raise UsdFaceError(f"--frames {shown!r} at {self.fps:g} fps is over four hours")
         return a, b

@@ -22,6 +22,7 @@ import numpy as np
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 from usdface.errors import UsdFaceError
+from usdface.files import USD_SUFFIXES
 
 
 def check_overlap(scan_points, landmarks: dict, scan_path, landmarks_path):
@@ -411,7 +412,7 @@ STAGE = Stage(
     params=Params,
     inputs={"scan": Input("range scan (.ply or .obj)", (".ply", ".obj"), positional=True),
             "landmarks": Input("named landmarks on the scan (JSON)", (".json",)),
-            "base": Input("base mesh layer (default: the shipped one)", (".usda", ".usdc", ".usd"),
+            "base": Input("base mesh layer (default: the shipped one)", USD_SUFFIXES,
                           default="resource:base.usda")},
-    output="geometry.usdc", suffixes=(".usda", ".usdc", ".usd"), run=run,
+    output="geometry.usdc", suffixes=USD_SUFFIXES, run=run,
     products=lambda out, params: {"plot": out.with_name(out.stem + ".convergence.png")})

@@ -616,7 +616,6 @@ def _sector_masks(c, m_sid, m_i, m_nb, sec_vertex, k):
     centre2 = -(2.0 * l0 + np.where(kk >= 2, S, 0.0))
     # along weights: v_0 - v_k
     w1 = np.where(m_i == 0, 1.0, np.where(m_i == kk, -1.0, 0.0))
-    centre1 = np.zeros_like(w1)
     # corners with k <= 2: t1 = v_0 - c, t2 = v_k - c
     small = is_corner & (kk <= 2)
     w1 = np.where(small, (m_i == 0).astype(float), w1)

@@ -309,7 +309,9 @@ class Hat:
 
 # --------------------------------------------------------------------------- reading
 
-def _load_json(path, kind: str) -> dict:
+def load_json(path, kind: str) -> dict:
+    """A usdface JSON file of ``kind`` (``board``, ``camera``, ``lights``...): read with the bounded reader
+    (:func:`usdface.io.common.read_json`), refused when its ``usdface`` tag names another kind."""
     data = read_json(path, kind, MAX_JSON_BYTES)
     tag = data.get("usdface")
     if tag is not None and tag != kind:
@@ -375,12 +377,12 @@ def board_from_dict(data: dict, path=None, where: str = "", dictionary: str | No
 
 def read_board(path: str | os.PathLike) -> Board:
     """Read a ``board.json`` (module docstring)."""
-    return board_from_dict(_load_json(path, "board"), path)
+    return board_from_dict(load_json(path, "board"), path)
 
 
 def read_camera(path: str | os.PathLike) -> Camera:
     """Read a ``camera.json`` (module docstring); every field checked."""
-    return read_camera_dict(_load_json(path, "camera"), path)
+    return read_camera_dict(load_json(path, "camera"), path)
 
 
 def read_camera_dict(data: dict, path=None) -> Camera:
@@ -428,7 +430,7 @@ def read_camera_dict(data: dict, path=None) -> Camera:
 
 def read_hat(path: str | os.PathLike) -> Hat:
     """Read a ``hat.json`` (module docstring): unique names, disjoint ids, rigid ``to_hat`` poses."""
-    data = _load_json(path, "hat")
+    data = load_json(path, "hat")
     return hat_from_dict(data, path)
 
 
@@ -512,7 +514,7 @@ def read_clicks(path: str | os.PathLike) -> list[dict]:
     -------
     list of dict(key=("frame", int) or ("file", str), names=list of str, uv=(n, 2) float array)
     """
-    data = _load_json(path, "clicks")
+    data = load_json(path, "clicks")
     units = data.get("units", "px")
     if units not in ("px", "pixels"):
         raise UsdFaceError(f"'units' must be \"px\" (clicked pixel positions), found {str(units)[:20]!r}", path)
@@ -545,7 +547,7 @@ def read_head_pose(path: str | os.PathLike) -> dict:
 
     Returns dict(key=("frame", int) or ("file", str), head_to_camera=(4, 4) float array).
     """
-    data = _load_json(path, "head_pose")
+    data = load_json(path, "head_pose")
     key = _frame_key(data, path, "")
     try:
         m = np.array(data.get("head_to_camera"), dtype=np.float64)

@@ -189,7 +189,7 @@ def orient(image: np.ndarray, orientation: int) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def _quiet_stderr():
+def quiet_stderr():
     """Silence the C libraries' own prints to file descriptor 2 (libpng's "libpng error: ...") meanwhile."""
     try:
         fd = os.dup(2)
@@ -214,7 +214,7 @@ def _open_photo(path):
     p = pathlib.Path(path)
     if not p.is_file():
         raise UsdFaceError("no such photograph", path)
-    with _quiet_stderr():
+    with quiet_stderr():
         inp = oiio.ImageInput.open(os.fspath(p))
     if inp is None:
         msg = oiio.geterror().strip().splitlines()
@@ -233,7 +233,7 @@ def _read_pixels(inp, spec, nch: int, fmt, path) -> np.ndarray:
     import OpenImageIO as oiio
 
     try:
-        with _quiet_stderr():  # libpng prints its own complaint about a truncated file; OIIO's error says it too
+        with quiet_stderr():  # libpng prints its own complaint about a truncated file; OIIO's error says it too
             data = inp.read_image(0, 0, 0, nch, fmt)
         err = inp.geterror().strip()
     finally:

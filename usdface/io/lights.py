@@ -328,9 +328,9 @@ def rig_from_dict(data: dict, path=None) -> Rig:
 
 def read_lights(path: str | os.PathLike) -> Rig:
     """Read and check ``lights.json`` (one-line UsdFaceError naming the file and the field)."""
-    from usdface.io.capture import _load_json
+    from usdface.io.capture import load_json
 
-    return rig_from_dict(_load_json(path, "lights"), path)
+    return rig_from_dict(load_json(path, "lights"), path)
 
 
 def write_lights(rig: Rig, path: str | os.PathLike) -> pathlib.Path:

@@ -60,12 +60,12 @@ def read_gray(path) -> np.ndarray:
     import cv2
 
     from usdface.files import read_bytes
-    from usdface.io.image import _quiet_stderr, read_photo_gray
+    from usdface.io.image import quiet_stderr, read_photo_gray
 
     if str(path).lower().endswith(".exr"):
         return read_photo_gray(path)
     data = np.frombuffer(read_bytes(path, 1 << 30), np.uint8)
-    with _quiet_stderr():  # libpng prints its own line about a truncated file; the error below says it
+    with quiet_stderr():  # libpng prints its own line about a truncated file; the error below says it
         img = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR) if data.size else None
     if img is None:
         raise UsdFaceError("cannot read the image (corrupt or not an image)", path)

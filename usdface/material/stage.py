@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from usdface.contract import Output, Stage, StageResult, param
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 
 
 @dataclass

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 MARKER_SUFFIXES = (".c3d", ".trc", ".csv")
 SIDES = (("left", "Left"), ("right", "Right"))
 #: Frames held in memory at once while the samples are computed.
@@ -57,17 +57,11 @@ class MotionParams:
 
     def range(self):
         """(first, last) time codes asked for, or None for the whole take; checked."""
-        from usdface.errors import UsdFaceError
+        from usdface.contract import parse_range
 
         if not self.frames:
             return None
-        shown = self.frames if len(self.frames) <= 40 else self.frames[:37] + "..."
-        try:
-            a, b = (float(x) for x in self.frames.split(":"))
-        except ValueError:
-            raise UsdFaceError(f"--frames {shown!r}: use A:B") from None
-        if not (np.isfinite(a) and np.isfinite(b) and a <= b):
-            raise UsdFaceError(f"--frames {shown!r}: need finite A <= B")
+        a, b, _ = parse_range(self.frames)
         return a, b
 
     def check(self):

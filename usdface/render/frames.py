@@ -19,32 +19,18 @@ from usdface.errors import UsdFaceError
 
 
 def parse_frames(frames, max_frames: int = 100_000) -> list[float]:
-    """``"A:B"`` (inclusive, step 1), ``"A:B:S"``, ``"A"``, or an (A, B) pair -> list of time codes.
+    """``"A:B"`` (inclusive, step 1), ``"A:B:S"``, ``"A"``, or an (A, B) pair -> list of time codes
+    (:func:`usdface.contract.parse_range`).
 
-    Every number must be finite and the range at most ``max_frames`` long; both are checked
-    before the list is built (``1:1e9`` is an error, not a billion-element list).
+    The range is at most ``max_frames`` long, checked before the list is built (``1:1e9`` is an error,
+    not a billion-element list).
     """
-    text = f"{frames!r}" if len(repr(frames)) <= 40 else f"{repr(frames)[:37]}..."
-    if isinstance(frames, (tuple, list)):
-        items = list(frames)
-    else:
-        items = str(frames).split(":")
-    try:
-        parts = [float(x) for x in items]
-    except (TypeError, ValueError):
-        raise UsdFaceError(f"--frames {text}: use A:B or A:B:STEP (numbers)") from None
-    if not all(math.isfinite(p) for p in parts):
-        raise UsdFaceError(f"--frames {text}: the numbers must be finite")
-    if len(parts) == 1:
-        return parts
-    if len(parts) not in (2, 3):
-        raise UsdFaceError(f"--frames {text}: use A:B or A:B:STEP")
-    a, b = parts[:2]
-    step = parts[2] if len(parts) == 3 else 1.0
-    if step <= 0 or b < a:
-        raise UsdFaceError(f"--frames {text}: need A <= B and STEP > 0")
+    from usdface.contract import parse_range
+
+    a, b, step = parse_range(frames, step=True, single=True)
     count = math.floor((b - a) / step + 1e-9) + 1
     if count > max_frames:
+        text = f"{frames!r}" if len(repr(frames)) <= 40 else f"{repr(frames)[:37]}..."
         raise UsdFaceError(f"--frames {text}: {count:.0f} frames, more than the limit of {max_frames}")
     return [a + i * step for i in range(int(count))]
 

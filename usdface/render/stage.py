@@ -16,8 +16,8 @@ import pathlib
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.files import USD_READ_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
 #: Size limits against typing mistakes (--spp 1000000000) that would run for days or fail deep inside
 #: Mitsuba; USDFACE_ALLOW_LARGE=1 lifts them (usdface.contract.param's soft_max). The image's memory is
 #: bounded too: width * height at most USDFACE_MAX_PIXELS (default 2**25 pixels, about 2 GiB of film at
@@ -46,8 +46,8 @@ def _run_shot(inputs: dict, output: Output, params: ShotParams) -> StageResult:
 SHOT = Stage(
     name="shot", help="a shot layer: the asset + a framing camera + portrait lighting",
     params=ShotParams,
-    inputs={"asset": Input("the asset to frame (e.g. face.usda)", USD_SUFFIXES, positional=True)},
-    output="shot.usda", suffixes=USD_SUFFIXES, run=_run_shot)
+    inputs={"asset": Input("the asset to frame (e.g. face.usda)", USD_READ_SUFFIXES, positional=True)},
+    output="shot.usda", suffixes=USD_READ_SUFFIXES, run=_run_shot)
 
 
 @dataclass
@@ -76,13 +76,13 @@ class RenderParams:
 
         if self.time is not None and self.frames:
             raise UsdFaceError("give either --time or --frames, not both")
-        from usdface.contract import _fmt
+        from usdface.contract import shown
 
         if self.workers and self.scheduler:
-            raise UsdFaceError(f"give either --workers {self.workers} or --scheduler {_fmt(self.scheduler)}, "
+            raise UsdFaceError(f"give either --workers {self.workers} or --scheduler {shown(self.scheduler)}, "
                                "not both")
         if self.scheduler and ("://" not in self.scheduler and ":" not in self.scheduler):
-            raise UsdFaceError(f"--scheduler {_fmt(repr(self.scheduler))}: give the scheduler's address, e.g. "
+            raise UsdFaceError(f"--scheduler {shown(repr(self.scheduler))}: give the scheduler's address, e.g. "
                                "tcp://host:8786")
         w, h = self.resolution
         if (w == 0) != (h == 0):
@@ -271,7 +271,7 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
 RENDER = Stage(
     name="render", help="path-trace a composed stage with Mitsuba (Lafortune skin): linear EXR + sRGB PNG",
     params=RenderParams,
-    inputs={"stage": Input("the composed stage to render (a shot layer)", USD_SUFFIXES, positional=True)},
+    inputs={"stage": Input("the composed stage to render (a shot layer)", USD_READ_SUFFIXES, positional=True)},
     output="frame.exr", suffixes=(".exr", ".png"), run=_run_render, products=_render_products,
     validate_layer=False)
 
@@ -324,5 +324,5 @@ def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageRe
 PREVIEW = Stage(
     name="preview", help="fast raster preview (pyrender, EGL); a contact sheet for frame ranges",
     params=PreviewParams,
-    inputs={"stage": Input("the stage to preview", USD_SUFFIXES, positional=True)},
+    inputs={"stage": Input("the stage to preview", USD_READ_SUFFIXES, positional=True)},
     output="preview.png", suffixes=(".png",), run=_run_preview, validate_layer=False)

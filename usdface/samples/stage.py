@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 from usdface.errors import UsdFaceError
+from usdface.files import USD_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
 
 
 @dataclass

@@ -24,7 +24,6 @@ from usdface import files
 from usdface.errors import UsdFaceError
 
 #: Suffixes USD opens as layers (a dependency with one of them is walked in turn).
-LAYER_SUFFIXES = (".usda", ".usdc", ".usd")
 
 #: The most layers one walk follows: far beyond any asset (a build has about ten), a bound on hostile input.
 MAX_LAYERS = 10_000
@@ -60,7 +59,7 @@ def real(path) -> pathlib.Path:
 
 
 def is_layer(path) -> bool:
-    return pathlib.PurePath(os.fspath(path)).suffix.lower() in LAYER_SUFFIXES
+    return pathlib.PurePath(os.fspath(path)).suffix.lower() in files.USD_SUFFIXES
 
 
 def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:

@@ -226,11 +226,11 @@ def authored_value(attr, time=None, source: str | os.PathLike | None = None):
         raise UsdFaceError(f"cannot read {attr.GetPath()}: {reading.tf_detail(exc)}", source) from None
     if value is None:
         return None
-    expected = reading._python_type(attr.GetTypeName())
+    expected = reading.python_type(attr.GetTypeName())
     if expected is None:  # a type USD does not know (an UnregisteredValue): nothing can read it
         raise UsdFaceError(f"{attr.GetPath()} has a value of unknown type {attr.GetTypeName()}", source)
     if not isinstance(value, expected):
-        raise UsdFaceError(f"{attr.GetPath()} is {reading._describe(value)}, not {attr.GetTypeName()}", source)
+        raise UsdFaceError(f"{attr.GetPath()} is {reading.describe(value)}, not {attr.GetTypeName()}", source)
     return value
 
 

@@ -53,7 +53,6 @@ ARKIT_SHADERS = frozenset({"UsdPreviewSurface", "UsdUVTexture", "UsdPrimvarReade
 #: Prefixes of usdface's own applied schemas (not core USD: the ARKit profile removes them).
 CUSTOM_SCHEMAS = ("FaceMeshAPI", "LafortuneSkinAPI", "UsdFace")
 LAYER_TYPES = frozenset({".usda", ".usdc", ".usd"})
-INPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 
 
 def _real(p) -> pathlib.Path:
@@ -329,7 +328,7 @@ def package(root, output, arkit: bool = False, log=None) -> dict:
     from pxr import Sdf
 
     root = pathlib.Path(root)
-    files.check_input_file(root, suffixes=INPUT_SUFFIXES)
+    files.check_input_file(root, suffixes=files.USD_SUFFIXES)
     output = files.check_output_file(output, suffixes=(".usdz",))
     root = _real(root)
     layers, assets = dependencies(root)

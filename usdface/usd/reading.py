@@ -134,7 +134,7 @@ def guarded(path, what: str = "cannot read as USD"):
             notes.append(clean(raw[0]) + (f" (and {len(raw) - 1} more lines)" if len(raw) > 1 else ""))
 
 
-def _python_type(type_name):
+def python_type(type_name):
     """The Python class of values of an Sdf value type (None when values cannot be checked)."""
     value = type_name.defaultValue
     if value is None or type(value).__name__ == "OpaqueValue":
@@ -155,10 +155,11 @@ def _check_value(value, expected, type_name, where, findings, when=""):
         list(value)  # each element becomes a str here: a token that is not UTF-8 fails now, not later
     if expected is None or value is None or _is_block(value) or isinstance(value, expected):
         return
-    findings.append(Finding(ERROR, where, f"value{when} is {_describe(value)}, not {type_name}", "type"))
+    findings.append(Finding(ERROR, where, f"value{when} is {describe(value)}, not {type_name}", "type"))
 
 
-def _describe(value) -> str:
+def describe(value) -> str:
+    """``value``'s type as an error message names it (``a string ('...')``, ``a float``, ``a Vec3fArray``)."""
     name = type(value).__name__
     if isinstance(value, str):
         return f"a string ({clean(repr(value), 40)})"
@@ -183,7 +184,7 @@ def read_layer(layer) -> list[Finding]:
     root = layer.pseudoRoot
     for key, expected in _LAYER_METADATA.items():
         if root.HasInfo(key) and not isinstance(root.GetInfo(key), expected):
-            findings.append(Finding(ERROR, "layer", f"{key} is {_describe(root.GetInfo(key))}", "type"))
+            findings.append(Finding(ERROR, "layer", f"{key} is {describe(root.GetInfo(key))}", "type"))
     paths = []
     layer.Traverse(Sdf.Path.absoluteRootPath, paths.append)
     for path in paths:
@@ -199,7 +200,7 @@ def read_layer(layer) -> list[Finding]:
         if not isinstance(spec, Sdf.AttributeSpec):
             continue
         type_name = spec.typeName
-        expected = _python_type(type_name)
+        expected = python_type(type_name)
         where = str(path)
         if spec.HasDefaultValue():
             _check_value(spec.default, expected, type_name, where, findings)

@@ -35,7 +35,6 @@ LOOKS = "/Face/Looks"
 #: Key of usdface's provenance dictionary in a layer's customLayerData.
 PROVENANCE_KEY = "usdface"
 
-USD_EXTENSIONS = (".usda", ".usdc", ".usd")
 
 
 def new_stage():
@@ -68,8 +67,8 @@ def set_stage_metadata(stage) -> None:
 
 def check_output_path(path: str | os.PathLike) -> pathlib.Path:
     """Check that ``path`` is a USD file name in an existing, writable folder."""
-    return files.check_output_file(path, USD_EXTENSIONS,
-                                   f"not a USD file name (use one of {', '.join(USD_EXTENSIONS)})")
+    return files.check_output_file(path, files.USD_SUFFIXES,
+                                   f"not a USD file name (use one of {', '.join(files.USD_SUFFIXES)})")
 
 
 def save_atomic(stage_or_layer, path: str | os.PathLike) -> pathlib.Path:

@@ -1,0 +1,141 @@
+"""``usdface build``: a recipe's steps run in dependency order into one build folder, each through
+:func:`usdface.pipeline.runner.run_stage` with skipping, after the whole recipe was checked."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from usdface import contract, files
+from usdface.contract import StageResult
+from usdface.errors import UsdFaceError
+from usdface.files import check_input_file
+from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, resolve_ref, resolve_refs
+from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
+from usdface.pipeline.runner import run_stage
+from usdface.pipeline.workspace import Workspace, remove_empty_folders
+from usdface.usd import depends
+
+
+@dataclass
+class BuildResult:
+    """What :func:`build` did: per step id, the stage result (``extra["skipped"]`` when unchanged)."""
+
+    folder: pathlib.Path
+    results: dict[str, StageResult]
+
+    @property
+    def ran(self) -> list[str]:
+        return [k for k, r in self.results.items() if not r.extra.get("skipped")]
+
+    @property
+    def skipped(self) -> list[str]:
+        return [k for k, r in self.results.items() if r.extra.get("skipped")]
+
+
+def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequence[str] | Mapping | None = None,
+          *, force: bool = False, only: Sequence[str] | None = None,
+          log: Callable[[str], None] = print) -> BuildResult:
+    """Run a recipe into ``out_dir``: every stage in dependency order, skipping those that are current.
+
+    Parameters
+    ----------
+    recipe : path of a ``.toml`` recipe, or a :class:`Recipe`
+    out_dir : the build folder (created if missing); every output path of the recipe is inside it
+    overrides : ``--set`` values (see :func:`load_recipe`)
+    force : rerun every stage even when it is current
+    only : run only these step ids (and what they need)
+    log : callable taking one line
+
+    Returns
+    -------
+    BuildResult
+    """
+    out = files.check_build_folder(out_dir)
+    if not isinstance(recipe, Recipe):
+        recipe = load_recipe(recipe, overrides)
+    steps = recipe.steps
+    if only:
+        wanted = closure(steps, only, recipe.path)
+        steps = [s for s in steps if s.id in wanted]
+    outputs = {s.id: out / s.output for s in recipe.steps}
+    _preflight(recipe, steps, outputs)  # before the folder is made: a build refused here leaves nothing
+    made = [d for d in [out, *out.parents] if str(d) not in ("", ".") and not d.exists()]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsdFaceError(f"cannot create the build folder ({exc.strerror})", out) from None
+    try:
+        return _build_steps(recipe, steps, out, outputs, force, log)
+    except BaseException:
+        remove_empty_folders(made)  # a build that failed (or was stopped) before it committed anything
+        raise
+
+
+def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: Mapping[str, pathlib.Path],
+                 force: bool, log: Callable[[str], None]) -> BuildResult:
+    """Run ``steps`` of ``recipe`` into the build folder ``out`` under its lock (see :func:`build`)."""
+    results: dict[str, StageResult] = {}
+    workspace = Workspace(out)
+    with workspace.locked():
+        for i, step in enumerate(steps, 1):
+            inputs = {}
+            for role, value in step.inputs.items():
+                inputs[role] = ([r for v in value for r in resolve_refs(v, outputs, recipe.steps)]
+                                if isinstance(value, list) else resolve_ref(value, outputs, recipe.steps))
+            where = f"{recipe.path.name}: stages.{step.id}: "
+            t0 = time.perf_counter()
+            result = run_stage(step.stage, inputs, outputs[step.id], step.params, log=log, workspace=workspace,
+                               skip_current=not force, where=where, create_folder=True)
+            results[step.id] = result
+            label = f"[{i}/{len(steps)}] {step.id}"
+            if result.extra.get("skipped"):
+                log(f"{label}: unchanged, skipped ({outputs[step.id].relative_to(out)})")
+            else:
+                log(f"{label}: {_summary(result)} in {time.perf_counter() - t0:.1f} s "
+                    f"-> {', '.join(str(p.relative_to(out)) for p in result.products.values())}")
+    return BuildResult(out, results)
+
+
+def _preflight(recipe: Recipe, steps: list[Step], outputs: Mapping[str, pathlib.Path]) -> None:
+    """Every check of a build that needs no stage to have run, before the first one runs: each ``@stage``
+    reference names a product, each file input exists with a suffix its stage reads, and no product of any
+    step would be written over a file the recipe reads (an input, a layer or texture it pulls in, the
+    recipe itself)."""
+    reads: list[pathlib.Path] = [recipe.path]
+    for step in steps:
+        where = f"{recipe.path.name}: stages.{step.id}: "
+        for role, spec in step.stage.inputs.items():
+            if role not in step.inputs and spec.default is None and not spec.optional:
+                raise UsdFaceError(f"{where}stage {step.stage.name} needs its input {role!r} ({spec.help}): give "
+                                   f"it in the recipe or with --set {step.id}.{role}=FILE")
+        for role, value in step.inputs.items():
+            spec = step.stage.inputs[role]
+            for v in value if isinstance(value, list) else [value]:
+                if v.startswith("@"):
+                    resolve_refs(v, outputs, recipe.steps)  # a missing product is an error now
+                    continue
+                p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
+                try:
+                    check_input_file(p, suffixes=spec.suffixes)
+                except UsdFaceError as exc:
+                    raise UsdFaceError(f"{where}input {role}: {exc}") from None
+                reads.append(p)
+    reads = depends.read_files(reads)
+    for step in recipe.steps:
+        suffixes = step.stage.suffixes
+        if suffixes and outputs[step.id].suffix.lower() not in suffixes:
+            raise UsdFaceError(f"{recipe.path.name}: stages.{step.id}: output {step.output!r} must end in one of "
+                               f"{', '.join(suffixes)}")
+        products = step.stage.product_paths(outputs[step.id], contract.make_params(step.stage.params, step.params))
+        files.check_not_an_input(products.values(), reads)
+
+
+def _summary(result: StageResult) -> str:
+    m = result.metrics
+    bits = [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)][:3]
+    return "ran" + (f" ({', '.join(bits)})" if bits else "")

@@ -1,0 +1,348 @@
+"""Running one stage through the contract (:func:`run_stage`): every check before work, the lock,
+the stage's run into temporary files, provenance, validation, the journalled commit, skipping.
+
+The runner, not the stage,
+
+1. checks the parameters (types, finiteness, ranges) and the input files (they exist, are
+   regular files with an accepted suffix, and no product would be written over one of them or
+   over anything they pull in) and the outputs (an accepted suffix, a writable folder);
+2. takes the workspace's lock (:mod:`usdface.pipeline.workspace`), rolling forward a commit an
+   earlier run was killed in the middle of;
+3. skips the stage when its key (stage, version, parameters, the sha256 of every input) equals
+   the one recorded when its products were written, and those products are unchanged;
+4. runs the stage, whose files all go to temporary names (:meth:`usdface.contract.Output.temp`);
+5. records provenance in the layer (parameters, inputs as paths relative to the layer plus
+   sha256, metrics; timings stay out of it, so the same inputs give byte-identical layers),
+   validates the layer with UsdValidation, and commits every product together.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import pathlib
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+from usdface import contract, files
+from usdface.contract import Stage, StageResult
+from usdface.errors import UsdFaceError
+from usdface.files import check_input_file, check_output_file
+from usdface.files import file_sha256 as sha256
+from usdface.pipeline.registry import RESOURCE_PREFIX, get_stage, resource_path
+from usdface.pipeline.workspace import Workspace, find_workspace, recorded_products, remove_empty_folders
+from usdface.usd import depends
+
+
+def _relative(path: pathlib.Path, folder: pathlib.Path) -> str:
+    rel = os.path.relpath(path.resolve(), folder.resolve()).replace(os.sep, "/")
+    return rel if rel.startswith("../") else f"./{rel}"
+
+
+@dataclass
+class Run:
+    """How a stage was asked to run (what the runner checked), before it runs."""
+
+    stage: Stage
+    inputs: dict
+    output: pathlib.Path
+    params: object
+    products: dict
+    key: str
+    input_hashes: dict
+    input_record: dict
+    created_folders: list = field(default_factory=list)
+    #: Real paths of every file the inputs read (:func:`usdface.usd.depends.read_files`).
+    reads: list = field(default_factory=list)
+
+
+def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
+    """Check the inputs against the stage's declaration; fill defaults; returns role -> path(s)."""
+    inputs = dict(inputs or {})
+    unknown = sorted(set(inputs) - set(stage.inputs))
+    if unknown:
+        raise UsdFaceError(f"{where}stage {stage.name} has no input {contract.shown(unknown[0])!r} "
+                           f"(inputs: {', '.join(stage.inputs) or 'none'})")
+    out = {}
+    for role, spec in stage.inputs.items():
+        value = inputs.get(role)
+        if spec.many and isinstance(value, (str, os.PathLike)):
+            value = [value]
+        if value is None or (spec.many and len(value) == 0):
+            if spec.default is not None:
+                value = [spec.default] if spec.many else spec.default
+            elif spec.optional:
+                out[role] = [] if spec.many else None
+                continue
+            else:
+                raise UsdFaceError(f"{where}stage {stage.name} needs its input {role!r} ({spec.help})")
+        values = list(value) if spec.many and not isinstance(value, (str, os.PathLike)) else [value]
+        paths = []
+        for v in values:
+            v = os.fspath(v)
+            p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
+            check_input_file(p, suffixes=spec.suffixes)
+            paths.append(p)
+        out[role] = paths if spec.many else paths[0]
+    return out
+
+
+def _input_record(inputs: Mapping, folder: pathlib.Path) -> tuple[dict, dict]:
+    """(hashes by role for the key, {role: {path, sha256}} for provenance, paths relative to ``folder``)."""
+    hashes, record = {}, {}
+    for role, value in inputs.items():
+        if value is None:
+            continue
+        items = value if isinstance(value, list) else [value]
+        shas = [sha256(p) for p in items]
+        paths = [_input_name(p, folder) for p in items]
+        hashes[role] = shas if isinstance(value, list) else shas[0]
+        if isinstance(value, list):
+            for i, (p, s) in enumerate(zip(paths, shas)):
+                record[f"{role}{i}"] = {"path": p, "sha256": s}
+        else:
+            record[role] = {"path": paths[0], "sha256": shas[0]}
+    return hashes, record
+
+
+def _input_name(path: pathlib.Path, folder: pathlib.Path) -> str:
+    """An input's name for provenance: ``resource:NAME`` for shipped data, else relative to the layer."""
+    try:
+        return RESOURCE_PREFIX + path.resolve().relative_to(files.resource_path().resolve()).as_posix()
+    except ValueError:
+        return _relative(path, folder)
+
+
+def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=None, *, where: str = "",
+            create_folder: bool = False) -> Run:
+    """Every check that comes before work: parameters, inputs, outputs; the stage's key."""
+    from usdface.version import __version__
+
+    if params is None:
+        params = stage.params()
+    elif isinstance(params, Mapping):
+        params = contract.make_params(stage.params, params, where)
+    else:
+        params = contract.check_params(params, where)
+    inputs = resolve_inputs(stage, inputs, where)
+    output = pathlib.Path(output)
+    check_output_file(output, stage.suffixes, f"the output must be a {'/'.join(stage.suffixes)} file",
+                      create_folder=create_folder)
+    products = stage.product_paths(output, params)
+    created = []  # the companion products' folders made here: removed again if the run fails while empty
+    for name, path in products.items():
+        if name != "main":
+            missing = [d for d in [path.parent, *path.parent.parents] if str(d) not in ("", ".") and not d.exists()]
+            check_output_file(path, create_folder=True)
+            created += [d for d in missing if d not in created]
+    try:
+        in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
+        # every file the inputs read (a layer's sublayers, references, payloads, clips, textures, shader
+        # definition), checked before USD opens any of them: no product may be written over one
+        reads, named = depends.reads_and_names(in_files)
+        files.check_not_an_input(products.values(), reads, named)
+        hashes, record = _input_record(inputs, output.parent)
+        for role, spec in stage.inputs.items():
+            if spec.distinct and isinstance(hashes.get(role), list):
+                first: dict[str, pathlib.Path] = {}
+                for p, h in zip(inputs[role], hashes[role]):
+                    if first.setdefault(h, p) is not p:
+                        raise UsdFaceError(f"holds the same bytes as {first[h]}: each of the {role} must be a "
+                                           f"different file (a copy counts as a second view of the same one)", p)
+    except BaseException:
+        remove_empty_folders(created)
+        raise
+    # the inputs' paths too: a layer records them (a root's sublayers), so the same bytes at another path
+    # make another layer
+    key_doc = {"stage": stage.name, "version": __version__, "params": contract.params_record(params),
+               "inputs": hashes, "input_paths": {k: v["path"] for k, v in record.items()},
+               "products": {k: p.name for k, p in products.items()}}
+    key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
+    return Run(stage, inputs, output, params, products, key, hashes, record, created, reads)
+
+
+def is_current(run: Run, workspace: Workspace) -> bool:
+    """Whether ``run``'s products were written by the same key and are unchanged since."""
+    state = workspace.read_state(run.output)
+    if not state or state.get("key") != run.key:
+        return False
+    recorded = state.get("products", {})
+    # the products added at run time (value clips) are part of what the key wrote
+    wanted = {**recorded_products(state, workspace.folder), **run.products}
+    for name, path in wanted.items():
+        entry = recorded.get(name)
+        if entry is None or not path.is_file() or sha256(path) != entry:
+            return False
+    return True
+
+
+def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, params=None, *,
+              log: Callable[[str], None] = print, workspace: os.PathLike | Workspace | None = None,
+              skip_current: bool = False, where: str = "", create_folder: bool = False) -> StageResult:
+    """Run one stage through the contract: check, run, record provenance, validate, commit.
+
+    Parameters
+    ----------
+    stage : Stage or str
+        The stage or its registered name.
+    inputs : mapping of role to path (or list of paths)
+    output : path of the primary output
+    params : the stage's ``Params``, a mapping of name to value, or None for the defaults
+    log : callable taking one line
+    workspace : folder (or Workspace) holding the lock and build state; default :func:`find_workspace`
+    skip_current : return without running when the products are current (``build`` does this)
+
+    Returns
+    -------
+    StageResult
+        With ``products`` (final paths); ``extra["skipped"]`` is True when it did not run.
+    """
+    if isinstance(stage, str):
+        stage = get_stage(stage)
+    folder = pathlib.Path(output).parent
+    made = []  # the output's folders made here (a build's): removed again when the run fails
+    if create_folder and str(folder) and not folder.is_dir() and not folder.exists():
+        made = [d for d in [folder, *folder.parents] if str(d) not in ("", ".") and not d.exists()]
+        try:
+            folder.mkdir(parents=True)
+        except OSError as exc:
+            raise UsdFaceError(f"cannot create the folder ({exc.strerror})", folder) from None
+    try:
+        return _run_stage_locked(stage, inputs, output, params, log, workspace, skip_current, where, create_folder)
+    except BaseException:
+        remove_empty_folders(made)
+        raise
+
+
+def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip_current: bool, where: str,
+                      create_folder: bool) -> StageResult:
+    """:func:`run_stage` once the output's folder exists: under the workspace's lock."""
+    folder = pathlib.Path(output).parent
+    if workspace is None:
+        check_output_file(output)  # the output's folder exists (a stage command never creates it) and is usable
+    if not isinstance(workspace, Workspace):
+        workspace = Workspace(workspace if workspace is not None else find_workspace(folder))
+    with workspace.locked():
+        # checks and input hashes under the lock, after an interrupted commit was finished
+        run = prepare(stage, inputs, output, params, where=where, create_folder=create_folder)
+        previous = workspace.read_state(run.output)
+        workspace.clean_temps({p.parent for p in [*run.products.values(),
+                                                   *recorded_products(previous, workspace.folder).values()]})
+        if skip_current and is_current(run, workspace):
+            state = workspace.read_state(run.output) or {}
+            products = {**dict(run.products), **{k: v for k, v in recorded_products(state, workspace.folder).items()
+                                                 if k not in run.products}}
+            return StageResult(metrics=state.get("metrics", {}), products=products, extra={"skipped": True})
+        out = contract.Output(run.output, run.products, log, reads=run.reads)
+        t0 = time.perf_counter()
+        try:
+            result = stage.run(run.inputs, out, run.params)
+            if not isinstance(result, StageResult):
+                raise TypeError(f"stage {stage.name} returned {type(result).__name__}, not StageResult")
+            result.products = dict(out.products)
+            _finish(run, out, result, workspace, t0)
+        except BaseException:
+            if not workspace.committing:  # once the journal exists, its temporary files are the next run's
+                for tmp in out.temps.values():
+                    with contextlib.suppress(OSError):
+                        tmp.unlink()
+                remove_empty_folders(run.created_folders)
+            raise
+    for note in result.notes:
+        log(f"{stage.name}: {note}")
+    return result
+
+
+def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Workspace, t0: float) -> None:
+    """Provenance, validation, the state record and the commit of every product."""
+    folder = run.output.parent
+    companions = {k: out.temps[k] for k in out.products if k != "main" and k in out.temps}
+    missing = [k for k in out.products if not (k == "main" and result.layer is not None)
+               and not (k in out.temps and out.temps[k].is_file())]
+    if missing:
+        raise RuntimeError(f"stage {run.stage.name} did not write its products {missing}")
+    if result.layer is not None:
+        from usdface.usd import stage as usdstage
+
+        outputs = {k: {"path": _relative(out.products[k], folder), "sha256": sha256(t)}
+                   for k, t in companions.items()}
+        usdstage.set_provenance(result.layer, run.stage.name, contract.params_record(run.params), None,
+                                {**result.metrics, **({"outputs": outputs} if outputs else {})},
+                                input_record=run.input_record, key=run.key)
+        tmp = out.temp("main")
+        usdstage.export_layer(result.layer, tmp, run.output)
+        if run.stage.validate_layer:
+            _validate(tmp, run.output, [(t, out.products[k]) for k, t in companions.items()])
+    result.timings.setdefault("seconds", time.perf_counter() - t0)
+    products = {k: sha256(out.temps[k]) for k in out.products}
+    paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
+    stale = _stale_products(run, out, workspace)
+    state = {"stage": run.stage.name, "key": run.key, "products": products, "paths": paths,
+             "added": list(out.added), "metrics": _jsonable(result.metrics),
+             "timings": result.timings, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    state_path = workspace.state_path(run.output)
+    state_path.parent.mkdir(parents=True, exist_ok=True)
+    state_tmp = files.temp_name(state_path)
+    state_tmp.write_text(json.dumps(state, indent=1, sort_keys=True, default=str))
+    pairs = [(out.temps[k], out.products[k]) for k in out.products if k != "main"]
+    pairs += [(out.temps["main"], out.products["main"]), (state_tmp, state_path)]
+    workspace.commit(pairs, run.output.name, removes=stale)
+
+
+def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> list[pathlib.Path]:
+    """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
+    the payload layer of a compose now run without one): removed at the commit.
+
+    Only what is certainly nobody else's: files the same stage wrote (another stage writing this output
+    leaves the old one's companions, such as a board's ``board.json``, where they are), that still hold the
+    bytes it wrote, that this run does not read (``compose`` of a material layer's own shader definition)
+    and that no other output of the workspace records as its product.
+    """
+    previous = workspace.read_state(run.output) or {}
+    if previous.get("stage") != run.stage.name:
+        return []
+    recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
+    keep = {os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
+    own = workspace.state_path(run.output)
+    for state_file in sorted((workspace.state_dir / "state").glob("*.json")):
+        if state_file != own:
+            try:
+                other = json.loads(state_file.read_text())
+            except (OSError, ValueError):
+                continue
+            keep |= {os.path.realpath(p) for p in recorded_products(other, workspace.folder).values()}
+    return [p for k, p in recorded_products(previous, workspace.folder).items()
+            if os.path.realpath(p) not in keep and p.is_file() and recorded.get(k) == sha256(p)]
+
+
+def _validate(tmp: pathlib.Path, final: pathlib.Path, companions=()) -> None:
+    """UsdValidation of the layer about to be committed.
+
+    Its companions (a shader definition, textures) are still at their temporary names; the ones
+    that do not exist yet are hard-linked at their final names while the validators resolve them,
+    so relative references in the layer resolve as they will after the commit.
+    """
+    from usdface.usd import validate
+
+    linked = []
+    try:
+        for t, f in companions:
+            if not f.exists():
+                with contextlib.suppress(OSError):
+                    os.link(t, f)
+                    linked.append(f)
+        errors = [p for p in validate.check_file(tmp) if p.severity == validate.ERROR]
+    finally:
+        for f in linked:
+            with contextlib.suppress(OSError):
+                f.unlink()
+    if errors:
+        raise UsdFaceError(f"the layer written does not validate: {errors[0]}"
+                           + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""), final)
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
