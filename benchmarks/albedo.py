@@ -77,8 +77,8 @@ def main(argv=None):
 
     def truth_at(size):
         if size not in truths:
-            truths[size] = true_albedo(args.seed, size, uv=skin["uv"], features=skin["features"],
-                                       points=skin["points"], faces=skin["faces"], uv_indices=skin["uv_indices"])[0]
+            truths[size] = true_albedo(args.seed, size, uv=skin.uv, features=skin.features,
+                                       points=skin.points, faces=skin.faces, uv_indices=skin.uv_indices)[0]
         return truths[size]
 
     print("\n## accuracy and time of the stage (texels of the true chart seen by >= 2 photographs; percent)\n")
@@ -140,7 +140,7 @@ def main(argv=None):
     caster = RayCaster(*data["occluders"])
     rng = np.random.default_rng(0)
     n = 2_000_000
-    o = skin["points"][rng.integers(0, len(skin["points"]), n)] + rng.normal(0, 0.5, (n, 3))
+    o = skin.points[rng.integers(0, len(skin.points), n)] + rng.normal(0, 0.5, (n, 3))
     dirs = rng.normal(0, 1, (n, 3)) * 300.0
     best = 0.0
     for _ in range(3):

@@ -8,15 +8,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pxr import Usd, UsdGeom
 
 from conftest import run_fit
 from usdface.errors import UsdFaceError
 from usdface.eyes import orbit as ob
 from usdface.geometry.query import closest_points
 from usdface.samples import subject
-from usdface.usd import mesh as usdmesh
-from usdface.usd import stage as usdstage
 
 SEED = 2201
 MODEL = SimpleNamespace(globe_radius=12.0, cornea_radius=7.8, cornea_offset=5.3)
@@ -30,14 +27,10 @@ def stand_in_pose(features, side):
 
 
 def load_face(path):
-    """The fitted render mesh as the stitch's face dict (points, faces, uv, uv_indices, primvars, features, lips)."""
-    st = Usd.Stage.Open(str(path))
-    mesh = UsdGeom.Mesh(st.GetPrimAtPath(usdstage.RENDER))
-    p, f, uv, uvi = usdmesh.read_mesh_arrays(mesh)
-    features, lips = usdmesh.read_face_structure(mesh.GetPrim())
-    api = UsdGeom.PrimvarsAPI(mesh)
-    prim = {n: np.asarray(api.GetPrimvar(n).Get(), np.float64) for n in ("displacement", "fitError")}
-    return dict(points=p, faces=f, uv=uv, uv_indices=uvi, primvars=prim, features=features, lip_pairs=lips)
+    """The fitted render mesh as the stitch's rest face (:func:`usdface.usd.restface.open_rest_face`)."""
+    from usdface.usd.restface import open_rest_face
+
+    return open_rest_face(path)
 
 
 def fitted_face(tmp_path_factory, seed):
@@ -55,12 +48,12 @@ def face(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def orbits(face):
-    feats = {k: face["points"][v] for k, v in face["features"].items()}
+    feats = {k: face.points[v] for k, v in face.features.items()}
     out = {}
     for side in ("left", "right"):
         pose = stand_in_pose(feats, side)
-        model = ob.orbit_surface(pose, MODEL, face["points"], face["faces"], feats, side)
-        out[side] = (pose, model, ob.warp(model, face["points"], face["faces"]))
+        model = ob.orbit_surface(pose, MODEL, face.points, face.faces, feats, side)
+        out[side] = (pose, model, ob.warp(model, face.points, face.faces))
     return out
 
 
@@ -108,7 +101,7 @@ def test_margin_rests_on_the_eyeball(orbits):
 
 
 def test_canthi_lie_on_the_features_directions(orbits, face):
-    feats = {k: face["points"][v] for k, v in face["features"].items()}
+    feats = {k: face.points[v] for k, v in face.features.items()}
     for side, (pose, model, o) in orbits.items():
         s = ob.SUFFIX[side]
         for name in ("endocanthion", "exocanthion"):
@@ -126,7 +119,7 @@ def test_canthi_lie_on_the_features_directions(orbits, face):
 def test_warp_makes_orbit_and_face_coincide(orbits, face):
     """Where the warp weight is 1 the orbit lies on the face (within 0.1 mm), and face vertices in the
     overlap band lie on the warped orbit after the face's side of the warp."""
-    P, F = face["points"], face["faces"]
+    P, F = face.points, face.faces
     for side, (pose, model, o) in orbits.items():
         one = o.warp_weight == 1.0
         assert one.sum() > 500
@@ -180,14 +173,14 @@ def test_orbit_mesh_is_an_outward_grid(orbits):
 
 
 def test_missing_features_and_crossing_lids(face):
-    feats = {k: face["points"][v] for k, v in face["features"].items()}
+    feats = {k: face.points[v] for k, v in face.features.items()}
     pose = stand_in_pose(feats, "left")
     partial = {k: v for k, v in feats.items() if k != "exocanthion_l"}
     with pytest.raises(UsdFaceError, match="exocanthion_l"):
-        ob.orbit_surface(pose, MODEL, face["points"], face["faces"], partial, "left")
+        ob.orbit_surface(pose, MODEL, face.points, face.faces, partial, "left")
     crossed = dict(feats, palpebrale_superius_l=feats["palpebrale_inferius_l"])
     with pytest.raises(UsdFaceError, match="cross"):
-        ob.orbit_surface(pose, MODEL, face["points"], face["faces"], crossed, "left")
+        ob.orbit_surface(pose, MODEL, face.points, face.faces, crossed, "left")
     close = dict(feats, exocanthion_l=feats["endocanthion_l"] + 0.5)
     with pytest.raises(UsdFaceError):
-        ob.orbit_surface(pose, MODEL, face["points"], face["faces"], close, "left")
+        ob.orbit_surface(pose, MODEL, face.points, face.faces, close, "left")

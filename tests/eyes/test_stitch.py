@@ -19,13 +19,13 @@ SEEDS = (2301, 2302)
 @pytest.fixture(scope="module", params=SEEDS)
 def case(request, tmp_path_factory):
     face = fitted_face(tmp_path_factory, request.param)
-    feats = {k: face["points"][v] for k, v in face["features"].items()}
+    feats = {k: face.points[v] for k, v in face.features.items()}
     t0 = time.perf_counter()
     poses, orbits = {}, {}
     for side in ("left", "right"):
         poses[side] = stand_in_pose(feats, side)
-        model = ob.orbit_surface(poses[side], MODEL, face["points"], face["faces"], feats, side)
-        orbits[side] = ob.warp(model, face["points"], face["faces"])
+        model = ob.orbit_surface(poses[side], MODEL, face.points, face.faces, feats, side)
+        orbits[side] = ob.warp(model, face.points, face.faces)
     result = st.stitch(face, orbits)
     seconds = time.perf_counter() - t0
     return face, poses, orbits, result, seconds
@@ -36,9 +36,9 @@ def test_one_manifold_oriented_mesh_with_the_right_boundaries(case):
     topo = build_topology(r["faces"], len(r["points"]))  # raises on non-manifold or inconsistent orientation
     assert topo.valence.min() > 0  # no unused vertex
     loops = st.boundary_loops(r["faces"], len(r["points"]))
-    face_loops = st.boundary_loops(face["faces"], len(face["points"]))
+    face_loops = st.boundary_loops(face.faces, len(face.points))
     assert len(face_loops) == 2  # the outline and the mouth (the base mesh covers the eyes)
-    new = np.full(len(face["points"]), -1)
+    new = np.full(len(face.points), -1)
     new[r["from_face"][r["from_face"] >= 0]] = np.flatnonzero(r["from_face"] >= 0)
     expected = [set(new[lp].tolist()) for lp in face_loops]
     for side, o in orbits.items():
@@ -58,15 +58,15 @@ def test_skin_outside_the_outer_ellipsoid_unchanged(case, request):
             "3.5 mm (in units of its smallest radius) beyond it")))
     face, poses, orbits, r, _ = case
     kept = r["from_face"] >= 0
-    assert np.array_equal(r["points"][kept], face["points"][r["from_face"][kept]])
+    assert np.array_equal(r["points"][kept], face.points[r["from_face"][kept]])
     # every face vertex well outside both outer ellipsoids (3 mm along each semi-axis) is kept
-    far = np.ones(len(face["points"]), bool)
+    far = np.ones(len(face.points), bool)
     for o in orbits.values():
-        far &= o.outer.level(face["points"]) > ((o.outer.radii.min() + 3.0) / o.outer.radii.min()) ** 2
+        far &= o.outer.level(face.points) > ((o.outer.radii.min() + 3.0) / o.outer.radii.min()) ** 2
     assert np.isin(np.flatnonzero(far), r["from_face"]).all()
     # and their triangles: the face's triangles among those vertices are all in the stitched mesh
-    tri = face["faces"][far[face["faces"]].all(axis=1)]
-    new = np.full(len(face["points"]), -1)
+    tri = face.faces[far[face.faces].all(axis=1)]
+    new = np.full(len(face.points), -1)
     new[r["from_face"][kept]] = np.flatnonzero(kept)
     have = {tuple(np.roll(t, -np.argmin(t))) for t in r["faces"].tolist()}
     assert all(tuple(np.roll(t, -np.argmin(t))) in have for t in new[tri].tolist())
@@ -91,7 +91,7 @@ def test_seam_lies_on_the_face(case):
         z = r["zip_faces"][side]
         assert len(z) > 100
         centroid = r["points"][z].mean(axis=1)
-        d = closest_points(centroid, face["points"], face["faces"])[0]
+        d = closest_points(centroid, face.points, face.faces)[0]
         print(f"{side} seam: zip triangles' centroids from the face: median {np.median(d):.3f}, max {d.max():.3f} mm")
         assert d.max() < 0.6 and np.median(d) < 0.1
 
@@ -106,8 +106,8 @@ def _seam_uv_areas(case):
     triangles and every orbit triangle with a vertex where the orbit lies on the face."""
     face, poses, orbits, r, _ = case
     corners = r["uv_indices"] if r["uv_indices"] is not None else r["faces"]
-    face_corners = face["uv_indices"] if face["uv_indices"] is not None else face["faces"]
-    sign = np.sign(np.median(_uv_area(face["uv"], face_corners)))
+    face_corners = face.uv_indices if face.uv_indices is not None else face.faces
+    sign = np.sign(np.median(_uv_area(face.uv, face_corners)))
     area = sign * _uv_area(r["uv"], corners)
     w = np.zeros(len(r["points"]))
     for side, o in orbits.items():
@@ -141,7 +141,7 @@ def test_per_vertex_data(case):
     on_face = r["part"] == 0
     assert (r["lid_upper"][on_face] == 0).all() and (r["lid_lower"][on_face] == 0).all()
     assert (r["taper"][on_face] == 1).all()
-    for name, values in face["primvars"].items():
+    for name, values in face.primvars.items():
         assert r["primvars"][name].shape == (V,)
         assert np.array_equal(r["primvars"][name][on_face], values[r["from_face"][on_face]])
     # displacement is zero where the orbit keeps its model's shape (the margins), the face's where it lies on it
@@ -156,15 +156,15 @@ def test_per_vertex_data(case):
 
 def test_features_and_lip_pairs_remapped(case):
     face, poses, orbits, r, _ = case
-    assert set(r["features"]) == set(face["features"])
+    assert set(r["features"]) == set(face.features)
     for name, v in r["features"].items():
         side = {"_l": "left", "_r": "right"}.get(name[-2:])
         if side and name[:-2] in orbits[side].landmarks:
             assert r["from_orbit"][v] == orbits[side].landmarks[name[:-2]], name
         elif r["from_face"][v] >= 0 and name not in r["features_moved"]:
-            assert r["from_face"][v] == face["features"][name], name
+            assert r["from_face"][v] == face.features[name], name
     assert r["dropped_lip_pairs"] == 0
-    np.testing.assert_array_equal(r["points"][r["lip_pairs"]], face["points"][face["lip_pairs"]])
+    np.testing.assert_array_equal(r["points"][r["lip_pairs"]], face.points[face.lip_pairs])
 
 
 def test_deterministic(case):
@@ -175,7 +175,7 @@ def test_deterministic(case):
         assert (a is None and b is None) or np.array_equal(a, b), key
     assert r["features"] == again["features"]
     # its speed is measured by benchmarks/eyes.py, not asserted here (wall times are noise on shared machines)
-    print(f"orbits, warps and stitch of {len(face['points'])} face vertices: {seconds:.2f} s")
+    print(f"orbits, warps and stitch of {len(face.points)} face vertices: {seconds:.2f} s")
 
 
 def test_zip_loops_formula():

@@ -95,7 +95,7 @@ def _occluders(sim):
     skin = sim["skin"]
     from usdface.samples.capture import hat_mesh_head
 
-    parts = [(skin["points"], skin["faces"]), *skin["eyes"], hat_mesh_head(sim["hat"], sim["hat_to_head"])]
+    parts = [(skin.points, skin.faces), *sim["eyes"], hat_mesh_head(sim["hat"], sim["hat_to_head"])]
     V, F, n = [], [], 0
     for pts, faces in parts:
         V.append(pts)
@@ -147,7 +147,7 @@ def test_render_matches_albedo_times_irradiance(session):
     """The linear pinhole render = albedo E / pi at texel points (and the flipped texture does not match)."""
     sim = session.extra
     skin = sim["skin"]
-    tm = texel_positions(skin["uv"], skin["uv_indices"], skin["points"], skin["faces"], SIZE)
+    tm = texel_positions(skin.uv, skin.uv_indices, skin.points, skin.faces, SIZE)
     rows, cols = np.nonzero(tm.mask)
     pos, nrm = tm.positions[rows, cols], tm.normals[rows, cols]
     K = sim["K"]

@@ -198,7 +198,7 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
 
     n = len(photos_linear)
     gains = np.ones((n, 3)) if gains is None else np.asarray(gains, np.float64)
-    samples = reverse.texel_samples(skin["uv"], skin.get("uv_indices"), skin["points"], skin["faces"], size,
+    samples = reverse.texel_samples(skin.uv, skin.uv_indices, skin.points, skin.faces, size,
                                     n_samples=n_samples, seed=seed)
     scene = RayCaster(*occluders)
     m = len(samples.index)
@@ -235,7 +235,7 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     else:
         filled = chart & ~known
     reverse.release_cache()
-    spec = specular.specular_map(_positions(samples, size), chart, skin["points"], skin["features"],
+    spec = specular.specular_map(_positions(samples, size), chart, skin.points, skin.features,
                                  albedo=albedo, confidence=confidence)
     return AlbedoResult(albedo.astype(np.float32), spec.astype(np.float32), confidence, count, filled, chart,
                         per_photo, weight_maps, rays, int(samples.valid.sum()))

@@ -260,7 +260,7 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     linear = cal.linear
     t_cal = time.perf_counter() - t0 - t_read
     hat_mesh = _hat_mesh(hat, head["head_to_hat"]) if head.get("head_to_hat") is not None else None
-    occluders = occluder_mesh((skin["points"], skin["faces"]), eyes, hat_mesh)
+    occluders = occluder_mesh((skin.points, skin.faces), eyes, hat_mesh)
     return {"photos": photos, "camera": camera, "rig": rig, "face_to_cam": face_to_cam, "skin": skin,
             "occluders": occluders, "calibration": cal, "images": images, "linear": linear, "bracket": bracket,
             "bracket_times": times, "card": card, "notes": notes, "seconds": {"read": t_read, "calibrate": t_cal}}

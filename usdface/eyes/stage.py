@@ -23,6 +23,7 @@ import numpy as np
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 from usdface.files import USD_SUFFIXES
+from usdface.usd.restface import STITCHED
 
 SIDES = (("left", "Left"), ("right", "Right"))
 EYES_PATH = "/Face/Eyes"
@@ -45,55 +46,25 @@ class EyesParams:
                               soft_max=2048)
 
 
-def read_face(stage, source) -> dict:
-    """The geometry layer's render mesh as arrays: what the placement, the orbit and the stitch need.
-
-    Returns a dict with ``points`` (V, 3) mm, ``faces`` (F, 3), ``uv``/``uv_indices``, ``normals``,
-    ``primvars`` (name -> (V,) or (V, 3)), ``features`` (name -> vertex), ``lip_pairs`` (P, 2).
-    """
-    from pxr import UsdGeom
-
+def check_eye_features(face, source) -> None:
+    """Refuse a rest face (:class:`usdface.usd.restface.RestFace`) that lacks a feature the eyes are placed
+    and cut by (the canthi and the palpebral points of both eyes)."""
     from usdface.errors import UsdFaceError
-    from usdface.usd import mesh as usdmesh
     from usdface.usd import stage as usdstage
 
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError(f"has no render mesh at {usdstage.RENDER}: give the fit stage's geometry layer", source)
-    mesh = UsdGeom.Mesh(prim)
-    points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(mesh, source=source)
-    structure = usdmesh.read_face_structure(prim)
-    if structure is None:
-        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI (features, lip pairs)", source)
-    if prim.HasAttribute(STITCHED) and prim.GetAttribute(STITCHED).Get():
-        raise UsdFaceError(f"{usdstage.RENDER} is stitched already: give the geometry layer, not the eyes layer",
-                           source)
-    features, lips = structure
     needed = [f"{n}_{s}" for s in ("l", "r") for n in ("endocanthion", "exocanthion", "palpebrale_superius",
                                                         "palpebrale_inferius")]
-    missing = [n for n in needed if n not in features]
+    missing = [n for n in needed if n not in face.features]
     if missing:
         raise UsdFaceError(f"{usdstage.RENDER} lacks the features the eyes need: {', '.join(missing)}", source)
-    api = UsdGeom.PrimvarsAPI(mesh)
-    primvars = {}
-    for pv in api.GetPrimvars():
-        name = pv.GetPrimvarName()
-        if name == "st" or pv.GetInterpolation() not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            continue
-        values = np.asarray(pv.ComputeFlattened(), np.float64)
-        if len(values) == len(points) and values.ndim in (1, 2):
-            primvars[name] = values
-    level = prim.GetAttribute("usdface:subdivisionLevel").Get()
-    return {"points": points, "faces": faces, "uv": uv, "uv_indices": uv_indices, "primvars": primvars,
-            "features": features, "lip_pairs": lips, "level": int(level or 0)}
 
 
-def stitch_eyes(face: dict, model) -> dict:
+def stitch_eyes(face, model) -> dict:
     """Place both eyes, build, warp and stitch their orbits into the face (pure).
 
     Parameters
     ----------
-    face : dict from :func:`read_face`
+    face : :class:`usdface.usd.restface.RestFace` of the geometry layer
     model : :class:`usdface.eyes.model.EyeModel`
 
     Returns
@@ -105,8 +76,8 @@ def stitch_eyes(face: dict, model) -> dict:
     from usdface.eyes import orbit as ob
     from usdface.eyes import place, stitch
 
-    P, F = face["points"], face["faces"]
-    feats = {k: P[v] for k, v in face["features"].items()}
+    P, F = face.points, face.faces
+    feats = face.feature_points()
     poses = place.place_eyes(P, F, feats, model)
     orbits = {}
     for side in ("left", "right"):
@@ -122,10 +93,6 @@ def stitch_eyes(face: dict, model) -> dict:
             angles.append(float(np.degrees(np.arctan2(q[1], q[2]))))
         lid_rest[side] = tuple(angles)
     return {"poses": poses, "orbits": orbits, "mesh": mesh, "lid_rest": lid_rest}
-
-
-#: Marks a render mesh stitched by the eyes stage (no longer a plain refinement of the control mesh).
-STITCHED = "usdface:stitched"
 
 
 def _texture_products(out: pathlib.Path, params) -> dict:
@@ -147,13 +114,15 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
     from usdface.io import image
     from usdface.usd import eyes as usdeyes
     from usdface.usd import mesh as usdmesh
+    from usdface.usd import restface
     from usdface.usd import stage as usdstage
 
     t0 = time.perf_counter()
     source = inputs["geometry"]
     geometry = usdstage.open_stage(source)
     usdstage.check_frame(geometry, source)
-    face = read_face(geometry, source)
+    face = restface.read_rest_face(geometry, source, stitched=False, hint="give the fit stage's geometry layer")
+    check_eye_features(face, source)
     model = eyemodel.EyeModel(pupil_diameter=params.pupil)
     result = stitch_eyes(face, model)
     t_stitch = time.perf_counter() - t0
@@ -196,7 +165,7 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
 
     # the features and lip pairs renumbered by the stitch; the level stays the fit's (the stitch adds no level)
     usdmesh.apply_face_api(skin, SimpleNamespace(features=m["features"], lip_pairs=np.asarray(m["lip_pairs"])),
-                           role="render", level=face["level"])
+                           role="render", level=face.level)
     prim.CreateAttribute(STITCHED, Sdf.ValueTypeNames.Bool, custom=True).Set(True)
     pv = UsdGeom.PrimvarsAPI(skin).CreatePrimvar("fromFace", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex)
     pv.Set(Vt.IntArray.FromNumpy(np.asarray(m["from_face"], np.int32)))

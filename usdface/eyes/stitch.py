@@ -230,9 +230,9 @@ def stitch(face, orbits, ellipsoids=None):
 
     Parameters
     ----------
-    face : dict
+    face : :class:`usdface.usd.restface.RestFace`
         ``points`` (V, 3), ``faces`` (F, 3), ``uv`` (V, 2) per vertex or (N, 2) with ``uv_indices`` (F, 3)
-        (face-varying), optional ``primvars`` dict of (V,) or (V, k) arrays, ``features`` dict of name to
+        (face-varying) or None, ``primvars`` dict of (V,) or (V, k) arrays, ``features`` dict of name to
         vertex index, ``lip_pairs`` (P, 2).
     orbits : dict of side to Orbit
         Warped orbits (:func:`usdface.eyes.orbit.warp`).
@@ -249,8 +249,8 @@ def stitch(face, orbits, ellipsoids=None):
         1 left orbit, 2 right orbit), ``lid_upper``, ``lid_lower``, ``taper`` (V',), ``openings`` (side to
         the palpebral opening's loop, new indices), ``dropped_lip_pairs`` (int).
     """
-    fp = np.asarray(face["points"], np.float64)
-    ff = np.asarray(face["faces"], np.int64)
+    fp = np.asarray(face.points, np.float64)
+    ff = np.asarray(face.faces, np.int64)
     V = len(fp)
     sides = [s for s in ("left", "right") if s in orbits]
     ell = {s: (ellipsoids or {}).get(s, (orbits[s].inner, orbits[s].outer)) for s in sides}
@@ -339,12 +339,12 @@ def stitch(face, orbits, ellipsoids=None):
             parts.append(v.astype(values.dtype, copy=False))
         return np.concatenate(parts)
 
-    primvars = {name: carry(vals, name in ZERO_NEAR_EYE) for name, vals in (face.get("primvars") or {}).items()}
+    primvars = {name: carry(vals, name in ZERO_NEAR_EYE) for name, vals in (face.primvars or {}).items()}
     lid_upper = np.concatenate([np.zeros(used.sum())] + [orbits[s].lid_upper[orbit_used[s]] for s in sides])
     lid_lower = np.concatenate([np.zeros(used.sum())] + [orbits[s].lid_lower[orbit_used[s]] for s in sides])
     taper = np.concatenate([np.ones(used.sum())] + [orbits[s].taper[orbit_used[s]] for s in sides])
 
-    uv, uv_indices = face.get("uv"), face.get("uv_indices")
+    uv, uv_indices = face.uv, face.uv_indices
     uv_out = uvi_out = None
     if uv is not None:
         uv = np.asarray(uv, np.float64)
@@ -369,7 +369,7 @@ def stitch(face, orbits, ellipsoids=None):
             uv_out, uvi_out = uv_out[live], remap[uvi_out]
 
     features, moved = {}, []
-    for name, v in (face.get("features") or {}).items():
+    for name, v in (face.features or {}).items():
         s = next((s for s in sides if name.endswith({"left": "_l", "right": "_r"}[s])
                   and name[:-2] in orbits[s].landmarks), None)
         if s is not None:
@@ -381,9 +381,9 @@ def stitch(face, orbits, ellipsoids=None):
     if moved:
         from scipy.spatial import cKDTree
 
-        _, nearest = cKDTree(points).query(fp[[face["features"][k] for k in moved]])
+        _, nearest = cKDTree(points).query(fp[[face.features[k] for k in moved]])
         features.update({k: int(i) for k, i in zip(moved, nearest)})
-    lips = np.asarray(face.get("lip_pairs", np.zeros((0, 2), np.int64)), np.int64).reshape(-1, 2)
+    lips = np.asarray(face.lip_pairs, np.int64).reshape(-1, 2)
     lips_new = face_new[lips]
     ok = (lips_new >= 0).all(axis=1)
     return {"points": points, "faces": faces_new, "uv": uv_out, "uv_indices": uvi_out, "primvars": primvars,

@@ -68,30 +68,23 @@ class MotionParams:
         self.range()
 
 
-def _read(eyes_path, gaze_path):
-    """Rest skin, lid weights and eye poses (eyes layer), lid angles and time base (gaze layer)."""
-    from pxr import Sdf, UsdGeom
-
-    from usdface.errors import UsdFaceError
-    from usdface.usd import mesh as usdmesh
+def _read_lids(stage, face, source):
+    """The eyes layer's lid weights (``lidUpper``, ``lidLower``: name -> (V,)) on the rest ``face`` and its eyes'
+    poses (side -> :func:`usdface.usd.eyes.read_eyeball`)."""
+    from usdface.usd import eyes as usdeyes
     from usdface.usd import stage as usdstage
 
-    eyes = usdstage.open_stage(eyes_path)
-    prim = eyes.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh) or not prim.HasAttribute("usdface:stitched"):
-        raise UsdFaceError(f"has no stitched skin at {usdstage.RENDER}: give the eyes stage's layer", eyes_path)
-    mesh = UsdGeom.Mesh(prim)
-    points, faces, _, _ = usdmesh.read_mesh_arrays(mesh, source=eyes_path)
-    api = UsdGeom.PrimvarsAPI(mesh)
-    weights = {}
-    for name in ("lidUpper", "lidLower"):
-        pv = api.GetPrimvar(name)
-        if not pv or pv.Get() is None or len(pv.Get()) != len(points):
-            raise UsdFaceError(f"{usdstage.RENDER} has no primvars:{name} per vertex", eyes_path)
-        weights[name] = np.asarray(pv.Get(), np.float64)
-    from usdface.usd import eyes as usdeyes
+    weights = {name: face.vertex_map(name, source, "give the eyes stage's layer") for name in ("lidUpper", "lidLower")}
+    poses = {side: usdeyes.read_eyeball(stage, f"{usdstage.EYES}/{name}", source) for side, name in SIDES}
+    return weights, poses
 
-    poses = {side: usdeyes.read_eyeball(eyes, f"{usdstage.EYES}/{name}", eyes_path) for side, name in SIDES}
+
+def _read_lid_angles(gaze_path):
+    """The gaze layer's lid angles ((side, "Upper"/"Lower") -> (times (T,), degrees (T,))) and its rate."""
+    from pxr import Sdf
+
+    from usdface.errors import UsdFaceError
+    from usdface.usd import stage as usdstage
     from usdface.usd.reading import open_layer
 
     layer, _ = open_layer(gaze_path)  # crate layout and every value checked before they are used
@@ -112,7 +105,17 @@ def _read(eyes_path, gaze_path):
             angles[(side, which)] = (times, values)
     fps = (layer.timeCodesPerSecond if layer.HasTimeCodesPerSecond() else
            layer.framesPerSecond if layer.HasFramesPerSecond() else 24.0)
-    return points, faces, weights, poses, angles, float(fps)
+    return angles, float(fps)
+
+
+def _read_rest(path, hint: str, structure: bool = False):
+    """The rest face of ``path`` (:class:`usdface.usd.restface.RestFace`, its skin stitched; with its features
+    and lip pairs when ``structure``) and its stage."""
+    from usdface.usd import restface
+    from usdface.usd import stage as usdstage
+
+    stage = usdstage.open_stage(path)  # held: the eyeballs are read from it too
+    return restface.read_rest_face(stage, path, stitched=True, structure=structure, hint=hint), stage
 
 
 def _lid_vertices(points, weights, poses):
@@ -143,24 +146,17 @@ def _turn_lids(frames, base, weights, poses, moving, angles, sel, gap, lowest):
         lowest[side] = min(lowest[side], float(_eyeball_clearance(frames[:, idx], pose).min()))
 
 
-def _read_proxy(path, points):
-    """The rest face's ``/Face/Skin/Proxy`` (the geometry layer's, re-authored by the eyes layer) or None: ``points``
-    (P, 3), ``faces`` (T, 3), and ``nearest`` (P,): each proxy vertex's nearest vertex of the stitched skin
-    ``points`` (V, 3), through which the proxy takes the skin's per-vertex maps (side tags, taper, lid weights;
-    a proxy vertex the stitch kept is the same point as its skin vertex, so it gets exactly the skin's values)."""
-    from pxr import UsdGeom
+def _proxy_of(face):
+    """The rest ``face``'s proxy mesh (``/Face/Skin/Proxy``) as ``points`` (P, 3), ``faces`` (T, 3) and
+    ``nearest`` (P,): each proxy vertex's nearest vertex of the stitched skin, through which the proxy takes
+    the skin's per-vertex maps (side tags, taper, lid weights; a proxy vertex the stitch kept is the same point
+    as its skin vertex, so it gets exactly the skin's values); None without a proxy."""
     from scipy.spatial import cKDTree
 
-    from usdface.usd import mesh as usdmesh
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.open_stage(path)  # held: a prim of a released stage is expired
-    prim = stage.GetPrimAtPath(usdstage.PROXY)
-    if not prim or not prim.IsA(UsdGeom.Mesh):
+    if face.proxy is None:
         return None
-    pp, pf, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=path)
-    return {"points": pp, "faces": np.asarray(pf, np.int64).reshape(-1, 3),
-            "nearest": cKDTree(points).query(pp)[1]}
+    return {"points": face.proxy.points, "faces": face.proxy.faces,
+            "nearest": cKDTree(face.points).query(face.proxy.points)[1]}
 
 
 def _proxy_lids(proxy, weights, poses):
@@ -247,7 +243,10 @@ def _run(inputs: dict, output: Output, params: MotionParams) -> StageResult:
 
 def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult:
     """The gaze layer's lid angles on the rest skin (no markers)."""
-    points, faces, weights, poses, angles, fps = _read(inputs["eyes"], inputs["gaze"])
+    face, stage = _read_rest(inputs["eyes"], "give the eyes stage's layer")
+    points, faces = face.points, face.faces
+    weights, poses = _read_lids(stage, face, inputs["eyes"])
+    angles, fps = _read_lid_angles(inputs["gaze"])
     times = angles[("left", "Upper")][0]
     notes: list[str] = []
     keep = _keep(times, params, inputs["gaze"], notes)
@@ -255,7 +254,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     times = times[keep]
     moving = _lid_vertices(points, weights, poses)
     lowest = {side: np.inf for side, _ in SIDES}
-    proxy = _read_proxy(inputs["eyes"], points)
+    proxy = _proxy_of(face)
     if proxy is not None:
         p_weights, p_moving = _proxy_lids(proxy, weights, poses)
         p_lowest = dict(lowest)
@@ -307,8 +306,10 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         raise UsdFaceError(f"holds no marker positions ({len(take.names)} markers, {take.n_frames} frames)", markers)
     check_map(mmap, take)
     index = {n: i for i, n in enumerate(take.names)}
-    rest = _read_rest(inputs["face"])
-    points, faces = rest["points"], rest["faces"]
+    rest, rest_stage = _read_rest(inputs["face"], "give the rest face (the eyes stage's layer, or the geometry "
+                                                  "and eyes layers composed)", structure=True)
+    taper = rest.vertex_map("taper", inputs["face"], "give the eyes stage's layer")
+    points, faces = rest.points, rest.faces
     times = take.first_frame + np.arange(take.n_frames, dtype=np.float64)
     keep = _keep(times, params, markers, notes)
     rest_frame = params.rest_frame if params.rest_frame >= 0 else (mmap.rest_frame or 0)
@@ -336,15 +337,15 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         notes.append(f"{len(filled)} marker(s) missing in the rest frame {rest_frame} taken from the nearest frame "
                      f"showing them: " + ", ".join(f"{take.names[i]} (frame {k})" for i, k in list(filled.items())[:6]))
     # similarity markers -> face from the mapped features, then each marker onto the surface: its sample point
-    unknown = sorted(set(mmap.features) - set(rest["feature_index"]))
+    unknown = sorted(set(mmap.features) - set(rest.features))
     if unknown:  # a typo, or a map for another face: the marker would be aligned to nothing
         names = ", ".join(n[:30] for n in unknown[:4])
-        known = ", ".join(sorted(rest["feature_index"])[:8])
+        known = ", ".join(sorted(rest.features)[:8])
         raise UsdFaceError(f"the map names the feature{'s' if len(unknown) > 1 else ''} {names}, which the face "
                            f"does not have (its features: {known} ...)", inputs["map"])
-    mapped = [(index[m], rest["feature_index"][f]) for f, m in mmap.features.items() if f in rest["feature_index"]]
+    mapped = [(index[m], rest.features[f]) for f, m in mmap.features.items() if f in rest.features]
     if len(mapped) < MIN_MAPPED:
-        lacking = sorted(set(mmap.features) - set(rest["features"]))
+        lacking = sorted(set(mmap.features) - set(rest.features))
         raise UsdFaceError(f"{len(mapped)} of the map's features are on the rest face (at least {MIN_MAPPED} are "
                            f"needed; the face lacks {', '.join(lacking[:4])})", inputs["map"])
     m_idx = np.array([i for i, _ in mapped])
@@ -378,24 +379,25 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         raise UsdFaceError(f"frame {int(times[kept[few[0]]]) if len(few) else '?'} has fewer than 3 of the "
                            f"{len(stab)} stabilising markers ({len(few)} such frames)", markers) from e
     # the side rule (geodesic on the mesh) and the weights of section 4.1
-    side_v = deform.side_tags(points, rest["feature_index"], rest["lip_pairs"], faces=faces, strength=True)
+    side_v = deform.side_tags(points, rest.features, rest.lip_pairs, faces=faces, strength=True)
     nearest = cKDTree(points).query(samples)[1]
     side_s = (side_v[0][nearest], side_v[1][nearest])
-    W = deform.control_weights(points, samples, params.radius, side_v, side_s, rest["taper"])
+    W = deform.control_weights(points, samples, params.radius, side_v, side_s, taper)
     A = deform.sample_matrix(samples, params.radius, side_s)
     Ainv = deform.clamped_inverse(A, params.clamp)
     deformer = deform.Deformer(W, Ainv, A=A, M=params.clamp)
     # the proxy: the same controls q_t = A^-1 p_t, the weights evaluated at its own rest points (side tags and
     # taper taken from the nearest skin vertex, so a vertex both meshes share moves alike in both)
-    proxy = _read_proxy(inputs["face"], points)
+    proxy = _proxy_of(rest)
     if proxy is not None:
         nn = proxy["nearest"]
         W_p = deform.control_weights(proxy["points"], samples, params.radius, (side_v[0][nn], side_v[1][nn]),
-                                     side_s, rest["taper"][nn])
+                                     side_s, taper[nn])
         proxy["deformer"] = deform.Deformer(W_p, Ainv, A=A, M=params.clamp)
     lids = None
     if inputs.get("gaze") is not None:
-        _, _, weights, poses, angles, gaze_fps = _read(inputs["face"], inputs["gaze"])
+        weights, poses = _read_lids(rest_stage, rest, inputs["face"])
+        angles, gaze_fps = _read_lid_angles(inputs["gaze"])
         # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
         at = times[kept] / take.rate * gaze_fps
         g_first, g_last = (float(v) for v in next(iter(angles.values()))[0][[0, -1]])
@@ -508,42 +510,6 @@ def _frame(take, index):
         if start <= index < start + len(pos):
             return np.asarray(pos[index - start], np.float64)
     raise IndexError(index)
-
-
-def _read_rest(path):
-    """The rest face's stitched skin: ``points`` (V, 3), ``faces`` (T, 3), ``features`` name -> (3,) and
-    ``feature_index`` name -> vertex (FaceMeshAPI), ``lip_pairs`` (P, 2), ``taper`` (V,) (the eyes stage's map,
-    0 at the lid margins)."""
-    from pxr import UsdGeom
-
-    from usdface.errors import UsdFaceError
-    from usdface.usd import mesh as usdmesh
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.open_stage(path)
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh) or not prim.HasAttribute("usdface:stitched"):
-        raise UsdFaceError(f"has no stitched skin at {usdstage.RENDER}: give the rest face (the eyes stage's "
-                           "layer, or the geometry and eyes layers composed)", path)
-    points, faces, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=path)
-    faces = np.asarray(faces, np.int64).reshape(-1, 3)
-    structure = usdmesh.read_face_structure(prim, path)
-    if structure is None:
-        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI features: give the eyes stage's layer", path)
-    feature_index, lip_pairs = structure
-    bad = [n for n, i in feature_index.items() if not 0 <= i < len(points)]
-    if bad:
-        raise UsdFaceError(f"{usdstage.RENDER}: feature {bad[0]!r} names vertex {feature_index[bad[0]]}, past its "
-                           f"{len(points)} points", path)
-    if len(lip_pairs) and (lip_pairs.min() < 0 or lip_pairs.max() >= len(points)):
-        raise UsdFaceError(f"{usdstage.RENDER}: usdface:lipPairs name vertices past its {len(points)} points", path)
-    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("taper")
-    taper = np.asarray(pv.Get(), np.float64) if pv and pv.Get() is not None else None
-    if taper is None or taper.shape != (len(points),) or not np.isfinite(taper).all():
-        raise UsdFaceError(f"{usdstage.RENDER} has no finite primvars:taper per vertex: give the eyes stage's "
-                           "layer", path)
-    return {"points": points, "faces": faces, "feature_index": feature_index,
-            "features": {n: points[i] for n, i in feature_index.items()}, "taper": taper, "lip_pairs": lip_pairs}
 
 
 def _write_head(output: Output, times, heads, s, R, t, rms, n_used, rate):

@@ -367,13 +367,12 @@ def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None
 
 # --------------------------------------------------------------------------- the session
 
-def skin_arrays(face_path) -> dict:
+def skin_arrays(face_path):
     """The rest asset's stitched skin (points, faces, uv, uv_indices, features) and its eyeball meshes
     (``eyes``: list of (points, faces) in the face frame, corneas excluded): :func:`usdface.usd.mesh.read_rest_skin`."""
     from usdface.usd.mesh import read_rest_skin
 
-    skin, eyes = read_rest_skin(face_path, corneas=False)
-    return {**skin, "eyes": eyes}
+    return read_rest_skin(face_path, corneas=False)
 
 
 def padded_albedo(albedo: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -406,14 +405,14 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     from usdface.samples.photometry import CameraResponse
 
     log = log or (lambda msg: None)
-    skin = skin_arrays(face_path)
-    albedo, mask = alb.true_albedo(seed, texture_size, uv=skin["uv"], features=skin["features"],
-                                   points=skin["points"], faces=skin["faces"], uv_indices=skin["uv_indices"])
+    skin, eyes = skin_arrays(face_path)
+    albedo, mask = alb.true_albedo(seed, texture_size, uv=skin.uv, features=skin.features,
+                                   points=skin.points, faces=skin.faces, uv_indices=skin.uv_indices)
     # f about 1.4 x the width: the head and hat fill about half the frame's height, the reference beside it
     camera = capture.random_camera(int(seed) + 7919, size, focal_px=FOCAL_PER_WIDTH * 1280.0)
     hat = capture.default_hat()
-    feature_points = {k: skin["points"][v] for k, v in skin["features"].items()}
-    hat_to_head = capture.place_hat(seed, skin["points"], feature_points, hat)
+    feature_points = skin.feature_points()
+    hat_to_head = capture.place_hat(seed, skin.points, feature_points, hat)
     head_to_cam = capture.chair_poses(seed, n)
     distance = float(np.median(head_to_cam[:, 2, 3]))
     lights = true_lights(seed)
@@ -478,7 +477,7 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
             "lights": lights, "reference": reference, "card_patch": card, "camera": camera, "hat": hat,
             "hat_to_head": hat_to_head, "head_to_cam": head_to_cam, "drift": drift, "card_drift": card_drift,
             "response": response, "flat": flat, "albedo": albedo, "mask": mask, "exposure_scale": exposure_scale,
-            "linear": linear, "pinhole": pinhole, "K": K, "skin": skin, "render_seconds": render_s,
+            "linear": linear, "pinhole": pinhole, "K": K, "skin": skin, "eyes": eyes, "render_seconds": render_s,
             "spp": spp, "supersample": supersample}
 
 

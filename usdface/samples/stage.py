@@ -330,8 +330,7 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     write_exr(np.repeat(sim["flat"][..., None], 3, axis=2), output.temp("flat_truth"),
               metadata={"content": "true flat field (vignetting), 1 at the image centre"}, timestamp=False)
     skin = sim["skin"]
-    subject = types.SimpleNamespace(points=skin["points"], faces=skin["faces"],
-                                    features={k: skin["points"][v] for k, v in skin["features"].items()})
+    subject = types.SimpleNamespace(points=skin.points, faces=skin.faces, features=skin.feature_points())
     truth = {"head_to_cam": sim["head_to_cam"], "hat_to_head": sim["hat_to_head"], "hat": sim["hat"],
              "camera": sim["camera"], "subject": subject, "events": [],
              "occluded": np.zeros(len(sim["head_to_cam"]), bool)}

@@ -556,31 +556,30 @@ def write_skin(stage, face: FaceMesh, level: int, points_fine=None, primvars: di
     return {"levels": levels, "limit_points": limit_points, "normals": normals, "proxy": proxy}
 
 
-def read_rest_skin(face_path, *, corneas: bool = True) -> tuple[dict, list]:
-    """The rest asset's stitched skin and its eyeballs' meshes, in /Face's own frame (a /Face transform,
-    such as a composed root's head motion, is not applied): what the albedo stage maps and its simulator
-    renders.
+def read_rest_skin(face_path, *, corneas: bool = True):
+    """The rest asset's skin and its eyeballs' meshes, in /Face's own frame (a /Face transform, such as a
+    composed root's head motion, is not applied): what the albedo stage maps and its simulator renders.
 
-    Returns ``skin`` (dict: ``points`` (V, 3), ``faces`` (F, 3), ``uv`` (K, 2), ``uv_indices`` (F, 3) or
-    None, ``features`` name -> vertex) and ``eyes``: a list of (points (P, 3), triangles (Q, 3)), one per
-    visible mesh under /Face/Eyes (without the corneas when ``corneas`` is False).
+    Returns ``skin`` (:class:`usdface.usd.restface.RestFace`, its points in /Face's frame, with its UVs) and
+    ``eyes``: a list of (points (P, 3), triangles (Q, 3)), one per visible mesh under /Face/Eyes (without the
+    corneas when ``corneas`` is False).
 
-    Raises UsdFaceError naming ``face_path`` when there is no stitched skin or it has no ``primvars:st``.
+    Raises UsdFaceError naming ``face_path`` when there is no skin or it has no ``primvars:st``.
     """
+    import dataclasses
+
     from pxr import Usd, UsdGeom
 
     from usdface.io.common import fan_triangulate
+    from usdface.usd import restface
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(face_path)
     usdstage.check_frame(stage, face_path)
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError(f"has no skin mesh at {usdstage.RENDER}: give the rest asset (fit + eyes)", face_path)
-    points, faces, uv, uv_indices = read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
-    if uv is None:
+    face = restface.read_rest_face(stage, face_path, structure=False, hint="give the rest asset (fit + eyes)")
+    if face.uv is None:
         raise UsdFaceError(f"{usdstage.RENDER} has no primvars:st (the albedo map lives in its UV chart)", face_path)
-    structure = read_face_structure(prim, face_path)
+    prim = stage.GetPrimAtPath(usdstage.RENDER)
     xf = UsdGeom.XformCache(Usd.TimeCode.Default())
     face_from_world = np.linalg.inv(np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath(usdstage.FACE)),
                                              np.float64).T)
@@ -589,8 +588,7 @@ def read_rest_skin(face_path, *, corneas: bool = True) -> tuple[dict, list]:
         m = face_from_world @ np.array(xf.GetLocalToWorldTransform(p), np.float64).T
         return pts @ m[:3, :3].T + m[:3, 3]
 
-    skin = {"points": in_face(prim, points), "faces": faces, "uv": uv, "uv_indices": uv_indices,
-            "features": structure[0] if structure else {}}
+    skin = dataclasses.replace(face, points=in_face(prim, face.points))
     eyes = []
     root = stage.GetPrimAtPath(usdstage.EYES)
     for p in (Usd.PrimRange(root) if root else []):  # a loop over the eyes' few meshes
