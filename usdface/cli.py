@@ -178,6 +178,14 @@ def _cmd_package(args) -> int:
 def _cmd_build(args) -> int:
     from usdface import pipeline
 
+    if args.dry_run:
+        steps = pipeline.plan(args.recipe, args.output, args.set, force=args.force, only=args.only)
+        for i, step in enumerate(steps, 1):
+            print(f"[{i}/{len(steps)}] {step.id}: " + (f"would run: {'; '.join(step.reasons)}" if step.runs
+                                                       else "unchanged"))
+        print(f"plan for {args.output}: {sum(s.runs for s in steps)} of {len(steps)} stages would run; "
+              "nothing was run (--dry-run)")
+        return 0
     result = pipeline.build(args.recipe, args.output, args.set, force=args.force, only=args.only, log=print)
     print(f"built {args.output}: {len(result.ran)} ran, {len(result.skipped)} unchanged"
           + (f" ({', '.join(result.skipped)})" if result.skipped else ""))
@@ -221,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="set a stage's parameter, input (a path relative to the current folder) or output "
                         "(inside the build folder); repeatable")
     p.add_argument("--force", action="store_true", help="rerun every stage, even unchanged ones")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print which stages would run and why (a changed input, parameter or version), run none")
     p.add_argument("--only", action="append", default=None, metavar="STAGE",
                    help="run only this stage (and what it needs); repeatable")
     p.set_defaults(func=_cmd_build)

@@ -20,10 +20,10 @@ from usdface.pipeline.registry import REGISTRY, RESOURCE_PREFIX, get_stage, reso
 from usdface.pipeline.workspace import (STATE_DIR, WORKSPACE_DEPTH, Workspace, find_workspace, recorded_products,
                                         remove_empty_folders)
 from usdface.pipeline.runner import Run, is_current, prepare, resolve_inputs, run_stage
-from usdface.pipeline.recipe import Recipe, Step, find_recipe, load_recipe, resolve_ref, resolve_refs
-from usdface.pipeline.build import BuildResult, build
+from usdface.pipeline.recipe import Recipe, Step, find_recipe, load_recipe, references, resolve_ref, resolve_refs
+from usdface.pipeline.build import BuildResult, PlannedStep, build, plan
 
-__all__ = ["REGISTRY", "RESOURCE_PREFIX", "STATE_DIR", "WORKSPACE_DEPTH", "BuildResult", "Recipe", "Run", "Step",
-           "Workspace", "build", "find_recipe", "find_workspace", "get_stage", "is_current", "load_recipe", "prepare",
-           "recorded_products", "remove_empty_folders", "resolve_inputs", "resolve_ref", "resolve_refs",
-           "resource_path", "run_stage", "stages"]
+__all__ = ["REGISTRY", "RESOURCE_PREFIX", "STATE_DIR", "WORKSPACE_DEPTH", "BuildResult", "PlannedStep", "Recipe",
+           "Run", "Step", "Workspace", "build", "find_recipe", "find_workspace", "get_stage", "is_current",
+           "load_recipe", "plan", "prepare", "recorded_products", "references", "remove_empty_folders",
+           "resolve_inputs", "resolve_ref", "resolve_refs", "resource_path", "run_stage", "stages"]

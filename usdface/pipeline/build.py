@@ -13,10 +13,10 @@ from usdface import contract, files
 from usdface.contract import StageResult
 from usdface.errors import UsdFaceError
 from usdface.files import check_input_file
-from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, resolve_ref, resolve_refs
+from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, references, resolve_ref, resolve_refs
 from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
-from usdface.pipeline.runner import run_stage
-from usdface.pipeline.workspace import Workspace, remove_empty_folders
+from usdface.pipeline.runner import Run, input_record, is_current, key_changes, resolve_inputs, run_key, run_stage
+from usdface.pipeline.workspace import Workspace, recorded_products, remove_empty_folders
 from usdface.usd import depends
 
 
@@ -82,10 +82,7 @@ def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: 
     workspace = Workspace(out)
     with workspace.locked():
         for i, step in enumerate(steps, 1):
-            inputs = {}
-            for role, value in step.inputs.items():
-                inputs[role] = ([r for v in value for r in resolve_refs(v, outputs, recipe.steps)]
-                                if isinstance(value, list) else resolve_ref(value, outputs, recipe.steps))
+            inputs = _step_inputs(step, outputs, recipe)
             where = f"{recipe.path.name}: stages.{step.id}: "
             t0 = time.perf_counter()
             result = run_stage(step.stage, inputs, outputs[step.id], step.params, log=log, workspace=workspace,
@@ -139,3 +136,90 @@ def _summary(result: StageResult) -> str:
     bits = [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items()
             if isinstance(v, (int, float)) and not isinstance(v, bool)][:3]
     return "ran" + (f" ({', '.join(bits)})" if bits else "")
+
+
+def _step_inputs(step: Step, outputs: Mapping[str, pathlib.Path], recipe: Recipe) -> dict:
+    """The inputs of ``step`` by role, its ``@`` references resolved to the files they name."""
+    return {role: ([r for v in value for r in resolve_refs(v, outputs, recipe.steps)]
+                   if isinstance(value, list) else resolve_ref(value, outputs, recipe.steps))
+            for role, value in step.inputs.items()}
+
+
+@dataclass
+class PlannedStep:
+    """One step of a :func:`plan`: whether it would run, and why."""
+
+    id: str
+    output: pathlib.Path
+    reasons: list[str]
+
+    @property
+    def runs(self) -> bool:
+        return bool(self.reasons)
+
+
+def plan(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequence[str] | Mapping | None = None,
+         *, force: bool = False, only: Sequence[str] | None = None) -> list[PlannedStep]:
+    """What :func:`build` would do with the same arguments, and why, without running or writing anything
+    (``usdface build --dry-run``): the recipe is checked as a build checks it, then each step, in order, runs
+    when ``force``, when it was never built, when a step it reads from runs, when its key differs from the
+    one recorded (the parts that differ, in words: :func:`usdface.pipeline.runner.key_changes`), or when a
+    product it wrote is missing or was changed on disk.
+
+    Returns
+    -------
+    list of PlannedStep, in the order the build would take them
+    """
+    out = files.check_build_folder(out_dir)
+    if not isinstance(recipe, Recipe):
+        recipe = load_recipe(recipe, overrides)
+    steps = recipe.steps
+    if only:
+        wanted = closure(steps, only, recipe.path)
+        steps = [s for s in steps if s.id in wanted]
+    outputs = {s.id: out / s.output for s in recipe.steps}
+    _preflight(recipe, steps, outputs)
+    workspace = Workspace(out)
+    running: set[str] = set()
+    planned = []
+    for step in steps:
+        reasons = _reasons(step, recipe, outputs, workspace, running, force)
+        if reasons:
+            running.add(step.id)
+        planned.append(PlannedStep(step.id, outputs[step.id], reasons))
+    return planned
+
+
+def _reasons(step: Step, recipe: Recipe, outputs, workspace: Workspace, running: set, force: bool) -> list[str]:
+    """Why ``step`` would run (empty: it is current); see :func:`plan`."""
+    if force:
+        return ["--force"]
+    output = outputs[step.id]
+    state = workspace.read_state(output) if workspace.state_dir.is_dir() else None
+    if state is None:
+        return ["not built yet"]
+    upstream = sorted({sid for sid, _ in references(step) if sid in running})
+    if upstream:
+        return [f"it reads from {', '.join(upstream)}, which {'runs' if len(upstream) == 1 else 'run'}"]
+    where = f"{recipe.path.name}: stages.{step.id}: "
+    try:
+        params = contract.make_params(step.stage.params, step.params, where)
+        inputs = resolve_inputs(step.stage, _step_inputs(step, outputs, recipe), where)
+    except UsdFaceError as exc:  # a product it reads is missing: the build would find it so
+        return [f"its inputs cannot be read now ({exc})"]
+    products = step.stage.product_paths(output, params)
+    hashes, record = input_record(inputs, output.parent)
+    key_doc, key = run_key(step.stage, params, hashes, record, products)
+    if key != state.get("key"):
+        return key_changes(key_doc, state.get("key_doc"))
+    run = Run(step.stage, inputs, output, params, products, key, hashes, record, key_doc=key_doc)
+    if is_current(run, workspace):
+        return []
+    recorded = state.get("products") or {}
+    wanted = {**recorded_products(state, workspace.folder), **products}
+    missing = [k for k, p in wanted.items() if not p.is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        return [f"its product {missing[0]} is missing{more}"]
+    changed = [k for k in wanted if recorded.get(k) is None or recorded.get(k) != files.file_sha256(wanted[k])]
+    return [f"its product {changed[0]} was changed on disk" if changed else "its products changed"]

@@ -218,7 +218,8 @@ def _recipe_input(value, spec: contract.Input, where: str):
     return out if spec.many else out[0]
 
 
-def _refs(step: Step) -> list[tuple[str, str]]:
+def references(step: Step) -> list[tuple[str, str]]:
+    """The (step id, product) every ``@`` input of ``step`` names (``main`` for a bare ``@ID``)."""
     refs = []
     for value in step.inputs.values():
         for v in value if isinstance(value, list) else [value]:
@@ -232,7 +233,7 @@ def _order(steps: list[Step], path) -> list[Step]:
     """Steps in dependency order (stable: recipe order where there is no dependency)."""
     by_id = {s.id: s for s in steps}
     for s in steps:
-        for sid, _ in _refs(s):
+        for sid, _ in references(s):
             if sid not in by_id:
                 raise UsdFaceError(f"stages.{s.id}: refers to @{sid}, which the recipe does not define", path)
     ordered, state = [], {}
@@ -243,7 +244,7 @@ def _order(steps: list[Step], path) -> list[Step]:
         if state.get(s.id) == "active":
             raise UsdFaceError(f"the stages depend on each other in a circle: {' -> '.join(chain + [s.id])}", path)
         state[s.id] = "active"
-        for sid, _ in _refs(s):
+        for sid, _ in references(s):
             visit(by_id[sid], chain + [s.id])
         state[s.id] = "done"
         ordered.append(s)
@@ -262,7 +263,7 @@ def closure(steps: list[Step], only, path) -> set[str]:
             raise UsdFaceError(f"--only {contract.shown(sid)}: the recipe has no such stage ({', '.join(by_id)})", path)
         if sid not in wanted:
             wanted.add(sid)
-            todo += [r for r, _ in _refs(by_id[sid])]
+            todo += [r for r, _ in references(by_id[sid])]
     return wanted
 
 

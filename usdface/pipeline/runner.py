@@ -57,6 +57,8 @@ class Run:
     created_folders: list = field(default_factory=list)
     #: Real paths of every file the inputs read (:func:`usdface.usd.depends.read_files`).
     reads: list = field(default_factory=list)
+    #: What the key is the sha256 of (:func:`run_key`): recorded in the state, for the plan's reasons.
+    key_doc: dict = field(default_factory=dict)
 
 
 def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
@@ -90,7 +92,7 @@ def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dic
     return out
 
 
-def _input_record(inputs: Mapping, folder: pathlib.Path) -> tuple[dict, dict]:
+def input_record(inputs: Mapping, folder: pathlib.Path) -> tuple[dict, dict]:
     """(hashes by role for the key, {role: {path, sha256}} for provenance, paths relative to ``folder``)."""
     hashes, record = {}, {}
     for role, value in inputs.items():
@@ -119,8 +121,6 @@ def _input_name(path: pathlib.Path, folder: pathlib.Path) -> str:
 def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=None, *, where: str = "",
             create_folder: bool = False) -> Run:
     """Every check that comes before work: parameters, inputs, outputs; the stage's key."""
-    from usdface.version import __version__
-
     if params is None:
         params = stage.params()
     elif isinstance(params, Mapping):
@@ -144,7 +144,7 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
         # definition), checked before USD opens any of them: no product may be written over one
         reads, named = depends.reads_and_names(in_files)
         files.check_not_an_input(products.values(), reads, named)
-        hashes, record = _input_record(inputs, output.parent)
+        hashes, record = input_record(inputs, output.parent)
         for role, spec in stage.inputs.items():
             if spec.distinct and isinstance(hashes.get(role), list):
                 first: dict[str, pathlib.Path] = {}
@@ -155,13 +155,54 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
     except BaseException:
         remove_empty_folders(created)
         raise
-    # the inputs' paths too: a layer records them (a root's sublayers), so the same bytes at another path
-    # make another layer
+    key_doc, key = run_key(stage, params, hashes, record, products)
+    return Run(stage, inputs, output, params, products, key, hashes, record, created, reads, key_doc)
+
+
+def run_key(stage: Stage, params, hashes: Mapping, record: Mapping, products: Mapping) -> tuple[dict, str]:
+    """What a stage's products depend on, and its sha256: the stage, usdface's version, the parameters,
+    the sha256 of every input and the inputs' paths (a layer records them, a root its sublayers: the same
+    bytes at another path make another layer), and the products' names."""
+    from usdface.version import __version__
+
     key_doc = {"stage": stage.name, "version": __version__, "params": contract.params_record(params),
-               "inputs": hashes, "input_paths": {k: v["path"] for k, v in record.items()},
+               "inputs": dict(hashes), "input_paths": {k: v["path"] for k, v in record.items()},
                "products": {k: p.name for k, p in products.items()}}
-    key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
-    return Run(stage, inputs, output, params, products, key, hashes, record, created, reads)
+    return key_doc, hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def key_changes(now: Mapping, then: Mapping | None) -> list[str]:
+    """Why a key differs from the one recorded: the parts of ``now`` (:func:`run_key`'s document) that differ
+    from ``then``, in words (``parameter level 3 -> 2``, ``input scan changed``, ``usdface 0.1 -> 0.2``)."""
+    if not then:
+        return ["the key it was built with is not recorded (built by an older usdface)"]
+    out = []
+    if now.get("stage") != then.get("stage"):
+        out.append(f"another stage wrote it ({then.get('stage')})")
+    if now.get("version") != then.get("version"):
+        out.append(f"usdface {then.get('version')} -> {now.get('version')}")
+    p_now, p_then = now.get("params") or {}, then.get("params") or {}
+    for name in sorted(set(p_now) | set(p_then)):
+        if p_now.get(name) != p_then.get(name):
+            out.append(f"parameter {name} {shown(p_then.get(name, '(none)'))} -> {shown(p_now.get(name, '(none)'))}")
+    i_now, i_then = now.get("inputs") or {}, then.get("inputs") or {}
+    for role in sorted(set(i_now) | set(i_then)):
+        if role not in i_then:
+            out.append(f"input {role} given")
+        elif role not in i_now:
+            out.append(f"input {role} no longer given")
+        elif i_now[role] != i_then[role]:
+            out.append(f"input {role} changed")
+    if now.get("input_paths") != then.get("input_paths") and not any(r.startswith("input ") for r in out):
+        out.append("an input is read from another path")
+    if now.get("products") != then.get("products"):
+        out.append("it writes other products")
+    return out or ["its key changed"]
+
+
+def shown(value) -> str:
+    """A recorded value as the plan shows it."""
+    return contract.shown(tuple(value) if isinstance(value, list) else value)
 
 
 def is_current(run: Run, workspace: Workspace) -> bool:
@@ -280,7 +321,7 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
     products = {k: sha256(out.temps[k]) for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
     stale = _stale_products(run, out, workspace)
-    state = {"stage": run.stage.name, "key": run.key, "products": products, "paths": paths,
+    state = {"stage": run.stage.name, "key": run.key, "key_doc": run.key_doc, "products": products, "paths": paths,
              "added": list(out.added), "metrics": _jsonable(result.metrics),
              "timings": result.timings, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     state_path = workspace.state_path(run.output)
