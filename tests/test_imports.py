@@ -18,7 +18,8 @@ def test_import_floors_contract_is_kept():
     proc = subprocess.run([str(lint), "--no-cache"], cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
-    assert "1 kept, 0 broken" in proc.stdout
+    # the floors, and the simulators' own contract (no stage but the renderer)
+    assert "2 kept, 0 broken" in proc.stdout
 
 
 def test_test_modules_have_unique_basenames():
