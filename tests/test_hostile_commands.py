@@ -168,8 +168,9 @@ def test_switches_on_by_default_can_be_turned_off(tmp_path, capsys):
     assert status == 0
     names = {t["name"] for t in _json.loads((tmp_path / "hat.json").read_text())["targets"]}
     assert names and "top" not in names and not any("front_" in n or "front-" in n for n in names), names
-    status, _ = _main(capsys, "hat", "-o", tmp_path / "hat2.json")
-    assert status == 0 and len(_json.loads((tmp_path / "hat2.json").read_text())["targets"]) > len(names)
+    (tmp_path / "full").mkdir()  # its own folder: its PNGs would change the first hat's (refused)
+    status, _ = _main(capsys, "hat", "-o", tmp_path / "full" / "hat2.json")
+    assert status == 0 and len(_json.loads((tmp_path / "full" / "hat2.json").read_text())["targets"]) > len(names)
 
 
 def test_an_unknown_stage_names_the_recipe_and_its_entry(tmp_path, capsys):
@@ -376,7 +377,9 @@ def test_a_c3d_whose_header_contradicts_its_parameters(tmp_path, word, value, me
 @pytest.mark.parametrize("name, message", [("x" * 300, "name is too long (300 bytes in one part"),
                                            ("sub/" + "y" * 300 + "/z", "name is too long"),
                                            ("", "name is empty"), ("  ", "name is empty"),
-                                           ("afile", "is a file")])
+                                           ("afile", "is a file"), (".usdface/x", "inside a .usdface/ folder"),
+                                           ("//", "must not be the file system's root"),
+                                           ("a\nb", "must be one line")])
 def test_the_folders_build_and_demo_create_are_checked_first(tmp_path, capsys, monkeypatch, command, name, message):
     """A build folder whose name the file system cannot hold, an empty name, a file: one line, nothing made."""
     monkeypatch.chdir(tmp_path)
@@ -503,17 +506,21 @@ def test_usage_errors_are_one_line_like_every_error(capsys, argv, message):
     (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", "-1e9"], "missing.usda: no such file"),
     (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", "-.5"], "missing.usda: no such file"),
     (["shot", "{t}/missing.usda", "-o", "{t}/s.usda", "--time", ""], "--time: the value is empty"),
+    (["motion", "{t}/missing.c3d", "--face", "{t}/f.usda", "--map", "{t}/m.json", "-o", "{t}/m.usdc", "--frames",
+      "-5:3"], "missing.c3d: no such file"),
+    (["albedo", "{t}/p.jpg", "--face", "e.usdc", "--pose", "h.usda", "--camera", "c.json", "--lights", "l.json",
+      "-o", "{t}/a.usda", "--bracket-times", "-1,1"], "--bracket-times '-1,1': times must be positive seconds"),
     (["compose", "{t}/missing.usda", "-o", "{t}/c.usda", "--name", " "], "--name: the value is empty"),
     (["compose", "{t}/missing.usda", "-o", "{t}/c.usda", "--version", ""], "--version: the value is empty"),
     (["albedo", "p.jpg", "--face", "e.usdc", "--pose", "h.usda", "--camera", "c.json", "--lights", "l.json",
       "-o", "{t}/a.usda", "--bracket-times", ""], "--bracket-times: the value is empty"),
     (["eyes", "{t}/g.usda", "-o", "{t}/e.usdc", "--iris", "pink"],
-     "--iris must be one of brown, hazel, green, blue, grey (or empty: the default), got 'pink'"),
+     "--iris must be one of brown, hazel, green, blue, grey (or leave it out: the default), got 'pink'"),
     (["albedo-sample", "{t}/g.usda", "-o", "{t}/t.json", "--texture-size", "100"],
      "--texture-size 100 is not a power of two (use 64 or 128)"),
     (["build", "sample", "-o", "{t}/b", "--set", "basemesh.x=1"],
      "unknown parameter 'x' (this stage has no parameters)"),
-    (["build", "sample", "-o", "{t}/b", "--set", "basemesh.output="], "output must be a path inside the build folder"),
+    (["build", "sample", "-o", "{t}/b", "--set", "basemesh.output="], "output is empty: give a file name inside"),
     (["build", "sample", "-o", "{t}/b", "--set", "material.output=m.txt"], "output 'm.txt' must end in one of"),
 ])
 def test_values_typed_on_the_command_line(tmp_path, capsys, argv, message):
@@ -523,3 +530,34 @@ def test_values_typed_on_the_command_line(tmp_path, capsys, argv, message):
     status, err = _main(capsys, *[a.format(t=tmp_path) for a in argv])
     assert status == 1 and len(err) == 1 and message in err[0], err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("swallowed", [False, True])
+def test_an_interrupt_while_the_command_starts_is_one_line(capsys, monkeypatch, swallowed):
+    """Ctrl-C in the first second, while the stages' modules load, exits 130 with the one line, no traceback;
+    also when the library loading a module catches the KeyboardInterrupt and goes on (USD's module loader
+    does: 'Error loading lib gf's module'), since the handler remembers the signal."""
+    import os
+    import signal
+
+    real = cli.build_parser
+
+    def interrupted():
+        parser = real()
+        if swallowed:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+            except KeyboardInterrupt:
+                pass  # what USD's loader does with it
+        else:
+            raise KeyboardInterrupt
+        return parser
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        capsys.readouterr()
+        status = cli.main(["material", "-o", "/nonexistent/x.usda"])
+    finally:
+        signal.signal(signal.SIGINT, old)
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert status == 130 and err == ["usdface: interrupted; the outputs are as they were"], err

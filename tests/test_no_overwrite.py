@@ -220,3 +220,36 @@ def test_replacing_an_output_keeps_the_old_companions_still_in_use(tmp_path, cap
     assert (d / "c.payload.usda").is_file()
     run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "c.usda", "--no-payload")
     assert not (d / "c.payload.usda").exists()
+
+
+def test_no_output_changes_another_outputs_products(tmp_path, capsys):
+    """A companion never changes a file another output of the folder records as its product (face.usda and
+    face.usdc would share face.payload.usda), ``-o`` never names another output's companion, writing the bytes
+    a file holds already is no change (two material layers share one shader definition), and a replaced
+    output keeps the old companion a root composed from it still reads."""
+    d = tmp_path / "w"
+    _asset(d)
+
+    def run(*argv):
+        capsys.readouterr()
+        status = cli.main([str(a) for a in argv])
+        err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+        return status, err
+
+    assert run("material", "-o", d / "m.usda")[0] == 0
+    assert run("material", "-o", d / "n.usda")[0] == 0  # the same shader bytes: shared
+    shader = (d / "shaders" / "LafortuneSkin.usda").read_bytes()
+    status, err = run("material", "-o", d / "shaders" / "LafortuneSkin.usda")
+    assert status == 1 and len(err) == 1 and "is the shader of" in err[0], err
+    assert "m.usda" in err[0] or "n.usda" in err[0], err
+    assert (d / "shaders" / "LafortuneSkin.usda").read_bytes() == shader
+    assert run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "face.usda")[0] == 0
+    payload = (d / "face.payload.usda").read_bytes()
+    status, err = run("compose", d / "geo.usda", "-o", d / "face.usdc")
+    assert status == 1 and len(err) == 1 and "would change face.payload.usda, the payload of face.usda" in err[0], err
+    assert (d / "face.payload.usda").read_bytes() == payload and not (d / "face.usdc").exists()
+    assert not [p for p in d.rglob("*") if TEMP_MARK in p.name]
+    # a root composed over face.usda's payload layer: face.usda rewritten without one keeps it
+    assert run("compose", d / "face.payload.usda", "-o", d / "p.usda", "--no-payload")[0] == 0
+    assert run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "face.usda", "--no-payload")[0] == 0
+    assert (d / "face.payload.usda").read_bytes() == payload

@@ -14,15 +14,17 @@ committed together when a stage finishes, so an interrupted run leaves them as t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import re
 import sys
 import typing
 import warnings
 
-#: A number on the command line, negative ones included (-1e9, -.5, -inf): argparse's own test knows only
-#: -1 and -1.5, so ``--time -1e9`` read the value as an unknown option.
-_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+#: A value on the command line that starts with a minus and a digit (-1e9, -.5, -5:3, -1,1) or is -inf/-nan:
+#: argparse's own test knows only -1 and -1.5, so ``--time -1e9`` or ``--frames -5:3`` read the value as an
+#: unknown option (no option of usdface starts with a digit).
+_NUMBER = re.compile(r"^-\.?\d|^-(inf|infinity|nan)\b", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -279,18 +281,29 @@ def main(argv=None) -> int:
 
     from usdface.errors import UsdFaceError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    interrupted = []
+
+    def interrupt(signum, frame):
+        interrupted.append(signum)
+        raise KeyboardInterrupt
 
     def show_warning(message, category, filename, lineno, file=None, line=None):
         print(f"usdface: warning: {message}", file=sys.stderr)
 
-    def terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    warnings.showwarning = show_warning
-    signal.signal(signal.SIGTERM, terminate)
+    with contextlib.suppress(ValueError):  # a signal handler can be set in the main thread only
+        signal.signal(signal.SIGINT, interrupt)
+        signal.signal(signal.SIGTERM, interrupt)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.command != "env":
+            # loaded here, under the handler: USD's module loader catches an interrupt raised while it loads
+            # a module and goes on, so one in the first second would be lost without the check below
+            import pxr.Sdf  # noqa: F401
+            import pxr.Usd  # noqa: F401
+        if interrupted:
+            raise KeyboardInterrupt
+        warnings.showwarning = show_warning
         return int(args.func(args) or 0)
     except UsdFaceError as exc:
         print(f"usdface: error: {exc}", file=sys.stderr)

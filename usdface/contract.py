@@ -359,7 +359,9 @@ def _scalar(t, value, label: str, meta):
     choices = meta.get("choices")
     if choices is not None and out not in choices:
         named = ", ".join(str(c) for c in choices if c != "")
-        empty = " (or empty: the default)" if "" in choices else ""
+        # on the command line the default is the option left out (an empty value is refused there)
+        empty = "" if "" not in choices else " (or leave it out: the default)" if label.startswith("--") else \
+            " (or empty: the default)"
         raise UsdFaceError(f"{label} must be one of {named}{empty}, got {shown(out)!r}")
     lo, hi = meta.get("min"), meta.get("max")
     if lo is not None and (out < lo or (meta.get("min_open") and out == lo)):

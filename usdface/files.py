@@ -47,7 +47,16 @@ def check_build_folder(folder: str | os.PathLike, what: str = "the build folder"
     not empty, no part of it longer than the file system allows, and not an existing file; return it."""
     if not str(folder).strip():  # "" is the current folder to pathlib: a build would write its state there
         raise UsdFaceError(f"-o: {what}'s name is empty")
+    if any(c in str(folder) for c in "\n\r\x00"):
+        raise UsdFaceError(f"-o: {what}'s name must be one line")
     folder = pathlib.Path(folder)
+    if os.path.realpath(folder) == os.path.realpath(os.sep) or str(folder).startswith("//"):
+        # "//" is the root to the file system but a network path to some libraries (USD could not write there)
+        raise UsdFaceError(f"{what} must not be the file system's root", folder)
+    real = pathlib.Path(os.path.realpath(folder))
+    if ".usdface" in (*folder.parts, *real.parts):
+        raise UsdFaceError(f"{what} is inside a .usdface/ folder, a build's own state: choose another folder",
+                           folder)
     try:
         limit = os.pathconf(".", "PC_NAME_MAX")
     except (OSError, ValueError):

@@ -86,7 +86,11 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         except UsdFaceError as exc:
             raise UsdFaceError(f"{where}{exc}") from None
         output = step.get("output", stage.output)
-        if (not isinstance(output, str) or not output.strip() or os.path.isabs(output)
+        if isinstance(output, str) and not output.strip():
+            raise UsdFaceError(f"{where}output is empty: give a file name inside the build folder")
+        if isinstance(output, str) and any(c in output for c in "\n\r\x00"):
+            raise UsdFaceError(f"{where}output must be one line, got {contract.shown(output)!r}")
+        if (not isinstance(output, str) or os.path.isabs(output)
                 or ".." in pathlib.PurePosixPath(output).parts):
             raise UsdFaceError(f"{where}output must be a path inside the build folder, got {contract.shown(output)!r}")
         if pathlib.PurePosixPath(output).parts[:1] == (STATE_DIR,):

@@ -269,6 +269,11 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
     with workspace.locked():
         # checks and input hashes under the lock, after an interrupted commit was finished
         run = prepare(stage, inputs, output, params, where=where, create_folder=create_folder)
+        owner = other_outputs(workspace, run.output)[0].get(os.path.realpath(run.output))
+        if owner is not None and owner[1] != "main":  # -o naming another output's companion
+            remove_empty_folders(run.created_folders)
+            raise UsdFaceError(f"is the {owner[1]} of {owner[0]} (another output of this folder): choose another -o",
+                               run.output)
         previous = workspace.read_state(run.output)
         workspace.clean_temps({p.parent for p in [*run.products.values(),
                                                    *recorded_products(previous, workspace.folder).values()]})
@@ -318,6 +323,7 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
         if run.stage.validate_layer:
             _validate(tmp, run.output, [(t, out.products[k]) for k, t in companions.items()])
     result.timings.setdefault("seconds", time.perf_counter() - t0)
+    _check_others(run, out, workspace)
     products = {k: sha256(out.temps[k]) for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
     stale = _stale_products(run, out, workspace)
@@ -333,6 +339,46 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
     workspace.commit(pairs, run.output.name, removes=stale)
 
 
+def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set]:
+    """What the workspace's other outputs recorded: (real path of each of their products -> (the output's
+    name, the product's key), real paths of the files they read). ``output``'s own state is left out."""
+    own = workspace.state_path(output)
+    products, reads = {}, set()
+    for state_file in sorted((workspace.state_dir / "state").glob("*.json")):
+        if state_file == own:
+            continue
+        try:
+            other = json.loads(state_file.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(other, dict):
+            continue
+        mine = recorded_products(other, workspace.folder)
+        name = os.path.relpath(mine["main"], workspace.folder) if "main" in mine else state_file.stem
+        products.update({os.path.realpath(p): (name, k) for k, p in mine.items()})
+        paths = (other.get("key_doc") or {}).get("input_paths") or {}
+        if "main" in mine and isinstance(paths, dict):
+            base = mine["main"].parent
+            reads |= {os.path.realpath(base / v) for v in paths.values()
+                      if isinstance(v, str) and not v.startswith(RESOURCE_PREFIX)}
+    return products, reads
+
+
+def _check_others(run: Run, out: contract.Output, workspace: Workspace) -> None:
+    """Refuse to change a file that another output of the workspace records as its product: a companion
+    landing on it (``face.usda`` and ``face.usdc`` share ``face.payload.usda``; ``render -o board.exr`` writes
+    ``board.png``). Writing the bytes it holds already is no change (two material layers share one shader
+    definition)."""
+    products, _ = other_outputs(workspace, run.output)
+    for k, final in out.products.items():
+        owner = products.get(os.path.realpath(final))
+        if owner is None or not final.is_file() or sha256(out.temps[k]) == sha256(final):
+            continue
+        what = "" if owner[1] == "main" else f"the {owner[1]} of "
+        raise UsdFaceError(f"would change {os.path.relpath(final, workspace.folder)}, {what}{owner[0]} (another "
+                           f"output of this folder): choose another -o", run.output)
+
+
 def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> list[pathlib.Path]:
     """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
     the payload layer of a compose now run without one): removed at the commit.
@@ -340,21 +386,16 @@ def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> lis
     Only what is certainly nobody else's: files the same stage wrote (another stage writing this output
     leaves the old one's companions, such as a board's ``board.json``, where they are), that still hold the
     bytes it wrote, that this run does not read (``compose`` of a material layer's own shader definition)
-    and that no other output of the workspace records as its product.
+    and that no other output of the workspace records as its product or reads (a root composed over this
+    output's payload layer, a calibration from its board photographs).
     """
     previous = workspace.read_state(run.output) or {}
     if previous.get("stage") != run.stage.name:
         return []
     recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
-    keep = {os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
-    own = workspace.state_path(run.output)
-    for state_file in sorted((workspace.state_dir / "state").glob("*.json")):
-        if state_file != own:
-            try:
-                other = json.loads(state_file.read_text())
-            except (OSError, ValueError):
-                continue
-            keep |= {os.path.realpath(p) for p in recorded_products(other, workspace.folder).values()}
+    products, reads = other_outputs(workspace, run.output)
+    keep = ({os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
+            | set(products) | reads)
     return [p for k, p in recorded_products(previous, workspace.folder).items()
             if os.path.realpath(p) not in keep and p.is_file() and recorded.get(k) == sha256(p)]
 
