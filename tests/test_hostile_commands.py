@@ -9,6 +9,7 @@ mesh whose features or lip pairs name vertices it does not have.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -434,29 +435,41 @@ FAR_COMMANDS = {
 }
 
 
-@pytest.mark.parametrize("command", list(FAR_COMMANDS))
-def test_a_mesh_scaled_beyond_any_face_is_refused(tmp_path, capsys, command):
-    """The base mesh with every point times 1e30 (finite in float32, a kilometre is the limit): every command
-    that reads it refuses it, naming the file, instead of writing a layer or a picture of overflowed values."""
+#: (scale of every point, the layer's metersPerUnit, what the one line says; check's status): a 1e30 face
+#: (finite in float32), metres read as millimetres (a 0.2 mm face), a millimetre face in a metre layer (200 m)
+SPOILS = {"times 1e30": (1e30, 0.001, "from its origin", 1),
+          "metres as millimetres": (1e-3, 0.001, r"spans 0\.2\d* mm", 0),
+          "millimetres in a metre layer": (1.0, 1.0, r"metersPerUnit is 1|spans 2\.0\d*e\+05 mm", 1)}
+
+
+# edit maps an export onto the asset whatever its size (its own checks are the transforms'): the 1e30 case only
+@pytest.mark.parametrize("command, spoil", [(c, s) for c in FAR_COMMANDS for s in SPOILS
+                                            if c != "edit" or s == "times 1e30"])
+def test_a_face_in_the_wrong_units_is_refused(tmp_path, capsys, command, spoil):
+    """The base mesh scaled out of any face's size (a kilometre from its origin is the limit of any mesh; a
+    face mesh spans 1 mm to 10 m): every command that reads it refuses it, naming the file, instead of
+    writing a layer or a picture of it; check says so (an error for overflowed points, a warning else)."""
     from pxr import Usd, UsdGeom, Vt
 
+    scale, mpu, message, check_status = SPOILS[spoil]
     far = tmp_path / "far.usda"
     shutil.copy(resource_path("base.usda"), far)
     stage = Usd.Stage.Open(str(far))
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             attr = UsdGeom.Mesh(prim).GetPointsAttr()
-            attr.Set(Vt.Vec3fArray.FromNumpy((np.asarray(attr.Get(), np.float64) * 1e30).astype(np.float32)))
+            attr.Set(Vt.Vec3fArray.FromNumpy((np.asarray(attr.Get(), np.float64) * scale).astype(np.float32)))
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
     stage.Save()
     argv = [a.format(t=tmp_path, far=far, base=resource_path("base.usda")) for a in FAR_COMMANDS[command]]
     capsys.readouterr()
     status = cli.main(argv)
     out = capsys.readouterr()
     if command == "check":  # check reports it among the file's problems
-        assert status == 1 and "from its origin" in out.out + out.err, out
+        assert status == check_status and re.search(message, out.out + out.err), out
         return
     err = [line for line in out.err.splitlines() if line.startswith("usdface: error:")]
-    assert status == 1 and len(err) == 1 and "from its origin" in err[0] and "far.usda" in err[0], out.err
+    assert status == 1 and len(err) == 1 and re.search(message, err[0]) and "far.usda" in err[0], out.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["far.usda"]
 
 

@@ -9,7 +9,7 @@ import pytest
 from pxr import Usd, UsdGeom
 
 from conftest import run_fit
-from usdface import pipeline
+from usdface import files
 from usdface.geometry import loop
 from usdface.io.landmarks import read_landmarks
 from usdface.samples import evaluate, subject
@@ -90,7 +90,7 @@ def test_geometry_layer(fitted):
     assert prov["stage"] == "fit" and list(prov["parameters"]["d0"]) == [12.0, 3.0]
     assert len(prov["metrics"]["history"]) == out["metrics"]["iterations"]
     # inputs relative to the layer (no absolute paths of this machine), shipped data by resource name
-    assert prov["inputs"]["scan"] == {"path": "./scan.ply", "sha256": pipeline.sha256(paths["scan"])}
+    assert prov["inputs"]["scan"] == {"path": "./scan.ply", "sha256": files.file_sha256(paths["scan"])}
     assert prov["inputs"]["landmarks"]["path"] == "./landmarks.json"
     assert prov["inputs"]["base"]["path"] == "resource:base.usda"
     assert "fit_seconds" not in prov["metrics"] and "total_seconds" not in prov["metrics"]

@@ -32,7 +32,7 @@ def test_basemesh_bad_base(tmp_path, cli):
 
 
 def test_a_base_mesh_of_the_wrong_size_is_refused(tmp_path, cli):
-    """A base layer scaled by 1e30 (or given in metres under a millimetre metersPerUnit) passes every other
+    """A base layer scaled by 1000 (or given in metres under a millimetre metersPerUnit) passes every other
     check; basemesh and fit refuse it in one line naming its extent, and write nothing."""
     import dataclasses
 
@@ -47,7 +47,9 @@ def test_a_base_mesh_of_the_wrong_size_is_refused(tmp_path, cli):
     write_landmarks(tmp_path / "l.json",
                     {str(n): p.astype(float) for n, p in zip(ref["landmark_names"], ref["landmarks"])})
     shipped = basemesh.load_base_mesh()
-    for scale, shown in ((1e30, "spans 2.064e+32 mm"), (1e-3, "spans 0.2064 mm")):
+    # a kilometre scale (metres read as millimetres the other way); 1e30 is beyond any mesh's coordinates, refused
+    # before its size is looked at (tests/test_hostile_commands.py)
+    for scale, shown in ((1e3, "spans 2.064e+05 mm"), (1e-3, "spans 0.2064 mm")):
         bad = tmp_path / f"base_{scale:g}.usda"
         mesh = dataclasses.replace(shipped, points=shipped.points * scale)
         usdstage.save_atomic(basemesh.base_mesh_stage(mesh), bad)

@@ -151,7 +151,9 @@ def test_check_names_what_blender_strips(asset, blender):
     assert any("split into 12 2-vertex creases" in w and "4 crease chains" in w for w in control)
     assert any("purpose is default, not guide" in w for w in control)
     assert any("no LafortuneSkin shader in the 'usdface' render context" in w for w in mesh)
-    assert len(warns) == 6, r.stdout
+    # Blender writes metersPerUnit 1 over the millimetre numbers it read: the control mesh spans 206 m
+    assert any("spans 2.064e+05 mm" in w for w in control)
+    assert len(warns) == 7, r.stdout
     # metres, Z up, defaultPrim root: errors as before, so check's exit status is 1
     assert r.returncode == 1 and "metersPerUnit is 1" in r.stdout
     plain = _warnings(run_cli("check", blender / "plain.usda"))

@@ -220,6 +220,8 @@ class MeshReader:
     def read(self, prim, time) -> list[MeshData]:
         from pxr import UsdGeom
 
+        from usdface.usd import schema
+
         mesh = UsdGeom.Mesh(prim)
         scheme = mesh.GetSubdivisionSchemeAttr().Get()
         m = cammod.usd_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
@@ -241,6 +243,13 @@ class MeshReader:
                             if a is not None:
                                 a.setflags(write=False)
                     self._static[key] = [dataclasses.replace(p) for p in parts]
+        if parts and prim.HasAPI(schema.FACE_MESH_API):  # a usdface face: its size says whether its units are right
+            from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
+
+            wrong = extent_problem(parts[0].points, "a face's mesh",
+                                   UsdGeom.GetStageMetersPerUnit(prim.GetStage()) * 1000.0, bounds=ANY_FACE_MM)
+            if wrong:
+                raise UsdFaceError(f"{prim.GetPath()} {wrong}", self.source)
         for p in parts:
             p.points = p.points @ m[:3, :3].T + m[:3, 3]
             if p.normals is not None:
@@ -486,8 +495,11 @@ def stage_bounds(stage, time, reader=None, source=None):
     is not triangles) is :class:`UsdFaceError` naming ``source`` now, before anything is framed."""
     from pxr import UsdGeom
 
+    from usdface.usd import schema
+    from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
     from usdface.usd.mesh import check_points
 
+    mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
     prims, _ = renderable_prims(stage, time)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for prim in prims:
@@ -496,6 +508,10 @@ def stage_bounds(stage, time, reader=None, source=None):
         if pts is None or len(pts) == 0:
             continue
         p = check_points(pts, len(pts), str(prim.GetPath()), source)
+        if prim.HasAPI(schema.FACE_MESH_API):  # a usdface face: its size says whether its units are right
+            wrong = extent_problem(p, "a face's mesh", mm, bounds=ANY_FACE_MM)
+            if wrong:
+                raise UsdFaceError(f"{prim.GetPath()} {wrong}", source)
         if mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop:
             # the limit surface lies inside the control cage (for a coarse cage, well inside)
             from usdface.geometry import loop

@@ -53,6 +53,10 @@ def base_mesh_stage(mesh: FaceMesh):
 #: The extents (largest side of the bounding box, mm) a face's base mesh may have: a head is 150-300 mm; a
 #: layer outside these is scaled or mislabelled (a 1e30 mm "face" once passed unnoticed).
 MIN_EXTENT_MM, MAX_EXTENT_MM = 20.0, 2000.0
+#: The looser extents any face mesh that is shot, rendered, previewed, subdivided or read as a rest face may
+#: have: outside them it is in other units than its layer says (metres read as millimetres span 0.2 mm, a
+#: millimetre face in a metre layer 200 m), while a test's small patch or a child's face still passes.
+ANY_FACE_MM = (1.0, 10_000.0)
 
 
 def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
@@ -67,6 +71,7 @@ def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
 
     path = pathlib.Path(path) if path is not None else DEFAULT_PATH
     stage = usdstage.open_stage(path)
+    usdstage.check_frame(stage, path)  # the control points are read as millimetres, Y up
     prim = stage.GetPrimAtPath(usdstage.CONTROL)
     if not prim or not prim.IsA(UsdGeom.Mesh):
         raise UsdFaceError(f"has no control mesh at {usdstage.CONTROL}", path)
@@ -79,12 +84,15 @@ def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
     return data.face
 
 
-def extent_problem(points) -> str:
-    """Why (V, 3) control points in mm cannot be a face's base mesh by their size, or "" (finite points whose
-    bounding box's largest side lies in [MIN_EXTENT_MM, MAX_EXTENT_MM])."""
+def extent_problem(points, what: str = "a face's base mesh", mm_per_unit: float = 1.0,
+                   bounds: tuple[float, float] = (MIN_EXTENT_MM, MAX_EXTENT_MM)) -> str:
+    """Why (V, 3) points (in units of ``mm_per_unit`` millimetres) cannot be ``what`` (a face's control, render
+    or proxy mesh) by their size, or "" (finite points whose bounding box's largest side lies in ``bounds``,
+    millimetres: by default a base mesh's, :data:`ANY_FACE_MM` for any face mesh)."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
-    extent = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
-    if MIN_EXTENT_MM <= extent <= MAX_EXTENT_MM:
+    extent = float(np.ptp(pts, axis=0).max()) * mm_per_unit if len(pts) else 0.0
+    lo, hi = bounds
+    if lo <= extent <= hi:
         return ""
-    return (f"spans {extent:.4g} mm: a face's base mesh spans about 150-300 mm (between {MIN_EXTENT_MM:g} and "
-            f"{MAX_EXTENT_MM:g} accepted); is it scaled, or in other units than its metersPerUnit says?")
+    return (f"spans {extent:.4g} mm: {what} spans about 150-300 mm (between {lo:g} and {hi:g} accepted); is it "
+            f"scaled, or in other units than its metersPerUnit says?")

@@ -230,19 +230,23 @@ def face_problems(stage) -> list[Problem]:
     def warn(prim, message):
         problems.append(Problem(WARNING, str(prim.GetPath()) if isinstance(prim, Usd.Prim) else prim, message))
 
+    from usdface.usd.basemesh import extent_problem
+
+    mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
+    sizes = {}
     for prim, role in roles.items():
         mesh = UsdGeom.Mesh(prim)
         if not prim.HasAPI(schema.FACE_MESH_API):
             warn(prim, f"has lost {schema.FACE_MESH_API} (the face structure: feature vertices, lip pairs, mesh "
                        f"role): not a usdface face for fit, eyes and motion; layer an edit over the usdface layers "
                        f"instead (usdface edit)")
-        if role != "control":
-            continue
-        from usdface.usd.basemesh import extent_problem
-
         pts = np.asarray(_value(mesh.GetPointsAttr()) or [], np.float64).reshape(-1, 3)
         if len(pts) and np.isfinite(pts).all():  # (NaN points are mesh_problems' error)
-            wrong = extent_problem(pts)
+            sizes[prim] = float(np.ptp(pts, axis=0).max())
+        if role != "control":
+            continue
+        if prim in sizes:
+            wrong = extent_problem(pts, mm_per_unit=mm)
             if wrong:
                 warn(prim, f"{wrong} (fit and basemesh refuse it)")
         scheme = _value(mesh.GetSubdivisionSchemeAttr()) or UsdGeom.Tokens.catmullClark  # USD's fallback
@@ -283,6 +287,13 @@ def face_problems(stage) -> list[Problem]:
             warn(prim, f"its material {bound.GetPath()} has no {material.SUB_IDENTIFIER} shader in the "
                        f"'{material.RENDER_CONTEXT}' render context (outputs:{material.RENDER_CONTEXT}:surface): "
                        f"usdface would render the preview surface, not the measured skin")
+    # one face, one unit: a render or proxy mesh far from its control mesh's size is in other units
+    controls = [sizes[p] for p, r in roles.items() if r == "control" and sizes.get(p)]
+    for prim, role in roles.items():
+        if role != "control" and controls and sizes.get(prim):
+            ratio = sizes[prim] / controls[0]
+            if not 0.5 <= ratio <= 2.0:
+                warn(prim, f"is {ratio:.3g} times the size of the control mesh: one of them is in other units")
     return problems
 
 
