@@ -20,7 +20,7 @@ from pxr import Sdf, Usd, UsdGeom
 from usdface.usd import basemesh
 from usdface.usd import mesh as M
 from usdface.usd import stage as S
-from conftest import REPO, bpy_skip_reason, run_cli, run_stage
+from conftest import bpy_skip_reason, run_cli, run_stage
 
 PLAIN_PXR = textwrap.dedent("""
     import json, sys
