@@ -54,15 +54,8 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     -------
     BuildResult
     """
-    out = files.check_build_folder(out_dir)
-    if not isinstance(recipe, Recipe):
-        recipe = load_recipe(recipe, overrides)
-    steps = recipe.steps
-    if only:
-        wanted = closure(steps, only, recipe.path)
-        steps = [s for s in steps if s.id in wanted]
-    outputs = {s.id: out / s.output for s in recipe.steps}
-    _preflight(recipe, steps, outputs)  # before the folder is made: a build refused here leaves nothing
+    # every check before the folder is made: a build refused here leaves nothing
+    out, recipe, steps, outputs = _checked(recipe, out_dir, overrides, only)
     made = [d for d in [out, *out.parents] if str(d) not in ("", ".") and not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -73,6 +66,21 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     except BaseException:
         remove_empty_folders(made)  # a build that failed (or was stopped) before it committed anything
         raise
+
+
+def _checked(recipe, out_dir, overrides, only):
+    """The build folder, the recipe, the steps ``only`` selects (all by default) and every step's output,
+    after every check a build makes before its first stage (:func:`_preflight`)."""
+    out = files.check_build_folder(out_dir)
+    if not isinstance(recipe, Recipe):
+        recipe = load_recipe(recipe, overrides)
+    steps = recipe.steps
+    if only:
+        wanted = closure(steps, only, recipe.path)
+        steps = [s for s in steps if s.id in wanted]
+    outputs = {s.id: out / s.output for s in recipe.steps}
+    _preflight(recipe, steps, outputs)
+    return out, recipe, steps, outputs
 
 
 def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: Mapping[str, pathlib.Path],
@@ -170,15 +178,7 @@ def plan(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequence
     -------
     list of PlannedStep, in the order the build would take them
     """
-    out = files.check_build_folder(out_dir)
-    if not isinstance(recipe, Recipe):
-        recipe = load_recipe(recipe, overrides)
-    steps = recipe.steps
-    if only:
-        wanted = closure(steps, only, recipe.path)
-        steps = [s for s in steps if s.id in wanted]
-    outputs = {s.id: out / s.output for s in recipe.steps}
-    _preflight(recipe, steps, outputs)
+    out, recipe, steps, outputs = _checked(recipe, out_dir, overrides, only)
     workspace = Workspace(out)
     running: set[str] = set()
     planned = []
