@@ -253,3 +253,15 @@ def test_no_output_changes_another_outputs_products(tmp_path, capsys):
     assert run("compose", d / "face.payload.usda", "-o", d / "p.usda", "--no-payload")[0] == 0
     assert run("compose", d / "mat.usda", d / "geo.usda", "-o", d / "face.usda", "--no-payload")[0] == 0
     assert (d / "face.payload.usda").read_bytes() == payload
+
+
+def test_a_removed_outputs_companions_are_free_again(tmp_path, capsys):
+    """Once an output is removed, the companions its state recorded are nobody's: another output may write
+    them (the rule protects outputs that exist)."""
+    d = tmp_path / "w"
+    d.mkdir()
+    capsys.readouterr()
+    assert cli.main(["hat", "--no-top", "--no-front-sides", "-o", str(d / "hat.json")]) == 0
+    assert cli.main(["hat", "-o", str(d / "hat2.json")]) == 1  # its PNGs would change hat.json's
+    (d / "hat.json").unlink()
+    assert cli.main(["hat", "-o", str(d / "hat2.json")]) == 0, capsys.readouterr().err

@@ -354,10 +354,13 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set
         if not isinstance(other, dict):
             continue
         mine = recorded_products(other, workspace.folder)
-        name = os.path.relpath(mine["main"], workspace.folder) if "main" in mine else state_file.stem
+        if "main" not in mine or not mine["main"].is_file():
+            continue  # an output removed since: its companions are nobody's now
+        name = os.path.relpath(mine["main"], workspace.folder)
         products.update({os.path.realpath(p): (name, k) for k, p in mine.items()})
-        paths = (other.get("key_doc") or {}).get("input_paths") or {}
-        if "main" in mine and isinstance(paths, dict):
+        key_doc = other.get("key_doc")
+        paths = key_doc.get("input_paths") if isinstance(key_doc, dict) else None
+        if isinstance(paths, dict):
             base = mine["main"].parent
             reads |= {os.path.realpath(base / v) for v in paths.values()
                       if isinstance(v, str) and not v.startswith(RESOURCE_PREFIX)}
