@@ -380,15 +380,25 @@ def test_a_c3d_whose_header_contradicts_its_parameters(tmp_path, word, value, me
                                            ("", "name is empty"), ("  ", "name is empty"),
                                            ("afile", "is a file"), (".usdface/x", "inside a .usdface/ folder"),
                                            ("//", "must not be the file system's root"),
-                                           ("a\nb", "must be one line")])
+                                           ("a\nb", "must be one line"),
+                                           ("loop", "is a symbolic link to nothing (or a loop of links)"),
+                                           ("dangling", "is a symbolic link to nothing"),
+                                           ("afile/x", "cannot create the")])
 def test_the_folders_build_and_demo_create_are_checked_first(tmp_path, capsys, monkeypatch, command, name, message):
     """A build folder whose name the file system cannot hold, an empty name, a file: one line, nothing made."""
+    import os
+
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("mine")
+    os.symlink("loop", tmp_path / "loop")
+    os.symlink(tmp_path / "nowhere" / "x", tmp_path / "dangling")
     argv = ["build", "sample", "-o", name] if command == "build" else ["demo", "-o", name]
     status, err = _main(capsys, *argv)
     assert status == 1 and len(err) == 1 and message in err[0], err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"] and (tmp_path / "afile").read_text() == "mine"
+    if command == "demo":  # the demo's messages call its folder the demo folder
+        assert "build folder" not in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "dangling", "loop"]
+    assert (tmp_path / "afile").read_text() == "mine"
 
 
 @pytest.mark.parametrize("failure", ["a stage's error", "an interrupt"])

@@ -206,7 +206,7 @@ def _cmd_demo(args) -> int:
 
     sets = demo_sets(args.level, args.spp, args.seed)
     out = files.check_build_folder(args.output, "the demo folder")
-    result = pipeline.build(pipeline.find_recipe("sample"), out, sets, log=print)
+    result = pipeline.build(pipeline.find_recipe("sample"), out, sets, log=print, what="the demo folder")
     print(f"demo: {len(result.ran)} stages ran, {len(result.skipped)} unchanged; open {out / 'face.usda'}, "
           f"see {out / 'frame.png'}")
     return 0

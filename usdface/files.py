@@ -69,6 +69,8 @@ def check_build_folder(folder: str | os.PathLike, what: str = "the build folder"
         exists, is_dir = folder.exists(), folder.is_dir()
     except OSError as exc:
         raise UsdFaceError(f"cannot use this name for {what} ({exc.strerror})", folder) from None
+    if folder.is_symlink() and not exists:
+        raise UsdFaceError(f"{what} is a symbolic link to nothing (or a loop of links)", folder)
     if exists and not is_dir:
         raise UsdFaceError(f"{what} is a file", folder)
     return folder

@@ -38,7 +38,7 @@ class BuildResult:
 
 def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequence[str] | Mapping | None = None,
           *, force: bool = False, only: Sequence[str] | None = None,
-          log: Callable[[str], None] = print) -> BuildResult:
+          log: Callable[[str], None] = print, what: str = "the build folder") -> BuildResult:
     """Run a recipe into ``out_dir``: every stage in dependency order, skipping those that are current.
 
     Parameters
@@ -55,12 +55,12 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
     BuildResult
     """
     # every check before the folder is made: a build refused here leaves nothing
-    out, recipe, steps, outputs = _checked(recipe, out_dir, overrides, only)
+    out, recipe, steps, outputs = _checked(recipe, out_dir, overrides, only, what)
     made = [d for d in [out, *out.parents] if str(d) not in ("", ".") and not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsdFaceError(f"cannot create the build folder ({exc.strerror})", out) from None
+        raise UsdFaceError(f"cannot create {what} ({exc.strerror})", out) from None
     try:
         return _build_steps(recipe, steps, out, outputs, force, log)
     except BaseException:
@@ -68,10 +68,11 @@ def build(recipe: os.PathLike | Recipe, out_dir: os.PathLike, overrides: Sequenc
         raise
 
 
-def _checked(recipe, out_dir, overrides, only):
+def _checked(recipe, out_dir, overrides, only, what: str = "the build folder"):
     """The build folder, the recipe, the steps ``only`` selects (all by default) and every step's output,
-    after every check a build makes before its first stage (:func:`_preflight`)."""
-    out = files.check_build_folder(out_dir)
+    after every check a build makes before its first stage (:func:`_preflight`); ``what`` names the folder
+    in errors."""
+    out = files.check_build_folder(out_dir, what)
     if not isinstance(recipe, Recipe):
         recipe = load_recipe(recipe, overrides)
     steps = recipe.steps
