@@ -221,6 +221,7 @@ class MeshReader:
         from pxr import UsdGeom
 
         from usdface.usd import schema
+        from usdface.usd.basemesh import check_face_size
 
         mesh = UsdGeom.Mesh(prim)
         scheme = mesh.GetSubdivisionSchemeAttr().Get()
@@ -244,12 +245,7 @@ class MeshReader:
                                 a.setflags(write=False)
                     self._static[key] = [dataclasses.replace(p) for p in parts]
         if parts and prim.HasAPI(schema.FACE_MESH_API):  # a usdface face: its size says whether its units are right
-            from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
-
-            wrong = extent_problem(parts[0].points, "a face's mesh",
-                                   UsdGeom.GetStageMetersPerUnit(prim.GetStage()) * 1000.0, bounds=ANY_FACE_MM)
-            if wrong:
-                raise UsdFaceError(f"{prim.GetPath()} {wrong}", self.source)
+            check_face_size(parts[0].points, prim, self.source)
         for p in parts:
             p.points = p.points @ m[:3, :3].T + m[:3, 3]
             if p.normals is not None:
@@ -496,10 +492,9 @@ def stage_bounds(stage, time, reader=None, source=None):
     from pxr import UsdGeom
 
     from usdface.usd import schema
-    from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
+    from usdface.usd.basemesh import check_face_size
     from usdface.usd.mesh import check_points
 
-    mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
     prims, _ = renderable_prims(stage, time)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for prim in prims:
@@ -509,9 +504,7 @@ def stage_bounds(stage, time, reader=None, source=None):
             continue
         p = check_points(pts, len(pts), str(prim.GetPath()), source)
         if prim.HasAPI(schema.FACE_MESH_API):  # a usdface face: its size says whether its units are right
-            wrong = extent_problem(p, "a face's mesh", mm, bounds=ANY_FACE_MM)
-            if wrong:
-                raise UsdFaceError(f"{prim.GetPath()} {wrong}", source)
+            check_face_size(p, prim, source)
         if mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.loop:
             # the limit surface lies inside the control cage (for a coarse cage, well inside)
             from usdface.geometry import loop

@@ -84,6 +84,16 @@ def load_base_mesh(path: str | os.PathLike | None = None) -> FaceMesh:
     return data.face
 
 
+def check_face_size(points, prim, source=None, what: str = "a face's mesh") -> None:
+    """Refuse (:class:`UsdFaceError` naming ``source``) the points (V, 3) of a face mesh ``prim`` whose size,
+    in its stage's units, lies outside :data:`ANY_FACE_MM`: a face in other units than its layer says."""
+    from pxr import UsdGeom
+
+    wrong = extent_problem(points, what, UsdGeom.GetStageMetersPerUnit(prim.GetStage()) * 1000.0, ANY_FACE_MM)
+    if wrong:
+        raise UsdFaceError(f"{prim.GetPath()} {wrong}", source)
+
+
 def extent_problem(points, what: str = "a face's base mesh", mm_per_unit: float = 1.0,
                    bounds: tuple[float, float] = (MIN_EXTENT_MM, MAX_EXTENT_MM)) -> str:
     """Why (V, 3) points (in units of ``mm_per_unit`` millimetres) cannot be ``what`` (a face's control, render

@@ -99,12 +99,9 @@ def read_rest_face(stage, source, *, stitched: bool | None = None, structure: bo
         raise UsdFaceError(f"{usdstage.RENDER} is stitched already: {hint}", source)
     mesh = UsdGeom.Mesh(prim)
     points, faces, uv, uv_indices = usdmesh.read_mesh_arrays(mesh, source=source)
-    from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
+    from usdface.usd.basemesh import check_face_size
 
-    wrong = extent_problem(points, "a face's skin", UsdGeom.GetStageMetersPerUnit(stage) * 1000.0,
-                           bounds=ANY_FACE_MM)
-    if wrong:
-        raise UsdFaceError(f"{usdstage.RENDER} {wrong}", source)
+    check_face_size(points, prim, source, "a face's skin")
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
     found = usdmesh.read_face_structure(prim, source)
     if found is None and structure:

@@ -57,14 +57,9 @@ def refine_mesh_prim(mesh, level: int, limit: bool, source=None) -> dict:
 
     data = usdmesh.read_loop_mesh(mesh, source=source)
     if data.face is not None:  # a usdface face: its size says whether its units are right
-        from pxr import UsdGeom
+        from usdface.usd.basemesh import check_face_size
 
-        from usdface.usd.basemesh import ANY_FACE_MM, extent_problem
-
-        mm = UsdGeom.GetStageMetersPerUnit(mesh.GetPrim().GetStage()) * 1000.0
-        wrong = extent_problem(data.points, "a face's mesh", mm, bounds=ANY_FACE_MM)
-        if wrong:
-            raise UsdFaceError(f"{mesh.GetPath()} {wrong}", source)
+        check_face_size(data.points, mesh.GetPrim(), source)
     n0 = len(data.points)
     if mesh.GetPrim().GetAttribute("holeIndices").HasAuthoredValue():
         raise UsdFaceError(f"mesh {mesh.GetPath()} has holeIndices, which usdface's Loop operators do not support",
