@@ -202,11 +202,11 @@ def demo_sets(level: int = 3, spp: int = 64, seed: int = 0) -> list[str]:
 
 
 def _cmd_demo(args) -> int:
-    from usdface import files, pipeline
+    from usdface import pipeline
 
     sets = demo_sets(args.level, args.spp, args.seed)
-    out = files.check_build_folder(args.output, "the demo folder")
-    result = pipeline.build(pipeline.find_recipe("sample"), out, sets, log=print, what="the demo folder")
+    result = pipeline.build(pipeline.find_recipe("sample"), args.output, sets, log=print, what="the demo folder")
+    out = result.folder
     print(f"demo: {len(result.ran)} stages ran, {len(result.skipped)} unchanged; open {out / 'face.usda'}, "
           f"see {out / 'frame.png'}")
     return 0

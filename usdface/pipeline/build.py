@@ -15,8 +15,8 @@ from usdface.errors import UsdFaceError
 from usdface.files import check_input_file
 from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, references, resolve_ref, resolve_refs
 from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
-from usdface.pipeline.runner import Run, input_record, is_current, key_changes, resolve_inputs, run_key, run_stage
-from usdface.pipeline.workspace import Workspace, recorded_products, remove_empty_folders
+from usdface.pipeline.runner import input_record, key_changes, product_changes, resolve_inputs, run_key, run_stage
+from usdface.pipeline.workspace import Workspace, remove_empty_folders
 from usdface.usd import depends
 
 
@@ -213,14 +213,5 @@ def _reasons(step: Step, recipe: Recipe, outputs, workspace: Workspace, running:
     key_doc, key = run_key(step.stage, params, hashes, record, products)
     if key != state.get("key"):
         return key_changes(key_doc, state.get("key_doc"))
-    run = Run(step.stage, inputs, output, params, products, key, hashes, record, key_doc=key_doc)
-    if is_current(run, workspace):
-        return []
-    recorded = state.get("products") or {}
-    wanted = {**recorded_products(state, workspace.folder), **products}
-    missing = [k for k, p in wanted.items() if not p.is_file()]
-    if missing:
-        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        return [f"its product {missing[0]} is missing{more}"]
-    changed = [k for k in wanted if recorded.get(k) is None or recorded.get(k) != files.file_sha256(wanted[k])]
-    return [f"its product {changed[0]} was changed on disk" if changed else "its products changed"]
+    changed = product_changes(state, products, workspace)
+    return [changed] if changed else []

@@ -208,16 +208,21 @@ def shown(value) -> str:
 def is_current(run: Run, workspace: Workspace) -> bool:
     """Whether ``run``'s products were written by the same key and are unchanged since."""
     state = workspace.read_state(run.output)
-    if not state or state.get("key") != run.key:
-        return False
-    recorded = state.get("products", {})
+    return bool(state) and state.get("key") == run.key and not product_changes(state, run.products, workspace)
+
+
+def product_changes(state: dict, products: Mapping, workspace: Workspace) -> str:
+    """Why the products ``state`` recorded (and ``products``, the run's declared ones) are not as that run
+    wrote them (``its product main is missing``, ``... was changed on disk``), or "" when they are."""
+    recorded = state.get("products") or {}
     # the products added at run time (value clips) are part of what the key wrote
-    wanted = {**recorded_products(state, workspace.folder), **run.products}
-    for name, path in wanted.items():
-        entry = recorded.get(name)
-        if entry is None or not path.is_file() or sha256(path) != entry:
-            return False
-    return True
+    wanted = {**recorded_products(state, workspace.folder), **products}
+    missing = [k for k, p in wanted.items() if not p.is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        return f"its product {missing[0]} is missing{more}"
+    changed = next((k for k, p in wanted.items() if recorded.get(k) is None or recorded[k] != sha256(p)), None)
+    return f"its product {changed} was changed on disk" if changed else ""
 
 
 def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, params=None, *,
@@ -269,7 +274,8 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
     with workspace.locked():
         # checks and input hashes under the lock, after an interrupted commit was finished
         run = prepare(stage, inputs, output, params, where=where, create_folder=create_folder)
-        owner = other_outputs(workspace, run.output)[0].get(os.path.realpath(run.output))
+        others = other_outputs(workspace, run.output)  # read once: nothing else writes under the lock
+        owner = others[0].get(os.path.realpath(run.output))
         if owner is not None and owner[1] != "main":  # -o naming another output's companion
             remove_empty_folders(run.created_folders)
             raise UsdFaceError(f"is the {owner[1]} of {owner[0]} (another output of this folder): choose another -o",
@@ -289,7 +295,7 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
             if not isinstance(result, StageResult):
                 raise TypeError(f"stage {stage.name} returned {type(result).__name__}, not StageResult")
             result.products = dict(out.products)
-            _finish(run, out, result, workspace, t0)
+            _finish(run, out, result, workspace, t0, others)
         except BaseException:
             if not workspace.committing:  # once the journal exists, its temporary files are the next run's
                 for tmp in out.temps.values():
@@ -302,8 +308,10 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
     return result
 
 
-def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Workspace, t0: float) -> None:
-    """Provenance, validation, the state record and the commit of every product."""
+def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Workspace, t0: float,
+            others: tuple[dict, set]) -> None:
+    """Provenance, validation, the state record and the commit of every product; ``others`` is
+    :func:`other_outputs` of the workspace."""
     folder = run.output.parent
     companions = {k: out.temps[k] for k in out.products if k != "main" and k in out.temps}
     missing = [k for k in out.products if not (k == "main" and result.layer is not None)
@@ -323,10 +331,10 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
         if run.stage.validate_layer:
             _validate(tmp, run.output, [(t, out.products[k]) for k, t in companions.items()])
     result.timings.setdefault("seconds", time.perf_counter() - t0)
-    _check_others(run, out, workspace)
+    _check_others(run, out, workspace, others[0])
     products = {k: sha256(out.temps[k]) for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
-    stale = _stale_products(run, out, workspace)
+    stale = _stale_products(run, out, workspace, others)
     state = {"stage": run.stage.name, "key": run.key, "key_doc": run.key_doc, "products": products, "paths": paths,
              "added": list(out.added), "metrics": _jsonable(result.metrics),
              "timings": result.timings, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -367,12 +375,11 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set
     return products, reads
 
 
-def _check_others(run: Run, out: contract.Output, workspace: Workspace) -> None:
+def _check_others(run: Run, out: contract.Output, workspace: Workspace, products: Mapping) -> None:
     """Refuse to change a file that another output of the workspace records as its product: a companion
     landing on it (``face.usda`` and ``face.usdc`` share ``face.payload.usda``; ``render -o board.exr`` writes
     ``board.png``). Writing the bytes it holds already is no change (two material layers share one shader
-    definition)."""
-    products, _ = other_outputs(workspace, run.output)
+    definition). ``products``: the first of :func:`other_outputs`."""
     for k, final in out.products.items():
         owner = products.get(os.path.realpath(final))
         if owner is None or not final.is_file() or sha256(out.temps[k]) == sha256(final):
@@ -382,7 +389,8 @@ def _check_others(run: Run, out: contract.Output, workspace: Workspace) -> None:
                            f"output of this folder): choose another -o", run.output)
 
 
-def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> list[pathlib.Path]:
+def _stale_products(run: Run, out: contract.Output, workspace: Workspace,
+                    others: tuple[dict, set]) -> list[pathlib.Path]:
     """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
     the payload layer of a compose now run without one): removed at the commit.
 
@@ -396,7 +404,7 @@ def _stale_products(run: Run, out: contract.Output, workspace: Workspace) -> lis
     if previous.get("stage") != run.stage.name:
         return []
     recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
-    products, reads = other_outputs(workspace, run.output)
+    products, reads = others
     keep = ({os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
             | set(products) | reads)
     return [p for k, p in recorded_products(previous, workspace.folder).items()
