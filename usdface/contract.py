@@ -255,6 +255,14 @@ def shown(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def check_power_of_two(value: int, flag: str) -> None:
+    """Refuse a texture size (or any count) ``value`` that is not a power of two, naming ``flag`` and the
+    powers on either side."""
+    if value & (value - 1):
+        raise UsdFaceError(f"{flag} {value} is not a power of two (use {1 << (value.bit_length() - 1)} or "
+                           f"{1 << value.bit_length()})")
+
+
 def parse_range(value, flag: str = "--frames", *, step: bool = False, single: bool = False
                 ) -> tuple[float, float, float]:
     """A frame range as typed, ``"A:B"`` (inclusive), with ``step`` also ``"A:B:STEP"``, with ``single``

@@ -26,7 +26,7 @@ from __future__ import annotations
 import pathlib
 from dataclasses import dataclass
 
-from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.contract import Input, Output, Stage, StageResult, check_power_of_two, param
 from usdface.files import USD_SUFFIXES
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".exr")
@@ -58,9 +58,7 @@ class AlbedoParams:
     def check(self):
         from usdface.errors import UsdFaceError
 
-        if self.size & (self.size - 1):
-            raise UsdFaceError(f"--size {self.size} is not a power of two (use {1 << (self.size.bit_length() - 1)} "
-                               f"or {1 << self.size.bit_length()})")
+        check_power_of_two(self.size, "--size")
         if self.light_rays % LIGHT_RAY_STRIDE:
             lo = self.light_rays // LIGHT_RAY_STRIDE * LIGHT_RAY_STRIDE
             raise UsdFaceError(f"--light-rays {self.light_rays} is not a multiple of {LIGHT_RAY_STRIDE} (the 2 x 2 "

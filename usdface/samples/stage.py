@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from usdface.contract import Input, Output, Stage, StageResult, param
+from usdface.contract import Input, Output, Stage, StageResult, check_power_of_two, param
 from usdface.errors import UsdFaceError
 from usdface.files import USD_SUFFIXES
 
@@ -269,10 +269,7 @@ class AlbedoSampleParams:
                                "1 with --photos 1)", min=1, max=10)
 
     def check(self):
-        size = self.texture_size
-        if size & (size - 1):
-            raise UsdFaceError(f"--texture-size {size} is not a power of two (use {1 << (size.bit_length() - 1)} "
-                               f"or {1 << size.bit_length()})")
+        check_power_of_two(self.texture_size, "--texture-size")
         if self.clicks is not None and self.clicks > self.photos:
             raise UsdFaceError(f"--clicks {self.clicks} is more than --photos {self.photos}: landmarks are clicked "
                                f"in the photographs")
