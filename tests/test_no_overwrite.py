@@ -265,3 +265,52 @@ def test_a_removed_outputs_companions_are_free_again(tmp_path, capsys):
     assert cli.main(["hat", "-o", str(d / "hat2.json")]) == 1  # its PNGs would change hat.json's
     (d / "hat.json").unlink()
     assert cli.main(["hat", "-o", str(d / "hat2.json")]) == 0, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, companion", [
+    (["hat", "-o", "hat.json"], "front.png"),            # the printable targets beside the hat's JSON
+    (["board", "-o", "board.png"], "board.json"),        # the board's definition beside its picture
+    (["material", "-o", "m.usda"], "shaders/LafortuneSkin.usda"),  # the shader definition a material reads
+])
+def test_a_companion_never_replaces_a_file_no_run_wrote(tmp_path, capsys, argv, companion):
+    """A companion product the user did not name never replaces a file that no usdface run recorded (a
+    hand-made ``front.png`` beside ``hat -o hat.json``): one line naming it, nothing written; once it is
+    moved away the command runs."""
+    d = tmp_path / "w"
+    (d / companion).parent.mkdir(parents=True, exist_ok=True)
+    (d / companion).write_bytes(b"made by hand")
+    before = _snapshot(d)
+    capsys.readouterr()
+    status = cli.main([a if a.startswith("-") or a == argv[0] else str(d / a) for a in argv])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+    assert status == 1 and len(err) == 1, err
+    assert f"would replace {companion}" in err[0] and "which no usdface run in this folder wrote" in err[0], err
+    assert _snapshot(d) == before and not [p for p in d.rglob("*") if TEMP_MARK in p.name]
+    (d / companion).unlink()
+    assert cli.main([a if a.startswith("-") or a == argv[0] else str(d / a) for a in argv]) == 0
+    assert (d / companion).read_bytes() != b"made by hand"
+
+
+def test_a_layers_own_companion_is_replaced_when_the_state_is_gone(tmp_path, capsys):
+    """In a folder whose ``.usdface`` state was removed, a layer's companion is still its own when the existing
+    layer's provenance records it with the same sha256 (compose's payload layer): the rerun replaces it."""
+    import shutil
+
+    d = tmp_path / "w"
+    _asset(d)
+    assert cli.main(["compose", str(d / "mat.usda"), str(d / "geo.usda"), "-o", str(d / "face.usda")]) == 0
+    first = (d / "face.payload.usda").read_bytes()
+    shutil.rmtree(d / ".usdface")
+    capsys.readouterr()
+    shutil.copy(d / "geo.usda", d / "geo2.usda")
+    assert cli.main(["compose", str(d / "mat.usda"), str(d / "geo2.usda"), "-o", str(d / "face.usda")]) == 0, \
+        capsys.readouterr().err
+    assert (d / "face.payload.usda").read_bytes() != first
+    # a payload edited by hand since is no longer the one the layer recorded: refused
+    shutil.rmtree(d / ".usdface")
+    (d / "face.payload.usda").write_text((d / "face.payload.usda").read_text() + "\n# edited\n")
+    edited = (d / "face.payload.usda").read_bytes()
+    capsys.readouterr()
+    assert cli.main(["compose", str(d / "mat.usda"), str(d / "geo.usda"), "-o", str(d / "face.usda")]) == 1
+    assert "would replace face.payload.usda" in capsys.readouterr().err
+    assert (d / "face.payload.usda").read_bytes() == edited

@@ -275,7 +275,7 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
         # checks and input hashes under the lock, after an interrupted commit was finished
         run = prepare(stage, inputs, output, params, where=where, create_folder=create_folder)
         others = other_outputs(workspace, run.output)  # read once: nothing else writes under the lock
-        owner = others[0].get(os.path.realpath(run.output))
+        owner = others.products.get(os.path.realpath(run.output))
         if owner is not None and owner[1] != "main":  # -o naming another output's companion
             remove_empty_folders(run.created_folders)
             raise UsdFaceError(f"is the {owner[1]} of {owner[0]} (another output of this folder): choose another -o",
@@ -295,7 +295,7 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
             if not isinstance(result, StageResult):
                 raise TypeError(f"stage {stage.name} returned {type(result).__name__}, not StageResult")
             result.products = dict(out.products)
-            _finish(run, out, result, workspace, t0, others)
+            _finish(run, out, result, workspace, t0, others, previous)
         except BaseException:
             if not workspace.committing:  # once the journal exists, its temporary files are the next run's
                 for tmp in out.temps.values():
@@ -309,15 +309,16 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
 
 
 def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Workspace, t0: float,
-            others: tuple[dict, set]) -> None:
+            others: Others, previous: dict | None) -> None:
     """Provenance, validation, the state record and the commit of every product; ``others`` is
-    :func:`other_outputs` of the workspace."""
+    :func:`other_outputs` of the workspace, ``previous`` this output's state before the run."""
     folder = run.output.parent
     companions = {k: out.temps[k] for k in out.products if k != "main" and k in out.temps}
     missing = [k for k in out.products if not (k == "main" and result.layer is not None)
                and not (k in out.temps and out.temps[k].is_file())]
     if missing:
         raise RuntimeError(f"stage {run.stage.name} did not write its products {missing}")
+    _check_unowned(run, out, workspace, others, previous)  # before the validation reads the companions' places
     if result.layer is not None:
         from usdface.usd import stage as usdstage
 
@@ -331,7 +332,7 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
         if run.stage.validate_layer:
             _validate(tmp, run.output, [(t, out.products[k]) for k, t in companions.items()])
     result.timings.setdefault("seconds", time.perf_counter() - t0)
-    _check_others(run, out, workspace, others[0])
+    _check_others(run, out, workspace, others.products)
     products = {k: sha256(out.temps[k]) for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
     stale = _stale_products(run, out, workspace, others)
@@ -347,11 +348,22 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
     workspace.commit(pairs, run.output.name, removes=stale)
 
 
-def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set]:
-    """What the workspace's other outputs recorded: (real path of each of their products -> (the output's
-    name, the product's key), real paths of the files they read). ``output``'s own state is left out."""
+@dataclass
+class Others:
+    """What the workspace's other outputs recorded (:func:`other_outputs`)."""
+
+    #: real path of each product of an output that exists -> (the output's name, the product's key)
+    products: dict
+    #: real paths of the files those outputs read
+    reads: set
+    #: real paths of every product any state records, a removed output's included (files usdface wrote)
+    written: set
+
+
+def other_outputs(workspace: Workspace, output: pathlib.Path) -> Others:
+    """What the workspace's other outputs recorded; ``output``'s own state is left out."""
     own = workspace.state_path(output)
-    products, reads = {}, set()
+    products, reads, written = {}, set(), set()
     for state_file in sorted((workspace.state_dir / "state").glob("*.json")):
         if state_file == own:
             continue
@@ -362,6 +374,7 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set
         if not isinstance(other, dict):
             continue
         mine = recorded_products(other, workspace.folder)
+        written |= {os.path.realpath(p) for p in mine.values()}
         if "main" not in mine or not mine["main"].is_file():
             continue  # an output removed since: its companions are nobody's now
         name = os.path.relpath(mine["main"], workspace.folder)
@@ -372,14 +385,14 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> tuple[dict, set
             base = mine["main"].parent
             reads |= {os.path.realpath(base / v) for v in paths.values()
                       if isinstance(v, str) and not v.startswith(RESOURCE_PREFIX)}
-    return products, reads
+    return Others(products, reads, written)
 
 
 def _check_others(run: Run, out: contract.Output, workspace: Workspace, products: Mapping) -> None:
     """Refuse to change a file that another output of the workspace records as its product: a companion
     landing on it (``face.usda`` and ``face.usdc`` share ``face.payload.usda``; ``render -o board.exr`` writes
     ``board.png``). Writing the bytes it holds already is no change (two material layers share one shader
-    definition). ``products``: the first of :func:`other_outputs`."""
+    definition). ``products``: :attr:`Others.products`."""
     for k, final in out.products.items():
         owner = products.get(os.path.realpath(final))
         if owner is None or not final.is_file() or sha256(out.temps[k]) == sha256(final):
@@ -389,8 +402,50 @@ def _check_others(run: Run, out: contract.Output, workspace: Workspace, products
                            f"output of this folder): choose another -o", run.output)
 
 
+def _check_unowned(run: Run, out: contract.Output, workspace: Workspace, others: Others,
+                   previous: dict | None) -> None:
+    """Refuse to replace a file that no usdface run recorded with a companion product the user did not name
+    (``render -o frame.exr`` over a hand-made ``frame.png``, ``hat -o front.json`` over ``front.png``). A
+    companion may replace what this output's previous run or any other state recorded (another existing
+    output's products are :func:`_check_others`'), a file that holds its bytes already, or, in a folder
+    whose state is gone, the file the existing main layer's provenance records with the same sha256 (the
+    layer's own companion)."""
+    written = {os.path.realpath(p) for p in recorded_products(previous, workspace.folder).values()} | others.written
+    recorded_here = None
+    for k, final in out.products.items():
+        if k == "main" or not final.is_file() or os.path.realpath(final) in written:
+            continue
+        digest = sha256(final)
+        if digest == sha256(out.temps[k]):
+            continue
+        if recorded_here is None:
+            recorded_here = _provenance_outputs(run.output)
+        if recorded_here.get(os.path.realpath(final)) == digest:
+            continue
+        raise UsdFaceError(f"would replace {os.path.relpath(final, workspace.folder)} (the {k} of this output), "
+                           "which no usdface run in this folder wrote: move it away or choose another -o", run.output)
+
+
+def _provenance_outputs(output: pathlib.Path) -> dict[str, str]:
+    """Real path -> sha256 of the companions the existing layer ``output`` records in its provenance (empty
+    when it is missing, not a layer, or records none)."""
+    if not output.is_file() or output.suffix not in files.USD_READ_SUFFIXES:
+        return {}
+    try:
+        from pxr import Sdf
+
+        from usdface.usd import stage as usdstage
+
+        layer = Sdf.Layer.OpenAsAnonymous(str(output))  # read afresh, not a layer cached in this process
+        recorded = usdstage.get_provenance(layer).get("metrics", {}).get("outputs", {}) if layer else {}
+        return {os.path.realpath(output.parent / v["path"]): v["sha256"] for v in recorded.values()
+                if isinstance(v, dict) and isinstance(v.get("path"), str) and isinstance(v.get("sha256"), str)}
+    except Exception:  # an unreadable old layer records nothing this check can trust
+        return {}
+
+
 def _stale_products(run: Run, out: contract.Output, workspace: Workspace,
-                    others: tuple[dict, set]) -> list[pathlib.Path]:
+                    others: Others) -> list[pathlib.Path]:
     """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
     the payload layer of a compose now run without one): removed at the commit.
 
@@ -404,7 +459,7 @@ def _stale_products(run: Run, out: contract.Output, workspace: Workspace,
     if previous.get("stage") != run.stage.name:
         return []
     recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
-    products, reads = others
+    products, reads = others.products, others.reads
     keep = ({os.path.realpath(p) for p in out.products.values()} | {os.path.realpath(r) for r in run.reads}
             | set(products) | reads)
     return [p for k, p in recorded_products(previous, workspace.folder).items()
