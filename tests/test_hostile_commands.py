@@ -452,9 +452,12 @@ SPOILS = {"times 1e30": (1e30, 0.001, "from its origin", 1),
           "millimetres in a metre layer": (1.0, 1.0, r"metersPerUnit is 1|spans 2\.0\d*e\+05 mm", 1)}
 
 
-# edit maps an export onto the asset whatever its size (its own checks are the transforms'): the 1e30 case only
-@pytest.mark.parametrize("command, spoil", [(c, s) for c in FAR_COMMANDS for s in SPOILS
-                                            if c != "edit" or s == "times 1e30"])
+#: edit compares the export with the asset in the asset's frame: an export of another size is a unit mismatch
+EDIT_MESSAGES = {"metres as millimetres": r"is 0\.001 times the size of /Face/",
+                 "millimetres in a metre layer": r"is 1e\+03 times the size of /Face/"}
+
+
+@pytest.mark.parametrize("command, spoil", [(c, s) for c in FAR_COMMANDS for s in SPOILS])
 def test_a_face_in_the_wrong_units_is_refused(tmp_path, capsys, command, spoil):
     """The base mesh scaled out of any face's size (a kilometre from its origin is the limit of any mesh; a
     face mesh spans 1 mm to 10 m): every command that reads it refuses it, naming the file, instead of
@@ -479,6 +482,7 @@ def test_a_face_in_the_wrong_units_is_refused(tmp_path, capsys, command, spoil):
         assert status == check_status and re.search(message, out.out + out.err), out
         return
     err = [line for line in out.err.splitlines() if line.startswith("usdface: error:")]
+    message = EDIT_MESSAGES.get(spoil, message) if command == "edit" else message
     assert status == 1 and len(err) == 1 and re.search(message, err[0]) and "far.usda" in err[0], out.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["far.usda"]
 

@@ -41,6 +41,10 @@ class Params:
                                 "changed) or 'keep' (usdface's)", choices=("blender", "keep"))
 
 
+#: An export's mesh may be this much smaller (or its inverse larger) than the asset's, in the asset's frame.
+MIN_SIZE_RATIO = 0.5
+
+
 def _matrix(prim, time=None):
     """The prim's 4x4 row-vector local-to-world matrix at ``time`` (default: its stage's earliest time)."""
     import numpy as np
@@ -255,7 +259,13 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
         # Blender's import and export conversions cancel to within float precision (0.0009999999 * 1000):
         # taken as the identity, the export's points arrive as Blender wrote them.
         m = np.eye(4) if np.allclose(m, np.eye(4), rtol=0.0, atol=1e-6) else m
-        new_points, moved = match.merge_changes(apoints, match.transform_points(epoints, m), params.tolerance)
+        edited = match.transform_points(epoints, m)
+        ratio = match.size_ratio(edited, apoints)
+        if not MIN_SIZE_RATIO <= ratio <= 1.0 / MIN_SIZE_RATIO:
+            raise UsdFaceError(f"{where} is {ratio:.3g} times the size of {apath} in the asset's frame (an edit moves "
+                               "vertices; this is a unit or scale mismatch: check the export's metersPerUnit and "
+                               "the transforms above the mesh)", export_path)
+        new_points, moved = match.merge_changes(apoints, edited, params.tolerance)
         figures = {"vertices_moved": int(len(moved))}
         over = None
 
