@@ -588,3 +588,32 @@ def test_an_interrupt_while_the_command_starts_is_one_line(capsys, monkeypatch, 
         signal.signal(signal.SIGINT, old)
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert status == 130 and err == ["usdface: interrupted; the outputs are as they were"], err
+
+
+def test_eyes_outside_the_face_are_refused(tmp_path, capsys):
+    """A rest asset whose eye meshes are in other units than its skin (points x 1000) or placed away from
+    it: albedo-sample (which renders them) and read_rest_skin (the albedo stage's occluders) refuse it,
+    naming the file and the eye, instead of photographing a face behind a 24 m eyeball."""
+    from pxr import Usd, UsdGeom, Vt
+
+    import shared
+    from usdface.usd.mesh import read_rest_skin
+
+    face = shared.rest_face(0, level=2, texture_size=64)["eyes"]  # shared with the albedo modules
+    big = tmp_path / f"big{face.suffix}"
+    shutil.copy(face, big)  # a copy: the shared layer stays as it is, in this process's layer registry too
+    stage = Usd.Stage.Open(str(big))
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()).startswith("/Face/Eyes/"):
+            attr = UsdGeom.Mesh(prim).GetPointsAttr()
+            attr.Set(Vt.Vec3fArray.FromNumpy((np.asarray(attr.Get(), np.float64) * 1000).astype(np.float32)))
+    stage.GetRootLayer().Save()
+    with pytest.raises(UsdFaceError, match=r"/Face/Eyes/\w+/\w+ reaches .* outside the skin's bounding box"):
+        read_rest_skin(big)
+    (tmp_path / "s").mkdir()
+    status, err = _main(capsys, "albedo-sample", big, "-o", tmp_path / "s" / "truth.json", "--photos", "1",
+                        "--width", "64", "--height", "64", "--texture-size", "16", "--bracket", "0",
+                        "--board-photos", "0")
+    assert status == 1 and len(err) == 1 and "big.usda" in err[0] and "outside the skin's bounding box" in err[0], err
+    assert list((tmp_path / "s").iterdir()) == []
+    read_rest_skin(face)  # the asset as the eyes stage wrote it reads

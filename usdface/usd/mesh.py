@@ -599,7 +599,23 @@ def read_rest_skin(face_path, *, corneas: bool = True):
         pts, counts, indices = read_polygons(UsdGeom.Mesh(p), Usd.TimeCode.Default(), face_path)
         tris, _ = fan_triangulate(counts, indices)
         eyes.append((in_face(p, pts), tris.reshape(-1, 3)))
+        _check_inside_skin(eyes[-1][0], skin.points, p, face_path)
     return skin, eyes
+
+
+def _check_inside_skin(points, skin_points, prim, source) -> None:
+    """Refuse an eye mesh (points (P, 3), /Face's frame) that reaches outside the skin's bounding box grown by
+    a tenth of its size: an eyeball sits in its orbit, so one outside is in other units or placed elsewhere."""
+    if not len(points) or not len(skin_points):
+        return
+    lo, hi = skin_points.min(axis=0), skin_points.max(axis=0)
+    grow = 0.1 * float((hi - lo).max())
+    out = (points < lo - grow) | (points > hi + grow)
+    if out.any():
+        far = float(np.max(np.maximum(lo - grow - points, points - hi - grow)))
+        raise UsdFaceError(f"{prim.GetPath()} reaches {far:.4g} units outside the skin's bounding box: an eye "
+                           "lies inside the face (is it scaled, in other units, or placed away from the face?)",
+                           source)
 
 
 #: The level-of-detail variant set on ``/Face/Skin`` and its variants (the first is the default).
