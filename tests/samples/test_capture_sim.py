@@ -86,22 +86,23 @@ def test_band_contact_by_intervals_is_the_brute_force_test():
         np.testing.assert_array_equal(fast, brute)
 
 
-def test_render_head_is_the_truth_within_0_05_mm(small_take):
+def test_render_head_is_the_truth_within_0_1_mm(small_take):
     """The rasteriser's decimated head (render_head) against the truth skin it decimates: a two-sided
-    distance (every decimated vertex to the truth, every truth vertex to the decimated surface) under 0.05 mm
-    above the cut's rim (0.013 mm measured; a quarter of the triangles gives 0.09 mm)."""
+    distance (every decimated vertex to the truth, every truth vertex to the decimated surface) under 0.1 mm
+    above the cut's rim, a fifth of a pixel at a take's nearest distance (0.068 mm measured at 40,000
+    triangles; 0.013 mm at 120,000, 0.095 mm at 30,000)."""
     from usdface.geometry.query import closest_points
 
     truth, _ = small_take
     s = truth["subject"]
     pts, faces = C.render_head(1)
-    assert len(faces) <= 120_000 and len(faces) > 100_000
+    assert 35_000 < len(faces) <= 40_000
     keep = np.all(s.points[s.faces][..., 1] > -170.0, axis=1)
     used = np.unique(s.faces[keep])
     to_truth = closest_points(pts, s.points, s.faces[keep])[0]
     above = s.points[used][:, 1] > -160.0
     to_head = closest_points(s.points[used][above], pts, faces)[0]
-    assert to_truth.max() < 0.05 and to_head.max() < 0.05, (to_truth.max(), to_head.max())
+    assert to_truth.max() < 0.1 and to_head.max() < 0.1, (to_truth.max(), to_head.max())
     assert pts[:, 1].min() > -170.5  # nothing hangs below the cut
 
 

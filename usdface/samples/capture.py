@@ -262,14 +262,17 @@ def _pyrender():
 
 
 @functools.lru_cache(maxsize=2)
-def render_head(seed: int, max_faces: int = 120_000, below_mm: float = -170.0):
+def render_head(seed: int, max_faces: int = 40_000, below_mm: float = -170.0):
     """The subject's head for rasterising: the truth skin above the shoulders, decimated.
 
     Returns (points (V, 3), faces (F, 3)) in the head frame: quadric edge collapse (fast-simplification,
     Garland-Heckbert quadrics, to about ``max_faces`` triangles: it stops after 100 passes; about 0.5 s where
-    pymeshlab's filter took 5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.05 mm of the decimated surface and
-    every decimated vertex within 0.05 mm of the truth (tests/samples/test_capture_sim.py): the silhouette
-    does not move visibly. The cut's own rim (an open boundary the quadrics do not pin) may move by a few mm.
+    pymeshlab's filter took 5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.1 mm of
+    the decimated surface and every decimated vertex within 0.1 mm of the truth (0.068 mm measured at 40,000
+    triangles, tests/samples/test_capture_sim.py): under a fifth of a pixel at the nearest distance a take
+    allows (500 mm, 2.8 px/mm), so the silhouette does not move visibly. The software rasteriser's time grows
+    with the triangles (1280 x 720 frames: 1.2 s at 120,000, 0.75 s at 40,000, measured). The cut's own rim (an
+    open boundary the quadrics do not pin) may move by a few mm.
     """
     from usdface.samples.subject import subject_head
 
