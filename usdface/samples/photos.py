@@ -12,8 +12,9 @@ composes a temporary USD stage over the face asset (the skin's material overridd
 ``UsdPreviewSurface`` with ``useSpecularWorkflow = 1``, ``specularColor = 0`` reading the albedo EXR,
 which the adapter makes Mitsuba ``diffuse``; the hat, the reference sample, a black backdrop,
 ``UsdLux.SphereLight``\\ s with ``normalize = 0`` and the pinhole camera of
-:func:`usdface.samples.sensor.pinhole_camera_for`), rendered with the ``direct`` integrator (no
-interreflection, as the reconstruction assumes). Each light is rendered on its own and the images
+:func:`usdface.samples.sensor.pinhole_camera_for`), rendered with the ``direct`` integrator sampling the
+lights only (no interreflection, as the reconstruction assumes; no BSDF samples, which a diffuse surface
+lit by small spheres gives no weight). Each light is rendered on its own and the images
 summed: with one light in the scene Mitsuba's emitter sampling of a sphere is almost noiseless on a
 lit point, whereas with several it picks one light per sample at random (Monte Carlo noise far above
 the sensor's). The world frame of the stage is the camera's (OpenCV: +X right, +Y down, +Z forward);
@@ -342,7 +343,8 @@ def pinhole_of(camera: Camera, supersample: int) -> tuple[Camera, np.ndarray]:
 
 def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None) -> np.ndarray:
     """(h, w, 3) float32 linear radiance of ``stage`` at ``time`` through ``/Sim/Camera``: each light
-    rendered on its own with Mitsuba's ``direct`` integrator and the images summed (see the module)."""
+    rendered on its own with Mitsuba's ``direct`` integrator sampling the light only, and the images summed
+    (see the module)."""
     import dataclasses
     import warnings
 
@@ -350,8 +352,11 @@ def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the eyes' primvar readers and the like: noted by the render stage
+        # light sampling alone: the session is cross-polarised (Lambertian skin, no cornea), and a BSDF
+        # sample of a diffuse surface all but never meets a small sphere light (MIS gives it no weight),
+        # so it would only cost a third of the rays (0.75 s -> 0.55 s a 1280 x 960 render, measured)
         build = adapter.build_scene(stage, time, camera="/Sim/Camera", resolution=pinhole.image_size, spp=spp,
-                                    integrator="direct", reader=reader)
+                                    integrator="direct-light", reader=reader)
     light_keys = [k for k, p in build.shape_paths.items() if p.startswith("/Sim/Lights/")]
     # A box pixel filter: each pixel is the area average of the radiance over it, as a sensor's pixel
     # integrates (the adapter's default Gaussian would blur by about half a pixel, and costs more).

@@ -170,7 +170,8 @@ def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray
     if response is not None:
         out = response.codes(img if img.ndim == 3 else img[..., None]).reshape(img.shape)
     else:
-        out = np.round(np.clip(img, 0.0, 1.0) ** np.float32(1.0 / response_gamma) * 255.0).astype(np.uint8)
+        # OpenCV's SIMD power: 4x numpy's on a frame; it differs by an ulp, a few codes in a million
+        out = np.round(cv2.pow(np.clip(img, 0.0, 1.0), 1.0 / response_gamma) * 255.0).astype(np.uint8)
     if jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out if out.ndim == 2 else out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY,
                                                                                    int(jpeg_quality)])
