@@ -385,7 +385,27 @@ def _scalar(t, value, label: str, meta):
 
 
 def make_params(params_type, values: Mapping | None = None, where: str = ""):
-    """A ``Params`` instance from ``values`` (name -> value), every value checked by :func:`coerce_param`."""
+    """A ``Params`` instance from ``values`` (name -> value), every value checked by :func:`coerce_param`.
+
+    Each stage's ``Params`` is a frozen dataclass of :func:`param` fields (``usdface STAGE --help`` shows
+    them); strings convert as the command line's do, and a value out of range is one line:
+
+    >>> from usdface.contract import make_params, params_record
+    >>> from usdface.fit.stage import Params
+    >>> p = make_params(Params, {"level": "2", "bound": 3})
+    >>> p.level, p.bound, p.smooth
+    (2, 3.0, 1)
+    >>> params_record(p)["level"]
+    2
+    >>> make_params(Params, {"level": 9})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: level must be <= 6, got 9
+    >>> make_params(Params, {"levels": 2})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: ...levels...
+    """
     values = dict(values or {})
     kwargs = {k: coerce_param(params_type, k, v, where) for k, v in values.items()}
     out = params_type(**kwargs)
