@@ -617,3 +617,16 @@ def test_eyes_outside_the_face_are_refused(tmp_path, capsys):
     assert status == 1 and len(err) == 1 and "big.usda" in err[0] and "outside the skin's bounding box" in err[0], err
     assert list((tmp_path / "s").iterdir()) == []
     read_rest_skin(face)  # the asset as the eyes stage wrote it reads
+
+
+@pytest.mark.parametrize("argv, blocked", [
+    (["albedo-sample", "{base}", "-o", "{t}/o/truth.json", "--photos", "1"], "lights.json"),
+    (["capture-sample", "-o", "{t}/o/truth.json", "--frames", "1"], "hat.json"),
+])
+def test_a_companion_that_cannot_be_written_leaves_no_folder(tmp_path, capsys, argv, blocked):
+    """A companion whose name is taken by a folder fails the run before any work, and the folders made for
+    the companions before it (``photos/``, ``board/``) go with it."""
+    (tmp_path / "o" / blocked).mkdir(parents=True)
+    status, err = _main(capsys, *[a.format(t=tmp_path, base=resource_path("base.usda")) for a in argv])
+    assert status == 1 and len(err) == 1 and blocked in err[0] and "is a folder" in err[0], err
+    assert [p.name for p in (tmp_path / "o").iterdir()] == [blocked]

@@ -133,12 +133,13 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
                       create_folder=create_folder)
     products = stage.product_paths(output, params)
     created = []  # the companion products' folders made here: removed again if the run fails while empty
-    for name, path in products.items():
-        if name != "main":
-            missing = [d for d in [path.parent, *path.parent.parents] if str(d) not in ("", ".") and not d.exists()]
-            check_output_file(path, create_folder=True)
-            created += [d for d in missing if d not in created]
     try:
+        for name, path in products.items():
+            if name != "main":
+                missing = [d for d in [path.parent, *path.parent.parents]
+                           if str(d) not in ("", ".") and not d.exists()]
+                check_output_file(path, create_folder=True)  # a later companion's failure removes the earlier's
+                created += [d for d in missing if d not in created]
         in_files = [p for v in inputs.values() if v is not None for p in (v if isinstance(v, list) else [v])]
         # every file the inputs read (a layer's sublayers, references, payloads, clips, textures, shader
         # definition), checked before USD opens any of them: no product may be written over one
