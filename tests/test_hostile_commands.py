@@ -630,3 +630,16 @@ def test_a_companion_that_cannot_be_written_leaves_no_folder(tmp_path, capsys, a
     status, err = _main(capsys, *[a.format(t=tmp_path, base=resource_path("base.usda")) for a in argv])
     assert status == 1 and len(err) == 1 and blocked in err[0] and "is a folder" in err[0], err
     assert [p.name for p in (tmp_path / "o").iterdir()] == [blocked]
+
+
+@pytest.mark.parametrize("argv, name", [
+    (["albedo-sample", "{base}", "-o", "{t}/o/clicks.json", "--photos", "1"], "clicks"),
+    (["capture-sample", "-o", "{t}/o/hat.json", "--frames", "1"], "hat"),
+])
+def test_an_output_named_as_its_own_companion_is_refused(tmp_path, capsys, argv, name):
+    """``-o`` naming the file a companion of the same run is written to (``albedo-sample -o clicks.json``
+    would write the truth and the clicks into one file, the clicks lost): one line, nothing written."""
+    (tmp_path / "o").mkdir()
+    status, err = _main(capsys, *[a.format(t=tmp_path, base=resource_path("base.usda")) for a in argv])
+    assert status == 1 and len(err) == 1 and f"the output and its {name} would be the same file" in err[0], err
+    assert list((tmp_path / "o").iterdir()) == []

@@ -132,6 +132,12 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
     check_output_file(output, stage.suffixes, f"the output must be a {'/'.join(stage.suffixes)} file",
                       create_folder=create_folder)
     products = stage.product_paths(output, params)
+    seen: dict[str, str] = {}
+    for name, path in products.items():  # -o o/clicks.json would write the truth and the clicks to one file
+        other = seen.setdefault(os.path.realpath(path), name)
+        if other != name:
+            what = "the output" if other == "main" else f"its {other}"
+            raise UsdFaceError(f"{what} and its {name} would be the same file {path.name}: choose another -o", output)
     created = []  # the companion products' folders made here: removed again if the run fails while empty
     try:
         for name, path in products.items():
