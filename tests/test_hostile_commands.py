@@ -643,3 +643,37 @@ def test_an_output_named_as_its_own_companion_is_refused(tmp_path, capsys, argv,
     status, err = _main(capsys, *[a.format(t=tmp_path, base=resource_path("base.usda")) for a in argv])
     assert status == 1 and len(err) == 1 and f"the output and its {name} would be the same file" in err[0], err
     assert list((tmp_path / "o").iterdir()) == []
+
+
+def test_an_interrupt_swallowed_mid_stage_commits_nothing_and_stops_the_build(tmp_path, capsys, monkeypatch):
+    """USD's module loader catches a KeyboardInterrupt raised while it imports a module (pxr.UsdUtils, imported
+    mid-stage) and goes on: the handler's record of it (errors.PENDING_INTERRUPTS) makes the runner commit
+    nothing and the build stop before its next step, exit 130, instead of running the whole build."""
+    import dataclasses
+
+    from usdface import errors
+    from usdface.material import stage as material_stage
+
+    real = material_stage.STAGE.run
+
+    def swallowed(inputs, output, params):
+        errors.PENDING_INTERRUPTS.append(2)  # as cli.main's handler records it before raising
+        return real(inputs, output, params)  # ... and the raise was caught inside pxr: the stage goes on
+    monkeypatch.setattr(material_stage, "STAGE", dataclasses.replace(material_stage.STAGE, run=swallowed))
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[stages.material]\noutput = "material.usda"\n\n[stages.basemesh]\noutput = "base.usda"\n')
+    capsys.readouterr()
+    status = cli.main(["build", str(recipe), "-o", str(tmp_path / "b")])
+    err = capsys.readouterr().err
+    assert status == 130 and "interrupted" in err, err
+    assert not (tmp_path / "b" / "material.usda").exists() and not (tmp_path / "b" / "base.usda").exists()
+    assert errors.PENDING_INTERRUPTS == []  # main leaves none for an in-process caller's next run
+
+
+@pytest.mark.parametrize("argv", [["hat", "-o", ""], ["material", "-o", " "], ["subdivide", "x.usda", "-o", ""],
+                                  ["package", "x.usda", "-o", ""]])
+def test_an_empty_output_is_named_as_such(capsys, argv):
+    """``-o ""`` (an unset shell variable) says the value is empty, not that ``.`` is a folder (build's and
+    demo's folder names: test_the_folders_build_and_demo_create_are_checked_first)."""
+    status, err = _main(capsys, *argv)
+    assert status == 1 and err == [f"usdface: error: {argv[0]}: -o: the value is empty (name the output)"], err

@@ -314,3 +314,19 @@ def test_a_layers_own_companion_is_replaced_when_the_state_is_gone(tmp_path, cap
     assert cli.main(["compose", str(d / "mat.usda"), str(d / "geo.usda"), "-o", str(d / "face.usda")]) == 1
     assert "would replace face.payload.usda" in capsys.readouterr().err
     assert (d / "face.payload.usda").read_bytes() == edited
+
+
+@pytest.mark.parametrize("target", ["a file", "nothing (dangling)"])
+def test_a_companion_never_replaces_a_link(tmp_path, capsys, target):
+    """A symbolic link where a companion goes is the user's (usdface writes files), whether it points at a
+    file or nowhere: refused, the link kept."""
+    d = tmp_path / "w"
+    d.mkdir()
+    if target == "a file":
+        (d / "mine.png").write_bytes(b"mine")
+    os.symlink("mine.png", d / "front.png")
+    capsys.readouterr()
+    assert cli.main(["hat", "-o", str(d / "hat.json")]) == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("usdface: error:")]
+    assert len(err) == 1 and "would replace the link front.png (the front of this output)" in err[0], err
+    assert os.readlink(d / "front.png") == "mine.png" and not (d / "hat.json").exists()

@@ -279,9 +279,11 @@ def main(argv=None) -> int:
     """Entry point of the ``usdface`` console script."""
     import signal
 
+    from usdface import errors
     from usdface.errors import UsdFaceError
 
-    interrupted = []
+    interrupted = errors.PENDING_INTERRUPTS
+    interrupted.clear()  # a forked or repeated main starts with none
 
     def interrupt(signum, frame):
         interrupted.append(signum)
@@ -303,6 +305,10 @@ def main(argv=None) -> int:
             import pxr.Usd  # noqa: F401
         if interrupted:
             raise KeyboardInterrupt
+        if args.command not in ("build", "demo") and isinstance(getattr(args, "output", None), str) \
+                and not args.output.strip():
+            # `-o ""` (an unset variable) would name the current folder (build and demo check their folder's name)
+            raise UsdFaceError(f"{args.command}: -o: the value is empty (name the output)")
         warnings.showwarning = show_warning
         return int(args.func(args) or 0)
     except UsdFaceError as exc:
@@ -311,6 +317,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("usdface: interrupted; the outputs are as they were", file=sys.stderr)
         return 130
+    finally:
+        interrupted.clear()  # an in-process caller's next run starts with none
 
 
 if __name__ == "__main__":

@@ -34,3 +34,15 @@ def short_path(path, limit: int = 120) -> str:
         return text
     keep = (limit - 3) // 2
     return f"{text[:keep]}...{text[-keep:]}"
+
+
+#: Signals the command line's handler received (:func:`usdface.cli.main`). USD's module loader catches a
+#: KeyboardInterrupt raised while it imports a module (``pxr.UsdUtils`` is imported lazily, mid-stage) and goes
+#: on, so the runner looks here before it commits a stage and the build before each step.
+PENDING_INTERRUPTS: list[int] = []
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt when an interrupt arrived and was swallowed on its way (see above)."""
+    if PENDING_INTERRUPTS:
+        raise KeyboardInterrupt

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from usdface import contract, files
 from usdface.contract import StageResult
-from usdface.errors import UsdFaceError
+from usdface.errors import UsdFaceError, raise_if_interrupted
 from usdface.files import check_input_file
 from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, references, resolve_ref, resolve_refs
 from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
@@ -91,6 +91,7 @@ def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: 
     workspace = Workspace(out)
     with workspace.locked():
         for i, step in enumerate(steps, 1):
+            raise_if_interrupted()  # one USD's module loader swallowed (errors.PENDING_INTERRUPTS)
             inputs = _step_inputs(step, outputs, recipe)
             where = f"{recipe.path.name}: stages.{step.id}: "
             t0 = time.perf_counter()

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 from usdface import contract, files
 from usdface.contract import Stage, StageResult
-from usdface.errors import UsdFaceError
+from usdface.errors import UsdFaceError, raise_if_interrupted
 from usdface.files import check_input_file, check_output_file
 from usdface.files import file_sha256 as sha256
 from usdface.pipeline.registry import RESOURCE_PREFIX, get_stage, resource_path
@@ -302,6 +302,7 @@ def _run_stage_locked(stage: Stage, inputs, output, params, log, workspace, skip
             if not isinstance(result, StageResult):
                 raise TypeError(f"stage {stage.name} returned {type(result).__name__}, not StageResult")
             result.products = dict(out.products)
+            raise_if_interrupted()  # an interrupt USD's module loader swallowed mid-stage: commit nothing
             _finish(run, out, result, workspace, t0, others, previous)
         except BaseException:
             if not workspace.committing:  # once the journal exists, its temporary files are the next run's
@@ -420,6 +421,9 @@ def _check_unowned(run: Run, out: contract.Output, workspace: Workspace, others:
     written = {os.path.realpath(p) for p in recorded_products(previous, workspace.folder).values()} | others.written
     recorded_here = None
     for k, final in out.products.items():
+        if k != "main" and final.is_symlink():  # usdface writes files: a link there is the user's (dangling too)
+            raise UsdFaceError(f"would replace the link {os.path.relpath(final, workspace.folder)} (the {k} of this "
+                               "output) with a file: move it away or choose another -o", run.output)
         if k == "main" or not final.is_file() or os.path.realpath(final) in written:
             continue
         digest = sha256(final)
