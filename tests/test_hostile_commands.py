@@ -593,7 +593,7 @@ def test_an_interrupt_while_the_command_starts_is_one_line(capsys, monkeypatch, 
 def test_eyes_outside_the_face_are_refused(tmp_path, capsys):
     """A rest asset whose eye meshes are in other units than its skin (points x 1000) or placed away from
     it: albedo-sample (which renders them) and read_rest_skin (the albedo stage's occluders) refuse it,
-    naming the file and the eye, instead of photographing a face behind a 24 m eyeball."""
+    naming the file and the eye, instead of photographing a face behind a 24 m eyeball; check reports it."""
     from pxr import Usd, UsdGeom, Vt
 
     import shared
@@ -617,6 +617,12 @@ def test_eyes_outside_the_face_are_refused(tmp_path, capsys):
     assert status == 1 and len(err) == 1 and "big.usda" in err[0] and "outside the skin's bounding box" in err[0], err
     assert list((tmp_path / "s").iterdir()) == []
     read_rest_skin(face)  # the asset as the eyes stage wrote it reads
+    # check reports each such eye mesh as an error; the stage's own asset has none
+    from usdface.usd import validate
+
+    found = [p for p in validate.check_file(big) if "outside the skin's bounding box" in p.message]
+    assert found and all(p.severity == validate.ERROR and p.where.startswith("/Face/Eyes/") for p in found), found
+    assert not [p for p in validate.check_file(face) if "outside the skin's bounding box" in p.message]
 
 
 @pytest.mark.parametrize("argv, blocked", [

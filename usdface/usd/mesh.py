@@ -603,19 +603,28 @@ def read_rest_skin(face_path, *, corneas: bool = True):
     return skin, eyes
 
 
-def _check_inside_skin(points, skin_points, prim, source) -> None:
-    """Refuse an eye mesh (points (P, 3), /Face's frame) that reaches outside the skin's bounding box grown by
-    a tenth of its size: an eyeball sits in its orbit, so one outside is in other units or placed elsewhere."""
+def reach_outside(points, skin_points, grow: float = 0.1) -> float:
+    """How far (in the points' units) ``points`` (P, 3) reach outside the bounding box of ``skin_points``
+    (V, 3) grown on every side by ``grow`` times its longest side; 0 when inside (or either is empty). An
+    eyeball sits in its orbit, so an eye mesh that reaches outside is in other units or placed elsewhere."""
+    points, skin_points = np.asarray(points, np.float64), np.asarray(skin_points, np.float64)
     if not len(points) or not len(skin_points):
-        return
+        return 0.0
     lo, hi = skin_points.min(axis=0), skin_points.max(axis=0)
-    grow = 0.1 * float((hi - lo).max())
-    out = (points < lo - grow) | (points > hi + grow)
-    if out.any():
-        far = float(np.max(np.maximum(lo - grow - points, points - hi - grow)))
-        raise UsdFaceError(f"{prim.GetPath()} reaches {far:.4g} units outside the skin's bounding box: an eye "
-                           "lies inside the face (is it scaled, in other units, or placed away from the face?)",
-                           source)
+    margin = grow * float((hi - lo).max())
+    return float(max(0.0, np.max(np.maximum(lo - margin - points, points - hi - margin))))
+
+
+def _check_inside_skin(points, skin_points, prim, source) -> None:
+    """Refuse an eye mesh (points (P, 3), /Face's frame) that reaches outside the skin (:func:`reach_outside`)."""
+    far = reach_outside(points, skin_points)
+    if far > 0:
+        raise UsdFaceError(f"{prim.GetPath()} {EYE_OUTSIDE.format(far=far)}", source)
+
+
+#: The finding of an eye mesh outside the skin (read_rest_skin's refusal, check's error).
+EYE_OUTSIDE = ("reaches {far:.4g} units outside the skin's bounding box: an eye lies inside the face (is it scaled, "
+               "in other units, or placed away from the face?)")
 
 
 #: The level-of-detail variant set on ``/Face/Skin`` and its variants (the first is the default).

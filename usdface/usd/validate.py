@@ -104,7 +104,41 @@ def usdface_checks(stage) -> list[Problem]:
                                  if str(w.message).startswith(str(prim.GetPath())) else str(w.message))
                          for w in caught]
     problems += face_problems(stage)
+    problems += eye_problems(stage)
     problems += placement_problems(stage)
+    return problems
+
+
+def eye_problems(stage) -> list[Problem]:
+    """Errors for eye meshes under /Face/Eyes that reach outside the skin's bounding box (in /Face's frame at
+    the default time; :func:`usdface.usd.mesh.reach_outside`): eyes in other units than the skin."""
+    from pxr import Usd, UsdGeom
+
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    skin, eyes = stage.GetPrimAtPath(usdstage.RENDER), stage.GetPrimAtPath(usdstage.EYES)
+    if not (skin and skin.IsA(UsdGeom.Mesh) and eyes):
+        return []
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+
+    def world(prim):
+        pts = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+        if not pts:
+            return np.zeros((0, 3))
+        m = np.array(cache.GetLocalToWorldTransform(prim), np.float64)
+        p = np.asarray(pts, np.float64)
+        return p @ m[:3, :3] + m[3, :3]  # USD's row-vector matrices
+
+    skin_points = world(skin)
+    skin_points = skin_points[np.isfinite(skin_points).all(axis=1)]
+    problems = []
+    for prim in Usd.PrimRange(eyes):  # a loop over the eyes' few meshes
+        if prim.IsA(UsdGeom.Mesh):
+            pts = world(prim)
+            far = usdmesh.reach_outside(pts[np.isfinite(pts).all(axis=1)], skin_points)
+            if far > 0:
+                problems.append(Problem(ERROR, str(prim.GetPath()), usdmesh.EYE_OUTSIDE.format(far=far)))
     return problems
 
 
