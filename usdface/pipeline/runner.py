@@ -326,12 +326,12 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
                and not (k in out.temps and out.temps[k].is_file())]
     if missing:
         raise RuntimeError(f"stage {run.stage.name} did not write its products {missing}")
-    _check_unowned(run, out, workspace, others, previous)  # before the validation reads the companions' places
+    digests = {k: sha256(t) for k, t in companions.items()}  # each product hashed once (textures are large)
+    _check_unowned(run, out, workspace, others, previous, digests)  # before the validation reads their places
     if result.layer is not None:
         from usdface.usd import stage as usdstage
 
-        outputs = {k: {"path": _relative(out.products[k], folder), "sha256": sha256(t)}
-                   for k, t in companions.items()}
+        outputs = {k: {"path": _relative(out.products[k], folder), "sha256": digests[k]} for k in companions}
         usdstage.set_provenance(result.layer, run.stage.name, contract.params_record(run.params), None,
                                 {**result.metrics, **({"outputs": outputs} if outputs else {})},
                                 input_record=run.input_record, key=run.key)
@@ -340,10 +340,11 @@ def _finish(run: Run, out: contract.Output, result: StageResult, workspace: Work
         if run.stage.validate_layer:
             _validate(tmp, run.output, [(t, out.products[k]) for k, t in companions.items()])
     result.timings.setdefault("seconds", time.perf_counter() - t0)
-    _check_others(run, out, workspace, others.products)
-    products = {k: sha256(out.temps[k]) for k in out.products}
+    digests["main"] = sha256(out.temps["main"])
+    _check_others(run, out, workspace, others.products, digests)
+    products = {k: digests[k] for k in out.products}
     paths = {k: os.path.relpath(p, workspace.folder).replace(os.sep, "/") for k, p in out.products.items()}
-    stale = _stale_products(run, out, workspace, others)
+    stale = _stale_products(run, out, workspace, others, previous)
     state = {"stage": run.stage.name, "key": run.key, "key_doc": run.key_doc, "products": products, "paths": paths,
              "added": list(out.added), "metrics": _jsonable(result.metrics),
              "timings": result.timings, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -396,14 +397,15 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> Others:
     return Others(products, reads, written)
 
 
-def _check_others(run: Run, out: contract.Output, workspace: Workspace, products: Mapping) -> None:
+def _check_others(run: Run, out: contract.Output, workspace: Workspace, products: Mapping,
+                  digests: Mapping[str, str]) -> None:
     """Refuse to change a file that another output of the workspace records as its product: a companion
     landing on it (``face.usda`` and ``face.usdc`` share ``face.payload.usda``; ``render -o board.exr`` writes
     ``board.png``). Writing the bytes it holds already is no change (two material layers share one shader
-    definition). ``products``: :attr:`Others.products`."""
+    definition). ``products``: :attr:`Others.products`; ``digests``: the sha256 of each product's temporary."""
     for k, final in out.products.items():
         owner = products.get(os.path.realpath(final))
-        if owner is None or not final.is_file() or sha256(out.temps[k]) == sha256(final):
+        if owner is None or not final.is_file() or digests[k] == sha256(final):
             continue
         what = "" if owner[1] == "main" else f"the {owner[1]} of "
         raise UsdFaceError(f"would change {os.path.relpath(final, workspace.folder)}, {what}{owner[0]} (another "
@@ -411,13 +413,13 @@ def _check_others(run: Run, out: contract.Output, workspace: Workspace, products
 
 
 def _check_unowned(run: Run, out: contract.Output, workspace: Workspace, others: Others,
-                   previous: dict | None) -> None:
+                   previous: dict | None, digests: Mapping[str, str]) -> None:
     """Refuse to replace a file that no usdface run recorded with a companion product the user did not name
     (``render -o frame.exr`` over a hand-made ``frame.png``, ``hat -o front.json`` over ``front.png``). A
     companion may replace what this output's previous run or any other state recorded (another existing
     output's products are :func:`_check_others`'), a file that holds its bytes already, or, in a folder
     whose state is gone, the file the existing main layer's provenance records with the same sha256 (the
-    layer's own companion)."""
+    layer's own companion). ``digests``: the sha256 of each companion's temporary."""
     written = {os.path.realpath(p) for p in recorded_products(previous, workspace.folder).values()} | others.written
     recorded_here = None
     for k, final in out.products.items():
@@ -427,7 +429,7 @@ def _check_unowned(run: Run, out: contract.Output, workspace: Workspace, others:
         if k == "main" or not final.is_file() or os.path.realpath(final) in written:
             continue
         digest = sha256(final)
-        if digest == sha256(out.temps[k]):
+        if digest == digests[k]:
             continue
         if recorded_here is None:
             recorded_here = _provenance_outputs(run.output)
@@ -455,8 +457,8 @@ def _provenance_outputs(output: pathlib.Path) -> dict[str, str]:
         return {}
 
 
-def _stale_products(run: Run, out: contract.Output, workspace: Workspace,
-                    others: Others) -> list[pathlib.Path]:
+def _stale_products(run: Run, out: contract.Output, workspace: Workspace, others: Others,
+                    previous: dict | None) -> list[pathlib.Path]:
     """What the previous run of this output recorded and this one no longer writes (a shorter take's clips,
     the payload layer of a compose now run without one): removed at the commit.
 
@@ -464,9 +466,10 @@ def _stale_products(run: Run, out: contract.Output, workspace: Workspace,
     leaves the old one's companions, such as a board's ``board.json``, where they are), that still hold the
     bytes it wrote, that this run does not read (``compose`` of a material layer's own shader definition)
     and that no other output of the workspace records as its product or reads (a root composed over this
-    output's payload layer, a calibration from its board photographs).
+    output's payload layer, a calibration from its board photographs). ``previous``: this output's state
+    before the run.
     """
-    previous = workspace.read_state(run.output) or {}
+    previous = previous or {}
     if previous.get("stage") != run.stage.name:
         return []
     recorded = previous.get("products", {}) if isinstance(previous.get("products"), dict) else {}
