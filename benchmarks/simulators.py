@@ -58,12 +58,9 @@ def capture(repeats: int) -> None:
 
 
 def photos(face: pathlib.Path, repeats: int) -> None:
-    import dataclasses
     import tempfile
-    import warnings
 
     from usdface.io.image import write_exr
-    from usdface.render import adapter
     from usdface.samples import capture as C
     from usdface.samples import photos as P
 
@@ -81,31 +78,17 @@ def photos(face: pathlib.Path, repeats: int) -> None:
                           reference=P.reference_sample(0, float(np.median(head_to_cam[:, 2, 3]))), pinhole=pinhole)
     images, times = {}, {}
     for integrator in ("direct", "direct-light"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            build = adapter.build_scene(stage, 0, camera="/Sim/Camera", resolution=pinhole.image_size, spp=2,
-                                        integrator=integrator)
-        keys = [k for k, p in build.shape_paths.items() if p.startswith("/Sim/Lights/")]
-        film = {**build.scene["sensor"]["film"], "rfilter": {"type": "box"}}  # as render_linear's
-        build.scene["sensor"] = {**build.scene["sensor"], "film": film}
-
-        def render(build=build, keys=keys):
-            total = None
-            for j, key in enumerate(keys):  # a loop over the 2-3 lights
-                scene = {k: v for k, v in build.scene.items() if k == key or k not in keys}
-                img, _ = adapter.render(dataclasses.replace(build, scene=scene), seed=j)
-                total = img if total is None else total + img
-            images[integrator] = total
+        def render(integrator=integrator):  # the simulator's own per-light renders and sum
+            images[integrator] = P.render_linear(stage, 0, pinhole, 2, 0, integrator=integrator)
 
         times[integrator] = _median_time(render, repeats)
-        print(f"photograph, {integrator}: {len(keys)} lights, {times[integrator]:.3f} s")
+        print(f"photograph, {integrator}: {times[integrator]:.3f} s")
     a, b = images["direct"], images["direct-light"]
     lit = a.mean(axis=2) > 0.05 * a.mean(axis=2).max()
-    rel = float(np.abs(b[lit].mean(axis=1) - a[lit].mean(axis=1)).mean() / a[lit].mean())
-    print("max abs difference", float(np.abs(a - b).max()))
-    print(f"photograph: direct-light / direct = {times['direct-light'] / times['direct']:.2f}; mean relative "
-          f"difference over {int(lit.sum())} lit pixels {100 * rel:.2f} % (both estimators' noise), "
-          f"means {a[lit].mean():.4f} / {b[lit].mean():.4f}")
+    rel = np.abs(b[lit] - a[lit]) / np.maximum(a[lit], 1e-6)
+    print(f"photograph: direct-light / direct = {times['direct-light'] / times['direct']:.2f}; relative difference "
+          f"over {int(lit.sum())} lit pixels: mean {100 * rel.mean():.3g} %, max {100 * rel.max():.3g} % (both "
+          f"estimators' noise), mean radiance {a[lit].mean():.4f} / {b[lit].mean():.4f}")
 
 
 def main() -> None:

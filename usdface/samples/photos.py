@@ -341,10 +341,12 @@ def pinhole_of(camera: Camera, supersample: int) -> tuple[Camera, np.ndarray]:
     return Camera(size, (K[0, 0], K[1, 1]), (K[0, 2], K[1, 2]), np.zeros(5)), K
 
 
-def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None) -> np.ndarray:
+def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None,
+                  integrator: str = "direct-light") -> np.ndarray:
     """(h, w, 3) float32 linear radiance of ``stage`` at ``time`` through ``/Sim/Camera``: each light
-    rendered on its own with Mitsuba's ``direct`` integrator sampling the light only, and the images summed
-    (see the module)."""
+    rendered on its own with Mitsuba's ``direct`` integrator sampling the light only (``integrator``: one
+    of :func:`usdface.render.adapter.integrator_dict`'s, for comparing), and the images summed (see the
+    module)."""
     import dataclasses
     import warnings
 
@@ -356,7 +358,7 @@ def render_linear(stage, time, pinhole: Camera, spp: int, seed: int, reader=None
         # sample of a diffuse surface all but never meets a small sphere light (MIS gives it no weight),
         # so it would only cost a third of the rays (0.75 s -> 0.55 s a 1280 x 960 render, measured)
         build = adapter.build_scene(stage, time, camera="/Sim/Camera", resolution=pinhole.image_size, spp=spp,
-                                    integrator="direct-light", reader=reader)
+                                    integrator=integrator, reader=reader)
     light_keys = [k for k, p in build.shape_paths.items() if p.startswith("/Sim/Lights/")]
     # A box pixel filter: each pixel is the area average of the radiance over it, as a sensor's pixel
     # integrates (the adapter's default Gaussian would blur by about half a pixel, and costs more).
