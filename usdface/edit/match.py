@@ -59,16 +59,6 @@ def corners_to_vertices(values, corners, n_vertices: int) -> np.ndarray:
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
 
-def size_ratio(points, reference) -> float:
-    """The largest extent of ``points`` ((N, 3)) over that of ``reference`` ((M, 3)), each the longest side of
-    its axis-aligned box (1 for a point-like reference of the same size, inf for a point-like one)."""
-    a = float(np.ptp(np.asarray(points, np.float64), axis=0).max()) if len(points) else 0.0
-    b = float(np.ptp(np.asarray(reference, np.float64), axis=0).max()) if len(reference) else 0.0
-    if b == 0.0:
-        return 1.0 if a == 0.0 else float("inf")
-    return a / b
-
-
 def merge_changes(old, new, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """``old`` (N, k) with the rows where ``new`` differs by more than ``tolerance`` (max norm) replaced.
 

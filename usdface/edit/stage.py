@@ -208,6 +208,7 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
 
     from usdface.edit import match
     from usdface.errors import UsdFaceError
+    from usdface.geometry.query import size_ratio
     from usdface.usd import mesh as usdmesh
     from usdface.usd import stage as usdstage
 
@@ -260,7 +261,7 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
         # taken as the identity, the export's points arrive as Blender wrote them.
         m = np.eye(4) if np.allclose(m, np.eye(4), rtol=0.0, atol=1e-6) else m
         edited = match.transform_points(epoints, m)
-        ratio = match.size_ratio(edited, apoints)
+        ratio = size_ratio(edited, apoints)
         if not MIN_SIZE_RATIO <= ratio <= 1.0 / MIN_SIZE_RATIO:
             raise UsdFaceError(f"{where} is {ratio:.3g} times the size of {apath} in the asset's frame (an edit moves "
                                "vertices; this is a unit or scale mismatch: check the export's metersPerUnit and "

@@ -8,6 +8,21 @@ from __future__ import annotations
 import numpy as np
 
 
+def longest_side(points) -> float:
+    """The longest side of the axis-aligned bounding box of ``points`` (N, 3), in their units (0 when empty)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    return float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+
+
+def size_ratio(points, reference) -> float:
+    """:func:`longest_side` of ``points`` ((N, 3)) over that of ``reference`` ((M, 3)): 1 when both are
+    point-like, inf when only the reference is."""
+    a, b = longest_side(points), longest_side(reference)
+    if b == 0.0:
+        return 1.0 if a == 0.0 else float("inf")
+    return a / b
+
+
 def closest_points(points, vertices, faces):
     """Exact closest points on a triangle mesh (libigl's AABB tree).
 

@@ -10,11 +10,10 @@ from __future__ import annotations
 import os
 import pathlib
 
-import numpy as np
-
 from usdface import files
 from usdface.errors import UsdFaceError
 from usdface.geometry.facemesh import FaceMesh
+from usdface.geometry.query import longest_side
 from usdface.usd import mesh as usdmesh
 from usdface.usd import stage as usdstage
 
@@ -99,8 +98,7 @@ def extent_problem(points, what: str = "a face's base mesh", mm_per_unit: float 
     """Why (V, 3) points (in units of ``mm_per_unit`` millimetres) cannot be ``what`` (a face's control, render
     or proxy mesh) by their size, or "" (finite points whose bounding box's largest side lies in ``bounds``,
     millimetres: by default a base mesh's, :data:`ANY_FACE_MM` for any face mesh)."""
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    extent = float(np.ptp(pts, axis=0).max()) * mm_per_unit if len(pts) else 0.0
+    extent = longest_side(points) * mm_per_unit
     lo, hi = bounds
     if lo <= extent <= hi:
         return ""

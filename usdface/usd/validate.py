@@ -264,6 +264,7 @@ def face_problems(stage) -> list[Problem]:
     def warn(prim, message):
         problems.append(Problem(WARNING, str(prim.GetPath()) if isinstance(prim, Usd.Prim) else prim, message))
 
+    from usdface.geometry.query import longest_side
     from usdface.usd.basemesh import extent_problem
 
     mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
@@ -276,7 +277,7 @@ def face_problems(stage) -> list[Problem]:
                        f"instead (usdface edit)")
         pts = np.asarray(_value(mesh.GetPointsAttr()) or [], np.float64).reshape(-1, 3)
         if len(pts) and np.isfinite(pts).all():  # (NaN points are mesh_problems' error)
-            sizes[prim] = float(np.ptp(pts, axis=0).max())
+            sizes[prim] = longest_side(pts)
         if role != "control":
             continue
         if prim in sizes:
