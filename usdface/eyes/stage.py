@@ -27,8 +27,6 @@ from usdface.usd.restface import STITCHED
 
 SIDES = (("left", "Left"), ("right", "Right"))
 EYES_PATH = "/Face/Eyes"
-LID_UPPER = "usdface:lidUpper"
-LID_LOWER = "usdface:lidLower"
 
 
 # --------------------------------------------------------------------------- eyes
@@ -279,57 +277,28 @@ def gaze_take(poses: dict, params: GazeParams, targets=None) -> dict:
 
 
 def _run_gaze(inputs: dict, output: Output, params: GazeParams) -> StageResult:
-    from pxr import Sdf
     from scipy.spatial.transform import Rotation
 
+    from usdface.usd import gaze as usdgaze
     from usdface.usd import stage as usdstage
 
     source = inputs["eyes"]
     poses = read_eye_poses(usdstage.open_stage(source), source)
     targets = _read_targets(inputs.get("targets")) if inputs.get("targets") else None
     take = gaze_take(poses, params, targets)
-    layer = Sdf.Layer.CreateAnonymous(".usdc")
-    root = Sdf.CreatePrimInLayer(layer, "/Face")
-    root.specifier = Sdf.SpecifierOver
-    layer.defaultPrim = "Face"
-    layer.timeCodesPerSecond = params.fps
-    layer.framesPerSecond = params.fps
-    times = take["times"].tolist()
-    layer.startTimeCode, layer.endTimeCode = times[0], times[-1]
-    for side, name in SIDES:
-        prim = Sdf.CreatePrimInLayer(layer, f"{EYES_PATH}/{name}")
-        prim.specifier = Sdf.SpecifierOver
-        prim.nameParent.specifier = Sdf.SpecifierOver
-        quats = Rotation.from_matrix(take[side]["rotation"]).as_quat()  # (x, y, z, w)
-        q = Sdf.AttributeSpec(prim, "xformOp:orient:gaze", Sdf.ValueTypeNames.Quatf)
-        upper = Sdf.AttributeSpec(prim, LID_UPPER, Sdf.ValueTypeNames.Float, declaresCustom=True)
-        lower = Sdf.AttributeSpec(prim, LID_LOWER, Sdf.ValueTypeNames.Float, declaresCustom=True)
-        _time_samples(layer, q.path, times, [_quatf(r) for r in quats])
-        _time_samples(layer, upper.path, times, take[side]["lid_upper"].astype(float).tolist())
-        _time_samples(layer, lower.path, times, take[side]["lid_lower"].astype(float).tolist())
-    layer.pseudoRoot.SetInfo("metersPerUnit", usdstage.METERS_PER_UNIT)
-    layer.pseudoRoot.SetInfo("upAxis", usdstage.UP_AXIS)
+    sides = {side: {"quats": Rotation.from_matrix(take[side]["rotation"]).as_quat(),  # (x, y, z, w)
+                    "lid_upper": take[side]["lid_upper"], "lid_lower": take[side]["lid_lower"]}
+             for side, _ in SIDES}
+    layer = usdgaze.write_gaze_layer(take["times"], sides, params.fps)
+    times = take["times"]
     sac = take["saccades"]
     blinks = int(np.count_nonzero(np.diff((take["closure"] >= 0.999).astype(np.int8)) == 1))
-    metrics = {"frames": len(times), "fps": params.fps, "seconds": (times[-1] - times[0]) / params.fps,
+    metrics = {"frames": len(times), "fps": params.fps, "seconds": float(times[-1] - times[0]) / params.fps,
                "saccades": int(len(sac["amplitude_deg"])) if "amplitude_deg" in sac else 0,
                "blinks": blinks, "mode": params.mode}
     output.log(f"gaze: {metrics['frames']} frames at {params.fps:g} fps, {metrics['saccades']} saccades, "
                f"{blinks} blinks")
     return StageResult(layer=layer, metrics=metrics)
-
-
-def _quatf(xyzw):
-    from pxr import Gf
-
-    x, y, z, w = (float(v) for v in xyzw)
-    return Gf.Quatf(w, x, y, z)
-
-
-def _time_samples(layer, path, times, values) -> None:
-    # USD has no bulk time-sample setter in Python; the Sdf call costs ~3 us a sample (0.1 s for 10 min at 60 fps).
-    for t, v in zip(times, values):
-        layer.SetTimeSample(path, t, v)
 
 
 def _read_targets(path):

@@ -63,3 +63,66 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
     scale = np.where(moving & (r < floor), floor / np.maximum(r, 1e-12), 1.0)
     moved *= scale[..., None]
     return moved @ R.T + center
+
+
+SIDES = ("left", "right")
+
+
+def lid_vertices(points, weights, poses) -> dict:
+    """Per eye (``"left"``, ``"right"``), the indices of the vertices of ``points`` (N, 3) it turns: those with
+    a lid weight (``weights``: ``lidUpper``, ``lidLower`` -> (N,)) nearer to its globe's centre than to the
+    other's (``poses``: side -> :func:`usdface.usd.eyes.read_eyeball`)."""
+    moving = {}
+    sel = (weights["lidUpper"] > 0) | (weights["lidLower"] > 0)
+    for side in SIDES:
+        other = poses["right" if side == "left" else "left"]["center"]
+        near = np.linalg.norm(points - poses[side]["center"], axis=1) < np.linalg.norm(points - other, axis=1)
+        moving[side] = np.flatnonzero(sel & near)
+    return moving
+
+
+def eyeball_clearance(frames, pose) -> np.ndarray:
+    """Signed distance (T, N) of the vertices ``frames`` (T, N, 3) to the eyeball of ``pose`` (globe and
+    corneal cap union)."""
+    from usdface.geometry.query import eyeball_distance_local
+
+    return eyeball_distance_local((frames - pose["center"]) @ pose["rotation"], *pose["eyeball"])
+
+
+def resample_angles(angles: dict, at) -> dict:
+    """The lid angles (key -> (times (T,), degrees (T,))) linearly interpolated at the time codes ``at``
+    (N,), held at the first or last angle outside the take: key -> (at, degrees (N,))."""
+    return {k: (at, np.interp(at, times, values)) for k, (times, values) in angles.items()}
+
+
+class LidRig:
+    """The lid step of one mesh: which vertices each eye turns, with which weights, and the least clearance
+    from the eyeball seen so far (per eye, mm, updated by :meth:`turn`).
+
+    ``points`` (N, 3) the mesh's rest points; ``weights`` ``lidUpper``/``lidLower`` -> (N,); ``poses`` side ->
+    the eyes layer's eyeball (centre, rotation, rest lid angles, eyeball sizes).
+    """
+
+    def __init__(self, points, weights, poses):
+        self.weights = weights
+        self.poses = poses
+        self.moving = lid_vertices(points, weights, poses)
+        self.lowest = {side: np.inf for side in SIDES}
+
+    @property
+    def n_vertices(self) -> int:
+        return int(sum(len(v) for v in self.moving.values()))
+
+    def turn(self, frames, base, angles, sel, gap_mm) -> None:
+        """Turn the lid vertices of ``frames`` (f, N, 3) in place by the lid angles (``angles``: (side,
+        ``"Upper"``/``"Lower"``) -> (times, degrees)) at ``sel`` (a slice of their samples); ``base`` is what
+        the lids turn from: the rest points (N, 3) or the frames deformed by the markers (f, N, 3)."""
+        for side in SIDES:
+            idx = self.moving[side]
+            pose = self.poses[side]
+            d_up = angles[(side, "Upper")][1][sel] - pose["lid_rest"][0]
+            d_lo = angles[(side, "Lower")][1][sel] - pose["lid_rest"][1]
+            src = base[idx] if base.ndim == 2 else base[:, idx]
+            frames[:, idx] = rotate_lids(src, self.weights["lidUpper"][idx], self.weights["lidLower"][idx],
+                                         pose["center"], pose["rotation"], d_up, d_lo, pose["eyeball"], gap_mm)
+            self.lowest[side] = min(self.lowest[side], float(eyeball_clearance(frames[:, idx], pose).min()))

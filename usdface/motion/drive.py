@@ -1,0 +1,291 @@
+"""Markers drive the rest face (Marschner et al. 2000, section 4.1), as steps on arrays.
+
+The motion stage reads a take and a rest face and calls these in order; each step is a pure function
+(or a small object holding one fixed matrix), so that other writers (a UsdSkel layer: blend shapes from
+the columns of W, their weights from q_t) use the same numbers:
+
+1. :func:`rest_markers`: the markers at the rest frame, a marker missing there carried in from the
+   nearest frame that shows it (Kabsch on the stabilisers both frames share);
+2. :func:`register_rest`: the similarity S(m) = s R m + t from the mapped features, and each driving
+   marker projected onto the rest surface: its sample point p_j, its triangle and barycentrics;
+3. :func:`head_motion`: the rigid head motion T_t of every frame from the stabilising markers;
+4. :func:`build_rig`: the fixed matrices, W (V, S) of the raised-cosine weights (side rule and taper
+   included), A (S, S) and its clamped inverse, for the skin and, through the same controls, its proxy;
+5. per frame: :func:`sample_displacements` p_t (the markers stabilised, in the face's frame),
+   ``Rig.controls`` q_t = A^-1 p_t and ``Rig.displace`` W q_t; :func:`marker_distances` measures how far
+   the deformed surface passes from each observed marker;
+6. :func:`head_in_face_frame`: the head motion conjugated into the face's frame, for the head layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+from usdface.motion import deform, register
+
+#: Frames read at once while the take is scanned.
+CHUNK = 64
+#: Mapped features the similarity to the face needs at least (issue 11).
+MIN_MAPPED = 6
+
+
+def take_frame(take, index: int) -> np.ndarray:
+    """One frame's marker positions (M, 3) float64 from a streamed take (``MarkerTake``)."""
+    for start, pos in take.chunks(CHUNK):
+        if start <= index < start + len(pos):
+            return np.asarray(pos[index - start], np.float64)
+    raise IndexError(index)
+
+
+def fill_rest(take, rest_frame: int, rest, gone, stab):
+    """Rest positions of markers missing in the rest frame: each from the nearest frame where it and at least
+    3 stabilising markers also present in the rest frame are seen, moved by the rigid transform (Kabsch)
+    from that frame's stabilisers to the rest frame's.
+
+    Parameters
+    ----------
+    take : MarkerTake; rest_frame : its frame index
+    rest : (M, 3) the rest frame's positions (NaN where missing)
+    gone : marker indices missing in the rest frame; stab : the stabilising markers' indices
+
+    Returns
+    -------
+    (positions (M, 3) float64, {marker: frame used}); a marker no frame can supply is absent from the dict.
+    """
+    out = np.array(rest, np.float64)
+    rest_stab = [j for j in stab if np.isfinite(out[j]).all() and j not in gone]
+    best = {i: (np.inf, None, None) for i in gone}  # marker -> (distance in frames, frame, its position there)
+    if len(rest_stab) < 3:
+        return out, {}
+    for start, pos in take.chunks(CHUNK):  # one pass over the take
+        frames = start + np.arange(len(pos))
+        stab_ok = np.isfinite(pos[:, rest_stab]).all(axis=2).sum(axis=1) >= 3
+        for i in gone:  # a loop over the few missing markers, each vectorised over the chunk's frames
+            ok = np.flatnonzero(stab_ok & np.isfinite(pos[:, i]).all(axis=1))
+            if not len(ok):
+                continue
+            k = ok[np.argmin(np.abs(frames[ok] - rest_frame))]
+            if abs(frames[k] - rest_frame) < best[i][0]:
+                best[i] = (abs(frames[k] - rest_frame), int(frames[k]), (pos[k, i].astype(np.float64),
+                                                                         pos[k, rest_stab].astype(np.float64)))
+    filled = {}
+    for i, (_, k, found) in best.items():
+        if k is None:
+            continue
+        x, there = found
+        head, _ = register.stabilise(there[None], out[rest_stab])  # rest -> frame k
+        inv = np.linalg.inv(head[0])
+        out[i] = inv[:3, :3] @ x + inv[:3, 3]
+        filled[i] = k
+    return out, filled
+
+
+def rest_markers(take, rest_frame: int, used, stab, source, notes: list):
+    """The markers' rest positions (M, 3) float64 mm: the rest frame's, each marker of ``used`` or ``stab``
+    missing there taken from the nearest frame showing it (:func:`fill_rest`, with a note); raises
+    UsdFaceError naming the first marker no frame can supply."""
+    rest = take_frame(take, rest_frame)
+    gone = [i for i in [*used, *stab] if not np.isfinite(rest[i]).all()]
+    if not gone:
+        return rest
+    rest, filled = fill_rest(take, rest_frame, rest, gone, stab)
+    lost = [i for i in gone if i not in filled]
+    if lost:
+        raise UsdFaceError(f"marker {take.names[lost[0]]!r} is missing in the rest frame {rest_frame} and no "
+                           f"frame shows it with 3 stabilising markers in common ({len(lost)} such markers): "
+                           f"choose another --rest-frame", source)
+    notes.append(f"{len(filled)} marker(s) missing in the rest frame {rest_frame} taken from the nearest frame "
+                 f"showing them: " + ", ".join(f"{take.names[i]} (frame {k})" for i, k in list(filled.items())[:6]))
+    return rest
+
+
+def mapped_features(map_features: dict, face_features: dict, index: dict, source) -> list[tuple[int, int]]:
+    """(marker index, face vertex) of every feature the map names (``map_features`` feature -> marker name,
+    ``face_features`` feature -> vertex, ``index`` marker name -> index); raises UsdFaceError (naming the map
+    ``source``) on a feature the face lacks or fewer than :data:`MIN_MAPPED` pairs."""
+    unknown = sorted(set(map_features) - set(face_features))
+    if unknown:  # a typo, or a map for another face: the marker would be aligned to nothing
+        names = ", ".join(n[:30] for n in unknown[:4])
+        known = ", ".join(sorted(face_features)[:8])
+        raise UsdFaceError(f"the map names the feature{'s' if len(unknown) > 1 else ''} {names}, which the face "
+                           f"does not have (its features: {known} ...)", source)
+    mapped = [(index[m], face_features[f]) for f, m in map_features.items() if f in face_features]
+    if len(mapped) < MIN_MAPPED:
+        lacking = sorted(set(map_features) - set(face_features))
+        raise UsdFaceError(f"{len(mapped)} of the map's features are on the rest face (at least {MIN_MAPPED} are "
+                           f"needed; the face lacks {', '.join(lacking[:4])})", source)
+    return mapped
+
+
+@dataclass
+class Registration:
+    """The take registered to the rest face: what every frame's displacements are measured from.
+
+    ``used`` (K,) the driving markers' indices in the take; ``rest`` (K, 3) their rest positions (capture
+    frame, mm); ``scale``, ``rotation`` (3, 3), ``translation`` (3,): the similarity S(m) = s R m + t from
+    the capture frame to the face's; ``samples`` (K, 3) their sample points p_j on the rest surface,
+    ``distance`` (K,) how far each marker lay from it, ``corners`` (K, 3) the vertices of p_j's triangle and
+    ``bary`` (K, 3) its barycentrics (which carry p_j to every deformed frame); ``feature_rms`` the RMS (mm)
+    of the similarity at the mapped features.
+    """
+
+    used: np.ndarray
+    rest: np.ndarray
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    samples: np.ndarray
+    distance: np.ndarray
+    corners: np.ndarray
+    bary: np.ndarray
+    feature_rms: float
+
+
+def register_rest(rest, used, mapped, points, faces, *, max_distance: float, names, rest_frame: int,
+                  source) -> Registration:
+    """Step 2: the similarity markers -> face from the ``mapped`` (marker, vertex) pairs
+    (:func:`usdface.motion.register.align_to_face`), then each marker of ``used`` onto the rest surface
+    (``points`` (V, 3), ``faces`` (T, 3)): its sample point. Raises UsdFaceError when the mapped markers
+    span no plane or a marker lies more than ``max_distance`` mm off the face."""
+    m_idx = np.array([i for i, _ in mapped])
+    spread = np.linalg.svd(rest[m_idx] - rest[m_idx].mean(axis=0), compute_uv=False)
+    if not (spread[0] > 1e-3 and spread[1] > 1e-3 * spread[0]):  # the similarity needs a plane of markers
+        shape = "at one point" if spread[0] <= 1e-3 else "on one line"
+        raise UsdFaceError(f"the {len(mapped)} mapped markers are {shape} at the rest frame {rest_frame}: the face "
+                           f"cannot be aligned to them (a broken take, or --rest-frame a frame before the capture "
+                           f"started)", source)
+    at = points[[v for _, v in mapped]]
+    s, R, t = register.align_to_face(rest, (m_idx, at))
+    aligned = s * rest[used] @ R.T + t
+    feature_rms = float(np.sqrt(np.mean(np.sum((s * rest[m_idx] @ R.T + t - at) ** 2, axis=1))))
+    samples, dist, tri, bary = register.project_to_surface(aligned, points, faces)
+    far = np.flatnonzero(dist > max_distance)
+    if len(far):
+        worst = far[np.argmax(dist[far])]
+        raise UsdFaceError(f"marker {names[used[worst]]!r} is {dist[worst]:.1f} mm off the face at the rest "
+                           f"frame (more than --max-distance {max_distance:g} mm; {len(far)} such)", source)
+    used = np.asarray(used)
+    return Registration(used=used, rest=rest[used], scale=s, rotation=R, translation=t, samples=samples,
+                        distance=dist, corners=faces[tri], bary=bary, feature_rms=feature_rms)
+
+
+def head_motion(take, kept, stab, rest_stab, times, source):
+    """Step 3: the rigid head motion of the ``kept`` frames (sorted frame indices), before anything is
+    written: ``(T (F, 4, 4) rest -> frame, rms (F,) mm, markers kept (F,))``
+    (:func:`usdface.motion.register.stabilise` on the ``stab`` markers against ``rest_stab`` (K, 3)). A
+    frame without 3 stabilisers, or with them collapsed, raises UsdFaceError naming the take's own frame
+    number (``times`` (N,), the take's time codes)."""
+    stab_pos = np.concatenate([pos[:, stab] for _, pos in take.chunks(512)])[kept]
+    try:
+        return register.stabilise(stab_pos, rest_stab, return_used=True, source=source)
+    except UsdFaceError as e:  # name the take's own frame number, not the index among the kept frames
+        if hasattr(e, "shape"):  # markers collapsed to a point or a line
+            raise UsdFaceError(f"frame {int(times[kept[e.frame]])}'s stabilising markers are {e.shape} ({e.count} "
+                               f"such frames): the head's rotation there is unknown", source) from None
+        few = np.flatnonzero(np.isfinite(stab_pos).all(axis=2).sum(axis=1) < 3)
+        raise UsdFaceError(f"frame {int(times[kept[few[0]]]) if len(few) else '?'} has fewer than 3 of the "
+                           f"{len(stab)} stabilising markers ({len(few)} such frames)", source) from e
+
+
+@dataclass
+class Rig:
+    """The fixed matrices of one mesh's deformation D_t = W A^-1 p_t (section 4.1).
+
+    ``W`` (V, S) csr float32, the raised-cosine weights of every vertex for every control (side rule and
+    taper applied); ``A`` (S, S), the same weights at the sample points (p = A q); ``Ainv`` (S, S), its
+    clamped inverse; ``deformer`` the batched kernel over them (:class:`usdface.motion.deform.Deformer`:
+    ``controls(P)`` gives q_t, ``displace(P)`` W q_t, gaps re-solved per pattern).
+    """
+
+    W: object
+    A: np.ndarray
+    Ainv: np.ndarray
+    deformer: deform.Deformer = field(repr=False)
+
+    def displace(self, disp) -> np.ndarray:
+        """(F, V, 3) float32 vertex displacements W A^-1 p_t for the samples' displacements ``disp`` (F, S, 3)
+        (NaN in gaps)."""
+        return self.deformer.displace(np.asarray(disp, np.float32))
+
+    def controls(self, disp) -> np.ndarray:
+        """q_t (S, F * 3) float32 (columns frame-major, xyz) for ``disp`` (F, S, 3)."""
+        return self.deformer.controls(disp)
+
+
+def build_rig(points, faces, features, lip_pairs, taper, samples, radius: float, clamp: float,
+              proxy=None) -> tuple[Rig, Rig | None]:
+    """Step 4: the skin's rig and, for a ``proxy`` (``points`` (P, 3) and ``nearest`` (P,): each proxy vertex's
+    nearest skin vertex), the proxy's: the same controls q_t = A^-1 p_t, the weights evaluated at its own
+    rest points, side tags and taper taken from the nearest skin vertex (so a vertex both meshes share moves
+    alike in both).
+
+    ``points`` (V, 3), ``faces`` (T, 3) the stitched rest skin; ``features`` name -> vertex, ``lip_pairs`` as
+    :func:`usdface.motion.deform.side_tags` takes them; ``taper`` (V,) the eyes stage's taper; ``samples``
+    (S, 3) the sample points; ``radius`` r (mm); ``clamp`` M, the largest singular value of A^-1.
+    """
+    from scipy.spatial import cKDTree
+
+    side_v = deform.side_tags(points, features, lip_pairs, faces=faces, strength=True)
+    nearest = cKDTree(points).query(samples)[1]
+    side_s = (side_v[0][nearest], side_v[1][nearest])
+    W = deform.control_weights(points, samples, radius, side_v, side_s, taper)
+    A = deform.sample_matrix(samples, radius, side_s)
+    Ainv = deform.clamped_inverse(A, clamp)
+    rig = Rig(W, A, Ainv, deform.Deformer(W, Ainv, A=A, M=clamp))
+    if proxy is None:
+        return rig, None
+    nn = proxy["nearest"]
+    W_p = deform.control_weights(proxy["points"], samples, radius, (side_v[0][nn], side_v[1][nn]), side_s,
+                                 taper[nn])
+    return rig, Rig(W_p, A, Ainv, deform.Deformer(W_p, Ainv, A=A, M=clamp))
+
+
+def sample_displacements(pos, inv_heads, reg: Registration) -> np.ndarray:
+    """p_t (F, S, 3) float64: the driving markers' displacements from rest in the face's frame, each frame's
+    markers ``pos`` (F, K, 3) (capture frame, NaN in gaps) stabilised by ``inv_heads`` (F, 4, 4) = T_t^-1 and
+    carried by the similarity's linear part, s R (m_t - m_rest)."""
+    local = np.einsum("fij,fmj->fmi", inv_heads[:, :3, :3], pos) + inv_heads[:, None, :3, 3]
+    return reg.scale * (local - reg.rest) @ reg.rotation.T
+
+
+def marker_distances(frames, disp, reg: Registration) -> np.ndarray:
+    """(F, S): how far each deformed frame's surface (``frames`` (F, V, 3)) passes from each observed marker,
+    at the marker's sample point carried by its triangle's barycentrics; NaN where the marker is in a gap."""
+    at = np.einsum("sk,fskj->fsj", reg.bary, frames[:, reg.corners])
+    return np.linalg.norm(at - (reg.samples[None] + disp), axis=2)
+
+
+@dataclass
+class Residuals:
+    """Running figures of :func:`marker_distances` over a take (its memory stays bounded): sum of squares,
+    count and largest of the observed distances, and the gaps."""
+
+    squares: float = 0.0
+    count: int = 0
+    largest: float = 0.0
+    gaps: int = 0
+
+    def add(self, r) -> None:
+        ok = np.isfinite(r)
+        self.squares += float((r[ok] ** 2).sum())
+        self.count += int(ok.sum())
+        self.largest = max(self.largest, float(r[ok].max(initial=0.0)))
+        self.gaps += int((~ok).sum())
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(self.squares / max(self.count, 1)))
+
+
+def head_in_face_frame(heads, s: float, R, t) -> np.ndarray:
+    """(F, 4, 4): the marker-space rigid motion T_f (rest frame -> frame f) conjugated by the similarity
+    S(m) = s R m + t, S T_f S^-1 (rotation R R_f R^T, translation s R t_f + t - R R_f R^T t), so that the face
+    is at the identity in the rest frame."""
+    H = np.array(heads, np.float64)
+    out = np.tile(np.eye(4), (len(H), 1, 1))
+    out[:, :3, :3] = R @ H[:, :3, :3] @ R.T
+    out[:, :3, 3] = s * H[:, :3, 3] @ R.T + t - np.einsum("fij,j->fi", out[:, :3, :3], t)
+    return out
