@@ -18,8 +18,24 @@ def test_import_floors_contract_is_kept():
     proc = subprocess.run([str(lint), "--no-cache"], cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
-    # the floors, and the simulators' own contract (no stage but the renderer)
-    assert "2 kept, 0 broken" in proc.stdout
+    # the floors, the simulators' own contract (no stage but the renderer) and USD at the edges
+    assert "3 kept, 0 broken" in proc.stdout
+
+
+def test_a_stage_importing_pxr_breaks_the_usd_contract(tmp_path):
+    """The forbidden-pxr contract can fail: the same contracts over a copy of the package where one step
+    module (pure arrays by design) imports pxr report it, naming the module."""
+    import shutil
+
+    lint = pathlib.Path(sys.executable).with_name("lint-imports")
+    shutil.copytree(pathlib.Path(REPO) / "usdface", tmp_path / "usdface", ignore=shutil.ignore_patterns("__pycache__", "resources"))
+    step = tmp_path / "usdface" / "motion" / "drive.py"
+    step.write_text(step.read_text() + "\n\ndef _leak():\n    from pxr import Sdf\n\n    return Sdf\n")
+    shutil.copy(pathlib.Path(REPO) / "pyproject.toml", tmp_path / "pyproject.toml")
+    proc = subprocess.run([str(lint), "--no-cache"], cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(tmp_path)),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0, proc.stdout[-3000:]
+    assert "usdface.motion.drive -> pxr" in proc.stdout, proc.stdout[-3000:]
 
 
 def test_test_modules_have_unique_basenames():

@@ -301,8 +301,9 @@ def main(argv=None) -> int:
         if args.command != "env":
             # loaded here, under the handler: USD's module loader catches an interrupt raised while it loads
             # a module and goes on, so one in the first second would be lost without the check below
-            import pxr.Sdf  # noqa: F401
-            import pxr.Usd  # noqa: F401
+            from usdface import usd
+
+            usd.load()
         if interrupted:
             raise KeyboardInterrupt
         if args.command not in ("build", "demo") and isinstance(getattr(args, "output", None), str) \

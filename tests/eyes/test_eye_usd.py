@@ -35,7 +35,7 @@ def _eye_stage(tmp_path, family="blue", seed=3, pose=None, lights=True):
 
     from usdface.io import image
     from usdface.render.camera import look_at
-    from usdface.render.shot import _to_gf
+    from usdface.usd.shot import _to_gf
     from usdface.usd import eyes, stage as st
 
     m = em.EyeModel()

@@ -18,6 +18,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from usdface.usd import basemesh
+from usdface.usd import edit as usdedit
 from usdface.usd import mesh as M
 from usdface.usd import stage as S
 from conftest import bpy_skip_reason, run_cli, run_stage
@@ -224,8 +225,8 @@ def test_base_size_filter_matches_the_shipped_base_mesh():
 def test_path_candidates_and_merge():
     from usdface.edit import match
 
-    assert match.path_candidates("/root/Face/Skin/Mesh/Mesh", "root") == ["/Face/Skin/Mesh", "/Face/Skin/Mesh/Mesh"]
-    assert match.path_candidates("/Face/Skin/Control", None) == ["/Face/Skin/Control"]
+    assert usdedit.path_candidates("/root/Face/Skin/Mesh/Mesh", "root") == ["/Face/Skin/Mesh", "/Face/Skin/Mesh/Mesh"]
+    assert usdedit.path_candidates("/Face/Skin/Control", None) == ["/Face/Skin/Control"]
     old = np.zeros((4, 3))
     new = old + [[0, 0, 1e-4], [0, 2, 0], [0, 0, 0], [-3, 0, 0]]
     values, changed = match.merge_changes(old, new, 1e-3)
@@ -387,8 +388,6 @@ def test_edit_of_an_animated_face_compares_at_no_frame(tmp_path):
     """/Face's pose time-sampled (as the head layer does), the export made at frame 3: only moved vertices."""
     from pxr import Gf
 
-    from usdface.edit import match
-
     points, faces = _geometry(tmp_path / "geometry.usda", 1)
     head = Usd.Stage.CreateInMemory()
     S.set_stage_metadata(head)
@@ -406,7 +405,7 @@ def test_edit_of_an_animated_face_compares_at_no_frame(tmp_path):
     assert np.abs(pose[3.0] - pose[0.0]).max() > 1.0
     # Blender at frame 3: /root/Face = /Face's pose there times the import conversion (mm, Y up -> m, Z up)
     to_asset = np.eye(4)
-    to_asset[:3, :3] = 1000.0 * match.Z_UP_TO_Y_UP
+    to_asset[:3, :3] = 1000.0 * usdedit.Z_UP_TO_Y_UP
     moved = points.copy()
     moved[[3, 400]] += [[1.0, 2.0, 3.0], [0.0, -4.0, 0.0]]
     _blender_like(tmp_path / "f3.usda", moved, faces, face_matrix=pose[3.0] @ np.linalg.inv(to_asset))

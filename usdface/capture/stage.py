@@ -342,36 +342,6 @@ class TrackParams:
     workers: int = param(2, "detection threads", min=1, max=64)
 
 
-def _face_features(face_path, output_path):
-    """name -> (3,) head-frame position of the REST asset's render-mesh features; refuses a root layer
-    that includes the layer being written."""
-    import os
-
-    import numpy as np
-    from pxr import UsdGeom
-
-    from usdface.errors import UsdFaceError
-    from usdface.usd import mesh as usdmesh
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.open_stage(face_path)
-    target = os.path.realpath(output_path)
-    for layer in stage.GetUsedLayers():
-        real = layer.realPath
-        if real and os.path.realpath(real) == target:
-            raise UsdFaceError(f"includes {pathlib.Path(output_path).name}, the layer being written: give the rest "
-                               f"asset (geometry + eyes), not a root that composes the head motion", face_path)
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError(f"has no render mesh at {usdstage.RENDER}: give the rest asset", face_path)
-    structure = usdmesh.read_face_structure(prim, face_path)
-    if structure is None or not structure[0]:
-        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI features to register the clicks against", face_path)
-    points, _, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
-    features = {name: np.asarray(points[i], np.float64) for name, i in structure[0].items() if 0 <= i < len(points)}
-    return features
-
-
 def _frame_index(key, src, source):
     from usdface.errors import UsdFaceError
 
@@ -397,6 +367,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
     from usdface.io import capture as iocap
     from usdface.io import video
     from usdface.usd import capture as usdcap
+    from usdface.usd import restface
     from usdface.usd import stage as usdstage
 
     t0 = time.perf_counter()
@@ -409,7 +380,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
         raise UsdFaceError("give --clicks or --head-pose, not both", inputs["head_pose"])
     if clicks is not None and not inputs.get("face"):
         raise UsdFaceError("clicked landmarks need --face (the rest asset whose features they name)", inputs["clicks"])
-    features = _face_features(inputs["face"], output.path) if inputs.get("face") else None
+    features = restface.render_features(inputs["face"], output.path) if inputs.get("face") else None
     for c in clicks or []:  # before the tracking: a misnamed landmark is the user's to fix first
         missing = [n for n in c["names"] if n not in features]
         if missing:

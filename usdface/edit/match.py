@@ -6,33 +6,13 @@ named after the object holding a Mesh named after the object's data
 import's conversion (a 0.001 scale and a 90 degree turn about X) on the top Xform. It keeps the
 vertex order, the faces and the face-vertex order of the meshes it imported (measured on
 triangle meshes, with ``triangulate_meshes`` off). So the points of a re-exported mesh, carried
-into usdface's frame, compare vertex by vertex with usdface's own.
+into usdface's frame, compare vertex by vertex with usdface's own. (The prims are paired, and their
+frames read, by :mod:`usdface.usd.edit`.)
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-#: Blender's export of a Z-up stage to usdface's Y-up frame (row vectors: p_y = p_z @ Z_UP_TO_Y_UP).
-Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-
-
-def path_candidates(path: str, root: str | None) -> list[str]:
-    """usdface prim paths a re-exported mesh at ``path`` may stand for, most likely first.
-
-    ``root`` is the export's own top prim (Blender's ``/root``), dropped; a Mesh named like its
-    parent Xform (an object and its data) stands for the parent's path.
-
-    Example: ``/root/Face/Skin/Mesh/Mesh`` -> ``["/Face/Skin/Mesh", "/Face/Skin/Mesh/Mesh"]``.
-    """
-    parts = [p for p in path.split("/") if p]
-    if root and len(parts) > 1 and parts[0] == root:
-        parts = parts[1:]
-    out = []
-    if len(parts) > 1 and parts[-1] == parts[-2]:
-        out.append("/" + "/".join(parts[:-1]))
-    out.append("/" + "/".join(parts))
-    return out
 
 
 def transform_points(points, matrix) -> np.ndarray:

@@ -23,7 +23,6 @@ import numpy as np
 
 from usdface.contract import Input, Output, Stage, StageResult, param
 from usdface.files import USD_SUFFIXES
-from usdface.usd.restface import STITCHED
 
 SIDES = (("left", "Left"), ("right", "Right"))
 EYES_PATH = "/Face/Eyes"
@@ -104,14 +103,10 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
     import os
     import time
 
-    from pxr import Sdf, UsdGeom, Vt
-
     from usdface.eyes import model as eyemodel
     from usdface.eyes import textures
-    from usdface.geometry.query import vertex_normals
     from usdface.io import image
     from usdface.usd import eyes as usdeyes
-    from usdface.usd import mesh as usdmesh
     from usdface.usd import restface
     from usdface.usd import stage as usdstage
 
@@ -138,35 +133,9 @@ def _run_eyes(inputs: dict, output: Output, params: EyesParams) -> StageResult:
         image.write_exr(img, output.temp(key), timestamp=False)
         rel[key] = "./" + os.path.relpath(output.products[key], folder).replace(os.sep, "/")
 
-    stage = usdstage.new_stage()
-    UsdGeom.Scope.Define(stage, usdstage.SKIN)
-    UsdGeom.Scope.Define(stage, usdstage.EYES)
-    parts = eyemodel.eyeball_parts(model)
-    for side, name in SIDES:
-        eye = usdeyes.write_eyeball(stage, f"{usdstage.EYES}/{name}", parts, result["poses"][side],
-                                    {"sclera": rel["sclera"], "iris": rel[f"{side}_iris"]})
-        # the lid rest angles (the gaze stage's lids start there) and the sizes (the motion stage's lids slide
-        # over the cornea, never into it)
-        usdeyes.write_eyeball_metadata(eye, result["lid_rest"][side],
-                                       (model.globe_radius, model.cornea_radius, model.cornea_offset))
-    primvars = {k: v for k, v in m["primvars"].items() if k != "displayColor"}
-    primvars.update(lidUpper=m["lid_upper"], lidLower=m["lid_lower"], taper=m["taper"])
-    skin = usdmesh.write_render_mesh(stage, usdstage.RENDER, m["points"], m["faces"], m["uv"], m["uv_indices"],
-                                     normals=vertex_normals(m["points"], m["faces"]), primvars=primvars)
-    # the displayColor variants for the stitched skin's own vertex count: the skin colour, the fit-error heat map
-    usdmesh.write_display_color_variants(
-        skin, usdmesh.error_colors(m["primvars"]["fitError"]) if "fitError" in m["primvars"] else None)
-    # the geometry layer's proxy and the lod variants beside the re-authored skin (the motion stage reads both)
-    usdmesh.copy_proxy(geometry, stage, source)
-    prim = skin.GetPrim()
-    from types import SimpleNamespace
-
-    # the features and lip pairs renumbered by the stitch; the level stays the fit's (the stitch adds no level)
-    usdmesh.apply_face_api(skin, SimpleNamespace(features=m["features"], lip_pairs=np.asarray(m["lip_pairs"])),
-                           role="render", level=face.level)
-    prim.CreateAttribute(STITCHED, Sdf.ValueTypeNames.Bool, custom=True).Set(True)
-    pv = UsdGeom.PrimvarsAPI(skin).CreatePrimvar("fromFace", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex)
-    pv.Set(Vt.IntArray.FromNumpy(np.asarray(m["from_face"], np.int32)))
+    stage = usdeyes.write_eyes_layer(m, result["poses"], result["lid_rest"], eyemodel.eyeball_parts(model),
+                                     (model.globe_radius, model.cornea_radius, model.cornea_offset), rel,
+                                     level=face.level, geometry=geometry, source=source)
 
     dist = {}
     from usdface.eyes import orbit as ob

@@ -41,10 +41,7 @@ def _run(inputs: dict, output: Output, params: Params) -> StageResult:
     albedo = params.albedo if any(params.albedo) else None
     mat = material.write_skin_material(stage, definition=rel, albedo=albedo)
     if params.specular != 1.0:
-        from pxr import UsdShade
-
-        UsdShade.Shader(stage.GetPrimAtPath(f"{material.SKIN_MATERIAL}/Lafortune")).GetInput("specular").Set(
-            float(params.specular))
+        material.set_specular_scale(stage, params.specular)
     # both skin meshes: usdview shows the proxy by default, and lod=proxy renders it
     for path in (usdstage.RENDER, usdstage.PROXY):
         material.bind_material(stage.OverridePrim(path), mat)

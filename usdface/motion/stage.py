@@ -130,16 +130,11 @@ def _write(output: Output, times, fps, chunks, params: MotionParams, meshes=None
         output.add_product(name, final)
         return output.temp(name)
 
-    from pxr import Tf
+    from usdface.usd import stage as usdstage
 
-    from usdface.errors import UsdFaceError
-
-    try:
+    with usdstage.write_errors("cannot write the motion layer's files", output.path):
         layer, files = usdmotion.build_motion(output.path, times, chunks, fps, clip_frames=params.max_frames,
                                               place=place, **({"meshes": meshes} if meshes else {}))
-    except (OSError, Tf.ErrorException) as exc:  # a full disk, a folder not writable: one line, not a traceback
-        msg = getattr(exc, "strerror", None) or str(exc).strip().splitlines()[-1][:200]
-        raise UsdFaceError(f"cannot write the motion layer's files ({msg})", output.path) from None
     return layer, sum(1 for k in files if k.startswith("clip_"))
 
 

@@ -445,12 +445,9 @@ def _provenance_outputs(output: pathlib.Path) -> dict[str, str]:
     if not output.is_file() or output.suffix not in files.USD_READ_SUFFIXES:
         return {}
     try:
-        from pxr import Sdf
-
         from usdface.usd import stage as usdstage
 
-        layer = Sdf.Layer.OpenAsAnonymous(str(output))  # read afresh, not a layer cached in this process
-        recorded = usdstage.get_provenance(layer).get("metrics", {}).get("outputs", {}) if layer else {}
+        recorded = usdstage.read_provenance(output).get("metrics", {}).get("outputs", {})
         return {os.path.realpath(output.parent / v["path"]): v["sha256"] for v in recorded.values()
                 if isinstance(v, dict) and isinstance(v.get("path"), str) and isinstance(v.get("sha256"), str)}
     except Exception:  # an unreadable old layer records nothing this check can trust

@@ -50,12 +50,6 @@ PORTRAIT_LIGHTS = (
 DOME_RADIANCE = 0.03
 
 
-def _to_gf(m):
-    from pxr import Gf
-
-    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())
-
-
 def make_shot(asset_path, out_path, view_dir=None, time=None) -> pathlib.Path:
     """Write the shot layer of :func:`shot_layer` to ``out_path`` atomically; returns the path written."""
     from usdface.usd import stage as usdstage
@@ -80,11 +74,10 @@ def shot_layer(asset_path, out_path, view_dir=None, time=None):
     time : float, optional
         Time code whose meshes are framed (default the start).
     """
-    from pxr import UsdGeom, UsdLux
-
     from usdface.render import adapter
     from usdface.render import camera as cammod
     from usdface.render.camera import look_at
+    from usdface.usd import shot as usdshot
     from usdface.usd import stage as usdstage
 
     asset_path = pathlib.Path(asset_path)
@@ -95,33 +88,14 @@ def shot_layer(asset_path, out_path, view_dir=None, time=None):
     if bounds is None:
         raise UsdFaceError("no renderable meshes to frame", asset_path)
     lo, hi = bounds
-    mpu = UsdGeom.GetStageMetersPerUnit(asset)
+    mpu = usdstage.meters_per_unit(asset)
     view, up = cammod.stage_view(asset, view_dir)
     cam = cammod.framing_camera(lo, hi, mpu, view, up=up)
     centre = (lo + hi) / 2
     radius = float(np.linalg.norm(hi - lo) / 2)
 
-    stage = usdstage.new_stage()
-    if abs(mpu - usdstage.METERS_PER_UNIT) > 1e-12:
-        UsdGeom.SetStageMetersPerUnit(stage, mpu)  # the shot's numbers are in the asset's units
-    if UsdGeom.GetStageUpAxis(asset) != UsdGeom.GetStageUpAxis(stage):
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(asset))  # an ordinary (non-usdface) asset
-    if asset.HasAuthoredTimeCodeRange():
-        stage.SetStartTimeCode(asset.GetStartTimeCode())
-        stage.SetEndTimeCode(asset.GetEndTimeCode())
-        stage.SetTimeCodesPerSecond(asset.GetTimeCodesPerSecond())
-    UsdGeom.Xform.Define(stage, "/Shot")
-    camera = UsdGeom.Camera.Define(stage, "/Shot/Camera")
-    UsdGeom.Xformable(camera).AddTransformOp().Set(_to_gf(cam.to_world))
-    camera.CreateFocalLengthAttr(cam.focal_length)
-    camera.CreateHorizontalApertureAttr(cam.horizontal_aperture)
-    camera.CreateVerticalApertureAttr(cam.vertical_aperture)
-    camera.CreateClippingRangeAttr((cam.near, cam.far))
-    camera.CreateFocusDistanceAttr(float(np.linalg.norm(cam.to_world[:3, 3] - centre)))
-
-    UsdGeom.Scope.Define(stage, "/Shot/Lights")
     r_ax, u_ax, b_ax = cam.to_world[:3, 0], cam.to_world[:3, 1], cam.to_world[:3, 2]  # right, up, back (to camera)
-    lights = {}
+    rects = []
     eye = cam.to_world[:3, 3]
     tan_half = cam.horizontal_aperture / (2 * cam.focal_length)
     for name, az, el, dist, (w, h), irradiance in PORTRAIT_LIGHTS:
@@ -138,25 +112,13 @@ def shot_layer(asset_path, out_path, view_dir=None, time=None):
                 (np.abs(v @ u_ax) < 1.2 * tan_half * depth)
             if not inside.any():
                 break
-        light = UsdLux.RectLight.Define(stage, f"/Shot/Lights/{name}")
-        UsdGeom.Xformable(light).AddTransformOp().Set(_to_gf(m))
-        light.CreateWidthAttr(w * radius)
-        light.CreateHeightAttr(h * radius)
-        light.CreateNormalizeAttr(False)
-        light.CreateIntensityAttr(float(irradiance * dist ** 2 / (w * h)))  # radiance: E d^2 / area
-        lights[name] = [float(x) for x in pos]
-    dome = UsdLux.DomeLight.Define(stage, "/Shot/Lights/Dome")
-    dome.CreateIntensityAttr(DOME_RADIANCE)
-    dome.CreateColorAttr((1.0, 1.0, 1.0))  # Blender's importer takes the world's horizon colour otherwise
+        rects.append(usdshot.RectLight(name, m, w * radius, h * radius,
+                                       float(irradiance * dist ** 2 / (w * h))))  # radiance: E d^2 / area
     metrics = {"view_dir": [float(x) for x in view], "focal_mm": cammod.PORTRAIT_FOCAL_MM,
                "gate_mm": cammod.PORTRAIT_GATE_MM, "bbox_min": [float(x) for x in lo],
                "bbox_max": [float(x) for x in hi],
                "camera_distance": float(np.linalg.norm(cam.to_world[:3, 3] - centre))}
-    # Sublayer the asset on a detached copy: an in-memory stage would try to resolve the relative path now.
-    from pxr import Sdf
-
-    layer = Sdf.Layer.CreateAnonymous(out_path.suffix)
-    layer.TransferContent(stage.GetRootLayer())
     rel = os.path.relpath(asset_path.resolve(), out_path.resolve().parent).replace(os.sep, "/")
-    layer.subLayerPaths = [rel if rel.startswith("../") else f"./{rel}"]
+    layer = usdshot.write_shot_layer(asset, rel if rel.startswith("../") else f"./{rel}", out_path.suffix, cam,
+                                     float(np.linalg.norm(cam.to_world[:3, 3] - centre)), rects, DOME_RADIANCE)
     return layer, metrics

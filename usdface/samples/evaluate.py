@@ -16,48 +16,11 @@ from usdface.errors import UsdFaceError
 
 
 def load_truth(path: str | os.PathLike) -> dict:
-    """Points (V, 3), faces (F, 3), faceRegion (V,) bool, the true features and eyes of a ``truth.usda``.
+    """Points (V, 3), faces (F, 3), faceRegion (V,) bool, the true features and eyes of a ``truth.usda``
+    (:func:`usdface.usd.truth.read_truth`)."""
+    from usdface.usd.truth import read_truth
 
-    ``eyes`` maps ``"left"``/``"right"`` (the subject's sides) to the schematic eye's ``center`` (3,),
-    ``radius``, optical ``axis`` (3,) unit, corneal ``apex`` (3,), ``cornea_radius`` and
-    ``cornea_offset`` (mm), read from the eye prims' ``usdface:truth:*`` attributes.
-    """
-    from pxr import UsdGeom
-
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.open_stage(path)
-    prim = stage.GetPrimAtPath(usdstage.RENDER)
-    if not prim:
-        raise UsdFaceError(f"has no truth mesh at {usdstage.RENDER}", path)
-    mesh = UsdGeom.Mesh(prim)
-    points = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
-    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
-    region = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("faceRegion")
-    region = (np.asarray(region.Get()) > 0.5) if region and region.HasValue() else np.ones(len(points), bool)
-    # The eyeballs are part of the visible surface (the scanner sees them through the eye opening,
-    # which the base mesh covers with skin): distances are measured to skin and eyeballs together.
-    eyes = stage.GetPrimAtPath(usdstage.EYES)
-    true_eyes = {}
-    for child in (eyes.GetChildren() if eyes else []):
-        if child.IsA(UsdGeom.Mesh):
-            attrs = {name: child.GetAttribute(f"usdface:truth:{name}") for name in
-                     ("center", "radius", "axis", "apex", "corneaRadius", "corneaOffset")}
-            if all(a and a.HasValue() for a in attrs.values()):
-                v = {k: a.Get() for k, a in attrs.items()}
-                true_eyes[child.GetName().lower()] = {
-                    "center": np.asarray(v["center"], np.float64), "radius": float(v["radius"]),
-                    "axis": np.asarray(v["axis"], np.float64), "apex": np.asarray(v["apex"], np.float64),
-                    "cornea_radius": float(v["corneaRadius"]), "cornea_offset": float(v["corneaOffset"])}
-            eye = UsdGeom.Mesh(child)
-            ep = np.asarray(eye.GetPointsAttr().Get(), np.float64)
-            ef = np.asarray(eye.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
-            faces = np.concatenate([faces, ef + len(points)])
-            points = np.concatenate([points, ep])
-            region = np.concatenate([region, np.ones(len(ep), bool)])
-    features = usdstage.get_provenance(stage).get("metrics", {}).get("features", {})
-    return {"points": points, "faces": faces, "face_region": region,
-            "features": {k: np.asarray(v, np.float64) for k, v in features.items()}, "eyes": true_eyes}
+    return read_truth(path)
 
 
 def surface_distance(points, faces, truth: dict, samples: str = "vertices") -> dict:

@@ -148,70 +148,11 @@ def irradiance(points: np.ndarray, normals: np.ndarray, lights) -> np.ndarray:
 
 # --------------------------------------------------------------------------- the USD stage
 
-def _matrix(m):
-    from pxr import Gf
-
-    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())  # Gf acts on row vectors
-
-
-def _diffuse_material(stage, path: str, colour=None, texture: str | None = None, scale=None, bias=None):
-    """A Lambertian ``UsdPreviewSurface`` (specular workflow, specularColor 0: the adapter's ``diffuse``),
-    constant ``colour`` or reading ``texture`` (raw, optional scale and bias)."""
-    from pxr import Gf, Sdf, UsdShade
-
-    mat = UsdShade.Material.Define(stage, path)
-    sh = UsdShade.Shader.Define(stage, f"{path}/Preview")
-    sh.CreateIdAttr("UsdPreviewSurface")
-    sh.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-    sh.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
-    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
-    diffuse = sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
-    if texture is None:
-        diffuse.Set(Gf.Vec3f(*[float(c) for c in colour]))
-    else:
-        reader = UsdShade.Shader.Define(stage, f"{path}/stReader")
-        reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
-        tex = UsdShade.Shader.Define(stage, f"{path}/Texture")
-        tex.CreateIdAttr("UsdUVTexture")
-        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(str(texture))
-        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-        tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
-        tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
-        if scale is not None:
-            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
-        if bias is not None:
-            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
-        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-        diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
-    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-    return mat
-
-
-def _mesh(stage, path: str, points, faces, material, st=None):
-    from pxr import Sdf, UsdGeom, UsdShade, Vt
-
-    m = UsdGeom.Mesh.Define(stage, path)
-    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32)))
-    f = np.asarray(faces, np.int32)
-    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), f.shape[1], np.int32)))
-    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
-    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    if st is not None:
-        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
-        pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32)))
-    UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material)
-    return m
-
-
-def _patch_mesh(stage, path, patch: Patch, material):
-    return _mesh(stage, path, patch.corners, [[0, 1, 2, 3]], material)
-
-
 def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None, hat=None, hat_to_head=None,
                 reference: Patch | None = None, card: Patch | None = None, pinhole: Camera,
                 backdrop_mm: float = 1600.0):
-    """The temporary USD stage of the photographs (world = the camera's OpenCV frame, mm).
+    """The temporary USD stage of the photographs (world = the camera's OpenCV frame, mm), written by
+    :func:`usdface.usd.scene.photo_stage` from the rig's geometry made here.
 
     Parameters
     ----------
@@ -230,99 +171,38 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
     (its guide and proxy meshes are not rendered anyway), and so are the corneas; the eyeballs'
     preview surfaces lose their specular lobe (``specularColor = 0``: cross-polarised light).
     """
-    from pxr import Usd, UsdGeom, UsdLux, UsdShade
-
     from usdface.samples.capture import BOARD_MARGIN_MM, INK, PAPER, board_texture, hat_band
-    from usdface.usd.capture import write_camera
+    from usdface.usd import scene
 
-    stage = Usd.Stage.CreateInMemory("albedo_sample.usda")
-    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    root = stage.GetRootLayer()
-    if face_path is not None:
-        root.subLayerPaths.append(str(pathlib.Path(face_path).resolve()))
-    UsdGeom.Xform.Define(stage, "/Sim")
-    UsdGeom.Scope.Define(stage, "/Sim/Looks")
     n_times = 0 if face_to_cam is None else len(face_to_cam)
-    if n_times:
-        stage.SetStartTimeCode(0)
-        stage.SetEndTimeCode(max(n_times - 1, 0))
-    if face_path is not None:
-        face = stage.GetPrimAtPath("/Face")
-        xf = UsdGeom.Xformable(face)
-        xf.ClearXformOpOrder()  # the rest pose: the asset's own /Face transform (if any) is replaced
-        op = xf.AddTransformOp(opSuffix="albedoSample")
-        for t, m in enumerate(face_to_cam):
-            op.Set(_matrix(m), Usd.TimeCode(t))
-        skin = _diffuse_material(stage, "/Sim/Looks/TrueSkin", texture=albedo_texture)
-        for prim in Usd.PrimRange(face):
-            if not prim.IsA(UsdGeom.Mesh):
-                continue
-            path = str(prim.GetPath())
-            if path == "/Face/Skin/Mesh":
-                UsdShade.MaterialBindingAPI.Apply(prim).Bind(skin, UsdShade.Tokens.strongerThanDescendants)
-            elif not path.startswith("/Face/Eyes/") or "cornea" in prim.GetName().lower():
-                UsdGeom.Imageable(prim).MakeInvisible()
-            else:  # the polariser removes the sclera's specular reflection too: its preview surface made diffuse
-                _diffuse_only(prim)
+    hat_meshes, hat_to_cam = [], None
     if hat is not None and n_times:
-        hx = UsdGeom.Xform.Define(stage, "/Sim/Hat")
-        hop = hx.AddTransformOp()
-        for t, m in enumerate(face_to_cam):
-            hop.Set(_matrix(np.asarray(m) @ hat_to_head), Usd.TimeCode(t))
-        fabric = _diffuse_material(stage, "/Sim/Looks/Fabric", colour=[FABRIC_REFLECTANCE] * 3)
+        hat_to_cam = [np.asarray(m) @ hat_to_head for m in face_to_cam]
         bp, bf = hat_band(hat)
-        _mesh(stage, "/Sim/Hat/Band", bp, bf, fabric)
+        hat_meshes.append(scene.SceneMesh("Band", bp, bf, scene.Diffuse("Fabric", colour=[FABRIC_REFLECTANCE] * 3)))
         m = BOARD_MARGIN_MM
         for k, target in enumerate(hat.targets):  # a loop over the hat's few boards
             img = board_texture(target.board)
             tex = pathlib.Path(tmp_dir) / f"board_{k}.png"
             _write_gray_png(tex, img)
-            mat = _diffuse_material(stage, f"/Sim/Looks/Board{k}", texture=str(tex),
-                                    scale=(PAPER - INK,) * 3 + (1.0,), bias=(INK,) * 3 + (0.0,))
             w, h = target.board.size_mm
             q = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], np.float64)
             pos = q @ target.to_hat[:3, :3].T + target.to_hat[:3, 3]
             # the image's top row (board y = -margin) at t = 1 (UsdUVTexture's origin is the bottom left)
             st = np.array([[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]])
-            _mesh(stage, f"/Sim/Hat/Board{k}", pos, [[0, 3, 2, 1]], mat, st=st)
-    if reference is not None:
-        _patch_mesh(stage, "/Sim/Reference", reference,
-                    _diffuse_material(stage, "/Sim/Looks/Reference", colour=reference.reflectance))
-    if card is not None:
-        _patch_mesh(stage, "/Sim/Card", card, _diffuse_material(stage, "/Sim/Looks/Card", colour=card.reflectance))
+            look = scene.Diffuse(f"Board{k}", texture=str(tex), scale=(PAPER - INK,) * 3 + (1.0,),
+                                 bias=(INK,) * 3 + (0.0,))
+            hat_meshes.append(scene.SceneMesh(f"Board{k}", pos, [[0, 3, 2, 1]], look, st=st))
+    patches = [("Reference", reference), ("Card", card)]
     if backdrop_mm > 0:
-        back = Patch(np.full(3, BACKDROP_REFLECTANCE), _quad([0.0, 0.0, backdrop_mm], [0, 0, -1], [0, -1, 0],
-                                                            (6.0 * backdrop_mm, 4.5 * backdrop_mm)))
-        _patch_mesh(stage, "/Sim/Backdrop", back,
-                    _diffuse_material(stage, "/Sim/Looks/Backdrop", colour=back.reflectance))
-    UsdGeom.Scope.Define(stage, "/Sim/Lights")
-    for lt in lights:
-        sl = UsdLux.SphereLight.Define(stage, f"/Sim/Lights/{lt.name}")
-        L = np.asarray(lt.radiance, np.float64)
-        sl.CreateRadiusAttr(float(lt.radius))
-        sl.CreateIntensityAttr(float(L.max()))
-        sl.CreateColorAttr(tuple(float(c) for c in L / L.max()))
-        sl.CreateNormalizeAttr(False)
-        sl.AddTranslateOp().Set(tuple(float(c) for c in lt.position))
-    write_camera(stage, "/Sim/Camera", pinhole)
-    return stage
-
-
-def _diffuse_only(prim) -> None:
-    """Author ``specularColor = 0`` (specular workflow) on the ``UsdPreviewSurface`` bound to ``prim``."""
-    from pxr import Gf, Sdf, UsdShade
-
-    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
-    if not material:
-        return
-    out = material.GetSurfaceOutput()
-    if not (out and out.HasConnectedSource()):
-        return
-    shader = UsdShade.Shader(out.GetConnectedSource()[0].GetPrim())
-    if shader.GetIdAttr().Get() == "UsdPreviewSurface":
-        shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-        shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+        patches.append(("Backdrop", Patch(np.full(3, BACKDROP_REFLECTANCE),
+                                          _quad([0.0, 0.0, backdrop_mm], [0, 0, -1], [0, -1, 0],
+                                                (6.0 * backdrop_mm, 4.5 * backdrop_mm)))))
+    meshes = [scene.SceneMesh(name, patch.corners, [[0, 1, 2, 3]], scene.Diffuse(name, colour=patch.reflectance))
+              for name, patch in patches if patch is not None]
+    spheres = [scene.SphereLight(lt.name, lt.position, lt.radius, lt.radiance) for lt in lights]
+    return scene.photo_stage(face_path, albedo_texture, face_to_cam, hat_to_cam, hat_meshes, meshes, spheres,
+                             pinhole)
 
 
 def _write_gray_png(path, img: np.ndarray) -> None:

@@ -658,34 +658,9 @@ def truth_stage(subject: Subject, metrics: dict | None = None):
 
     Returns (pxr.Usd.Stage, metrics with the true feature points added).
     """
-    from pxr import Sdf, UsdGeom, Vt
+    from usdface.usd.truth import write_truth_stage
 
-    from usdface.usd import mesh as usdmesh
-    from usdface.usd import stage as usdstage
-
-    stage = usdstage.new_stage()
-    UsdGeom.Scope.Define(stage, usdstage.SKIN)
-    mesh = usdmesh.write_render_mesh(stage, usdstage.RENDER, subject.points, subject.faces,
-                                     primvars={"faceRegion": subject.face_region})
-    names = list(subject.features)
-    prim = mesh.GetPrim()
-    prim.CreateAttribute("usdface:truth:featureNames", Sdf.ValueTypeNames.TokenArray, custom=True).Set(
-        Vt.TokenArray(names))
-    prim.CreateAttribute("usdface:truth:featurePoints", Sdf.ValueTypeNames.Point3fArray, custom=True).Set(
-        Vt.Vec3fArray.FromNumpy(np.array([subject.features[k] for k in names], np.float32)))
-    UsdGeom.Scope.Define(stage, usdstage.EYES)
-    for side, prim_name in (("right", "Right"), ("left", "Left")):
-        e = subject.eyes[side]
-        m = usdmesh.write_render_mesh(stage, f"{usdstage.EYES}/{prim_name}", e["points"], e["faces"],
-                                      normals=e["normals"])
-        eye = m.GetPrim()
-        for name, type_, value in (("center", Sdf.ValueTypeNames.Point3d, tuple(map(float, e["center"]))),
-                                   ("radius", Sdf.ValueTypeNames.Double, float(e["radius"])),
-                                   ("axis", Sdf.ValueTypeNames.Vector3d, tuple(map(float, e["axis"]))),
-                                   ("apex", Sdf.ValueTypeNames.Point3d, tuple(map(float, e["apex"]))),
-                                   ("corneaRadius", Sdf.ValueTypeNames.Double, float(e["cornea_radius"])),
-                                   ("corneaOffset", Sdf.ValueTypeNames.Double, float(e["cornea_offset"]))):
-            eye.CreateAttribute(f"usdface:truth:{name}", type_, custom=True).Set(value)
+    stage = write_truth_stage(subject.points, subject.faces, subject.face_region, subject.features, subject.eyes)
     m = dict(metrics or {})
     m["features"] = {k: [float(x) for x in v] for k, v in subject.features.items()}
     return stage, m

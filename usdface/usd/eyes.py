@@ -244,3 +244,57 @@ def write_eyeball_metadata(prim, lid_rest, eyeball) -> None:
     for name, value in zip(EYE_ATTRIBUTES, tuple(lid_rest) + tuple(eyeball)):
         kind = Sdf.ValueTypeNames.Float if "lid" in name else Sdf.ValueTypeNames.Double
         prim.CreateAttribute(name, kind, custom=True).Set(float(value))
+
+
+def write_eyes_layer(mesh: dict, poses: dict, lid_rest: dict, parts, eyeball, textures: dict, *, level: int,
+                     geometry, source):
+    """The eyes layer (a new ``Usd.Stage``, to be exported): both eyeballs and the stitched skin.
+
+    Parameters
+    ----------
+    mesh : the stitch's mesh (:func:`usdface.eyes.stitch.stitch`): ``points`` (V, 3), ``faces`` (T, 3), ``uv``,
+        ``uv_indices``, ``primvars`` (name -> per-vertex array), ``lid_upper``, ``lid_lower``, ``taper`` (V,),
+        ``features`` (name -> vertex), ``lip_pairs`` (P, 2), ``from_face`` (V,) (the geometry layer's vertex
+        each came from, -1 for a new one)
+    poses, lid_rest : side -> the eye's pose and its (upper, lower) rest lid angles (degrees)
+    parts : :func:`usdface.eyes.model.eyeball_parts`; eyeball : (globe radius, cornea radius, cornea offset)
+    textures : ``left_iris``, ``right_iris``, ``sclera`` -> asset paths relative to the layer
+    level : the fit's subdivision level (the stitch adds none); geometry : the geometry layer's stage (its
+        proxy and lod variants are carried over); source : its path, for errors
+    """
+    from types import SimpleNamespace
+
+    from pxr import Sdf, UsdGeom, Vt
+
+    from usdface.geometry.query import vertex_normals
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+    from usdface.usd.restface import STITCHED
+
+    m = mesh
+    stage = usdstage.new_stage()
+    UsdGeom.Scope.Define(stage, usdstage.SKIN)
+    UsdGeom.Scope.Define(stage, usdstage.EYES)
+    for side, name in (("left", "Left"), ("right", "Right")):
+        eye = write_eyeball(stage, f"{usdstage.EYES}/{name}", parts, poses[side],
+                            {"sclera": textures["sclera"], "iris": textures[f"{side}_iris"]})
+        # the lid rest angles (the gaze stage's lids start there) and the sizes (the motion stage's lids slide
+        # over the cornea, never into it)
+        write_eyeball_metadata(eye, lid_rest[side], eyeball)
+    primvars = {k: v for k, v in m["primvars"].items() if k != "displayColor"}
+    primvars.update(lidUpper=m["lid_upper"], lidLower=m["lid_lower"], taper=m["taper"])
+    skin = usdmesh.write_render_mesh(stage, usdstage.RENDER, m["points"], m["faces"], m["uv"], m["uv_indices"],
+                                     normals=vertex_normals(m["points"], m["faces"]), primvars=primvars)
+    # the displayColor variants for the stitched skin's own vertex count: the skin colour, the fit-error heat map
+    usdmesh.write_display_color_variants(
+        skin, usdmesh.error_colors(m["primvars"]["fitError"]) if "fitError" in m["primvars"] else None)
+    # the geometry layer's proxy and the lod variants beside the re-authored skin (the motion stage reads both)
+    usdmesh.copy_proxy(geometry, stage, source)
+    prim = skin.GetPrim()
+    # the features and lip pairs renumbered by the stitch; the level stays the fit's (the stitch adds no level)
+    usdmesh.apply_face_api(skin, SimpleNamespace(features=m["features"], lip_pairs=np.asarray(m["lip_pairs"])),
+                           role="render", level=level)
+    prim.CreateAttribute(STITCHED, Sdf.ValueTypeNames.Bool, custom=True).Set(True)
+    pv = UsdGeom.PrimvarsAPI(skin).CreatePrimvar("fromFace", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex)
+    pv.Set(Vt.IntArray.FromNumpy(np.asarray(m["from_face"], np.int32)))
+    return stage

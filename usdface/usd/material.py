@@ -88,6 +88,13 @@ def _texture(stage, path, file, st_output, color_space, wrap="clamp"):
     return tex
 
 
+def set_specular_scale(stage, scale: float, material_path: str = SKIN_MATERIAL) -> None:
+    """Set the skin material's constant specular scale (the ``LafortuneSkin`` shader's ``specular`` input)."""
+    from pxr import UsdShade
+
+    UsdShade.Shader(stage.GetPrimAtPath(f"{material_path}/Lafortune")).GetInput("specular").Set(float(scale))
+
+
 def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_texture=None, specular_texture=None,
                         lobes=None, albedo=None, albedo_color_space: str = "auto", definition=None):
     """Define the usdface skin material at ``material_path``.

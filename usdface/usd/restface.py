@@ -138,3 +138,31 @@ def open_rest_face(path, **options) -> RestFace:
     from usdface.usd import stage as usdstage
 
     return read_rest_face(usdstage.open_stage(path), path, **options)
+
+
+def render_features(face_path, output_path) -> dict:
+    """name -> (3,) head-frame position of the features of the rest asset ``face_path``'s render mesh (its
+    FaceMeshAPI features); refuses a root layer that includes ``output_path``, the layer being written."""
+    import os
+
+    from pxr import UsdGeom
+
+    from usdface.usd import mesh as usdmesh
+    from usdface.usd import stage as usdstage
+
+    stage = usdstage.open_stage(face_path)
+    target = os.path.realpath(output_path)
+    for layer in stage.GetUsedLayers():
+        real = layer.realPath
+        if real and os.path.realpath(real) == target:
+            raise UsdFaceError(f"includes {os.path.basename(output_path)}, the layer being written: give the rest "
+                               f"asset (geometry + eyes), not a root that composes the head motion", face_path)
+    prim = stage.GetPrimAtPath(usdstage.RENDER)
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        raise UsdFaceError(f"has no render mesh at {usdstage.RENDER}: give the rest asset", face_path)
+    structure = usdmesh.read_face_structure(prim, face_path)
+    if structure is None or not structure[0]:
+        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI features to register the clicks against", face_path)
+    points, _, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
+    features = {name: np.asarray(points[i], np.float64) for name, i in structure[0].items() if 0 <= i < len(points)}
+    return features

@@ -8,6 +8,7 @@ half-written layer and never destroys the previous one.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
@@ -162,6 +163,35 @@ def get_provenance(stage_or_layer) -> dict:
     """The ``customLayerData["usdface"]`` dictionary of a layer (empty if none)."""
     layer = stage_or_layer.GetRootLayer() if hasattr(stage_or_layer, "GetRootLayer") else stage_or_layer
     return dict(layer.customLayerData.get(PROVENANCE_KEY, {}))
+
+
+@contextlib.contextmanager
+def write_errors(what: str, source):
+    """Turn an ``OSError`` or a USD error (``Tf.ErrorException``) raised while files are written (a full disk, a
+    folder not writable) into one line: UsdFaceError ``"{what} ({the reason})"`` naming ``source``."""
+    from pxr import Tf
+
+    try:
+        yield
+    except (OSError, Tf.ErrorException) as exc:
+        msg = getattr(exc, "strerror", None) or str(exc).strip().splitlines()[-1][:200]
+        raise UsdFaceError(f"{what} ({msg})", source) from None
+
+
+def meters_per_unit(stage) -> float:
+    """The stage's ``metersPerUnit`` (USD's fallback, 0.01, when it authors none)."""
+    from pxr import UsdGeom
+
+    return float(UsdGeom.GetStageMetersPerUnit(stage))
+
+
+def read_provenance(path) -> dict:
+    """The provenance (:func:`get_provenance`) of the layer file ``path``, read afresh (not a layer cached in
+    this process); empty when the file is not a layer. Raises what USD raises on an unreadable file."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    return get_provenance(layer) if layer else {}
 
 
 def export_layer(stage_or_layer, tmp: str | os.PathLike, final: str | os.PathLike) -> None:
