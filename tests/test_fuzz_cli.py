@@ -146,7 +146,7 @@ def _stage_args(name: str, d: pathlib.Path) -> list[str]:
             "preview": [str(d / "shot.usda")],
             "eyes": [str(d / "geometry.usda")],
             "gaze": [str(d / "eyes.usda")],
-            "motion": [str(d / "eyes.usda"), "--gaze", str(d / "gaze.usdc")],
+            "motion": ["--eyes", str(d / "eyes.usda"), "--gaze", str(d / "gaze.usdc")],
             "hat": [],
             "track": [str(d / "frame0.png"), str(d / "frame1.png"), "--camera", str(d / "camera.json"), "--hat",
                       str(d / "hat.json")],

@@ -28,7 +28,8 @@ def test_a_stage_importing_pxr_breaks_the_usd_contract(tmp_path):
     import shutil
 
     lint = pathlib.Path(sys.executable).with_name("lint-imports")
-    shutil.copytree(pathlib.Path(REPO) / "usdface", tmp_path / "usdface", ignore=shutil.ignore_patterns("__pycache__", "resources"))
+    shutil.copytree(pathlib.Path(REPO) / "usdface", tmp_path / "usdface",
+                    ignore=shutil.ignore_patterns("__pycache__", "resources"))
     step = tmp_path / "usdface" / "motion" / "drive.py"
     step.write_text(step.read_text() + "\n\ndef _leak():\n    from pxr import Sdf\n\n    return Sdf\n")
     shutil.copy(pathlib.Path(REPO) / "pyproject.toml", tmp_path / "pyproject.toml")

@@ -11,7 +11,6 @@ import sys
 import textwrap
 from dataclasses import dataclass
 
-import numpy as np
 import pytest
 
 from usdface import contract, files, pipeline
@@ -265,11 +264,117 @@ def test_scan_recipe_names_missing_inputs_and_set_overrides(tmp_path):
                                                              "render.resolution=[64, 48]"])
     fit = next(s for s in r.steps if s.id == "fit")
     assert fit.params["level"] == 2 and fit.inputs["scan"] == str(pathlib.Path("a/scan.ply").absolute())
-    assert [s.id for s in r.steps].index("fit") < [s.id for s in r.steps].index("root")
+    assert [s.id for s in r.steps].index("fit") < [s.id for s in r.steps].index("compose")
     sample = pipeline.load_recipe(f"{REPO}/pipelines/sample.toml")
     order = [s.id for s in sample.steps]
-    assert order.index("subject") < order.index("fit") < order.index("root") < order.index("shot") < order.index(
+    assert order.index("subject") < order.index("fit") < order.index("compose") < order.index("shot") < order.index(
         "render")
+    # the steps are named for their stages, and the motion step's inputs for what they hold
+    assert all(s.id == s.stage.name for s in sample.steps if s.stage.name in ("compose", "motion", "fit", "eyes"))
+    motion = next(s for s in sample.steps if s.id == "motion")
+    assert set(motion.inputs) == {"markers", "face", "map", "gaze"}
+    assert motion.inputs["markers"] == "@mocap" and motion.inputs["face"] == "@eyes"
+    assert set(next(s for s in r.steps if s.id == "motion").inputs) == {"eyes", "gaze"}
+
+
+def _including(tmp_path, body: str) -> pathlib.Path:
+    """A recipe of the user's own beside ``tmp_path`` that includes the shipped scan recipe."""
+    recipe = tmp_path / "mine.toml"
+    recipe.write_text('[recipe]\ninclude = "scan"\n' + textwrap.dedent(body))
+    return recipe
+
+
+def test_a_recipe_drops_an_inherited_input_or_parameter(tmp_path):
+    """``drop`` takes away what an include set (a deep merge alone only adds and replaces): the motion step
+    given markers instead of the inherited eyes layer, the gaze step's frame range back to its default."""
+    recipe = _including(tmp_path, """
+        [stages.motion]
+        drop = ["inputs.eyes", "inputs.gaze"]
+        inputs = { markers = "take.c3d", face = "@eyes", map = "map.json" }
+
+        [stages.gaze]
+        drop = ["params.frames"]
+        """)
+    steps = {s.id: s for s in pipeline.load_recipe(recipe).steps}
+    assert steps["motion"].inputs == {"markers": str(tmp_path / "take.c3d"), "face": "@eyes",
+                                      "map": str(tmp_path / "map.json")}
+    assert "frames" not in steps["gaze"].params and steps["gaze"].params["fps"] == 60.0
+    # without the drop, the inherited input stays beside the new one
+    kept = _including(tmp_path, '[stages.motion]\ninputs = { markers = "take.c3d" }\n')
+    assert set(next(s for s in pipeline.load_recipe(kept).steps if s.id == "motion").inputs) == {
+        "eyes", "gaze", "markers"}
+
+
+@pytest.mark.parametrize("drop, needle", [
+    ('["inputs.map"]', "no included recipe gives the step 'motion' that input"),
+    ('["params.radius"]', "no included recipe gives the step 'motion' that param"),
+    ('["eyes"]', 'use "inputs.NAME" or "params.NAME"'),
+    ('["outputs.eyes"]', 'use "inputs.NAME" or "params.NAME"'),
+    ('"inputs.eyes"', "drop must be a list"),
+])
+def test_a_bad_drop_is_one_line_naming_the_recipe(tmp_path, drop, needle):
+    recipe = _including(tmp_path, f"[stages.motion]\ndrop = {drop}\n")
+    with pytest.raises(UsdFaceError, match=needle) as info:
+        pipeline.load_recipe(recipe)
+    assert "mine.toml" in str(info.value) and "stages.motion" in str(info.value)
+
+
+def test_the_old_step_id_root_still_names_compose_with_a_warning(tmp_path):
+    """``root`` is ``compose`` now: a table overriding it, ``--set root.X``, ``@root`` and ``--only root`` keep
+    working for a release, each with a FutureWarning naming the new id; both tables at once are an error."""
+    from usdface.errors import UsdFaceDeprecation
+
+    recipe = _including(tmp_path, """
+        [stages.root]
+        params = { fps = 30.0 }
+
+        [stages.still]
+        stage = "shot"
+        output = "still.usda"
+        inputs = { asset = "@root" }
+        """)
+    with pytest.warns(UsdFaceDeprecation, match="'root' is now 'compose'") as caught:
+        r = pipeline.load_recipe(recipe, ["root.name=Ada"])
+    steps = {s.id: s for s in r.steps}
+    assert "root" not in steps and steps["compose"].params["fps"] == 30.0
+    assert steps["compose"].params["name"] == "Ada" and steps["compose"].output == "face.usda"
+    assert steps["still"].inputs["asset"] == "@compose"
+    assert len(caught) == 3  # the table, the --set, the reference
+    from usdface.pipeline.recipe import closure
+
+    with pytest.warns(UsdFaceDeprecation, match="--only root: the step 'root' is now 'compose'"):
+        assert closure(r.steps, ["root"], recipe) == {"compose", "material", "motion", "gaze", "eyes", "fit"}
+    both = _including(tmp_path, "[stages.root]\nparams = { fps = 30.0 }\n[stages.compose]\nparams = { fps = 24.0 }\n")
+    with pytest.raises(UsdFaceError, match=r"\[stages.root\] and \[stages.compose\] are one step"):
+        with pytest.warns(UsdFaceDeprecation):
+            pipeline.load_recipe(both)
+    # a recipe of its own (no include) keeps its own step called root: nothing is renamed
+    own = tmp_path / "own.toml"
+    own.write_text('[stages.root]\nstage = "compose"\noutput = "face.usda"\ninputs = { layers = ["a.usda"] }\n')
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert [s.id for s in pipeline.load_recipe(own).steps] == ["root"]
+
+
+def test_the_motion_stage_takes_its_old_input_names_with_a_warning(tmp_path):
+    """``markers`` is the markers file and ``eyes`` the eyes layer; the old forms (an eyes layer positionally,
+    a markers file as ``eyes``) map to them for a release, with a FutureWarning; both at once is an error."""
+    from usdface.errors import UsdFaceDeprecation
+    from usdface.motion.stage import _old_names
+
+    take, eyes = tmp_path / "take.c3d", tmp_path / "eyes.usdc"
+    assert _old_names({"markers": take, "face": eyes}) == (take, None)
+    assert _old_names({"eyes": eyes, "gaze": eyes}) == (None, eyes)
+    with pytest.warns(UsdFaceDeprecation, match="give the eyes layer with --eyes"):
+        assert _old_names({"markers": eyes}) == (None, eyes)
+    with pytest.warns(UsdFaceDeprecation, match="as the markers input"):
+        assert _old_names({"eyes": take}) == (take, None)
+    with pytest.raises(UsdFaceError, match="give the markers once"):
+        _old_names({"eyes": take, "markers": take})
+    with pytest.raises(UsdFaceError, match="give the eyes layer once"):
+        _old_names({"markers": eyes, "eyes": eyes})
 
 
 # --------------------------------------------------------------------------- the root's time base

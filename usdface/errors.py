@@ -27,6 +27,11 @@ class UsdFaceError(Exception):
         super().__init__(f"{short_path(self.path)}: {message}" if self.path else message)
 
 
+class UsdFaceDeprecation(FutureWarning):
+    """A name or form usdface still accepts for one release, with the new one to use (shown to users: a
+    ``FutureWarning``, which Python shows by default, unlike ``DeprecationWarning``)."""
+
+
 def short_path(path, limit: int = 120) -> str:
     """``path`` for a one-line message: as given, or its start and end around ``...`` when longer than ``limit``."""
     text = os.fsdecode(path) if isinstance(path, bytes) else str(path)

@@ -2,7 +2,7 @@
 
 The one owner of the skin's animated points. Two ways in:
 
-- lids only (``usdface motion eyes.usdc --gaze gaze.usdc``): the gaze layer's lid angles turn the eyes
+- lids only (``usdface motion --eyes eyes.usdc --gaze gaze.usdc``): the gaze layer's lid angles turn the eyes
   layer's stitched skin by its lid weights (paper section 4.2, :mod:`usdface.motion.lids`);
 - markers (``usdface motion MARKERS --face REST --map map.json [--gaze gaze.usdc]``): the markers,
   stabilised (the rigid head motion goes to the ``head.usda`` product), drive the rest face through
@@ -163,21 +163,42 @@ def _keep(times, params: MotionParams, source, notes: list):
     return keep
 
 
+def _old_names(inputs: dict):
+    """(markers, eyes) from ``inputs``, taking the old forms for one more release, with a warning: an eyes layer
+    given positionally (``usdface motion eyes.usdc --gaze g.usdc``), a markers file as the ``eyes`` input (a
+    recipe's ``inputs.eyes = "@mocap"``)."""
+    import warnings
+
+    from usdface.errors import UsdFaceDeprecation, UsdFaceError
+
+    markers, eyes = inputs.get("markers"), inputs.get("eyes")
+    if markers is not None and markers.suffix.lower() not in MARKER_SUFFIXES:
+        if eyes is not None:
+            raise UsdFaceError("give the eyes layer once (with --eyes), and the markers file positionally", markers)
+        warnings.warn("motion: the positional input is the markers file; give the eyes layer with --eyes (lids "
+                      "only; the old form works until the next release)", UsdFaceDeprecation, stacklevel=2)
+        markers, eyes = None, markers
+    if eyes is not None and eyes.suffix.lower() in MARKER_SUFFIXES:
+        if markers is not None:
+            raise UsdFaceError("give the markers once (positionally, or a recipe's inputs.markers)", eyes)
+        warnings.warn("motion: the eyes input takes the eyes layer; give the markers file as the markers input "
+                      "(a recipe's inputs.markers; the old name works until the next release)", UsdFaceDeprecation,
+                      stacklevel=2)
+        markers, eyes = eyes, None
+    return markers, eyes
+
+
 def _run(inputs: dict, output: Output, params: MotionParams) -> StageResult:
     from usdface.errors import UsdFaceError
 
-    markers = inputs.get("markers")
-    eyes = inputs.get("eyes")
-    if eyes is not None and eyes.suffix.lower() in MARKER_SUFFIXES:
-        if markers is not None:
-            raise UsdFaceError("give the markers once (positionally or with --markers)", eyes)
-        markers, eyes = eyes, None
+    markers, eyes = _old_names(inputs)
+    inputs = {**inputs, "markers": markers, "eyes": eyes}
     if markers is not None:
         if eyes is not None:
             raise UsdFaceError("with markers, give the rest face with --face, not an eyes layer", eyes)
         return _run_markers(inputs, markers, output, params)
     if eyes is None or inputs.get("gaze") is None:
-        raise UsdFaceError("give the eyes layer and --gaze (lids only), or a markers file with --face and --map")
+        raise UsdFaceError("give the markers file with --face and --map, or --eyes and --gaze (lids only)")
     return _run_lids(inputs, output, params)
 
 
@@ -371,9 +392,11 @@ STAGE = Stage(
                 "--gaze turn each lid vertex about its eye's axis by the gaze layer's lid angles (section 4.2). "
                 "Normals and extent are recomputed per frame; long takes go to value clips.",
     params=MotionParams,
-    inputs={"eyes": Input("INPUT: a markers file (C3D, TRC, CSV), or the eyes stage's layer (lids only)",
-                          USD_SUFFIXES + MARKER_SUFFIXES, positional=True, optional=True),
-            "markers": Input("a markers file (also taken positionally)", MARKER_SUFFIXES, optional=True),
+    # markers also takes an eyes layer, and eyes a markers file, for one more release (the old names: see _old_names)
+    inputs={"markers": Input("the markers file (C3D, TRC, CSV)", MARKER_SUFFIXES + USD_SUFFIXES, positional=True,
+                             optional=True),
+            "eyes": Input("the eyes stage's layer, for the lids alone (with --gaze, no markers)",
+                          USD_SUFFIXES + MARKER_SUFFIXES, optional=True),
             "face": Input("the rest face with markers: geometry and eyes layers composed", USD_SUFFIXES,
                           optional=True),
             "map": Input("the marker map (features, stabilising markers)", (".json",), optional=True),

@@ -39,7 +39,25 @@ class Recipe:
     steps: list[Step]
 
 
-_STEP_KEYS = {"stage", "output", "inputs", "params"}
+_STEP_KEYS = {"stage", "output", "inputs", "params", "drop"}  # drop is applied (and removed) while reading
+#: Step ids renamed in the shipped recipes: old -> new. The old id still names the step (a table overriding the
+#: inherited step, ``--set``, ``--only``, an ``@`` reference) where the recipe has no step of that id, with a
+#: warning, until the next release.
+RENAMED_STEPS = {"root": "compose"}
+
+
+def _renamed(sid: str, steps, what: str, path) -> str:
+    """``sid``, or the new id of a renamed step the recipe has under its new id only (with a warning)."""
+    new = RENAMED_STEPS.get(sid)
+    if new is None or sid in steps or new not in steps:
+        return sid
+    import warnings
+
+    from usdface.errors import UsdFaceDeprecation
+
+    warnings.warn(f"{path.name}: {what}: the step {sid!r} is now {new!r} (the old id works until the next "
+                  f"release)", UsdFaceDeprecation, stacklevel=2)
+    return new
 
 
 def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = None) -> Recipe:
@@ -59,6 +77,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         raise UsdFaceError("the recipe names no [stages.*]", path)
     for key, value in _overrides(overrides):
         sid, _, name = key.partition(".")
+        sid = _renamed(sid, steps_doc, f"--set {contract.shown(key)}", path)
         if not sid or not name or sid not in steps_doc:
             raise UsdFaceError(f"--set {contract.shown(key)}: use STAGE.NAME=VALUE with a stage of the recipe "
                                f"({', '.join(steps_doc)})", path)
@@ -105,7 +124,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             if role not in stage.inputs:
                 raise UsdFaceError(f"{where}stage {stage.name} has no input {role!r} "
                                    f"(inputs: {', '.join(stage.inputs) or 'none'})")
-            inputs[role] = _recipe_input(value, stage.inputs[role], where)
+            inputs[role] = _renamed_refs(_recipe_input(value, stage.inputs[role], where), steps_doc, where, path)
         steps.append(Step(sid, stage, output, inputs, params))
     outputs = [pathlib.PurePosixPath(s.output) for s in steps]
     twice = sorted({str(o) for o in outputs if outputs.count(o) > 1})
@@ -164,8 +183,50 @@ def _read_toml(path: pathlib.Path, seen: set) -> dict:
                     else path.parent / inc)
         check_input_file(inc_path, suffixes=(".toml",))
         _merge(merged, _read_toml(inc_path, seen))
+    inherited = merged.get("stages", {})
+    for old in [sid for sid in doc.get("stages", {}) if sid in RENAMED_STEPS]:
+        new = _renamed(old, inherited, f"[stages.{old}]", path)  # a table overriding the renamed inherited step
+        if new != old:
+            if new in doc["stages"]:
+                raise UsdFaceError(f"[stages.{old}] and [stages.{new}] are one step ({old!r} is its old id): "
+                                   f"keep [stages.{new}]", path)
+            doc["stages"][new] = doc["stages"].pop(old)
+    _drop(merged, doc, path)
     _merge(merged, doc)
     return merged
+
+
+def _renamed_refs(value, steps, where: str, path):
+    """An input's ``@ID`` references with a renamed step's old id replaced by its new one (with a warning)."""
+    def one(v: str) -> str:
+        if not v.startswith("@"):
+            return v
+        sid, dot, product = v[1:].partition(".")
+        return f"@{_renamed(sid, steps, where + '@' + sid, path)}{dot}{product}"
+
+    return [one(v) for v in value] if isinstance(value, list) else one(value)
+
+
+def _drop(merged: dict, doc: dict, path: pathlib.Path) -> None:
+    """Apply each step's ``drop = ["inputs.NAME", "params.NAME", ...]`` of ``doc`` to what its includes gave that
+    step (``merged``), and remove the key: an including recipe drops an inherited input or parameter (a deep
+    merge alone can only add or replace them)."""
+    for sid, step in doc.get("stages", {}).items():
+        if "drop" not in step:
+            continue
+        drops = step.pop("drop")
+        if not isinstance(drops, list) or not all(isinstance(d, str) for d in drops):
+            raise UsdFaceError(f"stages.{sid}: drop must be a list of \"inputs.NAME\" or \"params.NAME\"", path)
+        inherited = merged.get("stages", {}).get(sid, {})
+        for d in drops:
+            table, _, name = d.partition(".")
+            if table not in ("inputs", "params") or not name:
+                raise UsdFaceError(f"stages.{sid}: drop {contract.shown(d)!r}: use \"inputs.NAME\" or "
+                                   f"\"params.NAME\"", path)
+            if name not in (inherited.get(table) or {}):
+                raise UsdFaceError(f"stages.{sid}: drop {d!r}: no included recipe gives the step {sid!r} that "
+                                   f"{table[:-1]} (drop takes away what an include set)", path)
+            del inherited[table][name]
 
 
 def _absolute(value, base: pathlib.Path):
@@ -260,7 +321,7 @@ def _order(steps: list[Step], path) -> list[Step]:
 
 def closure(steps: list[Step], only, path) -> set[str]:
     by_id = {s.id: s for s in steps}
-    wanted, todo = set(), list(only)
+    wanted, todo = set(), [_renamed(sid, by_id, f"--only {contract.shown(sid)}", path) for sid in only]
     while todo:
         sid = todo.pop()
         if sid not in by_id:
