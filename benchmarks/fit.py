@@ -5,7 +5,7 @@ Usage: ``python benchmarks/fit.py [--seed N] [--repeats 3] [--peer best|all|none
 1. One synthetic subject (0.2 mm noise): the same scan (fragments removed by the
    same function) and the same landmarks, fitted by ``usdface fit`` and by
    ``trimesh.registration.nricp_amberg``. The peer's template is the base mesh
-   after the same landmark similarity alignment (:func:`usdface.fit.stage.align_base`),
+   after the same landmark similarity alignment (:func:`usdface.fit.align.align_base`),
    subdivided to level 1, 2 or 3 at its limit positions; its landmarks are the
    base mesh's feature vertices (a control vertex keeps its index in every level).
    nricp_amberg rescales everything by the template's bounding-box diagonal
@@ -41,7 +41,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from usdface import pipeline  # noqa: E402
-from usdface.fit import displace, stage  # noqa: E402
+from usdface.fit import align, displace, stage  # noqa: E402
 from usdface.fit.clean import remove_fragments  # noqa: E402
 from usdface.geometry import loop  # noqa: E402
 from usdface.io.landmarks import read_landmarks  # noqa: E402
@@ -92,7 +92,7 @@ def peer_template(face, landmarks, level):
     from usdface.fit.fitting import surface_operators
 
     ops = surface_operators(face, 1)
-    aligned, _ = stage.align_base(face, landmarks, ops.limit)
+    aligned, _ = align.align_base(face, landmarks, ops.limit)
     fine = loop.subdivision_levels(aligned.faces, len(aligned.points), aligned.sharp_edges, level)[-1]
     points = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) @ (fine.matrix @ aligned.points)
     names = [n for n in sorted(landmarks) if n in face.features]
@@ -171,7 +171,7 @@ def compare(seed: int, repeats: int, peer: str, work: pathlib.Path) -> None:
         return
     face = basemesh.load_base_mesh()
     scan, _ = remove_fragments(read_scan(paths["scan"]))
-    directions, _ = stage._scan_directions(scan, lambda m: None)
+    directions, _ = align.scan_directions(scan, lambda m: None)
     lms = read_landmarks(paths["landmarks"]).points
     configs = {"all": PEER_CONFIGS, "best": [PEER_BEST],
                "level1-5mm": [c for c in PEER_CONFIGS if c["level"] == 1 and c["threshold_mm"] == 5.0] + [PEER_BEST]}[peer]

@@ -249,17 +249,23 @@ def _subdivision_step(c):
     return m
 
 
-def _child_topology(c):
-    """Child faces and listed child sharp edges (dart rule applied)."""
-    topo, cls = c.topo, c.classes
-    V = topo.n_vertices
-    f, m = topo.faces, topo.n_vertices + topo.face_edges
-    child = np.stack([
+def _split_faces(f, m):
+    """The 1-to-4 split of triangles ``f`` (F, 3) with edge midpoints ``m`` (F, 3) (``m[:, k]`` on the edge from
+    corner k to corner k+1): (4F, 3), each face's three corner triangles then its middle one, all CCW."""
+    return np.stack([
         np.stack([f[:, 0], m[:, 0], m[:, 2]], 1),
         np.stack([m[:, 0], f[:, 1], m[:, 1]], 1),
         np.stack([m[:, 2], m[:, 1], f[:, 2]], 1),
         np.stack([m[:, 0], m[:, 1], m[:, 2]], 1),
     ], axis=1).reshape(-1, 3)
+
+
+def _child_topology(c):
+    """Child faces and listed child sharp edges (dart rule applied)."""
+    topo, cls = c.topo, c.classes
+    V = topo.n_vertices
+    f, m = topo.faces, topo.n_vertices + topo.face_edges
+    child = _split_faces(f, m)
     idx = np.flatnonzero(c.tagged)
     a, b = topo.edges[idx, 0], topo.edges[idx, 1]
     dem = c.demoted[idx]
@@ -309,12 +315,7 @@ def _refine_uv(uv, uv_indices):
     ue, ufe = edges(uv_indices)
     new_uv = np.concatenate([uv, 0.5 * (uv[ue[:, 0]] + uv[ue[:, 1]])])
     f, m = uv_indices, N + ufe
-    child = np.stack([
-        np.stack([f[:, 0], m[:, 0], m[:, 2]], 1),
-        np.stack([m[:, 0], f[:, 1], m[:, 1]], 1),
-        np.stack([m[:, 2], m[:, 1], f[:, 2]], 1),
-        np.stack([m[:, 0], m[:, 1], m[:, 2]], 1),
-    ], axis=1).reshape(-1, 3)
+    child = _split_faces(f, m)
     return new_uv, child
 
 
@@ -698,14 +699,7 @@ def sector_tangent_matrices(faces, n_vertices, sharp_edges, min_chain=3):
 
 
 def tangent_matrices(faces, n_vertices, sharp_edges, min_chain=3):
-    """Limit tangent masks, one pair per vertex.
-
-    Parameters
-    ----------
-    faces : (F, 3) int array
-    n_vertices : int
-    sharp_edges : (S, 2) int array
-    min_chain : int, optional
+    """Limit tangent masks, one pair per vertex, of the mesh :func:`limit_matrix` takes (the same arguments).
 
     Returns
     -------

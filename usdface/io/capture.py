@@ -46,7 +46,7 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 from usdface.files import atomic_path
-from usdface.io.common import read_json
+from usdface.io.common import entry_name, read_json
 
 #: OpenCV's predefined ArUco dictionaries and how many markers each holds.
 DICTIONARIES = {f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)}
@@ -444,11 +444,7 @@ def hat_from_dict(data: dict, path=None) -> Hat:
         raise UsdFaceError("has no 'targets' (a list of boards with their poses on the hat)", path)
     targets, names, owner = [], set(), {}
     for k, t in enumerate(raw):
-        if not isinstance(t, dict):
-            raise UsdFaceError(f"target {k} must be a JSON object", path)
-        name = t.get("name", f"target{k}")
-        if not isinstance(name, str) or not name:
-            raise UsdFaceError(f"target {k}: 'name' must be a non-empty string", path)
+        name = entry_name(t, f"target {k}", f"target{k}", path)
         where = f"target {name!r}: "
         if name in names:
             raise UsdFaceError(f"two targets are named {name!r}", path)

@@ -405,6 +405,18 @@ class DuplicateKey(ValueError):
     """A key repeated in one JSON object (raised by :func:`reject_repeated_keys`; ``args[0]`` is the key)."""
 
 
+def entry_name(entry, label: str, default: str, path=None) -> str:
+    """The ``name`` of one entry of a JSON list (a light, a hat's target): ``entry`` must be an object and its name,
+    ``default`` when it gives none, a non-empty string; errors name the file and the entry by ``label``
+    (``lights[2]``, ``target 2``)."""
+    if not isinstance(entry, dict):
+        raise UsdFaceError(f"{label} must be a JSON object", path)
+    name = entry.get("name", default)
+    if not isinstance(name, str) or not name:
+        raise UsdFaceError(f"{label}: 'name' must be a non-empty string", path)
+    return name
+
+
 def reject_repeated_keys(pairs):
     """A ``json.loads`` ``object_pairs_hook``: the object as a dict, :class:`DuplicateKey` on a repeated key."""
     out = {}

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdface.errors import UsdFaceError
+from usdface.io.common import entry_name
 
 SHAPES = ("point", "sphere", "disk", "rect")
 
@@ -227,11 +228,7 @@ def _unit(v: np.ndarray, path, where: str, key: str) -> np.ndarray:
 
 def light_from_dict(entry, path=None, index: int = 0) -> Light:
     """One light from its JSON object (checked; errors name the file and the light)."""
-    if not isinstance(entry, dict):
-        raise UsdFaceError(f"lights[{index}] must be an object", path)
-    name = entry.get("name", f"light{index}")
-    if not isinstance(name, str) or not name:
-        raise UsdFaceError(f"lights[{index}]: 'name' must be a non-empty string", path)
+    name = entry_name(entry, f"lights[{index}]", f"light{index}", path)
     where = f"light {name!r}: "
     shape = entry.get("shape", "point")
     if shape not in SHAPES:

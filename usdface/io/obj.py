@@ -25,26 +25,12 @@ from usdface.io.common import Scan, fan_triangulate, finish_scan, parse_numbers,
 
 
 def read_obj(path: str | os.PathLike, units: str | None = None, *, max_bytes: int | None = None) -> Scan:
-    """Read an OBJ scan (points or polygons) in millimetres.
+    """Read an OBJ scan (points or polygons) in millimetres: a :class:`Scan`, as
+    :func:`usdface.io.scan.read_scan` documents (``units`` None reads a ``# units ...``
+    comment, else assumes millimetres with a note).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-    units : str or None
-        The file's units; None reads a ``# units ...`` comment, else assumes
-        millimetres (noted).
-    max_bytes : int or None
-        The largest file accepted (default :data:`usdface.io.common.DEFAULT_MAX_BYTES`).
-
-    Returns
-    -------
-    Scan
-
-    Raises
-    ------
-    UsdFaceError
-        Not a regular file or too large, malformed statements, faces indexing
-        missing vertices, no vertices, all vertices NaN, unknown units.
+    Raises UsdFaceError on a file that is not regular or too large, malformed statements, faces
+    indexing missing vertices, no vertices, all vertices NaN, or unknown units.
     """
     data = read_bytes(path, max_bytes)
     buf, line_end, keyword, arg_start = _statements(data)

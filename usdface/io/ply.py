@@ -84,28 +84,14 @@ class _Header:
 
 
 def read_ply(path: str | os.PathLike, units: str | None = None, *, max_bytes: int | None = None) -> Scan:
-    """Read a PLY scan (points or polygons, ASCII or binary) in millimetres.
+    """Read a PLY scan (points or polygons, ASCII or binary) in millimetres: a :class:`Scan`, as
+    :func:`usdface.io.scan.read_scan` documents (``units`` None reads a ``comment units ...`` header
+    line, else assumes millimetres with a note).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-    units : str or None
-        The file's units; None reads a ``comment units ...`` header line,
-        else assumes millimetres (noted).
-    max_bytes : int or None
-        The largest file accepted (default :data:`usdface.io.common.DEFAULT_MAX_BYTES`).
-
-    Returns
-    -------
-    Scan
-
-    Raises
-    ------
-    UsdFaceError
-        Not a regular file or too large, bad header, a header that promises more
-        data than the file holds, truncated or malformed body, face indices
-        declared as floats, faces indexing missing vertices, no points, all
-        points NaN, unknown units. Data after the last element is ignored with a note.
+    Raises UsdFaceError on a file that is not regular or too large, a bad header, a header that
+    promises more data than the file holds, a truncated or malformed body, face indices declared as
+    floats, faces indexing missing vertices, no points, all points NaN, or unknown units. Data after
+    the last element is ignored with a note.
     """
     data = read_bytes(path, max_bytes)
     header = _parse_header(data, path)
