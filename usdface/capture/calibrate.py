@@ -202,10 +202,56 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
         raise ValueError("one name per detection")
     if model not in MODEL_PARAMS:
         raise ValueError(f"unknown distortion model {model!r}")
-    cb_check = None
     views = [{"file": str(n), "corners": int(len(d[0])), "rms_px": None, "used": False, "why": ""}
              for n, d in zip(names, detections)]
     notes: list[str] = []
+    obj, img, index = _usable_views(detections, board, names, views, notes, min_corners, same_view_px)
+
+    def too_few(k: int, what: str):
+        where = f" with board {board_path}" if board_path is not None else ""
+        shown = ", ".join(map(str, names[:3])) + (", ..." if len(names) > 3 else "")
+        return UsdFaceError(f"only {k} of {len(names)} photographs ({shown}) {what}{where}: a calibration needs at "
+                            f"least {min_views} views of the board, at different angles")
+
+    if len(obj) < min_views:
+        raise too_few(len(obj), f"show at least {min_corners} board corners")
+
+    flags = dict(MODELS)[model]
+    # 1. outlier views by their leave-one-out prediction error
+    fit, active = _reject_views(obj, img, image_size, model, flags, names, index, views, notes, min_views,
+                                reject_factor, reject_floor_px)
+    # 2. outlier corners: one pass with a robust sigma of the residuals
+    fit, o_act, dropped = _drop_corners(fit, [obj[j] for j in active], [img[j] for j in active], image_size, model,
+                                        flags, min_corners, notes)
+    best = fit
+    for k, j in enumerate(active):  # a loop over views
+        v = views[index[j]]
+        v["used"], v["rms_px"] = True, round(float(best.view_rms[k]), 4)
+        v["corners_used"] = int(len(o_act[k]))
+    s = best.std
+    notes.append(f"1-sigma: fx {s[0]:.3g} px, fy {s[1]:.3g} px, cx {s[2]:.3g} px, cy {s[3]:.3g} px, "
+                 f"k1 {s[4]:.2g}, k2 {s[5]:.2g}, p1 {s[6]:.2g}, p2 {s[7]:.2g}, k3 {s[8]:.2g}")
+    fx, fy = float(best.K[0, 0]), float(best.K[1, 1])
+    if s[0] > 0.01 * fx:
+        notes.append(f"the focal length is poorly determined (+-{100 * s[0] / fx:.1f} %): photograph the board "
+                     f"tilted 30-60 degrees, from several sides, filling the frame's corners")
+    cam = Camera((int(image_size[0]), int(image_size[1])), (fx, fy), (float(best.K[0, 2]), float(best.K[1, 2])),
+                 best.dist.copy(), best.rms, views, notes)
+    std = {"fx": float(s[0]), "fy": float(s[1]), "cx": float(s[2]), "cy": float(s[3]),
+           **{n: float(x) for n, x in zip(("k1", "k2", "p1", "p2", "k3"), s[4:9])}}
+    skipped = sum(1 for v in views if not v["used"] and not v["why"].startswith("outlier"))
+    info = {"std": std, "model": best.model, "used": len(active), "rejected": len(obj) - len(active),
+            "skipped": skipped,
+            "corners_dropped": dropped}
+    return cam, info
+
+
+def _usable_views(detections, board: Board, names, views: list, notes: list, min_corners: int,
+                  same_view_px: float):
+    """The views a calibration can use (enough corners, not on one line, not a copy of an earlier view), as
+    OpenCV's object and image points ``(obj, img, index)`` (index: each one's photograph); the others get their
+    reason in ``views`` and a note."""
+    cb_check = None
     obj, img, index = [], [], []
     for i, (ids, corners) in enumerate(detections):  # a loop over views
         ids = np.asarray(ids, np.int64).reshape(-1)
@@ -229,18 +275,14 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
         obj.append(o)
         img.append(p)
         index.append(i)
+    return obj, img, index
 
-    def too_few(k: int, what: str):
-        where = f" with board {board_path}" if board_path is not None else ""
-        shown = ", ".join(map(str, names[:3])) + (", ..." if len(names) > 3 else "")
-        return UsdFaceError(f"only {k} of {len(names)} photographs ({shown}) {what}{where}: a calibration needs at "
-                            f"least {min_views} views of the board, at different angles")
 
-    if len(obj) < min_views:
-        raise too_few(len(obj), f"show at least {min_corners} board corners")
-
-    flags = dict(MODELS)[model]
-    # 1. outlier views by their leave-one-out prediction error
+def _reject_views(obj, img, image_size, model, flags, names, index, views: list, notes: list, min_views: int,
+                  reject_factor: float, reject_floor_px: float):
+    """Outlier views by their leave-one-out prediction error: the worst view goes while its RMS with the other
+    views' camera exceeds ``max(reject_factor x median, reject_floor_px)``, at most a third of them. Returns the
+    fit of those kept and their indices into ``obj``."""
     active = list(range(len(obj)))
     fit = _fit(obj, img, image_size, model, flags)
     # at most a third of the usable views go: when more look like outliers the set itself is inconsistent
@@ -263,9 +305,13 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
                     f"(max of {reject_factor:g} x median {med:.2f} px and {reject_floor_px:g} px)")
         notes.append(f"rejected {names[index[k]]}: {v['why']}")
         fit = _fit([obj[j] for j in active], [img[j] for j in active], image_size, model, flags, fit)
+    return fit, active
 
-    # 2. outlier corners: one pass with a robust sigma of the residuals
-    o_act, p_act = [obj[j] for j in active], [img[j] for j in active]
+
+def _drop_corners(fit, o_act, p_act, image_size, model, flags, min_corners: int, notes: list):
+    """Outlier corners, one pass: those with a residual over max(4 sigma, 1 px), sigma the residuals' robust
+    spread, are dropped and the camera refitted, unless a view would keep fewer than ``min_corners``. Returns
+    (the fit, the object points kept per view, how many corners were dropped)."""
     r = np.concatenate([np.linalg.norm(e, axis=1) for e in fit.residuals])
     sigma = 1.4826 * float(np.median(r)) / 1.1774  # a 2-D Gaussian's median radius is 1.1774 sigma
     cut = max(4.0 * sigma, 1.0)
@@ -283,24 +329,4 @@ def calibrate_info(detections: Sequence[tuple[np.ndarray, np.ndarray]], board: B
             fit = _fit(o_act, p_act, image_size, model, flags, fit)
         else:
             dropped = 0
-    best = fit
-    for k, j in enumerate(active):  # a loop over views
-        v = views[index[j]]
-        v["used"], v["rms_px"] = True, round(float(best.view_rms[k]), 4)
-        v["corners_used"] = int(len(o_act[k]))
-    s = best.std
-    notes.append(f"1-sigma: fx {s[0]:.3g} px, fy {s[1]:.3g} px, cx {s[2]:.3g} px, cy {s[3]:.3g} px, "
-                 f"k1 {s[4]:.2g}, k2 {s[5]:.2g}, p1 {s[6]:.2g}, p2 {s[7]:.2g}, k3 {s[8]:.2g}")
-    fx, fy = float(best.K[0, 0]), float(best.K[1, 1])
-    if s[0] > 0.01 * fx:
-        notes.append(f"the focal length is poorly determined (+-{100 * s[0] / fx:.1f} %): photograph the board "
-                     f"tilted 30-60 degrees, from several sides, filling the frame's corners")
-    cam = Camera((int(image_size[0]), int(image_size[1])), (fx, fy), (float(best.K[0, 2]), float(best.K[1, 2])),
-                 best.dist.copy(), best.rms, views, notes)
-    std = {"fx": float(s[0]), "fy": float(s[1]), "cx": float(s[2]), "cy": float(s[3]),
-           **{n: float(x) for n, x in zip(("k1", "k2", "p1", "p2", "k3"), s[4:9])}}
-    skipped = sum(1 for v in views if not v["used"] and not v["why"].startswith("outlier"))
-    info = {"std": std, "model": best.model, "used": len(active), "rejected": len(obj) - len(active),
-            "skipped": skipped,
-            "corners_dropped": dropped}
-    return cam, info
+    return fit, o_act, dropped

@@ -357,42 +357,17 @@ def _frame_index(key, src, source):
     return k
 
 
-def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult:
-    import time
-
+def _check_frames(inputs: dict, src, camera, clicks, pose, stills: bool) -> None:
+    """Before the tracking: the frames at the calibrated size, each still a different photograph, every click
+    inside its frame and every frame a click or the head pose names inside the take."""
     import numpy as np
 
-    from usdface.capture import register, smooth, track
     from usdface.errors import UsdFaceError
-    from usdface.io import capture as iocap
-    from usdface.io import video
-    from usdface.usd import capture as usdcap
-    from usdface.usd import restface
-    from usdface.usd import stage as usdstage
 
-    t0 = time.perf_counter()
-    frames_in = inputs["frames"]
-    camera = iocap.read_camera(inputs["camera"])
-    hat = iocap.read_hat(inputs["hat"])
-    clicks = iocap.read_clicks(inputs["clicks"]) if inputs.get("clicks") else None
-    pose = iocap.read_head_pose(inputs["head_pose"]) if inputs.get("head_pose") else None
-    if clicks is not None and pose is not None:
-        raise UsdFaceError("give --clicks or --head-pose, not both", inputs["head_pose"])
-    if clicks is not None and not inputs.get("face"):
-        raise UsdFaceError("clicked landmarks need --face (the rest asset whose features they name)", inputs["clicks"])
-    features = restface.render_features(inputs["face"], output.path) if inputs.get("face") else None
-    for c in clicks or []:  # before the tracking: a misnamed landmark is the user's to fix first
-        missing = [n for n in c["names"] if n not in features]
-        if missing:
-            raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face "
-                               f"{pathlib.Path(inputs['face']).name} (known: {', '.join(sorted(features)[:12])}...)",
-                               inputs["clicks"])
-    src = video.open_frames(frames_in, params.fps)
     if tuple(src.size) != tuple(camera.image_size):
         raise UsdFaceError(f"frames are {src.size[0]} x {src.size[1]}, but the camera was calibrated at "
                            f"{camera.image_size[0]} x {camera.image_size[1]} (calibrate at this size)",
                            src.paths[0])
-    stills = not src.is_video and params.fps == 0
     if stills and len(src.paths) > 1:  # the same photograph twice would count as two views of the head
         from usdface.files import file_sha256
 
@@ -418,6 +393,75 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
         if src.count is not None and not 0 <= k < src.count:
             raise UsdFaceError(f"names frame {k}, but the take has {src.count} frames", source)
 
+
+def _register_head(inputs: dict, raw, H, src, clicks, pose, features, camera, notes: list):
+    """The hat-to-head registration and the reference frame (world = the head frame there): from the clicked
+    landmarks (the frames with a hat pose), from a known head pose, else the identity (the hat's own motion).
+    Returns (head_to_hat (4, 4), the reference frame's index, the registration's figures)."""
+    import numpy as np
+
+    from usdface.capture import register
+    from usdface.errors import UsdFaceError
+
+    if clicks is not None:
+        obs, used, lost = [], [], []
+        for c in clicks:
+            k = _frame_index(c["key"], src, inputs["clicks"])
+            if k >= len(raw) or not raw.valid[k]:
+                lost.append(f"{k} ({c['key'][1]})" if c["key"][0] == "file" else str(k))
+                continue
+            obs.append((H[k], c["names"], c["uv"]))
+            used.append(k)
+        if not obs:
+            raise UsdFaceError(f"no clicked frame has a hat pose to register the clicks in (frames {', '.join(lost)}): "
+                               f"click frames where the hat is in view", inputs["clicks"])
+        if lost:
+            notes.append(f"clicked frame(s) {', '.join(lost)} have no hat pose: registered from the other "
+                         f"{len(obs)}")
+        reg = register.head_to_hat_from_clicks(obs, features, camera, source=inputs["clicks"])
+        return reg.head_to_hat, used[0], {"method": "clicks", "frames": len(obs), "points": reg.n_points,
+                                          "rms_px": reg.rms_px}
+    if pose is not None:
+        ref = _frame_index(pose["key"], src, inputs["head_pose"])
+        if ref >= len(raw) or not raw.valid[ref]:
+            raise UsdFaceError(f"frame {ref} has no hat pose to register the head pose in", inputs["head_pose"])
+        return register.head_to_hat_from_pose(pose["head_to_camera"], H[ref]), ref, {"method": "head pose"}
+    notes.append("no --clicks or --head-pose: the hat's motion is written (head-to-hat = identity)")
+    return np.eye(4), int(np.flatnonzero(raw.valid)[0]), {"method": "none"}
+
+
+def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult:
+    import time
+
+    import numpy as np
+
+    from usdface.capture import smooth, track
+    from usdface.errors import UsdFaceError
+    from usdface.io import capture as iocap
+    from usdface.io import video
+    from usdface.usd import capture as usdcap
+    from usdface.usd import restface
+    from usdface.usd import stage as usdstage
+
+    t0 = time.perf_counter()
+    camera = iocap.read_camera(inputs["camera"])
+    hat = iocap.read_hat(inputs["hat"])
+    clicks = iocap.read_clicks(inputs["clicks"]) if inputs.get("clicks") else None
+    pose = iocap.read_head_pose(inputs["head_pose"]) if inputs.get("head_pose") else None
+    if clicks is not None and pose is not None:
+        raise UsdFaceError("give --clicks or --head-pose, not both", inputs["head_pose"])
+    if clicks is not None and not inputs.get("face"):
+        raise UsdFaceError("clicked landmarks need --face (the rest asset whose features they name)", inputs["clicks"])
+    features = restface.render_features(inputs["face"], output.path) if inputs.get("face") else None
+    for c in clicks or []:  # before the tracking: a misnamed landmark is the user's to fix first
+        missing = [n for n in c["names"] if n not in features]
+        if missing:
+            raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face "
+                               f"{pathlib.Path(inputs['face']).name} (known: {', '.join(sorted(features)[:12])}...)",
+                               inputs["clicks"])
+    src = video.open_frames(inputs["frames"], params.fps)
+    stills = not src.is_video and params.fps == 0
+    _check_frames(inputs, src, camera, clicks, pose, stills)
     raw = track.track_frames(iter(src), hat, camera, min_corners=params.min_corners, outlier_px=params.outlier,
                              max_rms_px=params.max_rms, fps=0.0 if stills else src.fps, names=src.names,
                              workers=params.workers, total=src.count, use_guess=not stills)
@@ -442,47 +486,16 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
             notes.append(f"{n_interp} of {len(tr)} frames had no hat pose and are interpolated (flagged "
                          f"usdface:track:interpolated)")
     H = tr.matrices()  # hat -> camera
-
-    # hat-to-head registration and the reference frame (world = the head frame there)
-    registration = {"method": "none"}
-    if clicks is not None:
-        obs, used, lost = [], [], []
-        for c in clicks:
-            k = _frame_index(c["key"], src, inputs["clicks"])
-            if k >= len(raw) or not raw.valid[k]:
-                lost.append(f"{k} ({c['key'][1]})" if c["key"][0] == "file" else str(k))
-                continue
-            obs.append((H[k], c["names"], c["uv"]))
-            used.append(k)
-        if not obs:
-            raise UsdFaceError(f"no clicked frame has a hat pose to register the clicks in (frames {', '.join(lost)}): "
-                               f"click frames where the hat is in view", inputs["clicks"])
-        if lost:
-            notes.append(f"clicked frame(s) {', '.join(lost)} have no hat pose: registered from the other "
-                         f"{len(obs)}")
-        reg = register.head_to_hat_from_clicks(obs, features, camera, source=inputs["clicks"])
-        head_to_hat = reg.head_to_hat
-        ref = used[0]
-        registration = {"method": "clicks", "frames": len(obs), "points": reg.n_points, "rms_px": reg.rms_px}
-    elif pose is not None:
-        ref = _frame_index(pose["key"], src, inputs["head_pose"])
-        if ref >= len(raw) or not raw.valid[ref]:
-            raise UsdFaceError(f"frame {ref} has no hat pose to register the head pose in", inputs["head_pose"])
-        head_to_hat = register.head_to_hat_from_pose(pose["head_to_camera"], H[ref])
-        registration = {"method": "head pose"}
-    else:
-        head_to_hat = np.eye(4)
-        ref = int(np.flatnonzero(raw.valid)[0])
-        notes.append("no --clicks or --head-pose: the hat's motion is written (head-to-hat = identity)")
+    head_to_hat, ref, registration = _register_head(inputs, raw, H, src, clicks, pose, features, camera, notes)
     head_to_cam = H @ head_to_hat
     cam_to_world = np.linalg.inv(head_to_cam[ref])
     head_to_world = cam_to_world[None] @ head_to_cam
 
     stage = usdstage.new_stage()
-    times = np.arange(len(keep), dtype=np.float64)
     quality = {"corners": tr.n_corners[keep], "rms_px": tr.rms_px[keep], "interpolated": tr.interpolated[keep]}
-    files = [src.names[i] for i in keep] if src.names is not None else None
-    usdcap.write_head_motion(stage, times, head_to_world[keep], quality, 0.0 if stills else src.fps, files=files,
+    usdcap.write_head_motion(stage, np.arange(len(keep), dtype=np.float64), head_to_world[keep], quality,
+                             0.0 if stills else src.fps,
+                             files=[src.names[i] for i in keep] if src.names is not None else None,
                              camera=camera, cam_to_world=cam_to_world,
                              head_to_hat=None if registration["method"] == "none" else head_to_hat)
     v = raw.valid

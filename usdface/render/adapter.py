@@ -520,6 +520,85 @@ def stage_bounds(stage, time, reader=None, source=None):
     return lo, hi
 
 
+def _sampled_attrs(prims) -> list:
+    """The attributes whose samples place the meshes of ``prims``: their points and every xform op above them."""
+    from pxr import UsdGeom
+
+    attrs = []
+    for prim in prims:
+        attrs.append(UsdGeom.Mesh(prim).GetPointsAttr())
+        p = prim
+        while p and not p.IsPseudoRoot():
+            if p.IsA(UsdGeom.Xformable):
+                attrs.extend(op.GetAttr() for op in UsdGeom.Xformable(p).GetOrderedXformOps())
+            p = p.GetParent()
+    return attrs
+
+
+def _scene_camera(stage, camera, tc, resolution, source):
+    """The camera to render through (the named or found camera prim, else a framing camera with a warning) and
+    the film's resolution (None: 512 wide with the camera's aperture aspect), both checked before Mitsuba sees
+    them (its errors are tracebacks)."""
+    from pxr import UsdGeom
+
+    cam_prim = cammod.find_camera(stage, camera, tc, source)
+    if cam_prim is None:
+        bounds = stage_bounds(stage, tc, source=source)
+        if bounds is None:
+            raise UsdFaceError("nothing to render: the stage has no renderable meshes", source)
+        warnings.warn(_NO_CAMERA.format(stage=source or "the stage"))
+        view, up = cammod.stage_view(stage)
+        cam = cammod.framing_camera(*bounds, meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
+                                    view_dir=view, up=up)
+    else:
+        cam = cammod.read_camera(cam_prim, tc)
+        for note in cam.notes:
+            warnings.warn(note)
+    cammod.check_camera(cam, source)
+    if resolution is None:  # 512 wide, the camera's aperture aspect
+        resolution = (512, max(1, int(round(min(512 * cam.vertical_aperture / cam.horizontal_aperture, 2**31)))))
+    cammod.check_film(*resolution, "resolution", source)
+    return cam, resolution
+
+
+def _add_meshes(mi, scene: dict, shape_paths: dict, prims, tc, reader, resolver, override_bsdf, source):
+    """Every renderable mesh part of ``prims`` at ``tc`` into ``scene`` (one Mitsuba BSDF object per material,
+    named by the prim path), with a warning for subdivision schemes rendered unrefined. Returns the meshes'
+    (path, points, faces, material kind), the materials (name -> kind) and whether any emits."""
+    meshes, materials, emissive, loaded = [], {}, False, {}
+    unrefined = []
+    for prim in prims:
+        for part in reader.read(prim, tc):
+            if part.note:
+                unrefined.append(part.note)
+            check_mesh(part, source)
+            info = resolver.for_prim(prim, part.subset)
+            materials[info.name] = info.kind
+            bsdf = info.bsdf
+            if override_bsdf is not None:
+                bsdf = override_bsdf(info) or bsdf
+            else:  # one BSDF object (and one copy of its textures) per material
+                key = (info.name, info.kind)
+                if key not in loaded:
+                    loaded[key] = mi.load_dict(bsdf)
+                bsdf = loaded[key]
+            name = part.path.strip("/").replace("/", "_")
+            while name in scene:
+                name += "_"
+            scene[name] = mitsuba_mesh(mi, part, bsdf, info.emission)
+            shape_paths[name] = part.path
+            emissive |= info.emission is not None
+            meshes.append((part.path, len(part.points), len(part.faces), info.kind))
+    if len(unrefined) == 1:
+        warnings.warn(unrefined[0])
+    elif unrefined:
+        paths = [n.split(":")[0].replace("mesh ", "") for n in unrefined]
+        warnings.warn(f"{len(unrefined)} meshes are Catmull-Clark / bilinear subdivision surfaces, which are not "
+                      f"refined (rendered as triangulated cages with smooth normals): {', '.join(paths[:4])}"
+                      f"{' ...' if len(paths) > 4 else ''}")
+    return meshes, materials, emissive
+
+
 def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, integrator="direct", max_depth=8,
                 loop_level=DEFAULT_LOOP_LEVEL, seed=0, source=None, reader=None, override_bsdf=None) -> SceneBuild:
     """Build the Mitsuba scene of ``stage`` at ``time``.
@@ -549,8 +628,6 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
     -------
     SceneBuild
     """
-    from pxr import UsdGeom
-
     mi = mitsuba()
     built_warnings: list[str] = []
     tc = resolve_time(stage, time)
@@ -562,68 +639,14 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
         if skipped:
             warnings.warn(f"{len(skipped)} non-mesh gprims are not rendered: {', '.join(skipped[:5])}"
                           f"{' ...' if len(skipped) > 5 else ''}")
-        attrs = []
-        for prim in prims:
-            attrs.append(UsdGeom.Mesh(prim).GetPointsAttr())
-            p = prim
-            while p and not p.IsPseudoRoot():
-                if p.IsA(UsdGeom.Xformable):
-                    attrs.extend(op.GetAttr() for op in UsdGeom.Xformable(p).GetOrderedXformOps())
-                p = p.GetParent()
-        _check_time(stage, tc, attrs, source)
-        cam_prim = cammod.find_camera(stage, camera, tc, source)
-        if cam_prim is None:
-            bounds = stage_bounds(stage, tc, source=source)
-            if bounds is None:
-                raise UsdFaceError("nothing to render: the stage has no renderable meshes", source)
-            warnings.warn(_NO_CAMERA.format(stage=source or "the stage"))
-            view, up = cammod.stage_view(stage)
-            cam = cammod.framing_camera(*bounds, meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
-                                        view_dir=view, up=up)
-        else:
-            cam = cammod.read_camera(cam_prim, tc)
-            for note in cam.notes:
-                warnings.warn(note)
-        # Every value Mitsuba will see is checked before any of it is built (its errors are tracebacks).
-        cammod.check_camera(cam, source)
-        if resolution is None:  # 512 wide, the camera's aperture aspect
-            resolution = (512, max(1, int(round(min(512 * cam.vertical_aperture / cam.horizontal_aperture, 2**31)))))
-        cammod.check_film(*resolution, "resolution", source)
+        _check_time(stage, tc, _sampled_attrs(prims), source)
+        cam, resolution = _scene_camera(stage, camera, tc, resolution, source)
         lights = lightmod.read_lights(stage, tc, source)
         scene = {"type": "scene", "integrator": integrator_dict(integrator, max_depth),
                  "sensor": cammod.sensor_dict(cam, resolution, spp)}  # the seed is given to mi.render
         shape_paths = {}
-        meshes, materials, emissive, loaded = [], {}, False, {}
-        unrefined = []
-        for prim in prims:
-            for part in reader.read(prim, tc):
-                if part.note:
-                    unrefined.append(part.note)
-                check_mesh(part, source)
-                info = resolver.for_prim(prim, part.subset)
-                materials[info.name] = info.kind
-                bsdf = info.bsdf
-                if override_bsdf is not None:
-                    bsdf = override_bsdf(info) or bsdf
-                else:  # one BSDF object (and one copy of its textures) per material
-                    key = (info.name, info.kind)
-                    if key not in loaded:
-                        loaded[key] = mi.load_dict(bsdf)
-                    bsdf = loaded[key]
-                name = part.path.strip("/").replace("/", "_")
-                while name in scene:
-                    name += "_"
-                scene[name] = mitsuba_mesh(mi, part, bsdf, info.emission)
-                shape_paths[name] = part.path
-                emissive |= info.emission is not None
-                meshes.append((part.path, len(part.points), len(part.faces), info.kind))
-        if len(unrefined) == 1:
-            warnings.warn(unrefined[0])
-        elif unrefined:
-            paths = [n.split(":")[0].replace("mesh ", "") for n in unrefined]
-            warnings.warn(f"{len(unrefined)} meshes are Catmull-Clark / bilinear subdivision surfaces, which are not "
-                          f"refined (rendered as triangulated cages with smooth normals): {', '.join(paths[:4])}"
-                          f"{' ...' if len(paths) > 4 else ''}")
+        meshes, materials, emissive = _add_meshes(mi, scene, shape_paths, prims, tc, reader, resolver, override_bsdf,
+                                                  source)
         if "cornea" in materials.values():
             # Mitsuba's direct and path integrators treat every surface as opaque for shadow rays and stop
             # at the cornea's transmission; volpath passes thindielectric's straight (null) transmission for
