@@ -149,8 +149,6 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
         a stage hands it to the runner)
     files : dict product name -> final path of every other file written (empty inline)
     """
-    from pxr import Sdf, UsdUtils, Vt
-
     path = pathlib.Path(path)
     place = place or (lambda name, final: final)
     times = np.asarray(times, np.float64).reshape(-1)
@@ -162,21 +160,36 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
     layer = _new_layer(None, float(rate), times[0], times[-1], anonymous=True)
     meshes = tuple(meshes)
     if F <= clip_frames:
-        specs = _mesh_specs(layer, meshes)
-        done = 0
-        for _, pairs in _pieces(chunks, F, len(meshes)):
-            f = len(pairs[0][0])
-            if done + f > F:
-                raise ValueError(f"the chunks hold more frames than the {F} times")
-            for paths, (p, n) in zip(specs, pairs):
-                _write_samples(layer, paths, times[done:done + f], p, n)
-            done += f
-        if done != F:
-            raise ValueError(f"the chunks hold {done} frames, not the {F} times")
+        _write_inline(layer, chunks, times, meshes)
         return layer, {}
-
     finals = motion_files(path, F, clip_frames)
     clip_names = [k for k in finals if k.startswith("clip_")]
+    written = _write_clips(chunks, times, rate, meshes, clip_frames, clip_names, finals, place)
+    _stitch(written, meshes, finals, place)
+    _clip_sets(layer, path, times, meshes, clip_frames, clip_names, finals)
+    return layer, finals
+
+
+def _write_inline(layer, chunks, times, meshes) -> None:
+    """Every frame's samples in ``layer`` itself."""
+    F = len(times)
+    specs = _mesh_specs(layer, meshes)
+    done = 0
+    for _, pairs in _pieces(chunks, F, len(meshes)):
+        f = len(pairs[0][0])
+        if done + f > F:
+            raise ValueError(f"the chunks hold more frames than the {F} times")
+        for paths, (p, n) in zip(specs, pairs):
+            _write_samples(layer, paths, times[done:done + f], p, n)
+        done += f
+    if done != F:
+        raise ValueError(f"the chunks hold {done} frames, not the {F} times")
+
+
+def _write_clips(chunks, times, rate, meshes, clip_frames: int, clip_names, finals, place) -> list[str]:
+    """The samples streamed into clip layers of ``clip_frames`` frames, each saved and released as the next
+    begins; returns the paths written, in order."""
+    F = len(times)
     written, done, clip, where = [], 0, None, None
 
     def close():
@@ -206,6 +219,12 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
         clip = None
     if done != F:
         raise ValueError(f"the chunks hold {done} frames, not the {F} times")
+    return written
+
+
+def _stitch(written, meshes, finals, place) -> None:
+    """The clips' topology layer and manifest (UsdUtils), one manifest for every animated mesh."""
+    from pxr import Sdf, UsdUtils
 
     topo_where = pathlib.Path(place("topology", finals["topology"]))
     topology = Sdf.Layer.CreateNew(os.fspath(topo_where))
@@ -223,6 +242,14 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
         raise OSError(f"UsdUtils could not write the clips' manifest {man_where}")
     manifest.Save()
     del topology, manifest
+
+
+def _clip_sets(layer, path, times, meshes, clip_frames: int, clip_names, finals) -> None:
+    """The motion layer's topology sublayer and, on each animated mesh, its clip set over the clip layers
+    (identity clip times: stage time = clip time over each clip's frames)."""
+    from pxr import Sdf, Vt
+
+    F = len(times)
 
     def rel(p):
         return "./" + os.path.relpath(p, path.parent).replace(os.sep, "/")
@@ -244,7 +271,6 @@ def build_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_f
             "times": Vt.Vec2dArray(clip_times),
             "manifestAssetPath": Sdf.AssetPath(rel(finals["manifest"])),
             "interpolateMissingClipValues": False}})
-    return layer, finals
 
 
 def write_motion(path: os.PathLike, times, chunks: Iterable, rate: float, clip_frames: int = CLIP_FRAMES,
