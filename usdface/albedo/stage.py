@@ -38,7 +38,18 @@ LIGHT_RAY_STRIDE = 4
 
 @dataclass
 class AlbedoParams:
-    """Parameters of the albedo map."""
+    """Parameters of the albedo map.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(AlbedoParams, {}).shadow_points(), make_params(AlbedoParams, {"samples": 9}).shadow_points()
+    (4, 12)
+    >>> make_params(AlbedoParams, {"bracket_times": "0.01,0.02"}).times()
+    [0.01, 0.02]
+    >>> make_params(AlbedoParams, {"size": 1000})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: --size ...
+    """
 
     size: int = param(2048, "texture size, texels per side (a power of two)", units="texels", min=16,
                       max=MAX_SIZE, soft_max=8192)

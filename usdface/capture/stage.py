@@ -28,7 +28,13 @@ DISTORTION_MODELS = {"k1-k2": "k1 k2", "k1-k2-p1-p2": "k1 k2 p1 p2", "k1-k2-p1-p
 
 @dataclass
 class BoardParams:
-    """Parameters of the printable board."""
+    """Parameters of the printable board.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(BoardParams, {"dpi": "600"})
+    >>> p.dpi, p.margin
+    (600.0, 10.0)
+    """
 
     dpi: float = param(300.0, "print resolution (recorded in the PNG, so that it prints to scale)", units="1/inch",
                        min=25.0, max=4800.0, soft_max=1200.0)
@@ -82,7 +88,13 @@ BOARD = Stage(
 
 @dataclass
 class CalibrateParams:
-    """Parameters of the camera calibration."""
+    """Parameters of the camera calibration.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(CalibrateParams, {"distortion": "k1-k2"})
+    >>> p.distortion, p.min_views, p.reject_factor
+    ('k1-k2', 4, 3.0)
+    """
 
     distortion: str = param("k1-k2-p1-p2-k3", "distortion coefficients estimated (the others stay 0)",
                             choices=tuple(DISTORTION_MODELS))
@@ -218,7 +230,14 @@ CALIBRATE = Stage(
 
 @dataclass
 class CameraParams:
-    """Parameters of the camera layer."""
+    """Parameters of the camera layer.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(CameraParams, {"near": 100, "far": 50})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: far (50) must be larger than near (100)
+    """
 
     near: float = param(10.0, "near clipping distance", units="mm", min=0.0, min_open=True, max=1e6)
     far: float = param(1.0e5, "far clipping distance", units="mm", min=0.0, min_open=True, max=1e9)
@@ -257,7 +276,13 @@ HAT_TARGETS = ("front", "front_left", "left", "right", "front_right", "top")
 
 @dataclass
 class HatParams:
-    """Parameters of the printable target hat."""
+    """Parameters of the printable target hat.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(HatParams, {"top": False})  # usdface hat --no-top
+    >>> p.dpi, p.top, p.front_sides
+    (300, False, True)
+    """
 
     dpi: int = param(300, "print resolution of the target images (rounded to a whole number of pixels a "
                      "square; the PNGs say the exact value)", units="1/inch", min=72, max=2400, soft_max=1200)
@@ -329,7 +354,13 @@ HAT = Stage(
 
 @dataclass
 class TrackParams:
-    """Parameters of head tracking."""
+    """Parameters of head tracking.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(TrackParams, {"fps": 0})  # stills: no smoothing between photographs
+    >>> p.fps, p.smooth, p.sigma
+    (0.0, 'gaussian', 1.5)
+    """
 
     fps: float = param(30.0, "frame rate of an image sequence (0: the images are independent stills, one pose "
                        "each); a video keeps its own rate", units="1/s", min=0.0, max=1000.0)

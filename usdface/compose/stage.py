@@ -15,7 +15,16 @@ from usdface.usd import depends
 
 @dataclass
 class ComposeParams:
-    """Parameters of the root layer."""
+    """Parameters of the root layer.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(ComposeParams, {"offsets": "motion.usdc=1.5, gaze.usdc=0"}).offset_map()
+    {'motion.usdc': 1.5, 'gaze.usdc': 0.0}
+    >>> make_params(ComposeParams, {"offsets": "motion.usdc"})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: ...motion.usdc...
+    """
 
     fps: float = contract.param(0.0, "time codes per second of the asset (0: the fastest take's rate, else 24)",
                                 units="1/s", min=0.0, max=1000.0)

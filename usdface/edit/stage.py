@@ -31,7 +31,16 @@ from usdface.files import USD_SUFFIXES
 
 @dataclass
 class Params:
-    """Parameters of the edit layer."""
+    """Parameters of the edit layer.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(Params, {"normals": "keep"}).normals
+    'keep'
+    >>> make_params(Params, {"normals": "maya"})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: normals must be one of ...
+    """
 
     tolerance: float = param(1e-3, "a vertex counts as moved when a coordinate changed by more than this",
                              units="mm", min=0.0, max=1000.0)

@@ -32,7 +32,17 @@ EYES_PATH = "/Face/Eyes"
 
 @dataclass
 class EyesParams:
-    """Parameters of the eyes stage."""
+    """Parameters of the eyes stage.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(EyesParams, {"iris": "green", "pupil": "5"})
+    >>> p.iris, p.pupil, p.texture_size
+    ('green', 5.0, 512)
+    >>> make_params(EyesParams, {"pupil": 9})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: pupil must be <= 8...
+    """
 
     seed: int = param(0, "seed of the iris and sclera textures (and the iris colour unless --iris is given)",
                       min=0, max=2**32 - 1)
@@ -178,7 +188,12 @@ EYES = Stage(
 
 @dataclass
 class GazeParams:
-    """Parameters of the eye and lid animation."""
+    """Parameters of the eye and lid animation.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(GazeParams, {}).range(), make_params(GazeParams, {"frames": "24:48"}).range()
+    ((0.0, 600.0), (24.0, 48.0))
+    """
 
     frames: str = param("0:600", "frame range A:B of the take, in its own time codes", metavar="A:B")
     fps: float = param(60.0, "time codes per second of the take", units="1/s", min=0.0, min_open=True, max=1000.0)

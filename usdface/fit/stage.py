@@ -31,7 +31,19 @@ UNITS = ("", "mm", "cm", "dm", "m", "in")
 
 @dataclass
 class Params:
-    """Parameters of the fit stage (paper section 3.1); distances in millimetres."""
+    """Parameters of the fit stage (paper section 3.1); distances in millimetres.
+
+    >>> Params().proxy(), Params(level=1).proxy(), Params(level=4, proxy_level=2).proxy()
+    (1, 0, 2)
+    >>> s = Params(d0=(10.0, 2.0)).schedule()
+    >>> s.iterations, s.d0_start, s.d0_end
+    (14, 10.0, 2.0)
+    >>> from usdface.contract import make_params
+    >>> make_params(Params, {"level": 2, "proxy_level": 2})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: --proxy-level 2 is not below --level 2: ...
+    """
 
     level: int = param(3, "render mesh subdivision level (level 4: 106k triangles)", min=1, max=6, soft_max=4)
     proxy_level: int | None = param(None, "subdivision level of the proxy mesh /Face/Skin/Proxy (purpose proxy; "

@@ -19,7 +19,15 @@ from usdface.files import USD_SUFFIXES
 
 @dataclass
 class Params:
-    """Parameters of the skin material."""
+    """Parameters of the skin material.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(Params, {"albedo": [0.5, 0.4, 0.3], "specular": "0.5"})
+    >>> p.albedo, p.specular
+    ((0.5, 0.4, 0.3), 0.5)
+    >>> Params().albedo  # zeros: the measured skin's rho_d
+    (0.0, 0.0, 0.0)
+    """
 
     albedo: tuple[float, float, float] = param((0.0, 0.0, 0.0),
                                                "constant diffuse albedo rho_d, linear RGB (0 0 0: the measured "

@@ -32,7 +32,15 @@ CHUNK = 64
 
 @dataclass
 class MotionParams:
-    """Parameters of the skin motion."""
+    """Parameters of the skin motion.
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(MotionParams, {"radius": "25", "frames": "0:120"})
+    >>> p.radius, p.clamp, p.range()
+    (25.0, 1.5, (0.0, 120.0))
+    >>> make_params(MotionParams, {}).range() is None  # the whole take
+    True
+    """
 
     frames: str = param("", "frame range A:B (in the gaze take's time codes; default: the whole take)",
                         metavar="A:B")

@@ -31,7 +31,12 @@ MAX_WORKERS = 256
 
 @dataclass
 class ShotParams:
-    """Parameters of the shot layer."""
+    """Parameters of the shot layer.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(ShotParams, {}).time is None, make_params(ShotParams, {"time": "12"}).time
+    (True, 12.0)
+    """
 
     time: float | None = param(None, "time code whose meshes are framed (default: the start)")
 
@@ -52,7 +57,18 @@ SHOT = Stage(
 
 @dataclass
 class RenderParams:
-    """Parameters of a render (Mitsuba 3, the Lafortune skin BSDF)."""
+    """Parameters of a render (Mitsuba 3, the Lafortune skin BSDF).
+
+    >>> from usdface.contract import make_params
+    >>> make_params(RenderParams, {}).times()
+    [None]
+    >>> make_params(RenderParams, {"frames": "0:10:5"}).times()
+    [0.0, 5.0, 10.0]
+    >>> make_params(RenderParams, {"time": 3, "frames": "0:10"})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: give either --time or --frames, not both
+    """
 
     time: float | None = param(None, "time code (default: the start time code)")
     frames: str = param("", "frame range A:B or A:B:STEP in the stage's time codes (exclusive with --time)",
@@ -278,7 +294,12 @@ RENDER = Stage(
 
 @dataclass
 class PreviewParams:
-    """Parameters of a raster preview."""
+    """Parameters of a raster preview.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(PreviewParams, {"size": [320, 240]}).size
+    (320, 240)
+    """
 
     frames: str = param("", "frame range A:B or A:B:STEP for a contact sheet (default: the start)", metavar="A:B")
     size: tuple[int, int] = param((0, 0), "size of one frame (0 0: 512 square, 256 in a contact sheet)", min=0,

@@ -12,7 +12,14 @@ from usdface.files import USD_SUFFIXES
 
 @dataclass
 class BaseMeshParams:
-    """The base mesh export has no parameters."""
+    """The base mesh export has no parameters.
+
+    >>> from usdface.contract import make_params
+    >>> make_params(BaseMeshParams, {"level": 2})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: ...level...
+    """
 
 
 def _run_basemesh(inputs: dict, output: Output, params: BaseMeshParams) -> StageResult:
@@ -37,7 +44,13 @@ BASEMESH = Stage(
 
 @dataclass
 class SubjectParams:
-    """Parameters of a synthetic subject (the capture simulator)."""
+    """Parameters of a synthetic subject (the capture simulator).
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(SubjectParams, {"seed": "7"})
+    >>> p.seed, p.noise, p.strength
+    (7, 0.2, 1.0)
+    """
 
     seed: int = param(0, "identity seed (identity, scan noise, holes and clicking errors follow from it)",
                       min=0, max=2**32 - 1)
@@ -70,7 +83,17 @@ SUBJECT = Stage(
 
 @dataclass
 class CaptureSampleParams:
-    """Parameters of a simulated capture session (the capture simulator)."""
+    """Parameters of a simulated capture session (the capture simulator).
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(CaptureSampleParams, {"frames": 60, "stills": 0})
+    >>> p.frames, p.fps, (p.width, p.height)
+    (60, 30.0, (1280, 720))
+    >>> make_params(CaptureSampleParams, {"frames": 2, "clicks": 3})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: --clicks 3 is more than the video's --frames 2: ...
+    """
 
     seed: int = param(0, "session seed (subject, hat placement, camera, motion, light, noise follow from it)",
                       min=0, max=2**32 - 1)
@@ -187,7 +210,13 @@ CAPTURE_SAMPLE = Stage(
 
 @dataclass
 class MotionSampleParams:
-    """Parameters of a simulated facial motion capture (the motion simulator)."""
+    """Parameters of a simulated facial motion capture (the motion simulator).
+
+    >>> from usdface.contract import make_params
+    >>> p = make_params(MotionSampleParams, {"frames": "240"})
+    >>> p.frames, p.rate, p.markers
+    (240, 60.0, 150)
+    """
 
     seed: int = param(0, "take seed (subject, expression, head motion, marker layout, noise, gaps follow from it)",
                       min=0, max=2**32 - 1)
@@ -250,7 +279,16 @@ MOTION_SAMPLE = Stage(
 
 @dataclass
 class AlbedoSampleParams:
-    """Parameters of a simulated albedo photo session (the photo-capture simulator)."""
+    """Parameters of a simulated albedo photo session (the photo-capture simulator).
+
+    >>> from usdface.contract import make_params
+    >>> [make_params(AlbedoSampleParams, {"photos": n}).clicked() for n in (9, 1)]
+    [2, 1]
+    >>> make_params(AlbedoSampleParams, {"texture_size": 1000})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: --texture-size ...
+    """
 
     seed: int = param(0, "session seed (true albedo, camera, chair poses, hat placement, lights, response, noise)",
                       min=0, max=2**32 - 1)
