@@ -733,3 +733,23 @@ def test_one_frame_range_parser(value, options, want):
     else:
         with pytest.raises(UsdFaceError, match=want.replace("(", r"\(").replace(")", r"\)")):
             contract.parse_range(value, **options)
+
+
+def test_a_renamed_parameter_keeps_its_old_name_for_a_release():
+    """albedo's --c and --p are --merge-offset and --merge-power: the old names still set them (a recipe's
+    --set, a script, the command line's unlisted old flag), each with a FutureWarning naming the new one."""
+    from usdface.albedo.stage import AlbedoParams
+    from usdface.cli import build_parser
+    from usdface.errors import UsdFaceDeprecation
+
+    with pytest.warns(UsdFaceDeprecation, match=r"stages.albedo: c is now stages.albedo: merge_offset"):
+        p = contract.make_params(AlbedoParams, {"c": "0.3", "merge_power": 2}, "stages.albedo: ")
+    assert (p.merge_offset, p.merge_power) == (0.3, 2.0)
+    with pytest.warns(UsdFaceDeprecation, match="--p is now --merge-power"):
+        assert contract.make_params(AlbedoParams, {"p": 3}, "--").merge_power == 3.0
+    parser = build_parser()
+    args = parser.parse_args(["albedo", "a.jpg", "--face", "f.usda", "--camera", "c.json", "--lights", "l.json",
+                              "--poses", "p.usda", "-o", "x.usda", "--c", "0.1"])
+    assert args.old_c == "0.1" and args.param_merge_offset is None
+    helptext = parser._subparsers._group_actions[0].choices["albedo"].format_help()
+    assert "--merge-offset" in helptext and "--c " not in helptext and "--c\n" not in helptext

@@ -100,6 +100,9 @@ def add_stage_command(sub, stage) -> None:
         metavar = f.metadata.get("metavar") or ("{" + ",".join(c for c in choices if c) + "}" if choices else
                                                 f.name.upper())
         p.add_argument(_flag(f), metavar=metavar, **kwargs)
+        for old in f.metadata.get("renamed_from", ()):  # the old flag, unlisted, for one release
+            p.add_argument(f"--{old.replace('_', '-')}", dest=f"old_{old}", default=None, help=argparse.SUPPRESS,
+                           **({"nargs": kwargs["nargs"]} if "nargs" in kwargs else {}))
     p.set_defaults(func=_run_stage_command, stage_spec=stage)
 
 
@@ -112,6 +115,12 @@ def _run_stage_command(args) -> int:
               if getattr(args, f"input_{role}", None) is not None}
     values = {f.name: getattr(args, f"param_{f.name}") for f in contract.param_fields(stage.params)
               if getattr(args, f"param_{f.name}", None) is not None}
+    for f in contract.param_fields(stage.params):
+        for old in f.metadata.get("renamed_from", ()):
+            if getattr(args, f"old_{old}", None) is not None:
+                if f.name in values:
+                    raise UsdFaceError(f"give {_flag(f)} once (--{old.replace('_', '-')} is its old name)")
+                values[old] = getattr(args, f"old_{old}")  # make_params maps it, with the warning
     for f in contract.param_fields(stage.params):
         given = values.get(f.name)
         if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):

@@ -35,7 +35,7 @@ ALLOW_LARGE_ENV = "USDFACE_ALLOW_LARGE"
 
 def param(default, help: str, *, units: str = "", min=None, max=None, min_open: bool = False, soft_max=None,
           choices=None, flag: str | None = None, metavar=None, finite: bool = True, cli: bool = True,
-          output: bool = True):
+          output: bool = True, renamed_from: tuple[str, ...] = ()):
     """A ``Params`` field with its help text, units and the range the runner enforces.
 
     Parameters
@@ -53,9 +53,11 @@ def param(default, help: str, *, units: str = "", min=None, max=None, min_open: 
     output : whether it can change the products; ``False`` for how a stage runs, not what it makes
         (``render --workers``): left out of provenance and of the runner's key, so changing it
         neither re-runs a current stage nor changes a byte it writes
+    renamed_from : the parameter's old names, still accepted (``--set``, scripts, the command line's old flag)
+        for one release with a :class:`usdface.errors.UsdFaceDeprecation` warning
     """
     meta = dict(help=help, units=units, min=min, max=max, min_open=min_open, soft_max=soft_max, choices=choices,
-                flag=flag, metavar=metavar, finite=finite, cli=cli, output=output)
+                flag=flag, metavar=metavar, finite=finite, cli=cli, output=output, renamed_from=tuple(renamed_from))
     if isinstance(default, (list, dict, set)):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -406,10 +408,29 @@ def make_params(params_type, values: Mapping | None = None, where: str = ""):
     ...
     usdface.errors.UsdFaceError: ...levels...
     """
-    values = dict(values or {})
+    values = {current_name(params_type, k, where): v for k, v in dict(values or {}).items()}
     kwargs = {k: coerce_param(params_type, k, v, where) for k, v in values.items()}
     out = params_type(**kwargs)
     return check_params(out, where)
+
+
+def current_name(params_type, name: str, where: str = "") -> str:
+    """``name``, or the field an old name of it (``renamed_from``) now names, with a deprecation warning."""
+    fields = {f.name for f in param_fields(params_type)}
+    if name in fields:
+        return name
+    for f in param_fields(params_type):
+        if name in f.metadata.get("renamed_from", ()):
+            import warnings
+
+            from usdface.errors import UsdFaceDeprecation
+
+            old = f"--{name}" if where == "--" else f"{where}{name}"
+            new = (f.metadata.get("flag") or "--" + f.name.replace("_", "-")) if where == "--" else f"{where}{f.name}"
+            warnings.warn(f"{old} is now {new} (the old name works until the next release)", UsdFaceDeprecation,
+                          stacklevel=3)
+            return f.name
+    return name
 
 
 def check_params(params, where: str = ""):

@@ -56,8 +56,10 @@ class AlbedoParams:
     samples: int = param(4, "jittered samples per texel over its footprint", min=1, max=64)
     light_rays: int = param(4, "points per light each texel's shadow rays test, shared among its samples (a "
                             "multiple of 4; raised to --samples when fewer, with a note)", min=4, max=64)
-    c: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95)
-    p: float = param(4.0, "merge weight exponent p", min=0.0, max=16.0)
+    merge_offset: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95,
+                                renamed_from=("c",))
+    merge_power: float = param(4.0, "merge weight exponent p in (cos ti cos te - c)^p", min=0.0, max=16.0,
+                               renamed_from=("p",))
     seed: int = param(0, "seed of the texel jitter", min=0, max=2**32 - 1)
     smoothness: float = param(10.0, "the response curve's smoothness (Debevec-Malik lambda; 40 measured better in "
                               "the mid-tones on the simulator's brackets, 10 in the dark codes of hand-held ones)",
@@ -295,7 +297,7 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
                                  data["occluders"], size=params.size, gains=cal.gains, n_samples=params.samples,
-                                 light_rays=params.shadow_points(), c=params.c, p=params.p, seed=params.seed)
+                                 light_rays=params.shadow_points(), c=params.merge_offset, p=params.merge_power, seed=params.seed)
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():
         raise UsdFaceError("no texel of the skin is usable in any photograph (check the poses, the camera and "

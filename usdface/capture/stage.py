@@ -425,7 +425,7 @@ def _check_frames(inputs: dict, src, camera, clicks, pose, stills: bool) -> None
             raise UsdFaceError(f"names frame {k}, but the take has {src.count} frames", source)
 
 
-def _register_head(inputs: dict, raw, H, src, clicks, pose, features, camera, notes: list):
+def _register_head(inputs: dict, raw, H, src, clicks, pose, feature_points, camera, notes: list):
     """The hat-to-head registration and the reference frame (world = the head frame there): from the clicked
     landmarks (the frames with a hat pose), from a known head pose, else the identity (the hat's own motion).
     Returns (head_to_hat (4, 4), the reference frame's index, the registration's figures)."""
@@ -449,7 +449,7 @@ def _register_head(inputs: dict, raw, H, src, clicks, pose, features, camera, no
         if lost:
             notes.append(f"clicked frame(s) {', '.join(lost)} have no hat pose: registered from the other "
                          f"{len(obs)}")
-        reg = register.head_to_hat_from_clicks(obs, features, camera, source=inputs["clicks"])
+        reg = register.head_to_hat_from_clicks(obs, feature_points, camera, source=inputs["clicks"])
         return reg.head_to_hat, used[0], {"method": "clicks", "frames": len(obs), "points": reg.n_points,
                                           "rms_px": reg.rms_px}
     if pose is not None:
@@ -483,12 +483,13 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
         raise UsdFaceError("give --clicks or --head-pose, not both", inputs["head_pose"])
     if clicks is not None and not inputs.get("face"):
         raise UsdFaceError("clicked landmarks need --face (the rest asset whose features they name)", inputs["clicks"])
-    features = restface.render_features(inputs["face"], output.path) if inputs.get("face") else None
+    feature_points = restface.render_feature_points(inputs["face"], output.path) if inputs.get("face") else None
     for c in clicks or []:  # before the tracking: a misnamed landmark is the user's to fix first
-        missing = [n for n in c["names"] if n not in features]
+        missing = [n for n in c["names"] if n not in feature_points]
         if missing:
             raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face "
-                               f"{pathlib.Path(inputs['face']).name} (known: {', '.join(sorted(features)[:12])}...)",
+                               f"{pathlib.Path(inputs['face']).name} "
+                               f"(known: {', '.join(sorted(feature_points)[:12])}...)",
                                inputs["clicks"])
     src = video.open_frames(inputs["frames"], params.fps)
     stills = not src.is_video and params.fps == 0
@@ -517,7 +518,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
             notes.append(f"{n_interp} of {len(tr)} frames had no hat pose and are interpolated (flagged "
                          f"usdface:track:interpolated)")
     H = tr.matrices()  # hat -> camera
-    head_to_hat, ref, registration = _register_head(inputs, raw, H, src, clicks, pose, features, camera, notes)
+    head_to_hat, ref, registration = _register_head(inputs, raw, H, src, clicks, pose, feature_points, camera, notes)
     head_to_cam = H @ head_to_hat
     cam_to_world = np.linalg.inv(head_to_cam[ref])
     head_to_world = cam_to_world[None] @ head_to_cam

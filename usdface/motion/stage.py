@@ -257,26 +257,26 @@ def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
 
     if inputs.get("face") is None or inputs.get("map") is None:
         raise UsdFaceError("a markers file needs the rest face (--face) and the marker map (--map)", markers)
-    mmap = read_marker_map(inputs["map"])
-    take = read_markers(markers, units=params.units or mmap.units or None)
+    marker_map = read_marker_map(inputs["map"])
+    take = read_markers(markers, units=params.units or marker_map.units or None)
     if take.n_frames < 1 or not take.names:
         raise UsdFaceError(f"holds no marker positions ({len(take.names)} markers, {take.n_frames} frames)", markers)
-    check_map(mmap, take)
+    check_map(marker_map, take)
     times = take.first_frame + np.arange(take.n_frames, dtype=np.float64)
     keep = _keep(times, params, markers, notes)
-    rest_frame = params.rest_frame if params.rest_frame >= 0 else (mmap.rest_frame or 0)
+    rest_frame = params.rest_frame if params.rest_frame >= 0 else (marker_map.rest_frame or 0)
     if rest_frame >= take.n_frames:
         raise UsdFaceError(f"--rest-frame {rest_frame}: the take has {take.n_frames} frames", markers)
     index = {n: i for i, n in enumerate(take.names)}
-    stab = [index[n] for n in mmap.stabilise]
-    skip = set(mmap.ignore) | set(mmap.stabilise)  # stabilisers only stabilise: they sit on rigid parts
+    stab = [index[n] for n in marker_map.stabilise]
+    skip = set(marker_map.ignore) | set(marker_map.stabilise)  # stabilisers only stabilise: they sit on rigid parts
     used = [i for i, n in enumerate(take.names) if n not in skip]
     if take.present is not None:
         never = [i for i in used if take.present[i] == 0]
         if never:
             raise UsdFaceError(f"marker {take.names[never[0]]!r} is missing in every frame ({len(never)} such "
                                "markers): list them under \"ignore\" in the map", markers)
-    return take, mmap, times, keep, rest_frame, used, stab
+    return take, marker_map, times, keep, rest_frame, used, stab
 
 
 def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes):
@@ -308,13 +308,13 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     from usdface.motion import drive
 
     notes: list[str] = []
-    take, mmap, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
+    take, marker_map, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
     rest, rest_stage = _read_rest(inputs["face"], "give the rest face (the eyes stage's layer, or the geometry "
                                                   "and eyes layers composed)", structure=True)
     taper = rest.vertex_map("taper", inputs["face"], "give the eyes stage's layer")
     points, faces = rest.points, rest.faces
     at_rest = drive.rest_markers(take, rest_frame, used, stab, markers, notes)  # (M, 3) mm
-    mapped = drive.mapped_features(mmap.features, rest.features, {n: i for i, n in enumerate(take.names)},
+    mapped = drive.mapped_features(marker_map.features, rest.features, {n: i for i, n in enumerate(take.names)},
                                    inputs["map"])
     reg = drive.register_rest(at_rest, used, mapped, points, faces, max_distance=params.max_distance,
                               names=take.names, rest_frame=rest_frame, source=markers)

@@ -140,7 +140,7 @@ def open_rest_face(path, **options) -> RestFace:
     return read_rest_face(usdstage.open_stage(path), path, **options)
 
 
-def render_features(face_path, output_path) -> dict:
+def render_feature_points(face_path, output_path) -> dict:
     """name -> (3,) head-frame position of the features of the rest asset ``face_path``'s render mesh (its
     FaceMeshAPI features); refuses a root layer that includes ``output_path``, the layer being written."""
     import os
