@@ -272,6 +272,146 @@ def _last_inside(inside):
     return np.where(any_, last + 1, 0)
 
 
+class _FaceLookup:
+    """The face looked up along rays from a point behind the globe (PROJECTION_BACK_MM on the optical axis)
+    through the lid shell: seen from there the skin around the eye is a height field, while rays from the
+    globe's centre graze the skin beside the nose and jump to far surfaces."""
+
+    def __init__(self, caster, R, c, sizes, gap_mm):
+        self.caster, self.R, self.c = caster, R, c
+        self.globe, self.rc, self.oc = sizes
+        self.gap_mm = gap_mm
+        self.origin = np.array([0.0, 0.0, -PROJECTION_BACK_MM])
+
+    def hits(self, shell_local):
+        """Face points (..., 3) eye-local along rays from the origin through eye-local shell points (NaN where
+        missed), and the face triangles hit."""
+        R, eye_o = self.R, self.origin
+        d = (shell_local - eye_o).reshape(-1, 3) @ R.T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        t, tri, _ = self.caster.intersect(np.broadcast_to(R @ eye_o + self.c, d.shape), d)
+        hit = eye_o + (d @ R) * np.where(np.isfinite(t), t, np.nan)[:, None]
+        return hit.reshape(shell_local.shape), tri.reshape(shell_local.shape[:-1])
+
+    def shell(self, dirs, sigma):
+        """Points the face is looked up through: on the lid shell, rising off it away from the margin (so
+        that, seen from the origin, they keep moving outward past the globe's silhouette); and the eyeball's
+        radius along ``dirs``."""
+        r = eyeball_radius(dirs.reshape(-1, 3), self.globe, self.rc, self.oc).reshape(dirs.shape[:-1])
+        rise = np.maximum(sigma * self.globe - LOOKUP_RISE_FROM_MM, 0.0)
+        return dirs * (r + self.gap_mm + LID_THICKNESS_MM + rise)[..., None], r
+
+
+def _margin_columns(endo, exo, sup, inf, n_columns: int, side: str):
+    """The lid margin's columns in the azimuthal plane: counter-clockwise about the opening's centre (seen from
+    the front, x right and y up), from the exocanthion to the endocanthion and back, each canthus a column.
+    Returns (margin points m2 (C, 2), outward directions out2 (C, 2), heights above the canthal line v (C,))."""
+    upper, lower, (origin, e1, e2, length, h_up, h_low) = margin_curve(endo, exo, sup, inf)
+    if not (h_up > 0 > h_low):
+        raise UsdFaceError(f"the {side} eye's palpebrale superius and inferius are not on opposite sides of the "
+                           "canthal line: the lids cross")
+    centre2 = origin + e1 * length / 2 + e2 * (h_up + h_low) / 2
+
+    def angle(p):
+        d = np.atleast_2d(p) - centre2
+        return np.arctan2(d[:, 1], d[:, 0])
+
+    g_exo, g_endo = float(angle(exo)[0]), float(angle(endo)[0])
+    half = n_columns // 2
+    span1 = (g_endo - g_exo) % (2 * np.pi)
+    k = np.arange(half) / half
+    gamma = np.concatenate([g_exo + span1 * k, g_endo + (2 * np.pi - span1) * k])
+    polygon = np.concatenate([upper, lower[::-1][1:-1]])  # closed: endo -> exo (upper), exo -> endo (lower)
+    ang = angle(polygon)
+    rho = np.linalg.norm(polygon - centre2, axis=1)
+    rho_col = np.interp(gamma, ang, rho, period=2 * np.pi)
+    rho_col[0] = np.linalg.norm(exo - centre2)
+    rho_col[half] = np.linalg.norm(endo - centre2)
+    out2 = np.stack([np.cos(gamma), np.sin(gamma)], axis=1)
+    m2 = centre2 + out2 * rho_col[:, None]
+    v_col = (m2 - origin) @ e2  # height of the margin above the canthal line (radians)
+    v_col[[0, half]] = 0.0
+    return m2, out2, v_col
+
+
+def _ring_bounds(lookup, inner, outer, m2, out2, is_upper, side: str):
+    """Per column, where the rings go (radians along the globe from the margin): the end of the margin's
+    rounding, the lid shell's blend into the face (w0 -> w1), the inner cut and the grid's end beyond the
+    outer ellipsoid, from dense samples along each column's outward ray of where the face leaves the inner
+    and the outer ellipsoids."""
+    globe, R, c = lookup.globe, lookup.R, lookup.c
+    step = 0.25 / globe
+    psi_m = np.linalg.norm(m2, axis=1)
+    sigma_max = max(float(np.radians(115.0) - psi_m.min()), 50 * step)
+    sig = np.arange(0.0, sigma_max, step)
+    q = m2[:, None, :] + sig[None, :, None] * out2[:, None, :]
+    hit, _ = lookup.hits(lookup.shell(from_azimuthal(q), np.broadcast_to(sig, q.shape[:-1]))[0])
+    hit_head = hit.reshape(-1, 3) @ R.T + c
+    missed = np.isnan(hit_head[:, 0]).reshape(hit.shape[:-1])
+    in_inner = (inner.level(np.nan_to_num(hit_head, nan=1e9)) < 1.0).reshape(missed.shape) & ~missed
+    in_outer = (outer.level(np.nan_to_num(hit_head, nan=1e9)) < 1.0).reshape(missed.shape) & ~missed
+    # the inner crossing is the first; the outer crossing is the last (the face may come back inside)
+    first_out = np.where((~in_inner).any(axis=1), np.argmin(in_inner, axis=1), len(sig) - 1)
+    sig_in = sig[first_out]
+    sig_out = sig[np.minimum(_last_inside(in_outer), len(sig) - 1)]
+    if (sig_out >= sig[-1]).any() or (first_out == 0).any():
+        raise UsdFaceError(f"the face around the {side} eye does not run from inside the cut's inner ellipsoid to "
+                           f"outside its outer one within {np.degrees(sigma_max):.0f} degrees of the lid margin: "
+                           "the eye does not fit the face")
+    mm = 1.0 / globe  # one millimetre along the globe, in radians
+    round_end = MARGIN_ROUND_MM * mm
+    sig_end = sig_out + BEYOND_OUTER_MM * mm
+    # the last ring kept by the inner cut sits just inside where the face leaves the inner ellipsoid
+    # (where that is soon after the margin, at the medial canthus, the ramp is compressed)
+    sig_cut = np.maximum(sig_in - step, round_end + 2 * step)
+    sig_w1 = np.maximum(sig_cut - INSIDE_INNER_MM * mm, round_end + step)
+    tarsus = np.where(is_upper, TARSUS_UPPER_MM, TARSUS_LOWER_MM) * mm
+    sig_w0 = np.clip(np.minimum(tarsus, sig_w1 - RAMP_MM * mm), round_end, None)
+    return {"round_end": round_end, "cut": sig_cut, "end": sig_end, "w0": sig_w0, "w1": sig_w1}
+
+
+def _rings(bounds, n_columns: int, n_rings: int, globe: float):
+    """Each grid point's run from the margin (radians, (C, N)) and height off the eyeball (mm): the margin's
+    rounding (a quarter ellipse in (run along the globe, height)), then the lid shell evenly out to the cut
+    ring (two thirds of the rest), then the band evenly to the grid's end."""
+    mm = 1.0 / globe
+    round_end, sig_cut, sig_end = bounds["round_end"], bounds["cut"], bounds["end"]
+    n_round = 5
+    n_in = (2 * (n_rings - n_round)) // 3
+    phi = np.linspace(0.0, np.pi / 2, n_round)
+    run = np.broadcast_to(MARGIN_ROUND_MM * (1.0 - np.cos(phi)) * mm, (n_columns, n_round))
+    height = np.broadcast_to(LID_THICKNESS_MM * np.sin(phi), (n_columns, n_round))
+    f_in = np.linspace(0.0, 1.0, n_in + 1)[1:]
+    f_out = np.linspace(0.0, 1.0, n_rings - n_round - n_in + 1)[1:]
+    shell = np.concatenate([round_end + np.outer(sig_cut - round_end, f_in),
+                            sig_cut[:, None] + np.outer(sig_end - sig_cut, f_out)], axis=1)
+    sigma = np.concatenate([run, shell], axis=1)  # (n_columns, n_rings)
+    h = np.concatenate([height, np.full(shell.shape, LID_THICKNESS_MM)], axis=1)
+    return sigma, h
+
+
+def _grid(points, n_columns: int, n_rings: int, c, is_upper):
+    """The grid's triangles (two per quad, oriented so that normals point away from the globe's centre ``c``)
+    and the margin's upper and lower arcs as column indices, each ordered exo -> endo."""
+    half = n_columns // 2
+    jj, ii = np.meshgrid(np.arange(n_columns), np.arange(n_rings - 1), indexing="ij")
+    a = jj * n_rings + ii
+    b = ((jj + 1) % n_columns) * n_rings + ii
+    faces = np.concatenate([np.stack([a, b + 1, b], -1).reshape(-1, 3),
+                            np.stack([a, a + 1, b + 1], -1).reshape(-1, 3)])
+    fn = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+    if np.sum(fn * (points[faces].mean(axis=1) - c)) < 0:
+        faces = faces[:, ::-1]
+    cols = np.arange(n_columns)
+    up_cols = np.concatenate([[0], cols[is_upper], [half]])
+    low_cols = np.concatenate([[0], cols[~is_upper & (cols != 0) & (cols != half)], [half]])
+    if up_cols[1] > half:  # the upper arc runs from the end of the cycle: order it exo -> endo
+        up_cols = np.concatenate([[0], cols[is_upper][::-1], [half]])
+    else:
+        low_cols = np.concatenate([[0], cols[~is_upper & (cols != 0) & (cols != half)][::-1], [half]])
+    return faces, up_cols, low_cols
+
+
 def orbit_surface(pose, model, face_points, face_faces, features, side, n_columns=96, n_rings=36,
                   gap_mm=TEAR_GAP_MM):
     """Build one eye's orbit surface from its pose and the face's features around it.
@@ -317,103 +457,17 @@ def orbit_surface(pose, model, face_points, face_faces, features, side, n_column
     if np.linalg.norm(exo - endo) < np.radians(10.0):
         raise UsdFaceError(f"the {side} eye's canthi are {np.degrees(np.linalg.norm(exo - endo)):.1f} degrees apart "
                            "seen from the eyeball's centre: the eye does not fit between them")
-    upper, lower, (origin, e1, e2, length, h_up, h_low) = margin_curve(endo, exo, sup, inf)
-    if not (h_up > 0 > h_low):
-        raise UsdFaceError(f"the {side} eye's palpebrale superius and inferius are not on opposite sides of the "
-                           "canthal line: the lids cross")
-    centre2 = origin + e1 * length / 2 + e2 * (h_up + h_low) / 2
-
-    # Columns: counter-clockwise about centre2 (seen from the front, where x is right and y up),
-    # from the exocanthion to the endocanthion and back, each canthus a column.
-    def angle(p):
-        d = np.atleast_2d(p) - centre2
-        return np.arctan2(d[:, 1], d[:, 0])
-
-    g_exo, g_endo = float(angle(exo)[0]), float(angle(endo)[0])
-    half = n_columns // 2
-    span1 = (g_endo - g_exo) % (2 * np.pi)
-    k = np.arange(half) / half
-    gamma = np.concatenate([g_exo + span1 * k, g_endo + (2 * np.pi - span1) * k])
-    polygon = np.concatenate([upper, lower[::-1][1:-1]])  # closed: endo -> exo (upper), exo -> endo (lower)
-    ang = angle(polygon)
-    rho = np.linalg.norm(polygon - centre2, axis=1)
-    rho_col = np.interp(gamma, ang, rho, period=2 * np.pi)
-    rho_col[0] = np.linalg.norm(exo - centre2)
-    rho_col[half] = np.linalg.norm(endo - centre2)
-    out2 = np.stack([np.cos(gamma), np.sin(gamma)], axis=1)
-    m2 = centre2 + out2 * rho_col[:, None]
-    v_col = (m2 - origin) @ e2  # height of the margin above the canthal line (radians)
-    v_col[[0, half]] = 0.0
+    m2, out2, v_col = _margin_columns(endo, exo, sup, inf, n_columns, side)
     is_upper = v_col > 0
-
     caster = RayCaster(face_points, face_faces)
-    # The face is looked up along rays from a point behind the globe (PROJECTION_BACK_MM on the optical
-    # axis) through the lid shell: seen from there the skin around the eye is a height field, while rays
-    # from the globe's centre graze the skin beside the nose and jump to far surfaces.
-    eye_o = np.array([0.0, 0.0, -PROJECTION_BACK_MM])
-
-    def face_hits(shell_local):
-        """Face points (..., 3) eye-local along rays from ``eye_o`` through eye-local shell points; NaN if missed."""
-        d = (shell_local - eye_o).reshape(-1, 3) @ R.T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        t, tri, _ = caster.intersect(np.broadcast_to(R @ eye_o + c, d.shape), d)
-        hit = eye_o + (d @ R) * np.where(np.isfinite(t), t, np.nan)[:, None]
-        return hit.reshape(shell_local.shape), tri.reshape(shell_local.shape[:-1])
-
-    def shell_points(dirs, sigma):
-        """Points the face is looked up through: on the lid shell, rising off it away from the margin (so
-        that, seen from ``eye_o``, they keep moving outward past the globe's silhouette)."""
-        r = eyeball_radius(dirs.reshape(-1, 3), globe, rc, oc).reshape(dirs.shape[:-1])
-        rise = np.maximum(sigma * globe - LOOKUP_RISE_FROM_MM, 0.0)
-        return dirs * (r + gap_mm + LID_THICKNESS_MM + rise)[..., None], r
-
+    lookup = _FaceLookup(caster, R, c, (globe, rc, oc), gap_mm)
     inner, outer = orbit_ellipsoids(pose, local_f)
-    # Dense samples along each column's outward ray: where the face leaves the inner and outer ellipsoids.
-    step = 0.25 / globe
-    psi_m = np.linalg.norm(m2, axis=1)
-    sigma_max = max(float(np.radians(115.0) - psi_m.min()), 50 * step)
-    sig = np.arange(0.0, sigma_max, step)
-    q = m2[:, None, :] + sig[None, :, None] * out2[:, None, :]
-    hit, _ = face_hits(shell_points(from_azimuthal(q), np.broadcast_to(sig, q.shape[:-1]))[0])
-    hit_head = hit.reshape(-1, 3) @ R.T + c
-    missed = np.isnan(hit_head[:, 0]).reshape(hit.shape[:-1])
-    in_inner = (inner.level(np.nan_to_num(hit_head, nan=1e9)) < 1.0).reshape(missed.shape) & ~missed
-    in_outer = (outer.level(np.nan_to_num(hit_head, nan=1e9)) < 1.0).reshape(missed.shape) & ~missed
-    # the inner crossing is the first; the outer crossing is the last (the face may come back inside)
-    first_out = np.where((~in_inner).any(axis=1), np.argmin(in_inner, axis=1), len(sig) - 1)
-    sig_in = sig[first_out]
-    sig_out = sig[np.minimum(_last_inside(in_outer), len(sig) - 1)]
-    if (sig_out >= sig[-1]).any() or (first_out == 0).any():
-        raise UsdFaceError(f"the face around the {side} eye does not run from inside the cut's inner ellipsoid to "
-                           f"outside its outer one within {np.degrees(sigma_max):.0f} degrees of the lid margin: "
-                           "the eye does not fit the face")
-    mm = 1.0 / globe  # one millimetre along the globe, in radians
-    round_end = MARGIN_ROUND_MM * mm
-    sig_end = sig_out + BEYOND_OUTER_MM * mm
-    # the last ring kept by the inner cut sits just inside where the face leaves the inner ellipsoid
-    # (where that is soon after the margin, at the medial canthus, the ramp is compressed)
-    sig_cut = np.maximum(sig_in - step, round_end + 2 * step)
-    sig_w1 = np.maximum(sig_cut - INSIDE_INNER_MM * mm, round_end + step)
-    tarsus = np.where(is_upper, TARSUS_UPPER_MM, TARSUS_LOWER_MM) * mm
-    sig_w0 = np.clip(np.minimum(tarsus, sig_w1 - RAMP_MM * mm), round_end, None)
-
-    # Rings: the margin's rounding (a quarter ellipse in (run along the globe, height)), then the lid
-    # shell evenly out to the cut ring (two thirds of the rest), then the band evenly to the grid's end.
-    n_round = 5
-    n_in = (2 * (n_rings - n_round)) // 3
-    phi = np.linspace(0.0, np.pi / 2, n_round)
-    run = np.broadcast_to(MARGIN_ROUND_MM * (1.0 - np.cos(phi)) * mm, (n_columns, n_round))
-    height = np.broadcast_to(LID_THICKNESS_MM * np.sin(phi), (n_columns, n_round))
-    f_in = np.linspace(0.0, 1.0, n_in + 1)[1:]
-    f_out = np.linspace(0.0, 1.0, n_rings - n_round - n_in + 1)[1:]
-    shell = np.concatenate([round_end + np.outer(sig_cut - round_end, f_in),
-                            sig_cut[:, None] + np.outer(sig_end - sig_cut, f_out)], axis=1)
-    sigma = np.concatenate([run, shell], axis=1)  # (n_columns, n_rings)
-    h = np.concatenate([height, np.full(shell.shape, LID_THICKNESS_MM)], axis=1)
+    bounds = _ring_bounds(lookup, inner, outer, m2, out2, is_upper, side)
+    sigma, h = _rings(bounds, n_columns, n_rings, globe)
     dirs = from_azimuthal(m2[:, None, :] + sigma[..., None] * out2[:, None, :])
-    shell_full, r_eye = shell_points(dirs, sigma)
-    hit, tri = face_hits(shell_full)
-    blend = _smoothstep(sig_w0[:, None], sig_w1[:, None], sigma)
+    shell_full, r_eye = lookup.shell(dirs, sigma)
+    hit, tri = lookup.hits(shell_full)
+    blend = _smoothstep(bounds["w0"][:, None], bounds["w1"][:, None], sigma)
     model = dirs * (r_eye + gap_mm + h)[..., None]
     ok = ~np.isnan(hit[..., 0])
     local = np.where(ok[..., None], (1 - blend[..., None]) * model + blend[..., None] * np.nan_to_num(hit), model)
@@ -426,33 +480,14 @@ def orbit_surface(pose, model, face_points, face_faces, features, side, n_column
     # Weights. Lid rotation at the margin: height above the canthal line over the apex's height.
     mu_up = np.clip(v_col / v_col.max(), 0.0, 1.0)
     mu_low = np.clip(v_col / v_col.min(), 0.0, 1.0)
-    fall = 1.0 - blend
-    warp_weight = blend.ravel()
-    lid_upper = (mu_up[:, None] * fall).ravel()
-    lid_lower = (mu_low[:, None] * fall).ravel()
-    taper = _smoothstep(0.0, sig_w1[:, None], sigma).ravel()
-
-    # Triangles of the grid's quads; oriented so that normals point away from the globe's centre.
-    jj, ii = np.meshgrid(np.arange(n_columns), np.arange(n_rings - 1), indexing="ij")
-    a = jj * n_rings + ii
-    b = ((jj + 1) % n_columns) * n_rings + ii
-    faces = np.concatenate([np.stack([a, b + 1, b], -1).reshape(-1, 3),
-                            np.stack([a, a + 1, b + 1], -1).reshape(-1, 3)])
-    fn = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
-    if np.sum(fn * (points[faces].mean(axis=1) - c)) < 0:
-        faces = faces[:, ::-1]
-    cols = np.arange(n_columns)
-    up_cols = np.concatenate([[0], cols[is_upper], [half]])
-    low_cols = np.concatenate([[0], cols[~is_upper & (cols != 0) & (cols != half)], [half]])
-    if up_cols[1] > half:  # the upper arc runs from the end of the cycle: order it exo -> endo
-        up_cols = np.concatenate([[0], cols[is_upper][::-1], [half]])
-    else:
-        low_cols = np.concatenate([[0], cols[~is_upper & (cols != 0) & (cols != half)][::-1], [half]])
-    landmarks = {"exocanthion": 0, "endocanthion": half * n_rings,
+    fall = 1.0 - blend  # the lids turn the lid shell, not the face it blends into
+    faces, up_cols, low_cols = _grid(points, n_columns, n_rings, c, is_upper)
+    landmarks = {"exocanthion": 0, "endocanthion": n_columns // 2 * n_rings,
                  "palpebrale_superius": int(np.argmax(v_col)) * n_rings,
                  "palpebrale_inferius": int(np.argmin(v_col)) * n_rings}
-    orbit = Orbit(points=points, faces=faces.astype(np.int64), warp_weight=warp_weight, lid_upper=lid_upper,
-                  lid_lower=lid_lower, taper=taper, margin_upper=up_cols * n_rings,
+    orbit = Orbit(points=points, faces=faces.astype(np.int64), warp_weight=blend.ravel(),
+                  lid_upper=(mu_up[:, None] * fall).ravel(), lid_lower=(mu_low[:, None] * fall).ravel(),
+                  taper=_smoothstep(0.0, bounds["w1"][:, None], sigma).ravel(), margin_upper=up_cols * n_rings,
                   margin_lower=low_cols * n_rings, grid_shape=(n_columns, n_rings), landmarks=landmarks,
                   face_tri=tri.ravel().astype(np.int64), face_bary=np.zeros((len(points), 3)), inner=inner,
                   outer=outer, center=c, rotation=R, side=side, eye_radius=r_eye.ravel() + gap_mm)
