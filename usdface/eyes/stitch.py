@@ -262,10 +262,7 @@ def stitch(face, orbits, ellipsoids=None):
     keep_face = manifold_region(ff, keep_face, V)
     for s in sides:
         keep_face = _monotone_hole(ff, keep_face, fp, orbits[s], ell[s][1])
-    keep_orbit = {}
-    for s in sides:
-        o = orbits[s]
-        keep_orbit[s] = _orbit_cut(o, ell[s][0])
+    keep_orbit = {s: _orbit_cut(orbits[s], ell[s][0]) for s in sides}
 
     # 2. new vertex numbering: kept face vertices (in order), then each orbit's kept vertices
     used = np.zeros(V, bool)
@@ -289,39 +286,31 @@ def stitch(face, orbits, ellipsoids=None):
 
     # 3. the zips
     face_loops = boundary_loops(face_new[ff[keep_face]], n_new)
-    openings = {}
-    zip_faces = {}
+    openings, zip_faces = {}, {}
     for s in sides:
-        o = orbits[s]
-        hole = _eye_hole(face_loops, points, o)
-        o_loops = boundary_loops(orbit_new[s][o.faces[keep_orbit[s]]], n_new)
-        margin_new = orbit_new[s][o.margin]
-        is_margin = [np.isin(lp, margin_new).any() for lp in o_loops]
-        if len(o_loops) != 2 or sum(is_margin) != 1:
-            raise UsdFaceError(f"the cut of the {s} orbit does not leave a ring (boundary loops: {len(o_loops)})")
-        openings[s] = o_loops[int(np.argmax(is_margin))]
-        rim = o_loops[int(np.argmin(is_margin))]
-        outer_seq = hole[::-1]  # the face's hole runs clockwise seen from the front: reverse it
-        ang_o = _loop_angle(points[outer_seq], ell[s][1])
-        ang_i = _loop_angle(points[rim], ell[s][1])
-        # start both loops where they face each other: the hole's vertex nearest angle 0, the rim's nearest it
-        s0 = int(np.argmin(np.abs(np.angle(np.exp(1j * ang_o)))))
-        outer_seq, ang_o = np.roll(outer_seq, -s0), np.roll(ang_o, -s0)
-        s1 = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang_i - ang_o[0]))))))
-        rim, ang_i = np.roll(rim, -s1), np.roll(ang_i, -s1)
-        p_o, turn_o = _monotone_parameter(ang_o)
-        p_i, turn_i = _monotone_parameter(ang_i)
-        if turn_o < 0 or turn_i < 0:
-            raise UsdFaceError(f"the face and the {s} orbit are not oriented alike (outward): cannot stitch them")
-        p_i = p_i + np.angle(np.exp(1j * (ang_i[0] - ang_o[0])))
-        zf = zip_loops(outer_seq, rim, p_o, p_i)
-        zip_faces[s] = zf
-        faces_out.append(zf)
+        openings[s], zip_faces[s] = _zip(s, orbits[s], face_loops, points, faces_out[1 + sides.index(s)],
+                                         orbit_new[s], n_new, ell[s][1])
+        faces_out.append(zip_faces[s])
     faces_new = np.concatenate(faces_out)
 
     # 4. per-vertex data: face vertices keep theirs; orbit vertices take the face's at their correspondence
+    data = _vertex_data(face, orbits, sides, used, orbit_used, fp, ff)
+    uv_out, uvi_out = _stitched_uvs(face, orbits, orbit_used, used, face_new, keep_face, faces_out, n_new, fp, ff)
+    features, moved = _stitched_features(face, orbits, sides, face_new, orbit_new, points, fp)
+    lips = np.asarray(face.lip_pairs, np.int64).reshape(-1, 2)
+    lips_new = face_new[lips]
+    ok = (lips_new >= 0).all(axis=1)
+    return {"points": points, "faces": faces_new, "uv": uv_out, "uv_indices": uvi_out, **data,
+            "features": features, "features_moved": moved, "lip_pairs": lips_new[ok],
+            "dropped_lip_pairs": int((~ok).sum()), "openings": openings, "zip_faces": zip_faces}
+
+
+def _vertex_data(face, orbits, sides, used, orbit_used, fp, ff) -> dict:
+    """Per stitched vertex: where it came from (``from_face``, ``from_orbit``, ``part``), the face's primvars
+    (an orbit vertex takes the face's at its correspondence, zeroed near the eye for :data:`ZERO_NEAR_EYE`)
+    and the orbits' lid weights and taper (0, 0 and 1 on the face)."""
     from_face = np.concatenate([np.flatnonzero(used)] + [np.full(orbit_used[s].sum(), -1, np.int64) for s in sides])
-    from_orbit = np.concatenate([np.full(offset - sum(int(orbit_used[s].sum()) for s in sides), -1, np.int64)]
+    from_orbit = np.concatenate([np.full(int(used.sum()), -1, np.int64)]
                                 + [np.flatnonzero(orbit_used[s]) for s in sides])
     part = np.concatenate([np.zeros(used.sum(), np.int8)]
                           + [np.full(orbit_used[s].sum(), 1 + ("left", "right").index(s), np.int8) for s in sides])
@@ -343,31 +332,68 @@ def stitch(face, orbits, ellipsoids=None):
     lid_upper = np.concatenate([np.zeros(used.sum())] + [orbits[s].lid_upper[orbit_used[s]] for s in sides])
     lid_lower = np.concatenate([np.zeros(used.sum())] + [orbits[s].lid_lower[orbit_used[s]] for s in sides])
     taper = np.concatenate([np.ones(used.sum())] + [orbits[s].taper[orbit_used[s]] for s in sides])
+    return {"primvars": primvars, "from_face": from_face, "from_orbit": from_orbit, "part": part,
+            "lid_upper": lid_upper, "lid_lower": lid_lower, "taper": taper}
 
+
+def _zip(s, o, face_loops, points, orbit_faces, orbit_new, n_new, outer):
+    """One eye's seam: the face's hole (the face loop around the orbit) zipped to the cut orbit's outer rim,
+    both loops started where they face each other and parametrised monotonically by their angle about the outer
+    ellipsoid. Returns (the palpebral opening's loop, the zip's triangles)."""
+    hole = _eye_hole(face_loops, points, o)
+    o_loops = boundary_loops(orbit_faces, n_new)
+    margin_new = orbit_new[o.margin]
+    is_margin = [np.isin(lp, margin_new).any() for lp in o_loops]
+    if len(o_loops) != 2 or sum(is_margin) != 1:
+        raise UsdFaceError(f"the cut of the {s} orbit does not leave a ring (boundary loops: {len(o_loops)})")
+    opening = o_loops[int(np.argmax(is_margin))]
+    rim = o_loops[int(np.argmin(is_margin))]
+    outer_seq = hole[::-1]  # the face's hole runs clockwise seen from the front: reverse it
+    ang_o = _loop_angle(points[outer_seq], outer)
+    ang_i = _loop_angle(points[rim], outer)
+    # start both loops where they face each other: the hole's vertex nearest angle 0, the rim's nearest it
+    s0 = int(np.argmin(np.abs(np.angle(np.exp(1j * ang_o)))))
+    outer_seq, ang_o = np.roll(outer_seq, -s0), np.roll(ang_o, -s0)
+    s1 = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang_i - ang_o[0]))))))
+    rim, ang_i = np.roll(rim, -s1), np.roll(ang_i, -s1)
+    p_o, turn_o = _monotone_parameter(ang_o)
+    p_i, turn_i = _monotone_parameter(ang_i)
+    if turn_o < 0 or turn_i < 0:
+        raise UsdFaceError(f"the face and the {s} orbit are not oriented alike (outward): cannot stitch them")
+    p_i = p_i + np.angle(np.exp(1j * (ang_i[0] - ang_o[0])))
+    return opening, zip_loops(outer_seq, rim, p_o, p_i)
+
+
+def _stitched_uvs(face, orbits, orbit_used, used, face_new, keep_face, faces_out, n_new, fp, ff):
+    """The stitched mesh's UVs as the face had them: per vertex (uv, None), or face-varying (uv, uv_indices)
+    with the UV values no triangle uses any more dropped; (None, None) without UVs."""
     uv, uv_indices = face.uv, face.uv_indices
-    uv_out = uvi_out = None
-    if uv is not None:
-        uv = np.asarray(uv, np.float64)
-        if uv_indices is None:
-            uv_out = np.concatenate([uv[used]] + [orbit_uvs(orbits[s], uv, None, fp, ff)[orbit_used[s]]
-                                                  for s in sides])
-        else:
-            uv_indices = np.asarray(uv_indices, np.int64)
-            orbit_uv = [orbit_uvs(orbits[s], uv, uv_indices, fp, ff)[orbit_used[s]] for s in sides]
-            uv_out = np.concatenate([uv] + orbit_uv)
-            # each new vertex's UV index: face vertices the one of a kept corner (the cut is far from UV seams)
-            vert_uv = np.full(n_new, -1, np.int64)
-            vert_uv[face_new[ff[keep_face]].ravel()] = uv_indices[keep_face].ravel()
-            vert_uv[used.sum():] = len(uv) + np.arange(n_new - used.sum())
-            uvi_face = uv_indices[keep_face]
-            rest = np.concatenate(faces_out[1:]) if len(faces_out) > 1 else np.zeros((0, 3), np.int64)
-            uvi_out = np.concatenate([uvi_face, vert_uv[rest]])
-            # drop UV values no triangle uses any more
-            live = np.zeros(len(uv_out), bool)
-            live[uvi_out.ravel()] = True
-            remap = np.cumsum(live) - 1
-            uv_out, uvi_out = uv_out[live], remap[uvi_out]
+    if uv is None:
+        return None, None
+    uv = np.asarray(uv, np.float64)
+    if uv_indices is None:
+        return np.concatenate([uv[used]] + [orbit_uvs(orbits[s], uv, None, fp, ff)[u]
+                                            for s, u in orbit_used.items()]), None
+    uv_indices = np.asarray(uv_indices, np.int64)
+    orbit_uv = [orbit_uvs(orbits[s], uv, uv_indices, fp, ff)[u] for s, u in orbit_used.items()]
+    uv_out = np.concatenate([uv] + orbit_uv)
+    # each new vertex's UV index: face vertices the one of a kept corner (the cut is far from UV seams)
+    vert_uv = np.full(n_new, -1, np.int64)
+    vert_uv[face_new[ff[keep_face]].ravel()] = uv_indices[keep_face].ravel()
+    vert_uv[used.sum():] = len(uv) + np.arange(n_new - used.sum())
+    uvi_face = uv_indices[keep_face]
+    rest = np.concatenate(faces_out[1:]) if len(faces_out) > 1 else np.zeros((0, 3), np.int64)
+    uvi_out = np.concatenate([uvi_face, vert_uv[rest]])
+    # drop UV values no triangle uses any more
+    live = np.zeros(len(uv_out), bool)
+    live[uvi_out.ravel()] = True
+    remap = np.cumsum(live) - 1
+    return uv_out[live], remap[uvi_out]
 
+
+def _stitched_features(face, orbits, sides, face_new, orbit_new, points, fp):
+    """The face's features renumbered: an eye's palpebral features at its orbit's landmarks, the others at their
+    kept vertex, those the cut removed at the nearest stitched vertex (returned as moved)."""
     features, moved = {}, []
     for name, v in (face.features or {}).items():
         s = next((s for s in sides if name.endswith({"left": "_l", "right": "_r"}[s])
@@ -383,14 +409,7 @@ def stitch(face, orbits, ellipsoids=None):
 
         _, nearest = cKDTree(points).query(fp[[face.features[k] for k in moved]])
         features.update({k: int(i) for k, i in zip(moved, nearest)})
-    lips = np.asarray(face.lip_pairs, np.int64).reshape(-1, 2)
-    lips_new = face_new[lips]
-    ok = (lips_new >= 0).all(axis=1)
-    return {"points": points, "faces": faces_new, "uv": uv_out, "uv_indices": uvi_out, "primvars": primvars,
-            "features": features, "features_moved": moved, "lip_pairs": lips_new[ok],
-            "dropped_lip_pairs": int((~ok).sum()), "from_face": from_face, "from_orbit": from_orbit, "part": part,
-            "lid_upper": lid_upper, "lid_lower": lid_lower, "taper": taper, "openings": openings,
-            "zip_faces": zip_faces}
+    return features, moved
 
 
 def _correspondence(orbit, used, face_points, face_faces):
