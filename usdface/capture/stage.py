@@ -522,8 +522,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
     head_to_cam = H @ head_to_hat
     cam_to_world = np.linalg.inv(head_to_cam[ref])
     head_to_world = cam_to_world[None] @ head_to_cam
-
-    stage = usdstage.new_stage()
+    stage = usdstage.new_stage()  # the head layer: world = the head frame at the reference frame
     quality = {"corners": tr.n_corners[keep], "rms_px": tr.rms_px[keep], "interpolated": tr.interpolated[keep]}
     usdcap.write_head_motion(stage, np.arange(len(keep), dtype=np.float64), head_to_world[keep], quality,
                              0.0 if stills else src.fps,

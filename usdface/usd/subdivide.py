@@ -44,12 +44,78 @@ def check_level(level: int, n_faces: int, max_triangles: int = MAX_TRIANGLES, so
                        f"{max_triangles:,} (--max-triangles); the highest level within it is {highest}", source)
 
 
+def _refined_level(data, n0: int, level: int):
+    """The :class:`usdface.geometry.loop.Level` of ``level`` refinements of the read Loop mesh ``data``; level 0
+    is the control mesh itself (its topology checked as a refinement checks it)."""
+    import scipy.sparse as sp
+
+    from usdface.geometry import loop
+    from usdface.geometry.topology import build_topology
+
+    if level > 0:
+        return loop.subdivision_levels(data.faces, n0, data.sharp_edges, level, uv=data.uv,
+                                       uv_indices=data.uv_indices)[-1]
+    build_topology(data.faces, n0)  # the same checks a refinement makes
+    return loop.Level(faces=np.asarray(data.faces, np.int64), n_vertices=n0,
+                      sharp_edges=np.asarray(data.sharp_edges, np.int64).reshape(-1, 2),
+                      matrix=sp.identity(n0, format="csr"), uv=data.uv,
+                      uv_indices=(None if data.uv is None else
+                                  np.asarray(data.faces if data.uv_indices is None else data.uv_indices, np.int64)))
+
+
+def _set_st(st, fine) -> None:
+    """The refined face-varying UVs on the ``st`` primvar, authored as texCoord2f[] with int indices."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    st.SetInterpolation(UsdGeom.Tokens.faceVarying)
+    if st.GetTypeName().type != Sdf.ValueTypeNames.TexCoord2fArray.type:  # e.g. double2[]: author ours
+        st.GetAttr().SetTypeName(Sdf.ValueTypeNames.TexCoord2fArray)
+    st.Set(Vt.Vec2fArray.FromNumpy(fine.uv.astype(np.float32)))
+    if st.GetIndicesAttr() and st.GetIndicesAttr().GetTypeName() != Sdf.ValueTypeNames.IntArray:
+        st.GetIndicesAttr().SetTypeName(Sdf.ValueTypeNames.IntArray)
+    st.SetIndices(Vt.IntArray.FromNumpy(fine.uv_indices.astype(np.int32).ravel()))
+
+
+def _refine_primvars(primvars, fine, n0: int, limit_op, source) -> None:
+    """Other per-vertex primvars follow the surface: refined by the same operator (the limit's too for vertex
+    ones with ``limit_op``); one that is not per-vertex numbers of the ``n0`` points is dropped with a warning."""
+    from pxr import Usd, UsdGeom
+
+    limit = limit_op is not None
+    for pv in primvars.GetPrimvars():
+        if pv.GetPrimvarName() == "st" or pv.GetInterpolation() not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            continue
+        pv_times = [Usd.TimeCode(t) for t in pv.GetAttr().GetTimeSamples()]
+        if pv.GetAttr().Get(Usd.TimeCode.Default()) is not None:
+            pv_times.append(Usd.TimeCode.Default())
+        refined_pv = {}
+        for t in pv_times:
+            value = pv.ComputeFlattened(t)
+            arr = None if value is None else np.asarray(value)
+            if arr is None or len(arr) != n0 or arr.dtype.kind not in "fiu" or not hasattr(type(value), "FromNumpy"):
+                break
+            out = fine.matrix @ arr.reshape(n0, -1).astype(np.float64)
+            if limit and pv.GetInterpolation() == UsdGeom.Tokens.vertex:
+                out = limit_op @ out
+            refined_pv[t] = type(value).FromNumpy(out.reshape((-1,) + arr.shape[1:]).astype(arr.dtype))
+        else:
+            for t, value in refined_pv.items():
+                pv.GetAttr().Set(value, t)
+            if pv.IsIndexed():
+                pv.BlockIndices()
+            continue
+        # Not per-vertex numbers for this mesh: it cannot follow the refined surface.
+        pv.GetAttr().Clear()
+        warnings.warn(f"{os.fspath(source) + ': ' if source else ''}{pv.GetAttr().GetPath()}: not a per-vertex "
+                      f"numeric primvar of the {n0} points; dropped from the refined mesh")
+
+
 def refine_mesh_prim(mesh, level: int, limit: bool, source=None) -> dict:
     """Replace one Loop mesh prim's topology and points by its level-``level`` refinement, in place.
 
     Returns a summary dict (prim path, vertex and face counts before and after, time samples).
     """
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, Usd, UsdGeom, Vt
 
     from usdface.geometry import loop
     from usdface.usd import mesh as usdmesh
@@ -64,21 +130,7 @@ def refine_mesh_prim(mesh, level: int, limit: bool, source=None) -> dict:
     if mesh.GetPrim().GetAttribute("holeIndices").HasAuthoredValue():
         raise UsdFaceError(f"mesh {mesh.GetPath()} has holeIndices, which usdface's Loop operators do not support",
                            source)
-    if level == 0:  # the control mesh itself (its limit positions and normals with ``limit``)
-        import scipy.sparse as sp
-
-        from usdface.geometry.topology import build_topology
-
-        build_topology(data.faces, n0)  # the same checks a refinement makes
-        fine = loop.Level(faces=np.asarray(data.faces, np.int64), n_vertices=n0,
-                          sharp_edges=np.asarray(data.sharp_edges, np.int64).reshape(-1, 2),
-                          matrix=sp.identity(n0, format="csr"), uv=data.uv,
-                          uv_indices=(None if data.uv is None else
-                                      np.asarray(data.faces if data.uv_indices is None else data.uv_indices,
-                                                 np.int64)))
-    else:
-        fine = loop.subdivision_levels(data.faces, n0, data.sharp_edges, level, uv=data.uv,
-                                       uv_indices=data.uv_indices)[-1]
+    fine = _refined_level(data, n0, level)
     limit_op = loop.limit_matrix(fine.faces, fine.n_vertices, fine.sharp_edges) if limit else None
 
     points_attr = mesh.GetPointsAttr()
@@ -109,41 +161,8 @@ def refine_mesh_prim(mesh, level: int, limit: bool, source=None) -> dict:
             attr.Clear()
     primvars = UsdGeom.PrimvarsAPI(mesh)
     if data.uv is not None:
-        st = primvars.GetPrimvar("st")
-        st.SetInterpolation(UsdGeom.Tokens.faceVarying)
-        if st.GetTypeName().type != Sdf.ValueTypeNames.TexCoord2fArray.type:  # e.g. double2[]: author ours
-            st.GetAttr().SetTypeName(Sdf.ValueTypeNames.TexCoord2fArray)
-        st.Set(Vt.Vec2fArray.FromNumpy(fine.uv.astype(np.float32)))
-        if st.GetIndicesAttr() and st.GetIndicesAttr().GetTypeName() != Sdf.ValueTypeNames.IntArray:
-            st.GetIndicesAttr().SetTypeName(Sdf.ValueTypeNames.IntArray)
-        st.SetIndices(Vt.IntArray.FromNumpy(fine.uv_indices.astype(np.int32).ravel()))
-    # Other per-vertex primvars follow the surface: refined by the same operator.
-    for pv in primvars.GetPrimvars():
-        if pv.GetPrimvarName() == "st" or pv.GetInterpolation() not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            continue
-        pv_times = [Usd.TimeCode(t) for t in pv.GetAttr().GetTimeSamples()]
-        if pv.GetAttr().Get(Usd.TimeCode.Default()) is not None:
-            pv_times.append(Usd.TimeCode.Default())
-        refined_pv = {}
-        for t in pv_times:
-            value = pv.ComputeFlattened(t)
-            arr = None if value is None else np.asarray(value)
-            if arr is None or len(arr) != n0 or arr.dtype.kind not in "fiu" or not hasattr(type(value), "FromNumpy"):
-                break
-            out = fine.matrix @ arr.reshape(n0, -1).astype(np.float64)
-            if limit and pv.GetInterpolation() == UsdGeom.Tokens.vertex:
-                out = limit_op @ out
-            refined_pv[t] = type(value).FromNumpy(out.reshape((-1,) + arr.shape[1:]).astype(arr.dtype))
-        else:
-            for t, value in refined_pv.items():
-                pv.GetAttr().Set(value, t)
-            if pv.IsIndexed():
-                pv.BlockIndices()
-            continue
-        # Not per-vertex numbers for this mesh: it cannot follow the refined surface.
-        pv.GetAttr().Clear()
-        warnings.warn(f"{os.fspath(source) + ': ' if source else ''}{pv.GetAttr().GetPath()}: not a per-vertex "
-                      f"numeric primvar of the {n0} points; dropped from the refined mesh")
+        _set_st(primvars.GetPrimvar("st"), fine)
+    _refine_primvars(primvars, fine, n0, limit_op, source)
     normals_attr = mesh.GetNormalsAttr()
     if normals:
         for t, n in normals.items():
