@@ -432,6 +432,7 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     -------
     PhotoMap over the M texels of ``samples``
     """
+    # over 80 lines, kept whole: the two ray passes share every per-texel array
     if not visibility:
         scene = _nothing()
     image = np.asarray(image_linear, np.float32)

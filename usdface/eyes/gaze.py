@@ -253,6 +253,7 @@ def saccade_sequence(rng, duration_s, fps, stats: SaccadeStats = SaccadeStats(),
         saccades : dict of (N,) arrays start_s, end_s, amplitude_deg (cyclopean), peak_velocity_deg_s,
             duration_s, q_ratio, skew
     """
+    # over 80 lines, kept whole: the fixation loop's state (time, gaze, target, vergence) is every step's
     duration_s = float(duration_s)
     fps = float(fps)
     if not (np.isfinite(duration_s) and duration_s > 0 and np.isfinite(fps) and fps > 0):

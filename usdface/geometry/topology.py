@@ -187,6 +187,7 @@ def build_topology(faces, n_vertices, check_fans=True):
         For non-triangle faces, indices out of range, degenerate faces,
         non-manifold edges or vertices, and inconsistent orientation.
     """
+    # over 80 lines, kept whole: one pass building the half-edge arrays, each step indexing the last's
     try:
         arr = np.asarray(faces)
     except ValueError:

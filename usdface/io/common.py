@@ -312,6 +312,7 @@ def finish_scan(points, faces, normals, view_dirs, *, path, units=None, file_uni
     view_source : str or None
         Where the view directions came from, for the notes.
     """
+    # over 80 lines, kept whole: the scan's checks in the order a user meets them
     notes = list(notes)
     points = np.asarray(points, np.float64).reshape(-1, 3)
     n = len(points)

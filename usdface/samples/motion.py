@@ -353,6 +353,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     ``truth_points`` (G, N, 3) float32 true surface in the head frame, ``map`` (the map.json
     dict), ``subject``, ``rate``.
     """
+    # over 80 lines, kept whole: the take's steps in order over the same frame arrays
     import scipy.sparse as sp
 
     from usdface.samples.subject import subject_head

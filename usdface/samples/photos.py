@@ -283,6 +283,7 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     ``exposure_scale`` and ``linear`` (the pinhole renders, (n, h, w, 3) float32), ``pinhole``
     (:class:`Camera`), ``skin``.
     """
+    # over 80 lines, kept whole: the session's steps in order, sharing the rig, the poses and the truth
     import tempfile
     import time as _time
 

@@ -94,6 +94,8 @@ def _range_grid(scene, origin, d, cameras, shape, wrap, rng, *, noise_mm, min_co
                 hole_radius_mm, hole_region, n_outliers, outlier_mm, max_range_jump_mm, truth_parts):
     """Cast one grid of rays (``shape``, rows wrapping when ``wrap``), keep the samples the cameras
     see, add holes, noise and outliers, and triangulate the grid. Returns a RangeScan without parameters."""
+    # over 80 lines, kept whole: one ray grid's steps (hits, the cameras' visibility, holes, noise, outliers,
+    # the triangulation) index the same grid arrays in turn
     t, tri = scene.first_hit(origin, d)
     hit = tri >= 0
     tri_safe = np.maximum(tri, 0)

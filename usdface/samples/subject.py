@@ -166,6 +166,7 @@ def split_long_edges(faces, n_vertices, marked):
     matrix : (V + S, V) scipy.sparse.csr_matrix
         New points ``= matrix @ points``; the old points keep their indices.
     """
+    # over 80 lines, kept whole: one refinement loop over the same edge arrays
     import scipy.sparse as sp
 
     from usdface.geometry.topology import build_topology

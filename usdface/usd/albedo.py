@@ -101,6 +101,7 @@ def write_albedo_layer(stage, textures: dict, material_path: str = SKIN_MATERIAL
     dict : role -> prim path of the texture nodes (``albedo``, ``specular``, ``preview_albedo``,
     ``preview_specular``) and ``variants`` (the variant names authored).
     """
+    # over 80 lines, kept whole: one layer's texture nodes and overs, authored in the order they connect
     from pxr import Sdf, UsdShade
 
     from usdface.shading.skin import SKIN_RHO_D

@@ -80,6 +80,7 @@ def walk(roots, *, max_layers: int = MAX_LAYERS) -> Dependencies:
         When a root or a layer it uses is not a regular, readable file (a FIFO, a device, a folder:
         named, with the layer that uses it), or cannot be parsed.
     """
+    # over 80 lines, kept whole: one breadth-first walk: its queue and its seen and arc sets are every branch's
     from pxr import Ar, UsdUtils
 
     from usdface.usd import reading

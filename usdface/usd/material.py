@@ -120,6 +120,8 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
     -------
     pxr.UsdShade.Material
     """
+    # over 80 lines, kept whole: one shader network authored node by node: split, its connections would cross
+    # functions
     from pxr import Sdf, UsdGeom, UsdShade
 
     from usdface.shading.skin import SKIN_CXY, SKIN_CZ, SKIN_N, SKIN_RHO_D

@@ -371,6 +371,7 @@ def root_layers(path: str | os.PathLike, layers: Sequence[str | os.PathLike], fp
     RootLayers : ``(root, payload, metrics)``, anonymous layers to save at ``path`` and beside it
     (``payload`` None when no layer is heavy).
     """
+    # over 80 lines, kept whole: the root's layers, their time base and the payload split decided together
     from pxr import Kind, Sdf
 
     from usdface.version import __version__

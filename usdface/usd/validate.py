@@ -249,6 +249,7 @@ def face_problems(stage) -> list[Problem]:
     mesh; for the render mesh's material (or the stage's materials) the ``usdface`` render
     context, a surface output connected to the ``LafortuneSkin`` shader.
     """
+    # over 80 lines, kept whole: a checklist over one stage's skin meshes, each check reading the same roles
     from pxr import Usd, UsdGeom, UsdShade
 
     from usdface.usd import material, schema
