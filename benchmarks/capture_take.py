@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     out = pathlib.Path(a.out)
     t0 = time.perf_counter()
     usdface.run_stage("capture-sample", {}, out / "truth.json",
-                      {"seed": a.seed, "frames": a.frames, "stills": 0, "board_photos": 16, "clicks": 3},
+                      {"seed": a.seed, "frame_count": a.frames, "stills": 0, "board_photos": 16, "clicks": 3},
                       create_folder=True, log=lambda m: None, skip_current=True)
     t_sim = time.perf_counter() - t0
     photos = sorted(str(p) for p in (out / "board").glob("view_*.jpg"))

@@ -179,7 +179,7 @@ def dask_speedup(shot_path, args, folder):
             out = pathlib.Path(folder) / f"{name.replace('=', '')}_{i}" / "f.exr"
             out.parent.mkdir(parents=True)
             t0 = time.perf_counter()
-            pipeline.run_stage("render", {"stage": shot_path}, out, {**params, **extra}, log=lambda m: None)
+            pipeline.run_stage("render", {"shot": shot_path}, out, {**params, **extra}, log=lambda m: None)
             times[name].append(time.perf_counter() - t0)
     first = pathlib.Path(folder)
     worst = 0.0
@@ -197,7 +197,7 @@ def dask_speedup(shot_path, args, folder):
             out = pathlib.Path(folder) / f"warm_{i}" / "f.exr"
             out.parent.mkdir(parents=True)
             t0 = time.perf_counter()
-            pipeline.run_stage("render", {"stage": shot_path}, out, {**params, "scheduler": cluster.scheduler_address},
+            pipeline.run_stage("render", {"shot": shot_path}, out, {**params, "scheduler": cluster.scheduler_address},
                                log=lambda m: None)
             if i:
                 warm.append(time.perf_counter() - t0)

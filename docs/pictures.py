@@ -99,14 +99,14 @@ def eye_pictures(work: pathlib.Path, out: pathlib.Path) -> None:
                for s in ("Left", "Right")}
     mid = (centres["Left"] + centres["Right"]) / 2
     front = camera_layer(shot, work / "shot_front.usda", mid + [0, -25, 700], mid + [0, -25, 0], fps)
-    usdface.run_stage("render", {"stage": front}, out / "eyes_front.png",
+    usdface.run_stage("render", {"shot": front}, out / "eyes_front.png",
                       {"spp": 256, "resolution": (640, 640), "camera": "/Shot/Close"})
     for side, c in centres.items():
         target = c + [0, 0, 12]
         view = np.array([0.25 if side == "Left" else -0.25, 0.1, 1.0])
         layer = camera_layer(shot, work / f"shot_eye_{side.lower()}.usda", target + 80 * view / np.linalg.norm(view),
                              target, fps)
-        usdface.run_stage("render", {"stage": layer}, out / f"eye_{side.lower()}.png",
+        usdface.run_stage("render", {"shot": layer}, out / f"eye_{side.lower()}.png",
                           {"spp": 512, "resolution": (480, 480), "camera": "/Shot/Close"})
     gaze = Sdf.Layer.FindOrOpen(str(work / "gaze.usdc"))
     path = Sdf.Path("/Face/Eyes/Left.usdface:lidUpper")
@@ -115,7 +115,7 @@ def eye_pictures(work: pathlib.Path, out: pathlib.Path) -> None:
     shut = float(times[np.argmin(upper)])
     frames = f"{shut - 8:g}:{shut + 12:g}:4"
     layer = work / "shot_eye_left.usda"
-    r = usdface.run_stage("render", {"stage": layer}, work / "blink" / "blink.####.png",
+    r = usdface.run_stage("render", {"shot": layer}, work / "blink" / "blink.####.png",
                           {"spp": 128, "resolution": (240, 240), "camera": "/Shot/Close", "frames": frames},
                           create_folder=True)
     import OpenImageIO as oiio
@@ -169,7 +169,7 @@ def capture_pictures(work: pathlib.Path, out: pathlib.Path, n: int = 6) -> None:
     times = ",".join(f"{k * ratio:g}" for k in picks)
     shots = []
     for k in picks:  # one render per picked frame
-        r = usdface.run_stage("render", {"stage": work / "shot.usda"}, work / "capture_frames" / f"track_{k:03d}.png",
+        r = usdface.run_stage("render", {"shot": work / "shot.usda"}, work / "capture_frames" / f"track_{k:03d}.png",
                               {"spp": 64, "resolution": (w, h), "camera": "/Capture/Camera",
                                "time": float(k * ratio)}, create_folder=True)
         shots.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
@@ -209,7 +209,7 @@ def motion_pictures(work: pathlib.Path, out: pathlib.Path, n: int = 6) -> list[f
     picks = samples[np.abs(samples[None] - np.linspace(samples[0], samples[-1], n)[:, None]).argmin(axis=1)]
     shots = []
     for t in picks:  # one render per picked time code
-        r = usdface.run_stage("render", {"stage": shot}, work / "motion_frames" / f"motion_{t:g}.png",
+        r = usdface.run_stage("render", {"shot": shot}, work / "motion_frames" / f"motion_{t:g}.png",
                               {"spp": 64, "resolution": (320, 320), "time": float(t)}, create_folder=True)
         shots.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
     image.write_png(contact_sheet(shots, columns=n), out / "motion_take.png")
@@ -288,7 +288,7 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     for truth_too in (False, True):
         for v in views:
             stage_path = with_truth(v) if truth_too else v
-            r = usdface.run_stage("render", {"stage": stage_path}, work / "albedo_views" / f"{stage_path.stem}.png",
+            r = usdface.run_stage("render", {"shot": stage_path}, work / "albedo_views" / f"{stage_path.stem}.png",
                                   small, create_folder=True)
             import OpenImageIO as oiio
 
@@ -415,10 +415,10 @@ def main(argv=None) -> int:
     (work / "pictures").mkdir(exist_ok=True)
     # the portraits show the face at rest: the head motion's reference time, where /Face is the identity
     settings = {"spp": 256, "resolution": (640, 640), "time": rest_time(work / "shot.usda")}
-    usdface.run_stage("render", {"stage": work / "shot.usda"}, work / "pictures" / "face_shot.png", settings)
+    usdface.run_stage("render", {"shot": work / "shot.usda"}, work / "pictures" / "face_shot.png", settings)
     for name, lights in VARIANTS.items():
         layer = variant_layer(work / "shot.usda", work / f"shot_{name}.usda", lights)
-        usdface.run_stage("render", {"stage": layer}, work / "pictures" / f"face_{name}.png", settings)
+        usdface.run_stage("render", {"shot": layer}, work / "pictures" / f"face_{name}.png", settings)
     eye_pictures(work, work / "pictures")
     capture_pictures(work, work / "pictures")
     if motion_uses_markers(work / "motion.usdc"):  # the lids-only motion is eye_blink.png already

@@ -76,7 +76,7 @@ def main(argv=None) -> int:
         assets = [fit_subject(out / f"subject_{seed}", seed) for seed in args.seeds]
         scene = scene_layer(out / "scene.usda", assets)
         shot = usdface.run_stage("shot", {"asset": scene}, out / "shot.usda")
-        frame = usdface.run_stage("render", {"stage": shot.path}, out / "pair.exr",
+        frame = usdface.run_stage("render", {"shot": shot.path}, out / "pair.exr",
                                   {"spp": args.spp, "resolution": tuple(args.resolution)})
     except UsdFaceError as exc:
         print(f"two_subjects: error: {exc}", file=sys.stderr)

@@ -143,7 +143,7 @@ def demo_products(out: pathlib.Path) -> dict[str, pathlib.Path]:
 #: The sample recipe at small settings, so that a whole build takes one and a half to three minutes on 2
 #: cores (the reference of tests/test_build.py, tests/test_build_resume.py and tests/test_wheel.py).
 SMALL_SETS = ["render.spp=2", "render.resolution=[48, 48]", "preview.size=[48, 48]", "fit.level=2",
-              "gaze.frames=0:30", "capture.frames=8", "capture.board_photos=8", "mocap.frames=30",
+              "gaze.frames=0:30", "capture.frame_count=8", "capture.board_photos=8", "mocap.frame_count=30",
               "mocap.truth_stride=30", "photos.photos=3", "photos.width=960", "photos.height=720",
               "photos.texture_size=64", "photos.board_photos=8", "photos.bracket=3", "albedo.size=64"]
 

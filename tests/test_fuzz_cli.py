@@ -50,21 +50,21 @@ CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)}
          "render": {"spp": (1, 2), "resolution": (1, 8), "max_depth": (1, 2)},
          "preview": {"size": (1, 8)}, "eyes": {"texture_size": (64, 64)}, "motion": {"max_frames": (1, 30)},
          "hat": {"dpi": (72, 100)}, "board": {"dpi": (25, 60)},
-         "capture-sample": {"seed": (0, 0), "frames": (1, 2), "width": (64, 128), "height": (64, 128),
+         "capture-sample": {"seed": (0, 0), "frame_count": (1, 2), "width": (64, 128), "height": (64, 128),
                             "stills": (0, 1), "stills_width": (64, 128), "stills_height": (64, 128),
                             "board_photos": (0, 1), "clicks": (1, 1)},
-         "motion-sample": {"seed": (0, 0), "frames": (1, 5), "markers": (12, 20), "truth_stride": (1, 5)},
+         "motion-sample": {"seed": (0, 0), "frame_count": (1, 5), "markers": (12, 20), "truth_stride": (1, 5)},
          "albedo-sample": {"seed": (0, 0), "photos": (1, 1), "width": (64, 96), "height": (64, 96),
                            "texture_size": (16, 32), "spp": (1, 1), "bracket": (0, 1), "board_photos": (0, 0),
                            "clicks": (1, 1)},
-         "albedo": {"size": (16, 32), "samples": (1, 2), "light_rays": (4, 4)}}
+         "albedo": {"size": (16, 32), "texel_samples": (1, 2), "light_rays": (4, 4)}}
 #: Options always given (first, so that a drawn value of the same option overrides them).
 BASE_OPTIONS = {"fit": ["--iterations", "1", "--level", "1", "--project-level", "1"],
                 "render": ["--spp", "1", "--resolution", "8", "8"],
                 "preview": ["--size", "8", "8"], "eyes": ["--texture-size", "64"], "gaze": ["--frames", "0:20"],
-                "capture-sample": ["--frames", "2", "--width", "96", "--height", "64", "--stills", "0",
+                "capture-sample": ["--frame-count", "2", "--width", "96", "--height", "64", "--stills", "0",
                                    "--board-photos", "1"],
-                "motion-sample": ["--frames", "3", "--markers", "20"],
+                "motion-sample": ["--frame-count", "3", "--markers", "20"],
                 "albedo-sample": ["--photos", "1", "--width", "64", "--height", "64", "--texture-size", "16",
                                   "--spp", "1", "--bracket", "0", "--board-photos", "0"],
                 "albedo": ["--size", "16"]}

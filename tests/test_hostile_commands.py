@@ -495,8 +495,8 @@ def test_a_face_in_the_wrong_units_is_refused(tmp_path, capsys, command, spoil):
     (["albedo", "p.jpg", "--face", "e.usdc", "--pose", "h.usda", "--camera", "c.json", "--lights", "l.json",
       "-o", "{t}/a.usda", "--light-rays", "6"],
      "--light-rays 6 is not a multiple of 4 (the 2 x 2 texel interleave shares them in quarters; use 4 or 8)"),
-    (["capture-sample", "-o", "{t}/s/session.json", "--frames", "2", "--clicks", "3"],
-     "--clicks 3 is more than the video's --frames 2"),
+    (["capture-sample", "-o", "{t}/s/session.json", "--frame-count", "2", "--clicks", "3"],
+     "--clicks 3 is more than the video's --frame-count 2"),
     (["albedo-sample", "{base}", "-o", "{t}/s/truth.json", "--photos", "1", "--clicks", "2"],
      "--clicks 2 is more than --photos 1"),
 ])
@@ -627,7 +627,7 @@ def test_eyes_outside_the_face_are_refused(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, blocked", [
     (["albedo-sample", "{base}", "-o", "{t}/o/truth.json", "--photos", "1"], "lights.json"),
-    (["capture-sample", "-o", "{t}/o/truth.json", "--frames", "1"], "hat.json"),
+    (["capture-sample", "-o", "{t}/o/truth.json", "--frame-count", "1"], "hat.json"),
 ])
 def test_a_companion_that_cannot_be_written_leaves_no_folder(tmp_path, capsys, argv, blocked):
     """A companion whose name is taken by a folder fails the run before any work, and the folders made for
@@ -640,7 +640,7 @@ def test_a_companion_that_cannot_be_written_leaves_no_folder(tmp_path, capsys, a
 
 @pytest.mark.parametrize("argv, name", [
     (["albedo-sample", "{base}", "-o", "{t}/o/clicks.json", "--photos", "1"], "clicks"),
-    (["capture-sample", "-o", "{t}/o/hat.json", "--frames", "1"], "hat"),
+    (["capture-sample", "-o", "{t}/o/hat.json", "--frame-count", "1"], "hat"),
 ])
 def test_an_output_named_as_its_own_companion_is_refused(tmp_path, capsys, argv, name):
     """``-o`` naming the file a companion of the same run is written to (``albedo-sample -o clicks.json``

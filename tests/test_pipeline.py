@@ -753,3 +753,25 @@ def test_a_renamed_parameter_keeps_its_old_name_for_a_release():
     assert args.old_c == "0.1" and args.param_merge_offset is None
     helptext = parser._subparsers._group_actions[0].choices["albedo"].format_help()
     assert "--merge-offset" in helptext and "--c " not in helptext and "--c\n" not in helptext
+
+
+def test_a_renamed_input_keeps_its_old_role_for_a_release(tmp_path):
+    """render's input is the shot and preview's the asset (both were `stage`): the old role still names them in
+    run_stage and a recipe's inputs, with a FutureWarning; both names at once is an error."""
+    from usdface.errors import UsdFaceDeprecation
+    from usdface.pipeline.registry import get_stage
+    from usdface.pipeline.runner import resolve_inputs
+
+    render = get_stage("render")
+    shot = tmp_path / "shot.usda"
+    shot.write_text("#usda 1.0\n")
+    assert resolve_inputs(render, {"shot": shot})["shot"] == shot
+    with pytest.warns(UsdFaceDeprecation, match="input 'stage' is now 'shot'"):
+        assert resolve_inputs(render, {"stage": shot})["shot"] == shot
+    with pytest.raises(UsdFaceError, match="input 'shot' given twice"):
+        with pytest.warns(UsdFaceDeprecation):
+            resolve_inputs(render, {"shot": shot, "stage": shot})
+    recipe = _including(tmp_path, '[stages.preview]\ninputs = { stage = "@fit" }\n')
+    with pytest.warns(UsdFaceDeprecation, match="input 'stage' is now 'asset'"):
+        steps = {s.id: s for s in pipeline.load_recipe(recipe).steps}
+    assert steps["preview"].inputs == {"asset": "@fit"}

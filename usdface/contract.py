@@ -83,6 +83,9 @@ class Input:
     distinct : bool
         With ``many``: no two of the files may hold the same bytes (the same photograph twice would count
         as two views).
+    renamed_from : tuple of str
+        The input's old role names, still accepted (a recipe's ``inputs``, ``--set``, ``run_stage``) for one
+        release with a :class:`usdface.errors.UsdFaceDeprecation` warning.
     """
 
     help: str
@@ -92,6 +95,24 @@ class Input:
     default: str | None = None
     positional: bool = False
     distinct: bool = False
+    renamed_from: tuple[str, ...] = ()
+
+
+def current_role(inputs: Mapping, role: str, where: str = "") -> str:
+    """``role``, or the input of ``inputs`` (role -> :class:`Input`) an old name of it now names, with a
+    deprecation warning."""
+    if role in inputs:
+        return role
+    for new, spec in inputs.items():
+        if role in spec.renamed_from:
+            import warnings
+
+            from usdface.errors import UsdFaceDeprecation
+
+            warnings.warn(f"{where}input {role!r} is now {new!r} (the old name works until the next release)",
+                          UsdFaceDeprecation, stacklevel=3)
+            return new
+    return role
 
 
 @dataclass

@@ -182,5 +182,5 @@ def test_the_parameters_interleave_is_the_reverse_maps():
     from usdface.albedo.stage import LIGHT_RAY_STRIDE, AlbedoParams
 
     assert LIGHT_RAY_STRIDE == reverse.STRIDE
-    assert [AlbedoParams(samples=s, light_rays=r).shadow_points() for s, r in [(4, 4), (9, 4), (1, 8), (16, 12)]] \
+    assert [AlbedoParams(texel_samples=s, light_rays=r).shadow_points() for s, r in [(4, 4), (9, 4), (1, 8), (16, 12)]] \
         == [4, 12, 8, 16]

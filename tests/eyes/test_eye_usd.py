@@ -144,7 +144,7 @@ def test_render_shows_iris_and_pupil_through_the_cornea(tmp_path, family):
 
     path, m = _eye_stage(tmp_path, family)
     size = 96
-    files = run_stage("render", {"stage": path}, tmp_path / "eye.exr", spp=32, resolution=(size, size)).products
+    files = run_stage("render", {"shot": path}, tmp_path / "eye.exr", spp=32, resolution=(size, size)).products
     assert files["png"].is_file()
     img, meta = image.read_exr(files["main"])
     img = img[..., :3].astype(np.float64)

@@ -32,7 +32,7 @@ def take(tmp_path_factory):
     run_fit(paths["scan"], paths["landmarks"], d / "geometry.usda")
     eyes = run_stage("eyes", {"geometry": d / "geometry.usda"}, d / "eyes.usda", seed=3)
     (d / "take").mkdir()
-    run_stage("motion-sample", {}, d / "take" / "markers.c3d", seed=0, frames=FRAMES, markers=MARKERS, rate=RATE)
+    run_stage("motion-sample", {}, d / "take" / "markers.c3d", seed=0, frame_count=FRAMES, markers=MARKERS, rate=RATE)
     return {"dir": d, "face": eyes.path, "c3d": d / "take" / "markers.c3d", "map": d / "take" / "map.json",
             "truth": np.load(d / "take" / "truth.npz")}
 

@@ -69,7 +69,7 @@ def shot(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("dask")
     out = shotmod.make_shot(_animated_head(tmp / "head.usda"), tmp / "shot.usda")
-    run_stage("render", {"stage": out}, tmp / "serial.exr", frames=FRAMES, spp=SPP, resolution=RES)
+    run_stage("render", {"shot": out}, tmp / "serial.exr", frames=FRAMES, spp=SPP, resolution=RES)
     return out, _frames(tmp, "serial")
 
 
@@ -87,7 +87,7 @@ def test_local_cluster_equals_serial(shot, tmp_path):
     logs = []
     from usdface import pipeline
 
-    pipeline.run_stage("render", {"stage": out}, tmp_path / "d.exr", dict(frames=FRAMES, spp=SPP, resolution=RES,
+    pipeline.run_stage("render", {"shot": out}, tmp_path / "d.exr", dict(frames=FRAMES, spp=SPP, resolution=RES,
                                                                           workers=2), log=logs.append)
     _assert_same(_frames(tmp_path, "d"), serial)
     done = [line for line in logs if " done (" in line]
@@ -130,7 +130,7 @@ def test_worker_killed_mid_run_still_completes(shot, tmp_path):
             Client(cluster) as client:
         client.register_plugin(KillOnce("-12", str(marker)))
         pids = set(client.run(os.getpid).values())
-        run_stage("render", {"stage": out}, tmp_path / "k.exr", frames=FRAMES, spp=SPP, resolution=RES,
+        run_stage("render", {"shot": out}, tmp_path / "k.exr", frames=FRAMES, spp=SPP, resolution=RES,
                   scheduler=cluster.scheduler_address)
         killed = int(marker.read_text())
         assert killed in pids  # a worker of the cluster really died on frame 13 ...
@@ -154,7 +154,7 @@ def test_worker_deaths_beyond_allowed_failures_are_one_line(shot, tmp_path):
         # the worker dies as frame 2 starts; frame 1's result may not have reached the scheduler yet, so the
         # scheduler may blame frame 1 as well (both were on the dead worker)
         with pytest.raises(UsdFaceError, match=r"frame [12]: its Dask workers died while rendering it") as e:
-            run_stage("render", {"stage": out}, tmp_path / "y.exr", frames="1:3", spp=1, resolution=(8, 8),
+            run_stage("render", {"shot": out}, tmp_path / "y.exr", frames="1:3", spp=1, resolution=(8, 8),
                       scheduler=cluster.scheduler_address)
     assert "\n" not in str(e.value)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith((".y", "y"))]  # nothing written
@@ -166,17 +166,17 @@ def test_errors_are_one_line(shot, tmp_path, monkeypatch):
     out, _ = shot
     monkeypatch.setattr(distribute, "CONNECT_TIMEOUT", 1)
     with pytest.raises(UsdFaceError, match=r"--scheduler tcp://127.0.0.1:9: no Dask scheduler answered") as e:
-        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", spp=1, resolution=(8, 8),
+        run_stage("render", {"shot": out}, tmp_path / "x.exr", frames="1:2", spp=1, resolution=(8, 8),
                   scheduler="tcp://127.0.0.1:9")
     assert "\n" not in str(e.value)
     with pytest.raises(UsdFaceError, match="not both"):
-        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=2, scheduler="tcp://h:1")
+        run_stage("render", {"shot": out}, tmp_path / "x.exr", frames="1:2", workers=2, scheduler="tcp://h:1")
     with pytest.raises(UsdFaceError, match="scheduler's address"):
-        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", scheduler="nowhere")
+        run_stage("render", {"shot": out}, tmp_path / "x.exr", frames="1:2", scheduler="nowhere")
     with pytest.raises(UsdFaceError, match="workers"):
-        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=-1)
+        run_stage("render", {"shot": out}, tmp_path / "x.exr", frames="1:2", workers=-1)
     with pytest.raises(UsdFaceError, match="workers"):
-        run_stage("render", {"stage": out}, tmp_path / "x.exr", frames="1:2", workers=100000)
+        run_stage("render", {"shot": out}, tmp_path / "x.exr", frames="1:2", workers=100000)
     assert not list(tmp_path.glob("x*"))
 
 
@@ -201,7 +201,7 @@ def test_how_frames_are_distributed_is_not_part_of_the_key(shot, tmp_path):
     out, _ = shot
     render = pipeline.get_stage("render")
     base = dict(frames=FRAMES, spp=SPP, resolution=RES)
-    keys = {name: pipeline.prepare(render, {"stage": out}, tmp_path / "f.exr", {**base, **extra}).key
+    keys = {name: pipeline.prepare(render, {"shot": out}, tmp_path / "f.exr", {**base, **extra}).key
             for name, extra in {"serial": {}, "workers": {"workers": 2},
                                 "scheduler": {"scheduler": "tcp://127.0.0.1:8786"},
                                 "spp": {"spp": SPP + 1}}.items()}

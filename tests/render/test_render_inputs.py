@@ -75,7 +75,7 @@ def _left(tmp_path):
 def _fails(tmp_path, stage, *needles):
     out = tmp_path / "frame.exr"
     with pytest.raises(UsdFaceError) as exc:
-        run_stage("render", {"stage": stage}, out, spp=1, resolution=(8, 8))
+        run_stage("render", {"shot": stage}, out, spp=1, resolution=(8, 8))
     line = str(exc.value)
     assert "\n" not in line and len(line) < 300, line
     assert str(stage) in line, line
@@ -87,7 +87,7 @@ def _fails(tmp_path, stage, *needles):
 
 def test_the_card_renders(tmp_path):
     """The stage the other tests break renders as is: a lit card, finite, not black."""
-    r = run_stage("render", {"stage": _stage(tmp_path)}, tmp_path / "frame.exr", spp=4, resolution=(16, 16))
+    r = run_stage("render", {"shot": _stage(tmp_path)}, tmp_path / "frame.exr", spp=4, resolution=(16, 16))
     assert r.path.is_file() and r.products["png"].is_file()
     assert r.metrics["mean"] > 0.01 and math.isfinite(r.metrics["mean"])
 
@@ -147,7 +147,7 @@ def test_bad_light_is_one_line_naming_the_prim(tmp_path, kind, values, needles):
 def test_point_light_needs_only_a_position(tmp_path):
     """A sphere light of radius 0 is a point: a zero-scale transform leaves its position, so it renders."""
     st = _stage(tmp_path, light={"radius": 0.0, "xform": ZERO_SCALE[:3] + [[0, 0, 20, 1]]})
-    r = run_stage("render", {"stage": st}, tmp_path / "frame.exr", spp=2, resolution=(8, 8))
+    r = run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=2, resolution=(8, 8))
     assert r.metrics["mean"] > 0 and math.isfinite(r.metrics["mean"])
 
 
@@ -173,8 +173,8 @@ def test_scaled_camera_renders_as_unscaled(tmp_path):
     unscaled one sees (same eye, same view rays), so both pictures are identical."""
     a = _stage(tmp_path, name="a.usda")
     b = _stage(tmp_path, name="b.usda", camera={"xform": [[3, 0, 0, 0], [0, 3, 0, 0], [0, 0, 3, 0], [0, 0, 40, 1]]})
-    ra = run_stage("render", {"stage": a}, tmp_path / "a.exr", spp=2, resolution=(8, 8))
-    rb = run_stage("render", {"stage": b}, tmp_path / "b.exr", spp=2, resolution=(8, 8))
+    ra = run_stage("render", {"shot": a}, tmp_path / "a.exr", spp=2, resolution=(8, 8))
+    rb = run_stage("render", {"shot": b}, tmp_path / "b.exr", spp=2, resolution=(8, 8))
     from usdface.io.image import read_image
 
     # the same picture, up to the last bits that Mitsuba's parallel sample accumulation leaves to chance
@@ -186,16 +186,16 @@ def test_resolution_memory_bound(tmp_path, monkeypatch):
     lowered) with USDFACE_MAX_PIXELS."""
     st = _stage(tmp_path)
     with pytest.raises(UsdFaceError, match="USDFACE_MAX_PIXELS") as exc:
-        run_stage("render", {"stage": st}, tmp_path / "frame.exr", spp=1, resolution=(16384, 16384))
+        run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(16384, 16384))
     assert "268435456 pixels" in str(exc.value) and "16 GiB" in str(exc.value)
     monkeypatch.setenv("USDFACE_MAX_PIXELS", "63")
     with pytest.raises(UsdFaceError, match="more than the limit of 63 pixels"):
-        run_stage("render", {"stage": st}, tmp_path / "frame.exr", spp=1, resolution=(8, 8))
+        run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(8, 8))
     monkeypatch.setenv("USDFACE_MAX_PIXELS", "64")
-    assert run_stage("render", {"stage": st}, tmp_path / "frame.exr", spp=1, resolution=(8, 8)).path.is_file()
+    assert run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(8, 8)).path.is_file()
     monkeypatch.setenv("USDFACE_MAX_PIXELS", "lots")
     with pytest.raises(UsdFaceError, match="USDFACE_MAX_PIXELS='lots' must be a positive whole number"):
-        run_stage("render", {"stage": st}, tmp_path / "other.exr", spp=1, resolution=(8, 8))
+        run_stage("render", {"shot": st}, tmp_path / "other.exr", spp=1, resolution=(8, 8))
     assert cammod.DEFAULT_MAX_PIXELS * cammod.FILM_BYTES_PER_PIXEL == 2 * 2 ** 30
 
 
@@ -204,7 +204,7 @@ def test_default_resolution_from_a_thin_aperture_is_bounded(tmp_path):
     st = _stage(tmp_path, camera={"horizontalAperture": 1e-3, "verticalAperture": 1e3})
     _fails_default = tmp_path / "frame.exr"
     with pytest.raises(UsdFaceError, match="more than the limit") as exc:
-        run_stage("render", {"stage": st}, _fails_default, spp=1)
+        run_stage("render", {"shot": st}, _fails_default, spp=1)
     assert str(st) in str(exc.value) and _left(tmp_path) == []
 
 
@@ -214,9 +214,9 @@ def test_many_passes_average_to_one_picture(tmp_path, monkeypatch):
     from usdface.render import adapter
 
     st = _stage(tmp_path)
-    one = run_stage("render", {"stage": st}, tmp_path / "one.exr", spp=64, resolution=(16, 16)).metrics["mean"]
+    one = run_stage("render", {"shot": st}, tmp_path / "one.exr", spp=64, resolution=(16, 16)).metrics["mean"]
     monkeypatch.setattr(adapter, "MAX_SAMPLES_PER_PASS", 16 * 16 * 4)
-    many = run_stage("render", {"stage": st}, tmp_path / "many.exr", spp=64, resolution=(16, 16)).metrics["mean"]
+    many = run_stage("render", {"shot": st}, tmp_path / "many.exr", spp=64, resolution=(16, 16)).metrics["mean"]
     assert many == pytest.approx(one, rel=0.03) and many != one
 
 
@@ -258,7 +258,7 @@ def test_render_options_checked_before_work(tmp_path, params, needle):
     st = tmp_path / "not-even-read.usda"
     st.write_text("#usda 1.0\n")
     with pytest.raises(UsdFaceError, match=needle.replace("(", r"\(")) as exc:
-        run_stage("render", {"stage": st}, tmp_path / "frame.exr", **params)
+        run_stage("render", {"shot": st}, tmp_path / "frame.exr", **params)
     assert "\n" not in str(exc.value) and _left(tmp_path) == []
 
 
@@ -273,5 +273,5 @@ def test_preview_options_checked_before_work(tmp_path, params, needle):
     st = tmp_path / "not-even-read.usda"
     st.write_text("#usda 1.0\n")
     with pytest.raises(UsdFaceError, match=needle):
-        run_stage("preview", {"stage": st}, tmp_path / "preview.png", **params)
+        run_stage("preview", {"asset": st}, tmp_path / "preview.png", **params)
     assert _left(tmp_path) == []

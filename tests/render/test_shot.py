@@ -81,7 +81,7 @@ def test_shot_layer_frames_and_lights_the_face(tmp_path):
     assert cam.GetFocalLengthAttr().Get() == pytest.approx(850.0)  # 85 mm in tenths of a millimetre
     kinds = sorted(p.GetName() for p in s.Traverse() if p.HasAPI(UsdLux.LightAPI))
     assert kinds == ["Dome", "Fill", "Key", "Rim"]
-    files = list(run_stage("render", {"stage": out}, tmp_path / "frame.exr", spp=16, resolution=(48, 48))
+    files = list(run_stage("render", {"shot": out}, tmp_path / "frame.exr", spp=16, resolution=(48, 48))
                  .products.values())
     assert [f.name for f in files] == ["frame.exr", "frame.png"]
     img, meta = image.read_exr(files[0])
@@ -130,10 +130,10 @@ def test_frame_range_names(tmp_path):
 
     asset = _head_asset(tmp_path / "face.usda", animated=True)
     out = shot.make_shot(asset, tmp_path / "shot.usda")
-    files = run_stage("render", {"stage": out}, tmp_path / "f.##.exr", frames="1:3", spp=2,
+    files = run_stage("render", {"shot": out}, tmp_path / "f.##.exr", frames="1:3", spp=2,
                       resolution=(16, 16)).products.values()
     assert sorted(f.name for f in files) == ["f.01.exr", "f.01.png", "f.02.exr", "f.02.png", "f.03.exr", "f.03.png"]
-    files = run_stage("render", {"stage": out}, tmp_path / "g.png", frames="2:3", spp=1,
+    files = run_stage("render", {"shot": out}, tmp_path / "g.png", frames="2:3", spp=1,
                       resolution=(8, 8)).products.values()
     assert sorted(f.name for f in files) == ["g.0002.png", "g.0003.png"]
 
@@ -143,11 +143,11 @@ def test_render_driver_bad_input(tmp_path):
 
     asset = _head_asset(tmp_path / "face.usda")
     with pytest.raises(UsdFaceError, match="either --time or --frames"):
-        run_stage("render", {"stage": asset}, tmp_path / "x.exr", time=1, frames="1:2")
+        run_stage("render", {"shot": asset}, tmp_path / "x.exr", time=1, frames="1:2")
     with pytest.raises(UsdFaceError, match=r"\.exr/\.png"):
-        run_stage("render", {"stage": asset}, tmp_path / "x.jpg")
+        run_stage("render", {"shot": asset}, tmp_path / "x.jpg")
     with pytest.raises(UsdFaceError, match="no such file"):
-        run_stage("render", {"stage": tmp_path / "missing.usda"}, tmp_path / "x.exr")
+        run_stage("render", {"shot": tmp_path / "missing.usda"}, tmp_path / "x.exr")
     with pytest.raises(UsdFaceError, match="A:B"):
         frames.parse_frames("1-3")
     with pytest.raises(UsdFaceError, match="finite"):
@@ -157,7 +157,7 @@ def test_render_driver_bad_input(tmp_path):
     assert frames.parse_frames("1:2:0.5") == [1.0, 1.5, 2.0]
     # no camera and no lights: warnings, not tracebacks
     with pytest.warns(UserWarning, match="no camera in .*face.usda: using a default framing camera"):
-        run_stage("render", {"stage": asset}, tmp_path / "y.png", spp=1, resolution=(8, 8))
+        run_stage("render", {"shot": asset}, tmp_path / "y.png", spp=1, resolution=(8, 8))
 
 
 def test_preview_contact_sheet(tmp_path):
@@ -166,7 +166,7 @@ def test_preview_contact_sheet(tmp_path):
 
     asset = _head_asset(tmp_path / "face.usda", animated=True)
     try:
-        files = list(run_stage("preview", {"stage": asset}, tmp_path / "sheet.png", frames="1:3",
+        files = list(run_stage("preview", {"asset": asset}, tmp_path / "sheet.png", frames="1:3",
                                size=(64, 64)).products.values())
     except UsdFaceError as exc:  # no EGL on this machine
         pytest.skip(str(exc))

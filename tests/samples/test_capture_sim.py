@@ -173,7 +173,7 @@ def test_capture_sample_stage(tmp_path, cli):
 
     out = tmp_path / "capture" / "truth.json"
     out.parent.mkdir()
-    r = cli("capture-sample", "--seed", "2", "--frames", "3", "--width", "320", "--height", "180", "--stills", "2",
+    r = cli("capture-sample", "--seed", "2", "--frame-count", "3", "--width", "320", "--height", "180", "--stills", "2",
         "--stills-width", "320", "--stills-height", "240", "-o", str(out))
     assert r.returncode == 0, r.stderr
     truth = json.loads(out.read_text())
@@ -198,7 +198,7 @@ def test_the_stills_camera_has_its_own_board_photographs(tmp_path, cli):
 
     out = tmp_path / "session" / "truth.json"
     out.parent.mkdir()
-    r = cli("capture-sample", "--seed", "4", "--frames", "1", "--width", "320", "--height", "180", "--stills", "1",
+    r = cli("capture-sample", "--seed", "4", "--frame-count", "1", "--width", "320", "--height", "180", "--stills", "1",
             "--stills-width", "800", "--stills-height", "600", "--board-photos", "12", "-o", str(out))
     assert r.returncode == 0, r.stderr
     photos = sorted((out.parent / "stills_board").glob("view_*.jpg"))

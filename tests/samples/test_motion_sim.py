@@ -155,7 +155,7 @@ def test_motion_sample_stage(tmp_path):
 
     out = tmp_path / "sample" / "markers.c3d"
     out.parent.mkdir()  # a stage run never creates the folder it writes into
-    r = run_stage("motion-sample", {}, out, seed=2, frames=30, rate=100.0, markers=120, gaps=2.0)
+    r = run_stage("motion-sample", {}, out, seed=2, frame_count=30, rate=100.0, markers=120, gaps=2.0)
     c = ezc3d.c3d(str(out))
     labels = list(c["parameters"]["POINT"]["LABELS"]["value"])
     assert c["parameters"]["POINT"]["UNITS"]["value"] == ["mm"]

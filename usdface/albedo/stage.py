@@ -41,7 +41,7 @@ class AlbedoParams:
     """Parameters of the albedo map.
 
     >>> from usdface.contract import make_params
-    >>> make_params(AlbedoParams, {}).shadow_points(), make_params(AlbedoParams, {"samples": 9}).shadow_points()
+    >>> make_params(AlbedoParams, {}).shadow_points(), make_params(AlbedoParams, {"texel_samples": 9}).shadow_points()
     (4, 12)
     >>> make_params(AlbedoParams, {"bracket_times": "0.01,0.02"}).times()
     [0.01, 0.02]
@@ -53,9 +53,10 @@ class AlbedoParams:
 
     size: int = param(2048, "texture size, texels per side (a power of two)", units="texels", min=16,
                       max=MAX_SIZE, soft_max=8192)
-    samples: int = param(4, "jittered samples per texel over its footprint", min=1, max=64)
+    texel_samples: int = param(4, "jittered samples per texel over its footprint", min=1, max=64,
+                               renamed_from=("samples",))
     light_rays: int = param(4, "points per light each texel's shadow rays test, shared among its samples (a "
-                            "multiple of 4; raised to --samples when fewer, with a note)", min=4, max=64)
+                            "multiple of 4; raised to --texel-samples when fewer, with a note)", min=4, max=64)
     merge_offset: float = param(0.2, "merge weight offset c in (cos ti cos te - c)^p", min=0.0, max=0.95,
                                 renamed_from=("c",))
     merge_power: float = param(4.0, "merge weight exponent p in (cos ti cos te - c)^p", min=0.0, max=16.0,
@@ -79,9 +80,9 @@ class AlbedoParams:
         self.times()
 
     def shadow_points(self) -> int:
-        """The light points a texel's shadow rays test per light: ``light_rays``, at least ``samples`` (each
+        """The light points a texel's shadow rays test per light: ``light_rays``, at least ``texel_samples`` (each
         sample tests one), rounded up to a multiple of the interleave (:data:`usdface.albedo.reverse.STRIDE`)."""
-        n = max(self.light_rays, self.samples)
+        n = max(self.light_rays, self.texel_samples)
         return -(-n // LIGHT_RAY_STRIDE) * LIGHT_RAY_STRIDE
 
     def times(self):
@@ -293,10 +294,10 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     photos, cal, notes = data["photos"], data["calibration"], data["notes"]
     if params.shadow_points() != params.light_rays:
         notes.append(f"--light-rays {params.light_rays} raised to {params.shadow_points()}: every one of the "
-                     f"--samples {params.samples} tests a light point of its own")
+                     f"--texel-samples {params.texel_samples} tests a light point of its own")
     t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
-                                 data["occluders"], size=params.size, gains=cal.gains, n_samples=params.samples,
+                                 data["occluders"], size=params.size, gains=cal.gains, n_samples=params.texel_samples,
                                  light_rays=params.shadow_points(), c=params.merge_offset, p=params.merge_power, seed=params.seed)
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():

@@ -86,6 +86,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             stage = get_stage(step.get("stage", sid))
         except UsdFaceError as exc:
             raise UsdFaceError(f"stages.{sid}: {exc}", path) from None
+        name = contract.current_role(stage.inputs, name, f"--set {sid}.")
         if name == "output":  # where the step writes, inside the build folder (checked with the recipe's own)
             step["output"] = value
         elif name in stage.inputs:
@@ -121,6 +122,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         contract.make_params(stage.params, params, where)  # check now, before anything runs
         inputs = {}
         for role, value in (step.get("inputs") or {}).items():
+            role = contract.current_role(stage.inputs, role, where)
             if role not in stage.inputs:
                 raise UsdFaceError(f"{where}stage {stage.name} has no input {role!r} "
                                    f"(inputs: {', '.join(stage.inputs) or 'none'})")

@@ -63,7 +63,12 @@ class Run:
 
 def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
     """Check the inputs against the stage's declaration; fill defaults; returns role -> path(s)."""
-    inputs = dict(inputs or {})
+    given, inputs = dict(inputs or {}), {}
+    for k, v in given.items():
+        role = contract.current_role(stage.inputs, k, where)
+        if role in inputs:
+            raise UsdFaceError(f"{where}stage {stage.name}: input {role!r} given twice ({k!r} is its old name)")
+        inputs[role] = v
     unknown = sorted(set(inputs) - set(stage.inputs))
     if unknown:
         raise UsdFaceError(f"{where}stage {stage.name} has no input {contract.shown(unknown[0])!r} "

@@ -236,7 +236,7 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
     distributed = bool(params.workers or params.scheduler)
     # Workers of --scheduler run in folders of their own: they get absolute paths.
     here = os.path.abspath if distributed else os.fspath
-    source = here(inputs["stage"])
+    source = here(inputs["shot"])
     times = params.times()
     resolution = tuple(params.resolution) if params.resolution[0] else None
     threads = max(1, (os.cpu_count() or 1) // params.workers) if params.workers else 0
@@ -287,7 +287,8 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
 RENDER = Stage(
     name="render", help="path-trace a composed stage with Mitsuba (Lafortune skin): linear EXR + sRGB PNG",
     params=RenderParams,
-    inputs={"stage": Input("the composed stage to render (a shot layer)", USD_READ_SUFFIXES, positional=True)},
+    inputs={"shot": Input("the composed stage to render (a shot layer)", USD_READ_SUFFIXES, positional=True,
+                          renamed_from=("stage",))},
     output="frame.exr", suffixes=(".exr", ".png"), run=_run_render, products=_render_products,
     validate_layer=False)
 
@@ -324,7 +325,7 @@ def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageRe
     from usdface.io import image as images
     from usdface.usd import stage as usdstage
 
-    usd = usdstage.open_stage(inputs["stage"])
+    usd = usdstage.open_stage(inputs["asset"])
     times = frames.parse_frames(params.frames, max_frames=1024) if params.frames else [None]
     size = tuple(params.size) if params.size[0] else ((512, 512) if len(times) == 1 else (256, 256))
     shots = []
@@ -335,8 +336,8 @@ def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageRe
     except UsdFaceError as exc:
         if exc.path is not None:
             raise
-        raise UsdFaceError(exc.message, inputs["stage"]) from None  # what is wrong is the stage's
-    meta = {"stage": pathlib.Path(inputs["stage"]).name,
+        raise UsdFaceError(exc.message, inputs["asset"]) from None  # what is wrong is the stage's
+    meta = {"stage": pathlib.Path(inputs["asset"]).name,
             "frames": "default" if times == [None] else f"{times[0]:g}:{times[-1]:g} ({len(times)})"}
     images.write_png(frames.contact_sheet(shots), output.temp(), meta)
     return StageResult(metrics={"frames": len(times), "width": size[0], "height": size[1]})
@@ -345,5 +346,6 @@ def _run_preview(inputs: dict, output: Output, params: PreviewParams) -> StageRe
 PREVIEW = Stage(
     name="preview", help="fast raster preview (pyrender, EGL); a contact sheet for frame ranges",
     params=PreviewParams,
-    inputs={"stage": Input("the stage to preview", USD_READ_SUFFIXES, positional=True)},
+    inputs={"asset": Input("the stage to preview (an asset, or a shot layer)", USD_READ_SUFFIXES, positional=True,
+                           renamed_from=("stage",))},
     output="preview.png", suffixes=(".png",), run=_run_preview, validate_layer=False)

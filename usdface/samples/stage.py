@@ -86,18 +86,19 @@ class CaptureSampleParams:
     """Parameters of a simulated capture session (the capture simulator).
 
     >>> from usdface.contract import make_params
-    >>> p = make_params(CaptureSampleParams, {"frames": 60, "stills": 0})
-    >>> p.frames, p.fps, (p.width, p.height)
+    >>> p = make_params(CaptureSampleParams, {"frame_count": 60, "stills": 0})
+    >>> p.frame_count, p.fps, (p.width, p.height)
     (60, 30.0, (1280, 720))
-    >>> make_params(CaptureSampleParams, {"frames": 2, "clicks": 3})
+    >>> make_params(CaptureSampleParams, {"frame_count": 2, "clicks": 3})
     Traceback (most recent call last):
     ...
-    usdface.errors.UsdFaceError: --clicks 3 is more than the video's --frames 2: ...
+    usdface.errors.UsdFaceError: --clicks 3 is more than the video's --frame-count 2: ...
     """
 
     seed: int = param(0, "session seed (subject, hat placement, camera, motion, light, noise follow from it)",
                       min=0, max=2**32 - 1)
-    frames: int = param(300, "frames of the hat video", min=1, max=100_000, soft_max=3600)
+    frame_count: int = param(300, "frames of the hat video", min=1, max=100_000, soft_max=3600,
+                             renamed_from=("frames",))
     fps: float = param(30.0, "frame rate of the video", units="Hz", min=1.0, max=240.0)
     width: int = param(1280, "video frame width", units="px", min=64, max=8192, soft_max=4096)
     height: int = param(720, "video frame height", units="px", min=64, max=8192, soft_max=4096)
@@ -107,13 +108,14 @@ class CaptureSampleParams:
     stills: int = param(15, "still photographs on the rotating chair (0: none)", min=0, max=60)
     stills_width: int = param(1600, "still photograph width", units="px", min=64, max=8192, soft_max=4096)
     stills_height: int = param(1200, "still photograph height", units="px", min=64, max=8192, soft_max=4096)
-    clicks: int = param(1, "frames with clicked landmarks (clicks.json; at most --frames)", min=1, max=10)
+    clicks: int = param(1, "frames with clicked landmarks (clicks.json; at most --frame-count)", min=1, max=10)
     occlusions: bool = param(True, "hands passing in front of the hat")
     motion_blur: bool = param(False, "average sub-frame renders over the open shutter")
 
     def check(self):
-        if self.clicks > self.frames:
-            raise UsdFaceError(f"--clicks {self.clicks} is more than the video's --frames {self.frames}: landmarks "
+        if self.clicks > self.frame_count:
+            raise UsdFaceError(f"--clicks {self.clicks} is more than the video's --frame-count {self.frame_count}: "
+                               f"landmarks "
                                f"are clicked in frames of the video")
 
 
@@ -153,7 +155,7 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
     from usdface.io.capture import write_json
     from usdface.samples import capture
 
-    take = capture.simulate_take(params.seed, params.frames, params.fps, (params.width, params.height),
+    take = capture.simulate_take(params.seed, params.frame_count, params.fps, (params.width, params.height),
                                  occlusions=params.occlusions, motion_blur=params.motion_blur)
     truth = take["truth"]
     capture.write_take(output.temp("take"), take["frames"], params.fps)
@@ -162,7 +164,7 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
     write_json(clicks, output.temp("clicks"))
     write_json(truth["camera"].to_dict(), output.temp("camera"))
     write_json(truth["hat"].to_dict(), output.temp("hat"))
-    metrics = {"frames": params.frames, "occluded_frames": int(truth["occluded"].sum()), "click_frames": frames,
+    metrics = {"frames": params.frame_count, "occluded_frames": int(truth["occluded"].sum()), "click_frames": frames,
                "clicked_features": [len(f["points"]) for f in clicks["frames"]]}
     if params.stills:
         st = capture.simulate_stills(params.seed, params.stills, (params.stills_width, params.stills_height))
@@ -193,7 +195,7 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
             metrics[f"{prefix}_photos_without_board"] = int(np.isnan(photos["truth"]["board_to_cam"][:, 0, 0]).sum())
         write_json({"usdface": "board", **board.to_dict()}, output.temp("board"))
     write_json(capture.truth_dict(truth, ["take.mp4"]), output.temp())
-    output.log(f"{params.frames} frames ({metrics['occluded_frames']} with a hand in view), {params.stills} stills, "
+    output.log(f"{params.frame_count} frames ({metrics['occluded_frames']} with a hand in view), {params.stills} stills, "
                f"clicks in frame(s) {frames}")
     return StageResult(layer=None, metrics=metrics)
 
@@ -213,14 +215,15 @@ class MotionSampleParams:
     """Parameters of a simulated facial motion capture (the motion simulator).
 
     >>> from usdface.contract import make_params
-    >>> p = make_params(MotionSampleParams, {"frames": "240"})
-    >>> p.frames, p.rate, p.markers
+    >>> p = make_params(MotionSampleParams, {"frame_count": "240"})
+    >>> p.frame_count, p.rate, p.markers
     (240, 60.0, 150)
     """
 
     seed: int = param(0, "take seed (subject, expression, head motion, marker layout, noise, gaps follow from it)",
                       min=0, max=2**32 - 1)
-    frames: int = param(600, "frames of the take", min=1, max=1_000_000, soft_max=36_000)
+    frame_count: int = param(600, "frames of the take", min=1, max=1_000_000, soft_max=36_000,
+                             renamed_from=("frames",))
     rate: float = param(60.0, "marker sampling rate", units="Hz", min=1.0, max=1000.0, soft_max=240.0)
     markers: int = param(150, "face markers (the 5 stabilising markers come on top)", min=12, max=400,
                          soft_max=200)
@@ -236,7 +239,7 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
 
     from usdface.samples import motion
 
-    sim = motion.simulate_motion(params.seed, params.frames, params.rate, n_markers=params.markers,
+    sim = motion.simulate_motion(params.seed, params.frame_count, params.rate, n_markers=params.markers,
                                  noise_mm=params.noise, gaps_per_s=params.gaps,
                                  subject_seed=None if params.subject < 0 else params.subject,
                                  truth_stride=params.truth_stride)
@@ -247,7 +250,7 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
     motion.write_truth(output.temp("truth"), sim)
     gap = sim["gaps"]
     W = sim["weights"]
-    metrics = {"frames": params.frames, "rate": params.rate, "markers": len(sim["names"]),
+    metrics = {"frames": params.frame_count, "rate": params.rate, "markers": len(sim["names"]),
                "stabilisers": len(sim["map"]["stabilise"]), "features": sim["map"]["features"],
                "gap_fraction": float(gap.mean()), "blinks": len(sim["events"]["blinks"]),
                "syllables": len(sim["events"]["syllables"]), "smiles": len(sim["events"]["smiles"]),
@@ -257,7 +260,7 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
                "head_rotation_max_deg": float(np.degrees(np.arccos(np.clip(
                    (np.einsum("fii->f", sim["head_to_world"][:, :3, :3] @ sim["head_to_world"][0, :3, :3].T) - 1)
                    / 2, -1, 1))).max())}
-    output.log(f"{params.frames} frames at {params.rate:g} Hz, {metrics['markers']} markers "
+    output.log(f"{params.frame_count} frames at {params.rate:g} Hz, {metrics['markers']} markers "
                f"({100 * metrics['gap_fraction']:.1f} % gaps), {metrics['syllables']} syllables, "
                f"{metrics['blinks']} blinks, {metrics['smiles']} smiles, {metrics['brow_raises']} brow raises")
     return StageResult(layer=None, metrics=metrics)
