@@ -298,7 +298,8 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     t_read, t_cal = data["seconds"]["read"], data["seconds"]["calibrate"]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
                                  data["occluders"], size=params.size, gains=cal.gains, n_samples=params.texel_samples,
-                                 light_rays=params.shadow_points(), c=params.merge_offset, p=params.merge_power, seed=params.seed)
+                                 light_rays=params.shadow_points(), c=params.merge_offset, p=params.merge_power,
+                                 seed=params.seed)
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():
         raise UsdFaceError("no texel of the skin is usable in any photograph (check the poses, the camera and "

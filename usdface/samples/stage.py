@@ -195,7 +195,8 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
             metrics[f"{prefix}_photos_without_board"] = int(np.isnan(photos["truth"]["board_to_cam"][:, 0, 0]).sum())
         write_json({"usdface": "board", **board.to_dict()}, output.temp("board"))
     write_json(capture.truth_dict(truth, ["take.mp4"]), output.temp())
-    output.log(f"{params.frame_count} frames ({metrics['occluded_frames']} with a hand in view), {params.stills} stills, "
+    output.log(f"{params.frame_count} frames ({metrics['occluded_frames']} with a hand in view), "
+               f"{params.stills} stills, "
                f"clicks in frame(s) {frames}")
     return StageResult(layer=None, metrics=metrics)
 
