@@ -47,3 +47,17 @@ def test_test_modules_have_unique_basenames():
 
     names = collections.Counter(p.name for p in pathlib.Path(__file__).parent.rglob("test_*.py"))
     assert not [n for n, c in names.items() if c > 1]
+
+
+def test_the_usd_contract_covers_every_module_but_usd():
+    """The forbidden-pxr contract names every top-level module of usdface but ``usd`` (the one allowed to import
+    pxr): a new module is held to it from the start."""
+    import tomllib
+
+    doc = tomllib.loads((pathlib.Path(REPO) / "pyproject.toml").read_text())
+    contract = next(c for c in doc["tool"]["importlinter"]["contracts"] if c.get("forbidden_modules") == ["pxr"])
+    package = pathlib.Path(REPO) / "usdface"
+    modules = {f"usdface.{p.stem}" for p in package.glob("*.py") if p.stem != "__init__"}
+    modules |= {f"usdface.{p.parent.name}" for p in package.glob("*/__init__.py")}
+    assert set(contract["source_modules"]) == modules - {"usdface.usd"}
+    assert "pxr" not in (package / "__init__.py").read_text()  # the root package: import-linter's is a container

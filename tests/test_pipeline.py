@@ -742,7 +742,7 @@ def test_a_renamed_parameter_keeps_its_old_name_for_a_release():
     from usdface.cli import build_parser
     from usdface.errors import UsdFaceDeprecation
 
-    with pytest.warns(UsdFaceDeprecation, match=r"stages.albedo: c is now stages.albedo: merge_offset"):
+    with pytest.warns(UsdFaceDeprecation, match=r"stages.albedo: c is now merge_offset"):
         p = contract.make_params(AlbedoParams, {"c": "0.3", "merge_power": 2}, "stages.albedo: ")
     assert (p.merge_offset, p.merge_power) == (0.3, 2.0)
     with pytest.warns(UsdFaceDeprecation, match="--p is now --merge-power"):
@@ -775,3 +775,40 @@ def test_a_renamed_input_keeps_its_old_role_for_a_release(tmp_path):
     with pytest.warns(UsdFaceDeprecation, match="input 'stage' is now 'asset'"):
         steps = {s.id: s for s in pipeline.load_recipe(recipe).steps}
     assert steps["preview"].inputs == {"asset": "@fit"}
+
+
+def test_old_and_new_names_meet_as_one_field(tmp_path):
+    """An old name and its new one name one field: a new name set over an inherited old one (by --set or an
+    including recipe) replaces it, both in one table or one call are an error, and a step's markers given as
+    the motion step's old `eyes` input replace the inherited `markers`."""
+    from usdface.albedo.stage import AlbedoParams
+    from usdface.errors import UsdFaceDeprecation
+
+    old = tmp_path / "old.toml"
+    old.write_text('[recipe]\ninclude = "sample"\n[stages.capture]\nparams = { frames = 30 }\n'
+                   '[stages.render]\ninputs = { stage = "my_shot.usda" }\n')
+    with pytest.warns(UsdFaceDeprecation):
+        steps = {s.id: s for s in pipeline.load_recipe(old, ["capture.frame_count=10",
+                                                             "render.shot=other.usda"]).steps}
+    assert steps["capture"].params["frame_count"] == 10 and "frames" not in steps["capture"].params
+    assert steps["render"].inputs == {"shot": str(pathlib.Path("other.usda").absolute())}
+    top = tmp_path / "top.toml"
+    top.write_text('[recipe]\ninclude = "old.toml"\n[stages.capture]\nparams = { frame_count = 12 }\n')
+    with pytest.warns(UsdFaceDeprecation):
+        assert next(s for s in pipeline.load_recipe(top).steps if s.id == "capture").params["frame_count"] == 12
+    twice = tmp_path / "twice.toml"
+    twice.write_text('[recipe]\ninclude = "sample"\n[stages.albedo]\nparams = { c = 0.1, merge_offset = 0.3 }\n')
+    with pytest.raises(UsdFaceError, match="twice.toml: stages.albedo: param 'merge_offset' is given twice"):
+        with pytest.warns(UsdFaceDeprecation):
+            pipeline.load_recipe(twice)
+    with pytest.raises(UsdFaceError, match="merge_offset is given twice"):
+        with pytest.warns(UsdFaceDeprecation):
+            contract.make_params(AlbedoParams, {"merge_offset": 0.3, "c": 0.1})
+    with pytest.warns(UsdFaceDeprecation, match="as the markers input"):
+        motion = next(s for s in pipeline.load_recipe("sample", ["motion.eyes=take.c3d"]).steps if s.id == "motion")
+    assert motion.inputs["markers"] == str(pathlib.Path("take.c3d").absolute()) and "eyes" not in motion.inputs
+    bad = tmp_path / "bad.toml"
+    (tmp_path / "base.toml").write_text('[stages.gaze]\noutput = "g.usdc"\nparams = "abc"\n')
+    bad.write_text('[recipe]\ninclude = "base.toml"\n[stages.gaze]\ndrop = ["params.fps"]\n')
+    with pytest.raises(UsdFaceError, match="the included params is not a table"):
+        pipeline.load_recipe(bad)

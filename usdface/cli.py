@@ -76,7 +76,9 @@ def add_stage_command(sub, stage) -> None:
         suffixes = "/".join(spec.suffixes)
         text = spec.help + (f" [{suffixes}]" if suffixes else "")
         if spec.positional:
-            p.add_argument(f"input_{role}", nargs="+" if spec.many else None, metavar=role.upper(), help=text)
+            optional = spec.optional or spec.default is not None  # `motion --eyes E --gaze G` has no MARKERS
+            nargs = ("*" if optional else "+") if spec.many else ("?" if optional else None)
+            p.add_argument(f"input_{role}", nargs=nargs, metavar=role.upper(), help=text)
         else:
             p.add_argument(f"--{role.replace('_', '-')}", dest=f"input_{role}", nargs="+" if spec.many else None,
                            required=not (spec.optional or spec.default), metavar="FILE", help=text)
@@ -117,10 +119,14 @@ def _run_stage_command(args) -> int:
               if getattr(args, f"param_{f.name}", None) is not None}
     for f in contract.param_fields(stage.params):
         for old in f.metadata.get("renamed_from", ()):
-            if getattr(args, f"old_{old}", None) is not None:
+            given = getattr(args, f"old_{old}", None)
+            if given is not None:
+                flag = f"--{old.replace('_', '-')}"
                 if f.name in values:
-                    raise UsdFaceError(f"give {_flag(f)} once (--{old.replace('_', '-')} is its old name)")
-                values[old] = getattr(args, f"old_{old}")  # make_params maps it, with the warning
+                    raise UsdFaceError(f"give {_flag(f)} once ({flag} is its old name)")
+                if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):
+                    raise UsdFaceError(f"{flag}: the value is empty (leave the option out for its default)")
+                values[old] = given  # make_params maps it, with the warning
     for f in contract.param_fields(stage.params):
         given = values.get(f.name)
         if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):

@@ -53,8 +53,9 @@ def param(default, help: str, *, units: str = "", min=None, max=None, min_open: 
     output : whether it can change the products; ``False`` for how a stage runs, not what it makes
         (``render --workers``): left out of provenance and of the runner's key, so changing it
         neither re-runs a current stage nor changes a byte it writes
-    renamed_from : the parameter's old names, still accepted (``--set``, scripts, the command line's old flag)
-        for one release with a :class:`usdface.errors.UsdFaceDeprecation` warning
+    renamed_from : the parameter's old names, still accepted by :func:`make_params` (a recipe, ``--set``,
+        ``run_stage``) and as the command line's unlisted old flag, for one release with a
+        :class:`usdface.errors.UsdFaceDeprecation` warning (a ``Params(old=...)`` built by hand is not mapped)
     """
     meta = dict(help=help, units=units, min=min, max=max, min_open=min_open, soft_max=soft_max, choices=choices,
                 flag=flag, metavar=metavar, finite=finite, cli=cli, output=output, renamed_from=tuple(renamed_from))
@@ -98,13 +99,15 @@ class Input:
     renamed_from: tuple[str, ...] = ()
 
 
-def current_role(inputs: Mapping, role: str, where: str = "") -> str:
+def current_role(inputs: Mapping, role: str, where: str = "", warn: bool = True) -> str:
     """``role``, or the input of ``inputs`` (role -> :class:`Input`) an old name of it now names, with a
-    deprecation warning."""
+    deprecation warning (unless ``warn`` is false)."""
     if role in inputs:
         return role
     for new, spec in inputs.items():
         if role in spec.renamed_from:
+            if not warn:
+                return new
             import warnings
 
             from usdface.errors import UsdFaceDeprecation
@@ -235,6 +238,8 @@ class Stage:
     run : callable (inputs, output, params) -> StageResult
     validate_layer : bool
         Run UsdValidation on the layer before committing it.
+    legacy_inputs : callable, optional
+        Maps a recipe step's inputs given in an old form to the current roles (with a warning).
     """
 
     name: str
@@ -247,6 +252,9 @@ class Stage:
     products: Callable | None = None
     validate_layer: bool = True
     description: str = ""
+    #: ``f(inputs, suffix_of) -> inputs``: a recipe step's inputs in an old form this stage still takes, mapped
+    #: to the current roles (``suffix_of(value)``: the suffix of a path, or of the file an ``@`` reference names)
+    legacy_inputs: Callable | None = None
 
     def product_paths(self, output: os.PathLike, params) -> dict[str, pathlib.Path]:
         """Final paths of every product for ``output`` (``"main"`` first)."""
@@ -429,25 +437,35 @@ def make_params(params_type, values: Mapping | None = None, where: str = ""):
     ...
     usdface.errors.UsdFaceError: ...levels...
     """
-    values = {current_name(params_type, k, where): v for k, v in dict(values or {}).items()}
+    given, values = dict(values or {}), {}
+    for k, v in given.items():
+        name = current_name(params_type, k, where)
+        if name in values:
+            old = k if k != name else next(g for g in given if g != k and current_name(params_type, g, warn=False)
+                                           == name)
+            raise UsdFaceError(f"{where}{name} is given twice ({old} is its old name)")
+        values[name] = v
     kwargs = {k: coerce_param(params_type, k, v, where) for k, v in values.items()}
     out = params_type(**kwargs)
     return check_params(out, where)
 
 
-def current_name(params_type, name: str, where: str = "") -> str:
-    """``name``, or the field an old name of it (``renamed_from``) now names, with a deprecation warning."""
+def current_name(params_type, name: str, where: str = "", warn: bool = True) -> str:
+    """``name``, or the field an old name of it (``renamed_from``) now names, with a deprecation warning (unless
+    ``warn`` is false)."""
     fields = {f.name for f in param_fields(params_type)}
     if name in fields:
         return name
     for f in param_fields(params_type):
         if name in f.metadata.get("renamed_from", ()):
+            if not warn:
+                return f.name
             import warnings
 
             from usdface.errors import UsdFaceDeprecation
 
             old = f"--{name}" if where == "--" else f"{where}{name}"
-            new = (f.metadata.get("flag") or "--" + f.name.replace("_", "-")) if where == "--" else f"{where}{f.name}"
+            new = (f.metadata.get("flag") or "--" + f.name.replace("_", "-")) if where == "--" else f.name
             warnings.warn(f"{old} is now {new} (the old name works until the next release)", UsdFaceDeprecation,
                           stacklevel=3)
             return f.name

@@ -203,3 +203,21 @@ def test_the_eyes_layer_keeps_the_proxy_and_its_lids_blink_with_the_skin(built):
     far = np.min([np.linalg.norm(rest - built["eyes"].extra["poses"][s].center, axis=1) for s in ("left", "right")],
                  axis=0) > 30.0
     assert far.any() and move[far].max() < 1e-6  # no marker motion here: only the lids move
+
+
+def test_the_lids_alone_from_the_command_line(built, tmp_path, cli):
+    """``usdface motion --eyes E --gaze G`` (the lids alone, no markers) runs; the old positional form still
+    does, with its deprecation warning, and writes the same points."""
+    eyes, gaze = str(built["eyes"].path), str(built["gaze"].path)
+    new = cli("motion", "--eyes", eyes, "--gaze", gaze, "--frames", "0:12", "-o", tmp_path / "new.usdc")
+    assert new.returncode == 0, new.stderr
+    assert "warning" not in new.stderr
+    old = cli("motion", eyes, "--gaze", gaze, "--frames", "0:12", "-o", tmp_path / "old.usdc")
+    assert old.returncode == 0, old.stderr
+    assert "give the eyes layer with --eyes" in old.stderr
+    both = cli("motion", eyes, "--eyes", eyes, "--gaze", gaze, "-o", tmp_path / "both.usdc")
+    assert both.returncode != 0 and "give the eyes layer once" in both.stderr
+    samples = [Sdf.Layer.FindOrOpen(str(tmp_path / f"{n}.usdc")).QueryTimeSample("/Face/Skin/Mesh.points", 8.0)
+               for n in ("new", "old")]
+    assert samples[0] is not None and len(samples[0]) == len(built["eyes"].extra["mesh"]["points"])
+    np.testing.assert_array_equal(np.asarray(samples[0]), np.asarray(samples[1]))

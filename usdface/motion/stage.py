@@ -196,6 +196,23 @@ def _old_names(inputs: dict):
     return markers, eyes
 
 
+def _legacy_recipe_inputs(inputs: dict, suffix_of) -> dict:
+    """A recipe step's markers given as its ``eyes`` input (the old sample recipe's ``eyes = "@mocap"``, or a
+    ``--set motion.eyes=take.c3d`` over it) become its ``markers``, replacing an inherited ``markers``: the
+    user named them last. With a warning, for one more release."""
+    eyes = inputs.get("eyes")
+    if not isinstance(eyes, str) or suffix_of(eyes).lower() not in MARKER_SUFFIXES:
+        return inputs
+    import warnings
+
+    from usdface.errors import UsdFaceDeprecation
+
+    warnings.warn("motion: the eyes input takes the eyes layer; give the markers file as the markers input "
+                  "(a recipe's inputs.markers; the old name works until the next release)", UsdFaceDeprecation,
+                  stacklevel=2)
+    return {**{k: v for k, v in inputs.items() if k != "eyes"}, "markers": eyes}
+
+
 def _run(inputs: dict, output: Output, params: MotionParams) -> StageResult:
     from usdface.errors import UsdFaceError
 
@@ -251,7 +268,8 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
 
 def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
     """The take and its map, checked against each other (:func:`usdface.io.markers.check_map`): ``(take, map,
-    the kept frames' mask, the rest frame, the driving markers, the stabilising markers)``."""
+    the take's time codes (N,), the kept frames' mask (N,), the rest frame, the driving markers, the
+    stabilising markers)``."""
     from usdface.errors import UsdFaceError
     from usdface.io.markers import check_map, read_marker_map, read_markers
 
@@ -280,8 +298,8 @@ def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
 
 
 def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes):
-    """With ``--gaze``: the gaze take's lid angles at the markers' time codes ``at`` (in the gaze take's
-    codes), and the lid steps of the skin and the proxy; else (None, None, None)."""
+    """With ``--gaze``: the gaze take's lid angles at the markers' times ``at`` (seconds, carried into the gaze
+    take's time codes by its rate), and the lid steps of the skin and the proxy; else (None, None, None)."""
     from usdface.motion.lids import resample_angles
     from usdface.usd.gaze import read_lid_angles
 
@@ -409,4 +427,4 @@ STAGE = Stage(
                           optional=True),
             "map": Input("the marker map (features, stabilising markers)", (".json",), optional=True),
             "gaze": Input("the gaze stage's layer (lid angles)", USD_SUFFIXES, optional=True)},
-    output="motion.usdc", suffixes=USD_SUFFIXES, run=_run)
+    output="motion.usdc", suffixes=USD_SUFFIXES, run=_run, legacy_inputs=_legacy_recipe_inputs)

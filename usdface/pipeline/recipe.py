@@ -86,7 +86,7 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             stage = get_stage(step.get("stage", sid))
         except UsdFaceError as exc:
             raise UsdFaceError(f"stages.{sid}: {exc}", path) from None
-        name = contract.current_role(stage.inputs, name, f"--set {sid}.")
+        name = _current(stage, name, f"--set {sid}: ")
         if name == "output":  # where the step writes, inside the build folder (checked with the recipe's own)
             step["output"] = value
         elif name in stage.inputs:
@@ -126,7 +126,10 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
             if role not in stage.inputs:
                 raise UsdFaceError(f"{where}stage {stage.name} has no input {role!r} "
                                    f"(inputs: {', '.join(stage.inputs) or 'none'})")
-            inputs[role] = _renamed_refs(_recipe_input(value, stage.inputs[role], where), steps_doc, where, path)
+            inputs[role] = _renamed_refs(_recipe_input(value, stage.inputs[role], where), steps_doc, f"stages.{sid}: ",
+                                         path)
+        if stage.legacy_inputs is not None:
+            inputs = stage.legacy_inputs(inputs, lambda v: _suffix_of(v, steps_doc))
         steps.append(Step(sid, stage, output, inputs, params))
     outputs = [pathlib.PurePosixPath(s.output) for s in steps]
     twice = sorted({str(o) for o in outputs if outputs.count(o) > 1})
@@ -193,9 +196,70 @@ def _read_toml(path: pathlib.Path, seen: set) -> dict:
                 raise UsdFaceError(f"[stages.{old}] and [stages.{new}] are one step ({old!r} is its old id): "
                                    f"keep [stages.{new}]", path)
             doc["stages"][new] = doc["stages"].pop(old)
+    _normalise_names(merged, doc, path)
     _drop(merged, doc, path)
     _merge(merged, doc)
     return merged
+
+
+def _current(stage: Stage, name: str, where: str) -> str:
+    """A ``--set`` name as the stage calls it now: an input's or a parameter's old name mapped (with a warning)."""
+    role = contract.current_role(stage.inputs, name, where)
+    return role if role in stage.inputs else contract.current_name(stage.params, name, where)
+
+
+def _suffix_of(value: str, steps: Mapping) -> str:
+    """The suffix of an input's file: a path's, or that of the main output an ``@ID`` reference names ("" for a
+    product reference or a shipped resource, which a recipe cannot tell)."""
+    if value.startswith(RESOURCE_PREFIX):
+        return ""
+    if value.startswith("@"):
+        sid, dot, _ = value[1:].partition(".")
+        step = steps.get(sid)
+        if dot or not isinstance(step, dict):
+            return ""
+        try:
+            output = step.get("output", get_stage(step.get("stage", sid)).output)
+        except UsdFaceError:
+            return ""
+        return pathlib.PurePosixPath(str(output)).suffix
+    return pathlib.PurePosixPath(value).suffix
+
+
+def _normalise_names(merged: dict, doc: dict, path: pathlib.Path) -> None:
+    """Each step table of ``doc`` with its parameters, inputs and drops named as its stage names them now (an
+    old name mapped, with a warning), so that the deep merge meets one key per field: a new name set over an
+    inherited old one replaces it. The same field given twice in one table is an error."""
+    for sid, step in doc.get("stages", {}).items():
+        inherited = merged.get("stages", {}).get(sid, {})
+        try:
+            stage = get_stage(step.get("stage") or inherited.get("stage") or sid)
+        except UsdFaceError:
+            continue  # an unknown stage: named later, with the recipe's own error
+        where = f"{path.name}: stages.{sid}: "
+        for table, rename in (("params", lambda k, w: contract.current_name(stage.params, k, w)),
+                              ("inputs", lambda k, w: contract.current_role(stage.inputs, k, w))):
+            values = step.get(table)
+            if not isinstance(values, dict):
+                continue
+            out = {}
+            for k, v in values.items():
+                new = rename(k, where)
+                if new in out:
+                    raise UsdFaceError(f"{where}{table[:-1]} {new!r} is given twice (under its old and its new "
+                                       f"name)", path)
+                out[new] = v
+            step[table] = out
+        if isinstance(step.get("drop"), list):
+            drops = []
+            for d in step["drop"]:
+                table, dot, name = d.partition(".") if isinstance(d, str) else ("", "", "")
+                if table == "inputs":
+                    d = f"inputs.{contract.current_role(stage.inputs, name, where)}"
+                elif table == "params":
+                    d = f"params.{contract.current_name(stage.params, name, where)}"
+                drops.append(d)
+            step["drop"] = drops
 
 
 def _renamed_refs(value, steps, where: str, path):
@@ -225,6 +289,8 @@ def _drop(merged: dict, doc: dict, path: pathlib.Path) -> None:
             if table not in ("inputs", "params") or not name:
                 raise UsdFaceError(f"stages.{sid}: drop {contract.shown(d)!r}: use \"inputs.NAME\" or "
                                    f"\"params.NAME\"", path)
+            if not isinstance(inherited.get(table, {}), dict):
+                raise UsdFaceError(f"stages.{sid}: drop {d!r}: the included {table} is not a table", path)
             if name not in (inherited.get(table) or {}):
                 raise UsdFaceError(f"stages.{sid}: drop {d!r}: no included recipe gives the step {sid!r} that "
                                    f"{table[:-1]} (drop takes away what an include set)", path)

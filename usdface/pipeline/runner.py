@@ -67,7 +67,9 @@ def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dic
     for k, v in given.items():
         role = contract.current_role(stage.inputs, k, where)
         if role in inputs:
-            raise UsdFaceError(f"{where}stage {stage.name}: input {role!r} given twice ({k!r} is its old name)")
+            old = k if k != role else next(g for g in given if g != k and contract.current_role(
+                stage.inputs, g, warn=False) == role)
+            raise UsdFaceError(f"{where}stage {stage.name}: input {role!r} given twice ({old!r} is its old name)")
         inputs[role] = v
     unknown = sorted(set(inputs) - set(stage.inputs))
     if unknown:

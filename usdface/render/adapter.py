@@ -564,7 +564,8 @@ def _scene_camera(stage, camera, tc, resolution, source):
 def _add_meshes(mi, scene: dict, shape_paths: dict, prims, tc, reader, resolver, override_bsdf, source):
     """Every renderable mesh part of ``prims`` at ``tc`` into ``scene`` (one Mitsuba BSDF object per material,
     named by the prim path), with a warning for subdivision schemes rendered unrefined. Returns the meshes'
-    (path, points, faces, material kind), the materials (name -> kind) and whether any emits."""
+    (path, number of points, number of faces, material kind), the materials (name -> kind) and whether any
+    emits."""
     meshes, materials, emissive, loaded = [], {}, False, {}
     unrefined = []
     for prim in prims:

@@ -48,9 +48,9 @@ class MeshPair:
 
 @dataclass
 class Proxy:
-    """The asset's proxy mesh: ``path``, ``points`` (P, 3), ``counts``, ``indices``, ``normals`` (P, 3) when it
-    authors vertex normals (else None, ``interp`` saying what it authors), and ``to_render`` (4, 4) row-vector,
-    proxy local -> render mesh local."""
+    """The asset's proxy mesh: ``path``, ``points`` (P, 3), ``counts``, ``indices``, its authored ``normals``
+    (or None) with their interpolation ``interp``, and ``to_render`` (4, 4) row-vector, proxy local -> render
+    mesh local."""
 
     path: str
     points: np.ndarray

@@ -52,6 +52,8 @@ def _refined_level(data, n0: int, level: int):
     from usdface.geometry import loop
     from usdface.geometry.topology import build_topology
 
+    if level < 0:
+        raise ValueError(f"level must be >= 0, got {level}")
     if level > 0:
         return loop.subdivision_levels(data.faces, n0, data.sharp_edges, level, uv=data.uv,
                                        uv_indices=data.uv_indices)[-1]
