@@ -102,8 +102,9 @@ def test_peer_output_goes_through_the_stages_displacement_step(bench, face_and_l
     defaults = stage.Params()
     assert kw["bound"] == defaults.bound and kw["smooth"] == defaults.smooth
     assert kw["lip_pairs"] is face.lip_pairs
-    # and the stage itself displaces through the same function
-    assert "displace_surface(" in inspect.getsource(stage.run)
+    # and the stage itself displaces through the same function (its render-surface step)
+    assert "_render_surface(" in inspect.getsource(stage.run)
+    assert "displace_surface(" in inspect.getsource(stage._render_surface)
 
 
 def test_every_error_goes_through_one_measure(bench):
