@@ -8,7 +8,7 @@ Usage: ``python benchmarks/albedo.py [--seed N] [--photos 15] [--width 1600 --he
    ``albedo-sample``, ``calibrate`` (the stills camera from its board photographs), ``track --fps 0``
    (a pose per photograph, registered by clicks) and ``albedo`` at the first size.
 2. The albedo stage run again in this process at every size (timings from the runner), each map against
-   the truth (:func:`usdface.samples.evaluate.albedo_errors`: texels of the true chart seen by two or more
+   the truth (:func:`usdface.simulators.evaluate.albedo_errors`: texels of the true chart seen by two or more
    photographs; mean and p95 relative error where the truth is above 0.1, absolute error below).
 3. The response (own Debevec-Malik solve and OpenCV's) against the true one, normalised at code 128, over
    codes 10-245; the flat field against the truth where the card is seen.
@@ -56,8 +56,8 @@ def main(argv=None):
     from usdface.albedo.stage import load_inputs
     from usdface.geometry.query import RayCaster
     from usdface.io.image import read_exr
-    from usdface.samples.albedo import true_albedo
-    from usdface.samples.evaluate import albedo_errors
+    from usdface.simulators.albedo import true_albedo
+    from usdface.simulators.evaluate import albedo_errors
 
     folder = args.folder or pathlib.Path(tempfile.mkdtemp(prefix="usdface-albedo-"))
     sets = [f"subject.seed={args.seed}", f"photos.seed={args.seed}", f"photos.photos={args.photos}",

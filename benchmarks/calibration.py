@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from usdface.capture import boards  # noqa: E402
 from usdface.capture import calibrate as cal  # noqa: E402
-from usdface.samples import calibration as sc  # noqa: E402
+from usdface.simulators import calibration as sc  # noqa: E402
 
 
 def errors(true, est, n=(41, 31)):

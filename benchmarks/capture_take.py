@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     head_to_cam = np.array(truth["head_to_cam"], np.float64)
     true_cam = json.loads((out / "camera_truth.json").read_text())
     (out / "pose.json").write_text(json.dumps({"frame": 0, "head_to_camera": head_to_cam[0].tolist()}))
-    from usdface.samples import subject as subj
+    from usdface.simulators import subject as subj
     from usdface.usd import capture as ucap
 
     sub = subj.subject_head(a.seed)

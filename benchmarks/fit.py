@@ -12,7 +12,7 @@ Usage: ``python benchmarks/fit.py [--seed N] [--repeats 3] [--peer best|all|none
    (``Trimesh.scale``), so a threshold of ``t`` mm is passed as ``t / diagonal``
    (:func:`peer_kwargs`).
 2. Both results are measured by one function (:func:`measure`, pymeshlab's
-   Hausdorff filter through :func:`usdface.samples.evaluate.surface_distance`,
+   Hausdorff filter through :func:`usdface.simulators.evaluate.surface_distance`,
    vertices in the face region to ``truth.usda``), twice: the fit surface (usdface's
    limit surface, the peer's output mesh) and the displaced mesh, where the peer's
    output refined to usdface's render level (Loop, sharp edges kept) is put through
@@ -46,7 +46,7 @@ from usdface.fit.clean import remove_fragments  # noqa: E402
 from usdface.geometry import loop  # noqa: E402
 from usdface.io.landmarks import read_landmarks  # noqa: E402
 from usdface.io.scan import read_scan  # noqa: E402
-from usdface.samples import evaluate, subject  # noqa: E402
+from usdface.simulators import evaluate, subject  # noqa: E402
 from usdface.usd import basemesh  # noqa: E402
 
 #: Every peer configuration tried (levels x use_faces at a true 10 mm, and 5 mm at levels 1 and 2).

@@ -1,6 +1,6 @@
 """Marker-driven deformation against ground truth (issue 11, "Show: against ground truth", retargeting).
 
-At the array level (no motion stage): the simulator's take (usdface.samples.motion.simulate_motion, an
+At the array level (no motion stage): the simulator's take (usdface.simulators.motion.simulate_motion, an
 unseen seed) is stabilised on its stabilisers (usdface.motion.register.stabilise), its rest frame aligned
 to the rest face by the similarity from the mapped features (align_to_face), the markers projected onto
 the face (project_to_surface): sample points p_j and displacements P_t. The rest face is the sample
@@ -351,7 +351,7 @@ def main():
     ap.add_argument("--radius-b", type=float, default=None, help="r for retargeting (default: the chosen r)")
     ap.add_argument("--margin", type=float, default=3.0)
     args = ap.parse_args()
-    from usdface.samples.motion import simulate_motion
+    from usdface.simulators.motion import simulate_motion
 
     t0 = time.perf_counter()
     face = read_face(args.face)

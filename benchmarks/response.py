@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from usdface.albedo import calibrate as cal
-from usdface.samples import photometry as ph
+from usdface.simulators import photometry as ph
 
 LO, HI = 10, 245
 BRACKETS = {3: np.array([0.25, 1.0, 4.0]) * 1.5, 5: np.array([0.25, 0.5, 1.0, 2.0, 4.0]) * 1.5}

@@ -5,10 +5,10 @@ time), so that the ratios hold on a noisy machine.
 Usage: ``python benchmarks/simulators.py [--repeats 5] [--face eyes.usdc]``
 
 - capture: one 1280 x 720 frame of a take (seed 0) with the head decimated to 120,000 triangles (before)
-  and to :func:`usdface.samples.capture.render_head`'s default (after), the same poses and lights;
+  and to :func:`usdface.simulators.capture.render_head`'s default (after), the same poses and lights;
 - photos: one 1280 x 960 photograph of the rest asset ``--face`` (a stitched eyes layer; the demo's
   ``eyes.usdc``) with the ``direct`` integrator's MIS (before) and light sampling alone (after, the
-  simulator's), each light on its own as :func:`usdface.samples.photos.render_linear` renders it; and the
+  simulator's), each light on its own as :func:`usdface.simulators.photos.render_linear` renders it; and the
   two images' relative difference over the lit pixels (the estimators agree in expectation).
 """
 
@@ -35,8 +35,8 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def capture(repeats: int) -> None:
-    from usdface.samples import capture as C
-    from usdface.samples import sensor
+    from usdface.simulators import capture as C
+    from usdface.simulators import sensor
 
     take = C.simulate_take(0, n_frames=repeats + 1, fps=30.0, size=(1280, 720))
     truth = take["truth"]
@@ -61,8 +61,8 @@ def photos(face: pathlib.Path, repeats: int) -> None:
     import tempfile
 
     from usdface.io.image import write_exr
-    from usdface.samples import capture as C
-    from usdface.samples import photos as P
+    from usdface.simulators import capture as C
+    from usdface.simulators import photos as P
 
     skin, _ = P.skin_arrays(face)
     camera = C.random_camera(7919, (1280, 960), focal_px=P.FOCAL_PER_WIDTH * 1280.0)

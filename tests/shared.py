@@ -93,7 +93,7 @@ def rest_face(seed: int, *, level: int = 3, noise_mm: float = 0.2, eyes_seed: in
     ``truth``, ``geometry``, ``eyes``), each taken from what the stage returned."""
     from conftest import run_stage
 
-    from usdface.samples import subject
+    from usdface.simulators import subject
 
     def build(d: pathlib.Path) -> dict:
         paths = subject.make_subject(d / "subject", seed=seed, noise_mm=noise_mm, **subject_kw)

@@ -78,7 +78,7 @@ def inputs(tmp_path_factory):
     """Small valid inputs: a base layer (``basemesh``), a shot over it, a material, a scan + landmarks."""
     from usdface.io.landmarks import write_landmarks
     from usdface.io.ply import write_ply
-    from usdface.samples.makehuman import FACE_REFERENCE_PATH
+    from usdface.simulators.makehuman import FACE_REFERENCE_PATH
 
     d = tmp_path_factory.mktemp("fuzz_inputs")
     assert cli.main(["basemesh", "-o", str(d / "base.usda")]) == 0
@@ -107,7 +107,7 @@ def inputs(tmp_path_factory):
     write_json(Camera((240, 160), (300.0, 300.0), (119.5, 79.5), np.zeros(5)).to_dict(), d / "camera.json")
     write_json(hat.to_dict(), d / "hat.json")
     # a few small board photographs and their calibration, for the calibrate and camera stages
-    from usdface.samples import calibration as simcal
+    from usdface.simulators import calibration as simcal
 
     sim = simcal.simulate_board_photos(5, 6, camera=simcal.default_camera(5, (640, 480)), hard=False)
     for name, img in zip(sim["names"], sim["images"]):

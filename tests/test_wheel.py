@@ -100,7 +100,7 @@ def outside(tmp_path) -> pathlib.Path:
 def test_installed_package_is_the_wheel(installed, outside):
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = subprocess.run([str(installed / "python"), "-c",
-                           "import usdface, usdface.usd.basemesh as b, usdface.samples.makehuman as m; "
+                           "import usdface, usdface.usd.basemesh as b, usdface.simulators.makehuman as m; "
                            "print(usdface.__file__); print(b.DEFAULT_PATH); print(m.DEFAULT_PATH)"],
                           cwd=outside, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -6,7 +6,7 @@ import pytest
 from usdface.albedo import specular as sp
 from usdface.geometry.regions import region_weights
 from usdface.geometry.texels import texel_positions
-from usdface.samples import albedo as alb
+from usdface.simulators import albedo as alb
 
 SIZE = 512
 
@@ -14,7 +14,7 @@ SIZE = 512
 @pytest.fixture(scope="module")
 def skin():
     """The sample subject fitted (level 2) and stitched by the eyes stage, its 512^2 texel map and a
-    true albedo on it (as in tests/samples/test_true_albedo.py)."""
+    true albedo on it (as in tests/simulators/test_true_albedo.py)."""
     from pxr import Usd, UsdGeom
 
     import shared

@@ -41,7 +41,7 @@ def test_products_layer_and_accuracy(build):
     from pxr import Usd, UsdShade
 
     from usdface.io.image import read_exr, texture_levels
-    from usdface.samples.evaluate import albedo_errors
+    from usdface.simulators.evaluate import albedo_errors
 
     tex = build / "albedo.textures"
     for name in ("albedo.exr", "albedo.png", "albedo.tx", "specular.exr", "specular.png", "specular.tx",

@@ -7,7 +7,7 @@ import pytest
 
 from usdface.albedo import calibrate as cal
 from usdface.errors import UsdFaceError
-from usdface.samples import photometry as ph
+from usdface.simulators import photometry as ph
 
 TIMES = np.array([0.25, 1.0, 4.0]) * 1.5   # two stops apart
 LO, HI = 13, 242                          # 5 %-95 % of the code range

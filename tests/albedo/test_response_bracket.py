@@ -8,7 +8,7 @@ import pytest
 from usdface.albedo import calibrate as cal
 from usdface.errors import UsdFaceError
 from usdface.io import image
-from usdface.samples import photometry as ph
+from usdface.simulators import photometry as ph
 
 LABELS = np.array([1 / 60, 1 / 15, 1 / 4])       # what the camera writes in EXIF
 TRUE = np.array([2.0 ** -6, 2.0 ** -4, 2.0 ** -2])  # what its shutter does (third stops of 1 s)

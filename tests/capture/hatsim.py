@@ -1,4 +1,4 @@
-"""A small test-only renderer of the target hat (the full simulator is usdface.samples.capture).
+"""A small test-only renderer of the target hat (the full simulator is usdface.simulators.capture).
 
 Each outward-facing target's printable image is warped into the frame by its homography
 (``cv2.warpPerspective``; back-facing and grazing plates culled, farthest first), at 2x, through the

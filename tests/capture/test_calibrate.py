@@ -11,7 +11,7 @@ from usdface.capture import boards
 from usdface.capture import calibrate as cal
 from usdface.errors import UsdFaceError
 from usdface.io.capture import read_camera
-from usdface.samples import calibration as simcal
+from usdface.simulators import calibration as simcal
 
 SEED = 2024  # not one of the seeds the thresholds were tuned on (11, 12, 13, 14, 15)
 

@@ -15,7 +15,7 @@ from usdface.eyes import orbit as ob
 from usdface.eyes import stitch as st
 from usdface.geometry.query import closest_points
 from usdface.geometry.topology import build_topology
-from usdface.samples import subject
+from usdface.simulators import subject
 from usdface.usd import validate
 
 SEED = 9401

@@ -13,7 +13,7 @@ from conftest import run_fit
 from usdface.errors import UsdFaceError
 from usdface.eyes import orbit as ob
 from usdface.geometry.query import closest_points
-from usdface.samples import subject
+from usdface.simulators import subject
 
 SEED = 2201
 MODEL = SimpleNamespace(globe_radius=12.0, cornea_radius=7.8, cornea_offset=5.3)

@@ -11,7 +11,7 @@ from usdface.errors import UsdFaceError
 from usdface.eyes import place
 from usdface.eyes.model import EyeModel
 from usdface.geometry import loop
-from usdface.samples import evaluate, subject
+from usdface.simulators import evaluate, subject
 
 SEEDS = (9101, 9102, 9103)
 

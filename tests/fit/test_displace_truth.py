@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from usdface.fit import displace
 from conftest import run_fit
-from usdface.samples import evaluate, subject
+from usdface.simulators import evaluate, subject
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 
 from usdface.io.landmarks import write_landmarks
 from usdface.io.ply import write_ply
-from usdface.samples.makehuman import FACE_REFERENCE_PATH
+from usdface.simulators.makehuman import FACE_REFERENCE_PATH
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 from conftest import run_fit
 from usdface.io.ply import write_ply
 from usdface.io.scan import read_scan
-from usdface.samples import evaluate, subject
+from usdface.simulators import evaluate, subject
 
 SEED = 2024
 

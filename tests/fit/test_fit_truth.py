@@ -1,6 +1,6 @@
 """The fit against ground truth: synthetic subjects of seeds used nowhere else in the tests.
 
-Distances are measured with pymeshlab's Hausdorff filter (usdface.samples.evaluate),
+Distances are measured with pymeshlab's Hausdorff filter (usdface.simulators.evaluate),
 independently of the libigl queries inside the fit.
 """
 
@@ -12,7 +12,7 @@ from conftest import run_fit
 from usdface import files
 from usdface.geometry import loop
 from usdface.io.landmarks import read_landmarks
-from usdface.samples import evaluate, subject
+from usdface.simulators import evaluate, subject
 from usdface.usd import stage as usdstage
 from usdface.usd import validate
 
@@ -106,7 +106,7 @@ def test_correspondence_between_subjects(tmp_path):
     without error here, so that the figure measures the fit, not the clicks.
     """
     from usdface.geometry.query import closest_points
-    from usdface.samples import makehuman
+    from usdface.simulators import makehuman
 
     head = makehuman.load_head()
     neutral = head.points[: head.n_skin]

@@ -12,7 +12,7 @@ from pxr import Usd, UsdGeom
 
 from usdface.io.ply import write_ply
 from usdface.io.scan import read_scan
-from usdface.samples import subject
+from usdface.simulators import subject
 from conftest import run_fit, run_stage
 
 

@@ -14,7 +14,7 @@ import pytest
 from usdface.geometry import loop
 from usdface.geometry.basemesh import FEATURE_NAMES
 from usdface.geometry.topology import build_topology, edges
-from usdface.samples.makehuman import FACE_REFERENCE_PATH as REFERENCE
+from usdface.simulators.makehuman import FACE_REFERENCE_PATH as REFERENCE
 from usdface.usd.basemesh import DEFAULT_PATH, load_base_mesh
 
 EYE_CENTRES = np.array([[-30.78, 0.0, 0.0], [30.78, 0.0, 0.0]])   # origin: midpoint of the eye joints
@@ -24,7 +24,7 @@ MIDLINE = ("glabella", "nasion", "pronasale", "subnasale", "labiale_superius", "
 
 @pytest.fixture(scope="module")
 def mesh():
-    assert DEFAULT_PATH.exists(), "usdface/resources/base.usda is missing: run python samples/make_basemesh.py"
+    assert DEFAULT_PATH.exists(), "usdface/resources/base.usda is missing: run python scripts/derive/make_basemesh.py"
     return load_base_mesh()
 
 

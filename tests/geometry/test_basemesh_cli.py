@@ -40,7 +40,7 @@ def test_a_base_mesh_of_the_wrong_size_is_refused(tmp_path, cli):
 
     from usdface.io.landmarks import write_landmarks
     from usdface.io.ply import write_ply
-    from usdface.samples.makehuman import FACE_REFERENCE_PATH
+    from usdface.simulators.makehuman import FACE_REFERENCE_PATH
 
     ref = np.load(FACE_REFERENCE_PATH)
     write_ply(tmp_path / "scan.ply", ref["points"].astype(float), ref["faces"].astype(np.int64), comments=("units mm",))

@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from usdface.samples.motion import simulate_motion
+from usdface.simulators.motion import simulate_motion
 
 _spec = importlib.util.spec_from_file_location(
     "motion_eval", pathlib.Path(__file__).parents[2] / "benchmarks" / "motion_eval.py")

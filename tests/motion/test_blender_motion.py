@@ -110,7 +110,7 @@ def asset(tmp_path_factory):
     """Both composed roots (inline and value-clip motion) and the frames to compare (from the lid angles)."""
     from pxr import Sdf
 
-    from usdface.samples import subject
+    from usdface.simulators import subject
 
     d = tmp_path_factory.mktemp("blender_motion")
     # a coarser scan than the default (a quarter of the rays): the fit needs no more at level 2

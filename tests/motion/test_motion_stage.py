@@ -16,7 +16,7 @@ from conftest import REPO, run_fit, run_stage
 from usdface.errors import UsdFaceError
 from usdface.geometry.query import closest_points
 from usdface.io.markers import read_markers, write_c3d
-from usdface.samples import subject
+from usdface.simulators import subject
 from usdface.usd import validate
 
 FRAMES, MARKERS, RATE = 50, 80, 25.0  # 2 s: past the neutral lead-in, speech and jaw motion

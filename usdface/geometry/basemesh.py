@@ -1,6 +1,6 @@
 """The generic base face mesh's conventions: the landmark names every fitted face shares.
 
-The mesh itself is derived from the CC0 MakeHuman head by ``samples/make_basemesh.py``
+The mesh itself is derived from the CC0 MakeHuman head by ``scripts/derive/make_basemesh.py``
 and shipped as ``usdface/resources/base.usda``; :mod:`usdface.usd.basemesh` reads and
 writes it.
 """

@@ -1,6 +1,6 @@
 """Smooth regions of a face, from 3D distances to its FaceMeshAPI features (no UV-space masks).
 
-Shared by the simulator's true albedo (:mod:`usdface.samples.albedo`) and the albedo stage's
+Shared by the simulator's true albedo (:mod:`usdface.simulators.albedo`) and the albedo stage's
 specular map (:mod:`usdface.albedo.specular`): every function takes points on the surface (for a
 texture, each texel's point from :func:`usdface.geometry.texels.texel_positions`), the mesh's
 points and its features (name -> vertex index, the names of :mod:`usdface.geometry.basemesh`), in

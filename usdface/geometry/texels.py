@@ -8,7 +8,7 @@ A texture of ``size x size`` texels covers the unit square of ``primvars:st``. T
 with ``(ox, oy) = (0.5, 0.5)`` its centre (row 0 is the image's top, ``v = 1``: ``UsdUVTexture``
 reads ``st = (0, 0)`` at the image's bottom-left corner). Each sample inside a UV triangle gets
 that triangle's barycentric interpolation of the 3D points and of the vertex normals. Used by the
-true-albedo generator (``usdface.samples.albedo``) and by the albedo stage's reverse mapping, so
+true-albedo generator (``usdface.simulators.albedo``) and by the albedo stage's reverse mapping, so
 that both agree texel for texel.
 
 Rasterisation is vectorised over triangle batches: every triangle's texel bounding box is

@@ -14,8 +14,8 @@ from usdface.errors import UsdFaceError
 #: The registered stages: sub-command name -> "module:attribute" of its :class:`Stage`.
 #: Importing a stage module is cheap (heavy imports happen inside ``run``).
 REGISTRY: dict[str, str] = {
-    "basemesh": "usdface.samples.stage:BASEMESH",
-    "subject": "usdface.samples.stage:SUBJECT",
+    "basemesh": "usdface.simulators.stage:BASEMESH",
+    "subject": "usdface.simulators.stage:SUBJECT",
     "fit": "usdface.fit.stage:STAGE",
     "material": "usdface.material.stage:STAGE",
     "compose": "usdface.compose.stage:STAGE",
@@ -25,9 +25,9 @@ REGISTRY: dict[str, str] = {
     "eyes": "usdface.eyes.stage:EYES",
     "gaze": "usdface.eyes.stage:GAZE",
     "motion": "usdface.motion.stage:STAGE",
-    "capture-sample": "usdface.samples.stage:CAPTURE_SAMPLE",
-    "motion-sample": "usdface.samples.stage:MOTION_SAMPLE",
-    "albedo-sample": "usdface.samples.stage:ALBEDO_SAMPLE",
+    "capture-sample": "usdface.simulators.stage:CAPTURE_SAMPLE",
+    "motion-sample": "usdface.simulators.stage:MOTION_SAMPLE",
+    "albedo-sample": "usdface.simulators.stage:ALBEDO_SAMPLE",
     "hat": "usdface.capture.stage:HAT",
     "track": "usdface.capture.stage:TRACK",
     "board": "usdface.capture.stage:BOARD",

@@ -2,7 +2,7 @@
 
 The shipped base mesh is ``usdface/resources/base.usda`` (``/Face/Skin/Control``,
 a Loop mesh with ``FaceMeshAPI``), derived from the CC0 MakeHuman head by
-``samples/make_basemesh.py``.
+``scripts/derive/make_basemesh.py``.
 """
 
 from __future__ import annotations

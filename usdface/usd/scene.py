@@ -1,4 +1,4 @@
-"""The albedo simulator's photo studio as a USD stage (:mod:`usdface.samples.photos` makes the geometry): the
+"""The albedo simulator's photo studio as a USD stage (:mod:`usdface.simulators.photos` makes the geometry): the
 rest asset under its pose, the hat, the reference sample, the white card and the backdrop as Lambertian
 ``UsdPreviewSurface`` meshes, ``UsdLux.SphereLight``\\ s and the pinhole camera, rendered by usdface's own
 adapter like any other stage. World = the camera's OpenCV frame, millimetres, Y up.

@@ -1,4 +1,4 @@
-"""The simulated subject's truth layer (``subject/truth.usda``, :mod:`usdface.samples.subject`): its one writer and
+"""The simulated subject's truth layer (``subject/truth.usda``, :mod:`usdface.simulators.subject`): its one writer and
 its one reader.
 
 ``/Face/Skin/Mesh``: the exact surface (a render mesh with a ``faceRegion`` primvar, 1 inside the face region),

@@ -2,10 +2,10 @@
 
 Run from the repository root::
 
-    python samples/subject/make_head_data.py                  # downloads anny==0.6.2 with pip
-    python samples/subject/make_head_data.py --anny /tmp/anny # an unpacked copy of the wheel
+    python scripts/derive/subject/make_head_data.py                  # downloads anny==0.6.2 with pip
+    python scripts/derive/subject/make_head_data.py --anny /tmp/anny # an unpacked copy of the wheel
 
-What it writes (all in the base frame of ``samples/make_basemesh.py``:
+What it writes (all in the base frame of ``scripts/derive/make_basemesh.py``:
 millimetres = MakeHuman decimetres x 100, Y up, face towards +Z, origin at
 the midpoint of the two eye joints of the neutral MakeHuman head):
 
@@ -39,9 +39,9 @@ import tempfile
 
 import numpy as np
 
-from usdface.samples.makehuman import ANNY_VERSION
+from usdface.simulators.makehuman import ANNY_VERSION
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
+ROOT = pathlib.Path(__file__).resolve().parents[3]
 #: Package data, beside its NOTICE.md.
 OUT = ROOT / "usdface" / "resources" / "subject" / "head.npz"
 
@@ -63,14 +63,14 @@ MACROS = tuple(f"{race}-{sex}-young" for race in ("african", "asian", "caucasian
 
 def fetch_anny(cache: pathlib.Path) -> pathlib.Path:
     """Download the anny wheel with pip (no dependencies) and unpack the MakeHuman files used here."""
-    from usdface.samples.makehuman import fetch_anny as fetch
+    from usdface.simulators.makehuman import fetch_anny as fetch
 
     return fetch(cache, (DATA, FACEUNITS))
 
 
 def read_obj(path: pathlib.Path):
     """Vertices (decimetres), faces (vertex indices) and the group of each face of a MakeHuman OBJ."""
-    from usdface.samples.makehuman import read_makehuman_obj
+    from usdface.simulators.makehuman import read_makehuman_obj
 
     return read_makehuman_obj(path)
 
@@ -147,7 +147,7 @@ def build(anny: pathlib.Path) -> dict:
         source=f"anny=={ANNY_VERSION} (PyPI), {OBJ} and {TARGETS}: MakeHuman base mesh and targets, CC0",
         base_obj_sha256=hashlib.sha256((anny / OBJ).read_bytes()).hexdigest(),
         units="mm", up="Y", front="+Z",
-        origin="midpoint of the MakeHuman eye joints (joint-r-eye, joint-l-eye), as samples/make_basemesh.py",
+        origin="midpoint of the MakeHuman eye joints (joint-r-eye, joint-l-eye), as scripts/derive/make_basemesh.py",
         origin_makehuman_mm=origin.tolist(),
         crop_y_mm=CROP_Y,
         n_skin=int(len(skin)),

@@ -14,7 +14,7 @@ import pytest
 from usdface.errors import UsdFaceError
 from usdface.geometry.basemesh import FEATURE_NAMES
 from usdface.geometry.topology import build_topology
-from usdface.samples import makehuman, subject
+from usdface.simulators import makehuman, subject
 from conftest import REPO
 
 
@@ -227,7 +227,7 @@ def test_truth_eyes_are_anatomical_schematic_eyes(subj):
 
 
 def test_truth_eyes_written_and_read_back(tmp_path):
-    from usdface.samples import evaluate
+    from usdface.simulators import evaluate
 
     res = subject.make_subject(tmp_path / "s", seed=3, n_angles=160, n_heights=120)
     truth = evaluate.load_truth(res["truth"])
@@ -244,7 +244,7 @@ def test_truth_eyes_written_and_read_back(tmp_path):
 
 
 def test_the_scanner_sees_the_new_eyes_through_the_lid_openings():
-    from usdface.samples import scanner
+    from usdface.simulators import scanner
 
     sim = subject.simulate(4, n_angles=200, n_heights=160)
     scan, s = sim["scan"], sim["subject"]

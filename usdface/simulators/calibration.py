@@ -4,7 +4,7 @@ Each view places the printed board (a sheet of paper with the pattern, on a text
 background) at a known pose in front of a known camera, renders the ideal pinhole image at
 ``supersample`` times the sensor's resolution through a homography (``cv2.warpPerspective`` of
 the printed pattern), lights it unevenly (a gradient and a vignette multiplied in), and hands it
-to :func:`usdface.samples.sensor.photograph` for the lens distortion, blur, noise, response and
+to :func:`usdface.simulators.sensor.photograph` for the lens distortion, blur, noise, response and
 JPEG. The hard cases of real photographs are drawn from the seed: boards partly out of frame,
 steep angles (up to about 60 degrees), small distant boards, motion blur (3-9 px), one photograph without
 a board, and (optionally) an outlier view taken through another lens setting.
@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from usdface.io.capture import Board, Camera
-from usdface.samples import sensor
+from usdface.simulators import sensor
 
 #: The default simulated camera's image size (a 1.2-megapixel frame keeps tests fast).
 DEFAULT_SIZE = (1280, 960)
@@ -116,7 +116,7 @@ def board_views(seed: int, camera: Camera, board: Board = DEFAULT_BOARD, n_views
 def charuco_image(board: Board, size: tuple[int, int]) -> np.ndarray:
     """OpenCV's drawing of ``board`` (``CharucoBoard.generateImage``, its ids, legacy pattern honoured) filling
     ``size`` (W, H) pixels with no margin: uint8 (H, W), 0 black, 255 white. The simulator's one board
-    drawing (board photographs here, the hat's targets in :mod:`usdface.samples.capture`)."""
+    drawing (board photographs here, the hat's targets in :mod:`usdface.simulators.capture`)."""
     import cv2
 
     cb = cv2.aruco.CharucoBoard(tuple(int(s) for s in board.squares), float(board.square_mm), float(board.marker_mm),

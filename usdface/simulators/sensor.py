@@ -132,7 +132,7 @@ def photograph(pinhole_linear: np.ndarray, camera: Camera, K_pinhole: np.ndarray
     gain : exposure multiplier applied before clipping
     response_gamma : the response curve ``v = clip(E)^(1/gamma)`` (1: linear)
     maps : the cached result of :func:`distortion_map` for this camera and render
-    response : a :class:`usdface.samples.photometry.CameraResponse` used instead of the gamma curve
+    response : a :class:`usdface.simulators.photometry.CameraResponse` used instead of the gamma curve
         (``v = response.forward(clip(E))``, per channel)
     vignetting : (H, W) multiplier on the sensor's pixels (the flat field), applied after the lens
         and before the gain, noise and response

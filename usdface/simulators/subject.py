@@ -11,13 +11,13 @@
   ``/Face/Eyes/{Right,Left}``, the true feature positions
   (``usdface:truth:featureNames/featurePoints`` on the mesh and in the provenance
   metrics) and in its provenance the seed and the target weights;
-* ``scan.ply``: a simulated cylindrical range scan of it (:mod:`usdface.samples.scanner`);
+* ``scan.ply``: a simulated cylindrical range scan of it (:mod:`usdface.simulators.scanner`);
 * ``landmarks.json``: the base mesh's features placed on the subject with a person's
   clicking error (about 1 mm, tangential to the surface).
 
 Steps: :func:`identity_weights` (seeded target weights), :func:`subject_head`
 (deformed, refined surface, eyes, face region, true features),
-:func:`click_landmarks`, :func:`usdface.samples.scanner.cylindrical_scan`, the writers.
+:func:`click_landmarks`, :func:`usdface.simulators.scanner.cylindrical_scan`, the writers.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 from usdface.geometry.query import closest_points, vertex_normals
-from usdface.samples import makehuman
+from usdface.simulators import makehuman
 
 #: Levels of Loop subdivision from the MakeHuman skin (about 4 mm edges on the face) to the truth.
 TRUTH_LEVELS = 2
@@ -361,7 +361,7 @@ def neutral_features():
 
     Preferred: the limit positions of the base mesh's feature vertices
     (``usdface/resources/base.usda``); until that exists, the landmarks that
-    ``samples/make_basemesh.py`` placed (``usdface/resources/makehuman/face_reference.npz``).
+    ``scripts/derive/make_basemesh.py`` placed (``usdface/resources/makehuman/face_reference.npz``).
     """
     from usdface.geometry.basemesh import FEATURE_NAMES
     from usdface.usd import basemesh
@@ -380,7 +380,7 @@ def neutral_features():
     ref = makehuman.FACE_REFERENCE_PATH
     if not ref.is_file():
         raise UsdFaceError("no base mesh features: neither usdface/resources/base.usda nor "
-                           "usdface/resources/makehuman/face_reference.npz exists (run samples/make_basemesh.py)")
+                           "usdface/resources/makehuman/face_reference.npz exists (run scripts/derive/make_basemesh.py)")
     d = np.load(ref)
     feats = dict(zip(map(str, d["landmark_names"]), d["landmarks"].astype(np.float64)))
     missing = set(FEATURE_NAMES) - set(feats)
@@ -708,10 +708,10 @@ def make_subject(out_dir, seed: int = 0, noise_mm: float = 0.2, *, strength: flo
     click_sigma_mm : float
         Clicking error per tangent axis.
     **scanner_options
-        Passed to :func:`usdface.samples.scanner.scan_subject`: ``scanner="cylindrical"``
-        (default, :func:`~usdface.samples.scanner.cylindrical_scan`: ``n_angles``,
+        Passed to :func:`usdface.simulators.scanner.scan_subject`: ``scanner="cylindrical"``
+        (default, :func:`~usdface.simulators.scanner.cylindrical_scan`: ``n_angles``,
         ``n_heights``, ``radius_mm``, ...) or ``scanner="views"``
-        (:func:`~usdface.samples.scanner.range_views`), ``hair=False`` for no hair clump.
+        (:func:`~usdface.simulators.scanner.range_views`), ``hair=False`` for no hair clump.
 
     Raises
     ------
@@ -732,7 +732,7 @@ def make_subject(out_dir, seed: int = 0, noise_mm: float = 0.2, *, strength: flo
         raise UsdFaceError("the output folder is not writable", out)
     t0 = time.perf_counter()
     sim = simulate(seed, noise_mm, strength=strength, click_sigma_mm=click_sigma_mm, **scanner_options)
-    from usdface.samples import scanner
+    from usdface.simulators import scanner
 
     paths = {}
     paths["scan"] = scanner.write_scan(sim["scan"], out / "scan.ply")
@@ -747,10 +747,10 @@ def simulate(seed: int = 0, noise_mm: float = 0.2, *, strength: float = 1.0, cli
     """A synthetic subject, its simulated range scan and clicked landmarks, in memory.
 
     Parameters are those of :func:`make_subject`. Returns a dict with ``subject``
-    (:class:`Subject`), ``scan`` (:class:`usdface.samples.scanner.RangeScan`), ``landmarks``
+    (:class:`Subject`), ``scan`` (:class:`usdface.simulators.scanner.RangeScan`), ``landmarks``
     (name -> (3,) clicked point), ``summary`` (figures) and ``parameters``.
     """
-    from usdface.samples import scanner
+    from usdface.simulators import scanner
 
     if not np.isfinite(noise_mm) or noise_mm < 0:
         raise UsdFaceError(f"--noise must be a non-negative number of millimetres, got {noise_mm}")

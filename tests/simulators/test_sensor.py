@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from usdface.io.capture import Camera
-from usdface.samples import sensor
+from usdface.simulators import sensor
 
 pytest.importorskip("cv2", reason="opencv-contrib-python-headless is a pinned dependency; absent only in a broken install")
 

@@ -407,7 +407,7 @@ SCANNERS = {"cylindrical": cylindrical_scan, "views": range_views}
 
 def scan_subject(subject, rng, *, noise_mm: float = 0.2, hair: bool = True, scanner: str = "cylindrical",
                  **options) -> RangeScan:
-    """Scan a :class:`usdface.samples.subject.Subject` (``scanner``: ``"cylindrical"`` for
+    """Scan a :class:`usdface.simulators.subject.Subject` (``scanner``: ``"cylindrical"`` for
     :func:`cylindrical_scan`, ``"views"`` for :func:`range_views`); holes fall on the head.
 
     Raises

@@ -5,7 +5,7 @@ import pytest
 from scipy import ndimage
 
 from usdface.geometry.texels import texel_positions
-from usdface.samples import albedo as alb
+from usdface.simulators import albedo as alb
 
 SIZE = 512  # 1.2 mm texels on the chart: freckles (0.5-1.3 mm radius) still show
 

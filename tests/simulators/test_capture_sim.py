@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdface.samples import capture as C
+from usdface.simulators import capture as C
 
 
 def test_facing_the_camera():
@@ -42,7 +42,7 @@ def test_trajectory_ranges_and_spectrum():
 
 @pytest.fixture(scope="module")
 def small_take():
-    from usdface.samples.sensor import pinhole_camera_for  # noqa: F401 (present)
+    from usdface.simulators.sensor import pinhole_camera_for  # noqa: F401 (present)
 
     take = C.simulate_take(1, n_frames=4, fps=30, size=(960, 540), occlusions=False,
                            trajectory=dict(yaw_deg=10, pitch_deg=5, roll_deg=3, distance_mm=(400, 460)))
@@ -219,7 +219,7 @@ def test_simulated_boards_are_the_boards_detected(legacy):
     (usdface.capture.boards.cv_board: same ids, same pattern) to the pixel."""
     from usdface.capture.boards import cv_board
     from usdface.io.capture import Board
-    from usdface.samples import calibration
+    from usdface.simulators import calibration
 
     board = Board((6, 4), 20.0, 15.0, "DICT_4X4_250", first_id=30, legacy=legacy)
     want = cv_board(board).generateImage((240, 160), marginSize=0, borderBits=1)

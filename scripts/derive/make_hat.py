@@ -4,7 +4,7 @@ stage) and ``usdface hat`` describe the same hat; ``tests/capture/test_hat.py`` 
 
 Run from the repository root::
 
-    python samples/make_hat.py
+    python scripts/derive/make_hat.py
 
 The layout (see :mod:`usdface.capture.hat`): six rigid, flat ChArUco plates (DICT_4X4_250, 18 mm
 squares, 13.5 mm markers, each with its own range of marker ids) on an elliptic head band: front
@@ -18,7 +18,7 @@ from __future__ import annotations
 import pathlib
 import sys
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from usdface.capture.hat import default_hat  # noqa: E402

@@ -12,7 +12,7 @@ composes a temporary USD stage over the face asset (the skin's material overridd
 ``UsdPreviewSurface`` with ``useSpecularWorkflow = 1``, ``specularColor = 0`` reading the albedo EXR,
 which the adapter makes Mitsuba ``diffuse``; the hat, the reference sample, a black backdrop,
 ``UsdLux.SphereLight``\\ s with ``normalize = 0`` and the pinhole camera of
-:func:`usdface.samples.sensor.pinhole_camera_for`), rendered with the ``direct`` integrator sampling the
+:func:`usdface.simulators.sensor.pinhole_camera_for`), rendered with the ``direct`` integrator sampling the
 lights only (no interreflection, as the reconstruction assumes; no BSDF samples, which a diffuse surface
 lit by small spheres gives no weight). Each light is rendered on its own and the images
 summed: with one light in the scene Mitsuba's emitter sampling of a sphere is almost noiseless on a
@@ -24,7 +24,7 @@ Radiometry (what the albedo stage inverts): a sphere light of radius ``r`` and r
 has intensity ``I = L pi r^2`` (:attr:`usdface.io.lights.Light.radiance`); a fully visible sphere
 delivers ``E = I cos(theta_i) / d^2`` (exact above the horizon); a Lambertian surface of albedo
 ``rho`` returns radiance ``rho E / pi``. The sensor records
-``X = exposure_scale * time * drift[n] * flat(x, y) * radiance`` (:func:`usdface.samples.sensor.photograph`
+``X = exposure_scale * time * drift[n] * flat(x, y) * radiance`` (:func:`usdface.simulators.sensor.photograph`
 with ``vignetting`` and ``response``), so ``rho = gain * linear / E`` with ``gain = pi / (exposure_scale
 * time * drift * flat)``, which the reference sample of known reflectance measures per photograph.
 """
@@ -171,7 +171,7 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
     (its guide and proxy meshes are not rendered anyway), and so are the corneas; the eyeballs'
     preview surfaces lose their specular lobe (``specularColor = 0``: cross-polarised light).
     """
-    from usdface.samples.capture import BOARD_MARGIN_MM, INK, PAPER, board_texture, hat_band
+    from usdface.simulators.capture import BOARD_MARGIN_MM, INK, PAPER, board_texture, hat_band
     from usdface.usd import scene
 
     n_times = 0 if face_to_cam is None else len(face_to_cam)
@@ -213,9 +213,9 @@ def _write_gray_png(path, img: np.ndarray) -> None:
 
 
 def pinhole_of(camera: Camera, supersample: int) -> tuple[Camera, np.ndarray]:
-    """The ideal pinhole render of ``camera`` (:func:`usdface.samples.sensor.pinhole_camera_for`) as a
+    """The ideal pinhole render of ``camera`` (:func:`usdface.simulators.sensor.pinhole_camera_for`) as a
     distortion-free :class:`Camera` and its (3, 3) K."""
-    from usdface.samples.sensor import pinhole_camera_for
+    from usdface.simulators.sensor import pinhole_camera_for
 
     K, size = pinhole_camera_for(camera, supersample)
     return Camera(size, (K[0, 0], K[1, 1]), (K[0, 2], K[1, 2]), np.zeros(5)), K
@@ -288,9 +288,9 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     import time as _time
 
     from usdface.render.adapter import MeshReader
-    from usdface.samples import albedo as alb
-    from usdface.samples import capture, sensor
-    from usdface.samples.photometry import CameraResponse
+    from usdface.simulators import albedo as alb
+    from usdface.simulators import capture, sensor
+    from usdface.simulators.photometry import CameraResponse
 
     log = log or (lambda msg: None)
     skin, eyes = skin_arrays(face_path)
@@ -348,7 +348,7 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
         # tone from shadow to highlight (a room, a chart), not of the photo session's black backdrop, whose
         # few tones leave most codes unconstrained. A seeded 9-stop scene, its median mapped to 18 % at
         # the middle exposure; the same camera (response, vignetting, noise) takes it.
-        from usdface.samples.photometry import scene_radiance
+        from usdface.simulators.photometry import scene_radiance
 
         scene = scene_radiance(linear.shape[1:3], _rng(seed, 0xB4AC), stops=9.0).astype(np.float32)
         scene_gain = 0.18 / float(np.median(scene)) / PHOTO_TIME

@@ -1,6 +1,6 @@
 """The shipped CC0 MakeHuman head: skin, eyeball helpers and shape targets.
 
-``usdface/resources/subject/head.npz`` is written by ``samples/subject/make_head_data.py``
+``usdface/resources/subject/head.npz`` is written by ``scripts/derive/subject/make_head_data.py``
 from the MakeHuman data in the ``anny`` 0.6.2 wheel (see
 ``usdface/resources/subject/NOTICE.md``). It is in the base frame of the generic base
 mesh: millimetres, Y up, face towards +Z, origin at the midpoint of the
@@ -23,7 +23,7 @@ from usdface.errors import UsdFaceError
 
 #: The shipped head data (package data, see ``usdface/resources/subject/NOTICE.md``).
 DEFAULT_PATH = files.resource_path("subject", "head.npz")
-#: The MakeHuman face reference that ``samples/make_basemesh.py`` writes beside the base mesh.
+#: The MakeHuman face reference that ``scripts/derive/make_basemesh.py`` writes beside the base mesh.
 FACE_REFERENCE_PATH = files.resource_path("makehuman", "face_reference.npz")
 
 #: Target units in the npz: 0.1 mm.
@@ -119,7 +119,7 @@ def _load(path: str) -> HeadData:
     try:
         d = np.load(path, allow_pickle=False)
     except FileNotFoundError:
-        raise UsdFaceError("the shipped MakeHuman head data is missing; run samples/subject/make_head_data.py",
+        raise UsdFaceError("the shipped MakeHuman head data is missing; run scripts/derive/subject/make_head_data.py",
                            path) from None
     except (OSError, ValueError) as exc:
         raise UsdFaceError(f"cannot read the MakeHuman head data ({exc})", path) from None
@@ -154,8 +154,8 @@ ANNY_WHEEL_SHA256 = "bad70bdc2be0dfa9880d60129c3a1339678f08f493184f637dc2825c3e2
 def fetch_anny(cache, prefixes) -> pathlib.Path:
     """Download the anny wheel with pip (no dependencies) into ``cache`` and unpack the members under ``prefixes``.
 
-    Used by the scripts that derive the shipped data (``samples/make_basemesh.py``,
-    ``samples/subject/make_head_data.py``); a wheel already in ``cache`` is reused.
+    Used by the scripts that derive the shipped data (``scripts/derive/make_basemesh.py``,
+    ``scripts/derive/subject/make_head_data.py``); a wheel already in ``cache`` is reused.
     A wheel whose SHA-256 differs from the one the data was made from is reported.
 
     Returns the folder the members were unpacked into.

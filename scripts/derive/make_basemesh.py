@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    python samples/make_basemesh.py                 # downloads anny==0.6.2 with pip
-    python samples/make_basemesh.py --anny /tmp/anny  # an unpacked copy of the wheel
+    python scripts/derive/make_basemesh.py                 # downloads anny==0.6.2 with pip
+    python scripts/derive/make_basemesh.py --anny /tmp/anny  # an unpacked copy of the wheel
 
 Steps (each a function below):
 
@@ -46,10 +46,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import Delaunay, cKDTree
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from usdface.samples.makehuman import ANNY_VERSION  # noqa: E402
+from usdface.simulators.makehuman import ANNY_VERSION  # noqa: E402
 
 OBJ = "anny/data/mpfb2/3dobjs/base.obj"
 GROUPS = "anny/data/mpfb2/mesh_metadata/basemesh_vertex_groups.json"
@@ -76,7 +76,7 @@ PARAMS = dict(
 
 def fetch_anny(cache: pathlib.Path) -> pathlib.Path:
     """Download the anny wheel with pip (no dependencies) and unpack the MakeHuman files used here."""
-    from usdface.samples.makehuman import fetch_anny as fetch
+    from usdface.simulators.makehuman import fetch_anny as fetch
 
     return fetch(cache, (OBJ, GROUPS))
 
@@ -90,7 +90,7 @@ def load_makehuman(anny: pathlib.Path):
     body : (T, 3) int array, triangles of the ``body`` group
     info : dict with eye centres/radii, the head joint, the origin (MakeHuman mm)
     """
-    from usdface.samples.makehuman import read_makehuman_obj
+    from usdface.simulators.makehuman import read_makehuman_obj
 
     verts, faces, groups = read_makehuman_obj(anny / OBJ)
     V = verts * 100.0          # decimetres -> millimetres

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from usdface.geometry.query import closest_points
-from usdface.samples import makehuman, motion, subject
+from usdface.simulators import makehuman, motion, subject
 
 SEED, FRAMES, RATE = 5, 240, 60.0
 

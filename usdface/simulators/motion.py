@@ -3,16 +3,16 @@
 ``simulate_motion(seed, n_frames, rate)`` gives
 
 * the expression: per-frame weights of the 52 ARKit-named Face Units targets
-  (:data:`usdface.samples.makehuman.EXPRESSION_NAMES`) from :func:`expression_sequence`:
+  (:data:`usdface.simulators.makehuman.EXPRESSION_NAMES`) from :func:`expression_sequence`:
   speech-like jaw and lip motion (phrases of syllables at 3-6 Hz, each syllable a
   viseme: open, rounded, bilabial, spread), smiles, brow raises and blinks (10-20 a
   minute, 100-150 ms), every event a raised-cosine bump or ramp (smooth onsets);
   a neutral lead-in of :data:`LEAD_IN_S` (the rest frame 0);
 * the true surface: the subject's control points plus the weighted target deltas,
   refined to the truth skin by the subject's own linear operator
-  (:attr:`usdface.samples.subject.Subject.truth_operator`), so every frame's truth is
+  (:attr:`usdface.simulators.subject.Subject.truth_operator`), so every frame's truth is
   exact; then the rigid head motion (:func:`head_motion`: a few degrees, a few mm,
-  0.1-2 Hz, :func:`usdface.samples.capture.band_limited`) and a fixed seeded placement
+  0.1-2 Hz, :func:`usdface.simulators.capture.band_limited`) and a fixed seeded placement
   in the capture volume (Y up, millimetres);
 * markers (:func:`place_markers`): one exactly at each of :data:`FEATURE_MARKERS`'
   features, the rest spread over the face region by a density-weighted farthest-point
@@ -34,7 +34,7 @@ import pathlib
 
 import numpy as np
 
-from usdface.samples import makehuman
+from usdface.simulators import makehuman
 
 #: Neutral lead-in before the first expression event (s): frame 0 is the rest frame.
 LEAD_IN_S = 0.5
@@ -176,11 +176,11 @@ def head_motion(seed: int, n_frames: int, rate: float = 60.0, *, yaw_deg: float 
     """Natural small head motion in a capture volume: (F, 4, 4) head-to-world transforms.
 
     ``H(t) = PLACE @ T(pivot) Ry(yaw) Rx(pitch) Rz(roll) T(-pivot) + shift``: each angle and
-    shift component a band-limited signal (:func:`usdface.samples.capture.band_limited`,
+    shift component a band-limited signal (:func:`usdface.simulators.capture.band_limited`,
     0.1-2 Hz, peaks ``yaw_deg``... over 10 s) about :data:`PIVOT_MM`; ``PLACE`` a fixed seeded
     placement of the head in the volume (yaw within +-30 degrees, the eyes at 1.5-1.75 m).
     """
-    from usdface.samples.capture import band_limited, rotation
+    from usdface.simulators.capture import band_limited, rotation
 
     rng = _rng(seed, 0x4EAD)
     t = np.arange(int(n_frames)) / float(rate)
@@ -337,7 +337,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     gaps_per_s : float
         Occlusion gaps per marker per second.
     subject_seed : int, optional
-        The subject (:func:`usdface.samples.subject.subject_head`); default ``seed``.
+        The subject (:func:`usdface.simulators.subject.subject_head`); default ``seed``.
     truth_stride : int
         Keep the truth surface every this many frames (1: all).
 
@@ -356,7 +356,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     # over 80 lines, kept whole: the take's steps in order over the same frame arrays
     import scipy.sparse as sp
 
-    from usdface.samples.subject import subject_head
+    from usdface.simulators.subject import subject_head
 
     subj = subject_head(int(seed if subject_seed is None else subject_seed))
     head = makehuman.load_head()

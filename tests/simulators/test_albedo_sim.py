@@ -15,7 +15,7 @@ import pytest
 from usdface.errors import UsdFaceError
 from usdface.geometry.query import RayCaster
 from usdface.geometry.texels import texel_positions
-from usdface.samples import photos
+from usdface.simulators import photos
 
 SIZE = 512  # texture size of the fixture (1024 in the stage's default)
 
@@ -93,7 +93,7 @@ def test_products_and_truth(session):
 
 def _occluders(sim):
     skin = sim["skin"]
-    from usdface.samples.capture import hat_mesh_head
+    from usdface.simulators.capture import hat_mesh_head
 
     parts = [(skin.points, skin.faces), *sim["eyes"], hat_mesh_head(sim["hat"], sim["hat_to_head"])]
     V, F, n = [], [], 0
@@ -219,8 +219,8 @@ def test_photograph_response_and_vignetting():
     """sensor.photograph with a CameraResponse and a vignetting map (no noise, no JPEG) is the formula;
     without them it is the old gamma curve."""
     from usdface.io.capture import Camera
-    from usdface.samples import sensor
-    from usdface.samples.photometry import CameraResponse
+    from usdface.simulators import sensor
+    from usdface.simulators.photometry import CameraResponse
 
     cam = Camera((64, 48), (80.0, 80.0), (31.5, 23.5), np.zeros(5))
     K, (w, h) = sensor.pinhole_camera_for(cam, 1)

@@ -9,7 +9,7 @@ Ground truth for the capture stage (calibration, hat tracking, hat-to-head regis
 * :class:`Rasteriser`: pyrender (EGL on Mesa's llvmpipe) renders of the head (skin), the
   band (dark fabric), the ChArUco targets (textured quads of OpenCV's printable boards) and
   optional occluders (a hand passing in front), through the ideal pinhole camera of
-  :func:`usdface.samples.sensor.pinhole_camera_for`; :func:`usdface.samples.sensor.photograph`
+  :func:`usdface.simulators.sensor.pinhole_camera_for`; :func:`usdface.simulators.sensor.photograph`
   turns each render into the camera's photograph (distortion, blur, noise, JPEG);
 * :func:`simulate_take` (video), :func:`simulate_stills` (a rotating chair in front of a still
   camera, for the albedo stage), :func:`click_features` (a person's clicks of the face's
@@ -244,7 +244,7 @@ def board_texture(board, px_per_mm: float = TEXTURE_PX_PER_MM, margin_mm: float 
     """
     import cv2
 
-    from usdface.samples.calibration import charuco_image
+    from usdface.simulators.calibration import charuco_image
 
     w, h = (int(round(s * px_per_mm)) for s in board.size_mm)
     m = int(round(margin_mm * px_per_mm))
@@ -269,12 +269,12 @@ def render_head(seed: int, max_faces: int = 40_000, below_mm: float = -170.0):
     Garland-Heckbert quadrics, to about ``max_faces`` triangles: it stops after 100 passes; about 0.5 s where
     pymeshlab's filter took 5-6 s). Every truth vertex more than 10 mm above the cut stays within 0.1 mm of
     the decimated surface and every decimated vertex within 0.1 mm of the truth (0.068 mm measured at 40,000
-    triangles, tests/samples/test_capture_sim.py): under a fifth of a pixel at the nearest distance a take
+    triangles, tests/simulators/test_capture_sim.py): under a fifth of a pixel at the nearest distance a take
     allows (500 mm, 2.8 px/mm), so the silhouette does not move visibly. The software rasteriser's time grows
     with the triangles (1280 x 720 frames: 1.2 s at 120,000, 0.75 s at 40,000, measured). The cut's own rim (an
     open boundary the quadrics do not pin) may move by a few mm.
     """
-    from usdface.samples.subject import subject_head
+    from usdface.simulators.subject import subject_head
 
     s = subject_head(seed)
     keep = np.all(s.points[s.faces][..., 1] > below_mm, axis=1)
@@ -349,7 +349,7 @@ class Rasteriser:
         (fx, fy), (cx, cy) = (K[0, 0], K[1, 1]), (K[0, 2], K[1, 2])
         # pyrender's image (rows from the top, as it returns them): the continuous coordinates from the
         # top-left corner are (fx X/Z + cx', fy Y/Z + cy') in OpenCV's camera frame; OpenCV's pixel
-        # centres sit at integers (the corner at -0.5), so cx' = cx + 0.5 (tests/samples/test_capture_sim.py)
+        # centres sit at integers (the corner at -0.5), so cx' = cx + 0.5 (tests/simulators/test_capture_sim.py)
         cam = pyrender.IntrinsicsCamera(fx, fy, cx + 0.5, cy + 0.5, znear=20.0, zfar=1e4)
         # the GL camera looks along its -Z with +Y up: diag(1, -1, -1) of OpenCV's
         self.scene.add(cam, pose=np.diag([1.0, -1.0, -1.0, 1.0]))
@@ -481,7 +481,7 @@ def simulate_take(seed: int = 0, n_frames: int = 300, fps: float = 30.0, size=(1
     Parameters
     ----------
     seed : int
-        Subject (:func:`usdface.samples.subject.subject_head`), hat placement, motion, lighting,
+        Subject (:func:`usdface.simulators.subject.subject_head`), hat placement, motion, lighting,
         occluders and noise all follow from it.
     n_frames, fps : the take's length and rate
     size : (W, H) of the frames (when ``camera`` is None)
@@ -489,9 +489,9 @@ def simulate_take(seed: int = 0, n_frames: int = 300, fps: float = 30.0, size=(1
     hat : the hat (default :func:`default_hat`)
     occlusions : hands passing in front of the hat (about one pass per 5 s)
     motion_blur : average ``sub_frames`` renders over the open ``shutter`` (fraction of a frame)
-    supersample, noise, jpeg_quality, blur_px : the render and the sensor (:func:`usdface.samples.sensor.photograph`);
+    supersample, noise, jpeg_quality, blur_px : the render and the sensor (:func:`usdface.simulators.sensor.photograph`);
         the rasteriser already antialiases with 4x MSAA, so 1 (the default) halves the time of 2 and keeps
-        corners within 0.3 px (tests/samples/test_capture_sim.py)
+        corners within 0.3 px (tests/simulators/test_capture_sim.py)
     trajectory : keyword arguments of :func:`head_trajectory`
 
     Returns
@@ -499,10 +499,10 @@ def simulate_take(seed: int = 0, n_frames: int = 300, fps: float = 30.0, size=(1
     dict with ``frames`` (an iterator of (H, W, 3) uint8 RGB frames, rendered lazily; each frame's
     noise is seeded by its index, so any frame is reproducible), ``n_frames`` and ``truth``: dict
     ``head_to_cam`` (F, 4, 4) at each frame's mid-exposure, ``hat_to_head`` (4, 4), ``camera``,
-    ``hat``, ``subject`` (the :class:`usdface.samples.subject.Subject`), ``fps``, ``occluded`` (F,) bool
+    ``hat``, ``subject`` (the :class:`usdface.simulators.subject.Subject`), ``fps``, ``occluded`` (F,) bool
     (an occluder was in view), ``seed``.
     """
-    from usdface.samples.subject import subject_head
+    from usdface.simulators.subject import subject_head
 
     camera = camera or random_camera(seed, size)
     hat = hat or default_hat()
@@ -517,7 +517,7 @@ def simulate_take(seed: int = 0, n_frames: int = 300, fps: float = 30.0, size=(1
              "subject": subject, "fps": float(fps), "occluded": occluded, "events": events, "seed": int(seed)}
 
     def frames():
-        from usdface.samples import sensor
+        from usdface.simulators import sensor
 
         K, psize = sensor.pinhole_camera_for(camera, supersample)
         maps = sensor.distortion_map(camera, K, psize, supersample=supersample)
@@ -688,8 +688,8 @@ def simulate_stills(seed: int = 0, n: int = 15, size=(1600, 1200), camera: Camer
     ``yaw_deg`` (n,), ``hat_to_head``, ``camera`` (default: a seeded still camera, f about 1.1 x
     the image width), ``hat``, ``subject``
     """
-    from usdface.samples import sensor
-    from usdface.samples.subject import subject_head
+    from usdface.simulators import sensor
+    from usdface.simulators.subject import subject_head
 
     camera = camera or random_camera(int(seed) + 7919, size, focal_px=1750.0 * 1280.0 / max(size[0], 1) *
                                      size[0] / 1600.0)

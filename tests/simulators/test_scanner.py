@@ -8,7 +8,7 @@ from usdface.geometry import query
 import pytest
 
 from usdface.errors import UsdFaceError
-from usdface.samples import scanner, subject
+from usdface.simulators import scanner, subject
 
 SIGMA = 0.2
 

@@ -61,7 +61,7 @@ class SubjectParams:
 
 
 def _run_subject(inputs: dict, output: Output, params: SubjectParams) -> StageResult:
-    from usdface.samples import scanner, subject
+    from usdface.simulators import scanner, subject
 
     sim = subject.simulate(params.seed, params.noise, strength=params.strength, click_sigma_mm=params.click_sigma)
     scanner.write_scan(sim["scan"], output.temp("scan"))
@@ -153,7 +153,7 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
     import numpy as np
 
     from usdface.io.capture import write_json
-    from usdface.samples import capture
+    from usdface.simulators import capture
 
     take = capture.simulate_take(params.seed, params.frame_count, params.fps, (params.width, params.height),
                                  occlusions=params.occlusions, motion_blur=params.motion_blur)
@@ -180,7 +180,7 @@ def _run_capture_sample(inputs: dict, output: Output, params: CaptureSampleParam
     if params.board_photos:
         from usdface.files import resource_path
         from usdface.io.capture import read_board
-        from usdface.samples import calibration
+        from usdface.simulators import calibration
 
         board = read_board(resource_path("capture", "board.json"))
         cameras = [("board", truth["camera"], params.seed)]
@@ -238,7 +238,7 @@ class MotionSampleParams:
 def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams) -> StageResult:
     import numpy as np
 
-    from usdface.samples import motion
+    from usdface.simulators import motion
 
     sim = motion.simulate_motion(params.seed, params.frame_count, params.rate, n_markers=params.markers,
                                  noise_mm=params.noise, gaps_per_s=params.gaps,
@@ -343,7 +343,7 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     from usdface.io.capture import write_json
     from usdface.io.image import write_exr, write_jpeg
     from usdface.io.lights import write_lights
-    from usdface.samples import capture, photos
+    from usdface.simulators import capture, photos
 
     size = int(params.texture_size)
     photos.skin_arrays(inputs["face"])  # checks the asset (skin, st) before any rendering
@@ -381,7 +381,7 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     if params.board_photos:
         from usdface.files import resource_path
         from usdface.io.capture import read_board
-        from usdface.samples import calibration
+        from usdface.simulators import calibration
 
         board = read_board(resource_path("capture", "board.json"))
         shots = calibration.simulate_board_photos(params.seed + 7919, params.board_photos, board=board,
