@@ -812,3 +812,29 @@ def test_old_and_new_names_meet_as_one_field(tmp_path):
     bad.write_text('[recipe]\ninclude = "base.toml"\n[stages.gaze]\ndrop = ["params.fps"]\n')
     with pytest.raises(UsdFaceError, match="the included params is not a table"):
         pipeline.load_recipe(bad)
+
+
+def test_a_rename_alone_reruns_nothing(tmp_path):
+    """A build recorded under the old names (albedo's samples and c, render's stage input) is current for the
+    same values under the new ones: the key is compared once the recorded names take their new names."""
+    import hashlib
+
+    from usdface.pipeline.registry import get_stage
+    from usdface.pipeline.runner import run_key, same_key
+
+    albedo = get_stage("albedo")
+    params = contract.make_params(albedo.params, {"merge_offset": 0.3, "texel_samples": 8})
+    doc, key = run_key(albedo, params, {"face": "ab"}, {"face": {"path": "face.usda"}}, {})
+    old = json.loads(json.dumps(doc))
+    old["params"]["c"] = old["params"].pop("merge_offset")
+    old["params"]["samples"] = old["params"].pop("texel_samples")
+    digest = lambda d: hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()  # noqa: E731
+    assert same_key(albedo, key, {"key": digest(old), "key_doc": old})
+    assert not same_key(albedo, key, {"key": digest({**old, "params": {**old["params"], "c": 0.2}}),
+                                      "key_doc": {**old, "params": {**old["params"], "c": 0.2}}})
+    render = get_stage("render")
+    r_params = contract.make_params(render.params, {})
+    doc, key = run_key(render, r_params, {"shot": "cd"}, {"shot": {"path": "shot.usda"}}, {})
+    old = {**doc, "inputs": {"stage": "cd"}, "input_paths": {"stage": "shot.usda"}}
+    assert same_key(render, key, {"key": digest(old), "key_doc": old})
+    assert not same_key(render, key, None) and not same_key(render, key, {"key": "x"})

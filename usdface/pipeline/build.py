@@ -15,7 +15,8 @@ from usdface.errors import UsdFaceError, raise_if_interrupted
 from usdface.files import check_input_file
 from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, references, resolve_ref, resolve_refs
 from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
-from usdface.pipeline.runner import input_record, key_changes, product_changes, resolve_inputs, run_key, run_stage
+from usdface.pipeline.runner import (input_record, key_changes, product_changes, resolve_inputs, run_key, run_stage,
+                                     same_key)
 from usdface.pipeline.workspace import Workspace, remove_empty_folders
 from usdface.usd import depends
 
@@ -212,7 +213,7 @@ def _reasons(step: Step, recipe: Recipe, outputs, workspace: Workspace, running:
     products = step.stage.product_paths(output, params)
     hashes, record = input_record(inputs, output.parent)
     key_doc, key = run_key(step.stage, params, hashes, record, products)
-    if key != state.get("key"):
+    if not same_key(step.stage, key, state):
         return key_changes(key_doc, state.get("key_doc"))
     changed = product_changes(state, products, workspace)
     return [changed] if changed else []

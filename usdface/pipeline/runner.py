@@ -185,6 +185,28 @@ def run_key(stage: Stage, params, hashes: Mapping, record: Mapping, products: Ma
     return key_doc, hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def same_key(stage: Stage, key: str, state: Mapping | None) -> bool:
+    """Whether the key a state records is ``key``: the same sha256, or the same once the recorded document's
+    renamed parameters and input roles (``renamed_from``) take their new names, so that a rename alone re-runs
+    nothing (the products keep the old names in their provenance)."""
+    if not state:
+        return False
+    if state.get("key") == key:
+        return True
+    doc = state.get("key_doc")
+    if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
+        return False
+    fields = {f.name: f for f in contract.param_fields(stage.params)}
+    params = {}
+    for name, value in doc["params"].items():
+        params[contract.current_name(stage.params, name, warn=False) if name not in fields else name] = value
+    mapped = {**doc, "params": params}
+    for part in ("inputs", "input_paths"):
+        if isinstance(doc.get(part), dict):
+            mapped[part] = {contract.current_role(stage.inputs, r, warn=False): v for r, v in doc[part].items()}
+    return hashlib.sha256(json.dumps(mapped, sort_keys=True, default=str).encode()).hexdigest() == key
+
+
 def key_changes(now: Mapping, then: Mapping | None) -> list[str]:
     """Why a key differs from the one recorded: the parts of ``now`` (:func:`run_key`'s document) that differ
     from ``then``, in words (``parameter level 3 -> 2``, ``input scan changed``, ``usdface 0.1 -> 0.2``)."""
@@ -222,7 +244,7 @@ def shown(value) -> str:
 def is_current(run: Run, workspace: Workspace) -> bool:
     """Whether ``run``'s products were written by the same key and are unchanged since."""
     state = workspace.read_state(run.output)
-    return bool(state) and state.get("key") == run.key and not product_changes(state, run.products, workspace)
+    return same_key(run.stage, run.key, state) and not product_changes(state, run.products, workspace)
 
 
 def product_changes(state: dict, products: Mapping, workspace: Workspace) -> str:
