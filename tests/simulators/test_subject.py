@@ -35,7 +35,7 @@ def test_shipped_head_data():
     assert path.stat().st_size < 4e6
     assert (path.parent / "NOTICE.md").is_file()  # the licence note travels with the package data
     # the generator writes the package data (its default output is where the package reads it from)
-    script = (pathlib.Path(REPO) / "samples" / "subject" / "make_head_data.py").read_text()
+    script = (pathlib.Path(REPO) / "scripts" / "derive" / "subject" / "make_head_data.py").read_text()
     assert 'OUT = ROOT / "usdface" / "resources" / "subject" / "head.npz"' in script
     assert head.faces.max() < head.n_skin and len(head.eye_r) and len(head.eye_l)
     cats = {n.split("/")[0] for n in head.target_names}
