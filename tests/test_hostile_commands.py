@@ -549,6 +549,13 @@ def test_usage_errors_are_one_line_like_every_error(capsys, argv, message):
      "unknown parameter 'x' (this stage has no parameters)"),
     (["build", "sample", "-o", "{t}/b", "--set", "basemesh.output="], "output is empty: give a file name inside"),
     (["build", "sample", "-o", "{t}/b", "--set", "material.output=m.txt"], "output 'm.txt' must end in one of"),
+    # the markers once: positionally, or with the unlisted --markers the command had before they were positional
+    (["motion", "{t}/a.c3d", "--markers", "{t}/a.c3d", "--face", "{t}/f.usda", "--map", "{t}/m.json", "-o",
+      "{t}/m.usdc"], "motion: give the markers once (positionally or with --markers)"),
+    (["motion", "--markers", "{t}/missing.c3d", "--face", "{t}/f.usda", "--map", "{t}/m.json", "-o", "{t}/m.usdc"],
+     "missing.c3d: no such file"),
+    (["albedo", "p.jpg", "--face", "e.usdc", "--poses", "h.usda", "--camera", "c.json", "--lights", "l.json",
+      "-o", "{t}/a.usda", "--c", ""], "--c: the value is empty"),
 ])
 def test_values_typed_on_the_command_line(tmp_path, capsys, argv, message):
     """Negative numbers in any notation are values (``--time -1e9`` reached the stage's own check); an empty

@@ -76,9 +76,12 @@ def add_stage_command(sub, stage) -> None:
         suffixes = "/".join(spec.suffixes)
         text = spec.help + (f" [{suffixes}]" if suffixes else "")
         if spec.positional:
-            optional = spec.optional or spec.default is not None  # `motion --eyes E --gaze G` has no MARKERS
+            optional = spec.optional or spec.default is not None
             nargs = ("*" if optional else "+") if spec.many else ("?" if optional else None)
             p.add_argument(f"input_{role}", nargs=nargs, metavar=role.upper(), help=text)
+            if optional:  # `motion --eyes E --gaze G` has no MARKERS; `--markers M` (unlisted) as it had
+                p.add_argument(f"--{role.replace('_', '-')}", dest=f"flag_{role}", nargs="+" if spec.many else None,
+                               default=None, help=argparse.SUPPRESS)
         else:
             p.add_argument(f"--{role.replace('_', '-')}", dest=f"input_{role}", nargs="+" if spec.many else None,
                            required=not (spec.optional or spec.default), metavar="FILE", help=text)
@@ -113,8 +116,14 @@ def _run_stage_command(args) -> int:
     from usdface.errors import UsdFaceError
 
     stage = args.stage_spec
+    for role, spec in stage.inputs.items():  # a positional input given as --ROLE instead
+        flagged, given = getattr(args, f"flag_{role}", None), getattr(args, f"input_{role}", None)
+        if flagged is not None:
+            if given not in (None, []):
+                raise UsdFaceError(f"{stage.name}: give the {role} once (positionally or with --{role})")
+            setattr(args, f"input_{role}", flagged)
     inputs = {role: getattr(args, f"input_{role}") for role in stage.inputs
-              if getattr(args, f"input_{role}", None) is not None}
+              if getattr(args, f"input_{role}", None) not in (None, [])}
     values = {f.name: getattr(args, f"param_{f.name}") for f in contract.param_fields(stage.params)
               if getattr(args, f"param_{f.name}", None) is not None}
     for f in contract.param_fields(stage.params):
