@@ -98,7 +98,7 @@ def main(argv=None) -> int:
              {"clicks": out / "clicks.json", "face": fit.products["main"]}, out / "camera.json"))
     for i, (label, extra, camera) in enumerate(runs):
         t1 = time.perf_counter()
-        r = usdface.run_stage("track", {"frames": out / "take.mp4", "camera": camera, "hat": out / "hat.json",
+        r = usdface.run_stage("track", {"footage": out / "take.mp4", "camera": camera, "hat": out / "hat.json",
                                         **extra}, out / f"head_{i}.usda", log=lambda m: None)
         t_track = time.perf_counter() - t1
         h = ucap.read_head_motion(r.products["main"])

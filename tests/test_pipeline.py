@@ -838,3 +838,10 @@ def test_a_rename_alone_reruns_nothing(tmp_path):
     old = {**doc, "inputs": {"stage": "cd"}, "input_paths": {"stage": "shot.usda"}}
     assert same_key(render, key, {"key": digest(old), "key_doc": old})
     assert not same_key(render, key, None) and not same_key(render, key, {"key": "x"})
+    # a many-file input: its files are recorded as ROLE0, ROLE1, ... (track's footage was frames)
+    track = get_stage("track")
+    t_params = contract.make_params(track.params, {})
+    doc, key = run_key(track, t_params, {"footage": ["a", "b"]},
+                       {"footage0": {"path": "f0.png"}, "footage1": {"path": "f1.png"}}, {})
+    old = {**doc, "inputs": {"frames": ["a", "b"]}, "input_paths": {"frames0": "f0.png", "frames1": "f1.png"}}
+    assert same_key(track, key, {"key": digest(old), "key_doc": old})

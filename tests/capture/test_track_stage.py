@@ -57,7 +57,7 @@ def test_track_image_sequence_with_clicks(take, setup):
         uv = take["camera"].distort_normalized(p[:, :2] / p[:, 2:]) + rng.normal(0, 1.0, (len(F), 2))
         entries.append({"frame": k, "points": {n: [float(a), float(b)] for n, (a, b) in zip(names, uv)}})
     (d / "clicks.json").write_text(json.dumps({"units": "px", "frames": entries}))
-    r = run_stage("track", {"frames": frames, "camera": d / "camera.json", "hat": d / "hat.json", "face": rest,
+    r = run_stage("track", {"footage": frames, "camera": d / "camera.json", "hat": d / "hat.json", "face": rest,
                             "clicks": d / "clicks.json"}, d / "head.usda")
     assert r.metrics["tracked"] == 45 and r.metrics["registration"]["method"] == "clicks"
     h = read_head_motion(d / "head.usda")
@@ -86,7 +86,7 @@ def test_track_stills_keyed_by_file(take, setup):
     import cv2
 
     cv2.imwrite(str(d / "empty.png"), np.full((540, 960), 110, np.uint8))
-    r = run_stage("track", {"frames": stills + [d / "empty.png"], "camera": d / "camera.json",
+    r = run_stage("track", {"footage": stills + [d / "empty.png"], "camera": d / "camera.json",
                             "hat": d / "hat.json"}, d / "stills.usda", fps=0)
     assert r.metrics["stills"] and r.metrics["tracked"] == 4
     assert any("empty.png" in n for n in r.notes)
@@ -108,7 +108,7 @@ def test_track_video(take, setup, tmp_path):
     for i in range(20):
         w.write(take["frames"][i])
     w.release()
-    r = run_stage("track", {"frames": [path], "camera": d / "camera.json", "hat": d / "hat.json"},
+    r = run_stage("track", {"footage": [path], "camera": d / "camera.json", "hat": d / "hat.json"},
                   tmp_path / "head.usdc", smooth="rts")
     assert r.metrics["frames"] == 20 and r.metrics["fps"] == 25.0 and r.metrics["tracked"] == 20
     assert read_head_motion(tmp_path / "head.usdc")["rate"] == 25.0
@@ -201,7 +201,7 @@ def test_stills_with_a_known_head_pose(take, setup):
     d, frames = setup
     stills = [frames[i] for i in (8, 21, 36)]
     write_json({"file": stills[1].name, "head_to_camera": take["head_to_cam"][21].tolist()}, d / "pose.json")
-    r = run_stage("track", {"frames": stills, "camera": d / "camera.json", "hat": d / "hat.json",
+    r = run_stage("track", {"footage": stills, "camera": d / "camera.json", "hat": d / "hat.json",
                             "head_pose": d / "pose.json"}, d / "posed.usda", fps=0)
     assert r.metrics["registration"]["method"] == "head pose" and r.metrics["reference_frame"] == 1
     h = read_head_motion(d / "posed.usda")

@@ -491,7 +491,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
                                f"{pathlib.Path(inputs['face']).name} "
                                f"(known: {', '.join(sorted(feature_points)[:12])}...)",
                                inputs["clicks"])
-    src = video.open_frames(inputs["frames"], params.fps)
+    src = video.open_frames(inputs["footage"], params.fps)
     stills = not src.is_video and params.fps == 0
     _check_frames(inputs, src, camera, clicks, pose, stills)
     raw = track.track_frames(iter(src), hat, camera, min_corners=params.min_corners, outlier_px=params.outlier,
@@ -551,9 +551,11 @@ TRACK = Stage(
                 "/Face's time-sampled translate + orient with per-frame quality, and the calibrated camera at "
                 "/Capture/Camera. --fps 0: independent stills, one pose per photograph.",
     params=TrackParams,
-    inputs={"frames": Input("a video file, or image files (a sequence, or stills with --fps 0)",
-                            (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".mts", ".png",
-                             ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp"), many=True, positional=True),
+    # footage, not frames: --frames A:B is a range everywhere else
+    inputs={"footage": Input("a video file, or image files (a sequence, or stills with --fps 0)",
+                             (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".mts", ".png",
+                              ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp"), many=True, positional=True,
+                             renamed_from=("frames",)),
             "camera": Input("the calibrated camera (camera.json)", (".json",)),
             "hat": Input("the hat's layout (hat.json)", (".json",)),
             "face": Input("the rest asset (geometry + eyes; never a root that includes this output)",

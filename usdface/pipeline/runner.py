@@ -201,9 +201,13 @@ def same_key(stage: Stage, key: str, state: Mapping | None) -> bool:
     for name, value in doc["params"].items():
         params[contract.current_name(stage.params, name, warn=False) if name not in fields else name] = value
     mapped = {**doc, "params": params}
+    def role(k: str) -> str:  # input_paths names a many-file input's files ROLE0, ROLE1, ...
+        base = k.rstrip("0123456789") if k not in stage.inputs else k
+        return contract.current_role(stage.inputs, base, warn=False) + k[len(base):]
+
     for part in ("inputs", "input_paths"):
         if isinstance(doc.get(part), dict):
-            mapped[part] = {contract.current_role(stage.inputs, r, warn=False): v for r, v in doc[part].items()}
+            mapped[part] = {role(r): v for r, v in doc[part].items()}
     return hashlib.sha256(json.dumps(mapped, sort_keys=True, default=str).encode()).hexdigest() == key
 
 
