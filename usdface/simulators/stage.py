@@ -216,9 +216,13 @@ class MotionSampleParams:
     """Parameters of a simulated facial motion capture (the motion simulator).
 
     >>> from usdface.contract import make_params
-    >>> p = make_params(MotionSampleParams, {"frame_count": "240"})
-    >>> p.frame_count, p.rate, p.markers
-    (240, 60.0, 150)
+    >>> p = make_params(MotionSampleParams, {"frame_count": "240", "markers": 60})
+    >>> p.frame_count, p.markers, p.rate, p.noise
+    (240, 60, 60.0, 0.2)
+    >>> make_params(MotionSampleParams, {"rate": 0})
+    Traceback (most recent call last):
+    ...
+    usdface.errors.UsdFaceError: rate must be >= 1...
     """
 
     seed: int = param(0, "take seed (subject, expression, head motion, marker layout, noise, gaps follow from it)",
