@@ -35,7 +35,7 @@ def _eye_stage(tmp_path, family="blue", seed=3, pose=None, lights=True):
 
     from usdface.io import image
     from usdface.render.camera import look_at
-    from usdface.usd.shot import _to_gf
+    from usdface.usd.stage import gf_matrix
     from usdface.usd import eyes, stage as st
 
     m = em.EyeModel()
@@ -57,7 +57,7 @@ def _eye_stage(tmp_path, family="blue", seed=3, pose=None, lights=True):
         key.CreateWidthAttr(20.0)
         key.CreateHeightAttr(20.0)
         key.CreateIntensityAttr(30.0)
-        UsdGeom.Xformable(key).AddTransformOp().Set(_to_gf(look_at((-35.0, 35.0, 60.0), (0.0, 0.0, 0.0))))
+        UsdGeom.Xformable(key).AddTransformOp().Set(gf_matrix(look_at((-35.0, 35.0, 60.0), (0.0, 0.0, 0.0))))
         UsdLux.DomeLight.Define(s, "/Face/Dome").CreateIntensityAttr(0.05)
     path = tmp_path / "eye.usda"
     st.save_atomic(s, path)

@@ -32,6 +32,7 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 from usdface.io.capture import Camera
+from usdface.usd import stage as usdstage
 
 #: The nominal film back's width (mm): a full-frame sensor; any width gives the same projection.
 NOMINAL_APERTURE_MM = 36.0
@@ -139,13 +140,6 @@ TRACK_HEAD_TO_HAT = "usdface:track:headToHat"
 CAMERA_JSON = "usdface:camera:json"
 
 
-def _gf_matrix(m: np.ndarray):
-    from pxr import Gf
-
-    # Gf matrices act on row vectors: the transpose of usdface's column-vector matrices
-    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())
-
-
 def _write_camera_min(stage, path: str, camera: Camera, cam_to_world: np.ndarray, near: float = 10.0,
                       far: float = 1e5):
     """The calibrated camera (:func:`write_camera`) with the whole camera.json kept in ``usdface:camera:json``
@@ -229,7 +223,7 @@ def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, f
                              variability=Sdf.VariabilityUniform).Set(Vt.StringArray([str(f) for f in files]))
     if head_to_hat is not None:
         prim.CreateAttribute(TRACK_HEAD_TO_HAT, Sdf.ValueTypeNames.Matrix4d, custom=True,
-                             variability=Sdf.VariabilityUniform).Set(_gf_matrix(np.asarray(head_to_hat, np.float64)))
+                             variability=Sdf.VariabilityUniform).Set(usdstage.gf_matrix(head_to_hat))
     if camera is not None:
         UsdGeom.Scope.Define(stage, CAPTURE)
         _write_camera_min(stage, CAPTURE_CAMERA, camera, np.eye(4) if cam_to_world is None else cam_to_world)

@@ -11,6 +11,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from usdface.usd import stage as usdstage
+
 
 class Diffuse(NamedTuple):
     """A Lambertian look (``/Sim/Looks/<name>``): a constant ``colour`` (3,), or a ``texture`` read raw with an
@@ -41,12 +43,6 @@ class SphereLight(NamedTuple):
     position: object
     radius: float
     radiance: object
-
-
-def _matrix(m):
-    from pxr import Gf
-
-    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())  # Gf acts on row vectors
 
 
 def _diffuse_material(stage, look: Diffuse):
@@ -155,7 +151,7 @@ def photo_stage(face_path, albedo_texture, face_to_cam, hat_to_cam, hat_meshes, 
         xf.ClearXformOpOrder()  # the rest pose: the asset's own /Face transform (if any) is replaced
         op = xf.AddTransformOp(opSuffix="albedoSample")
         for t, m in enumerate(face_to_cam):
-            op.Set(_matrix(m), Usd.TimeCode(t))
+            op.Set(usdstage.gf_matrix(m), Usd.TimeCode(t))
         skin = _diffuse_material(stage, Diffuse("TrueSkin", texture=albedo_texture))
         for prim in Usd.PrimRange(face):
             if not prim.IsA(UsdGeom.Mesh):
@@ -170,7 +166,7 @@ def photo_stage(face_path, albedo_texture, face_to_cam, hat_to_cam, hat_meshes, 
     if hat_to_cam is not None:
         hop = UsdGeom.Xform.Define(stage, "/Sim/Hat").AddTransformOp()
         for t, m in enumerate(hat_to_cam):
-            hop.Set(_matrix(m), Usd.TimeCode(t))
+            hop.Set(usdstage.gf_matrix(m), Usd.TimeCode(t))
         for mesh in hat_meshes:
             _mesh(stage, f"/Sim/Hat/{mesh.name}", mesh)
     for mesh in meshes:

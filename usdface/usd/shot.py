@@ -20,13 +20,6 @@ class RectLight(NamedTuple):
     radiance: float
 
 
-def _to_gf(m):
-    """A column-vector 4x4 matrix as ``Gf.Matrix4d`` (which acts on row vectors)."""
-    from pxr import Gf
-
-    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())
-
-
 def write_shot_layer(asset, sublayer: str, suffix: str, cam, focus_distance: float, lights, dome_radiance: float):
     """The shot layer (an anonymous ``Sdf.Layer`` of format ``suffix``, to be saved) over the ``asset`` stage.
 
@@ -55,7 +48,7 @@ def write_shot_layer(asset, sublayer: str, suffix: str, cam, focus_distance: flo
         stage.SetTimeCodesPerSecond(asset.GetTimeCodesPerSecond())
     UsdGeom.Xform.Define(stage, "/Shot")
     camera = UsdGeom.Camera.Define(stage, "/Shot/Camera")
-    UsdGeom.Xformable(camera).AddTransformOp().Set(_to_gf(cam.to_world))
+    UsdGeom.Xformable(camera).AddTransformOp().Set(usdstage.gf_matrix(cam.to_world))
     camera.CreateFocalLengthAttr(cam.focal_length)
     camera.CreateHorizontalApertureAttr(cam.horizontal_aperture)
     camera.CreateVerticalApertureAttr(cam.vertical_aperture)
@@ -64,7 +57,7 @@ def write_shot_layer(asset, sublayer: str, suffix: str, cam, focus_distance: flo
     UsdGeom.Scope.Define(stage, "/Shot/Lights")
     for light in lights:
         rect = UsdLux.RectLight.Define(stage, f"/Shot/Lights/{light.name}")
-        UsdGeom.Xformable(rect).AddTransformOp().Set(_to_gf(light.to_world))
+        UsdGeom.Xformable(rect).AddTransformOp().Set(usdstage.gf_matrix(light.to_world))
         rect.CreateWidthAttr(light.width)
         rect.CreateHeightAttr(light.height)
         rect.CreateNormalizeAttr(False)

@@ -178,6 +178,14 @@ def write_errors(what: str, source):
         raise UsdFaceError(f"{what} ({msg})", source) from None
 
 
+def gf_matrix(m):
+    """A column-vector 4x4 matrix (usdface's convention, (4, 4) array) as ``Gf.Matrix4d``, which acts on row
+    vectors: its transpose."""
+    from pxr import Gf
+
+    return Gf.Matrix4d(np.asarray(m, np.float64).T.tolist())
+
+
 def meters_per_unit(stage) -> float:
     """The stage's ``metersPerUnit`` (USD's fallback, 0.01, when it authors none)."""
     from pxr import UsdGeom
