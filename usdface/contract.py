@@ -106,14 +106,10 @@ def current_role(inputs: Mapping, role: str, where: str = "", warn: bool = True)
         return role
     for new, spec in inputs.items():
         if role in spec.renamed_from:
-            if not warn:
-                return new
-            import warnings
+            if warn:
+                from usdface.errors import deprecated
 
-            from usdface.errors import UsdFaceDeprecation
-
-            warnings.warn(f"{where}input {role!r} is now {new!r} (the old name works until the next release)",
-                          UsdFaceDeprecation, stacklevel=3)
+                deprecated(f"{where}input {role!r} is now {new!r} (the old name works until the next release)", 2)
             return new
     return role
 
@@ -458,16 +454,12 @@ def current_name(params_type, name: str, where: str = "", warn: bool = True) -> 
         return name
     for f in param_fields(params_type):
         if name in f.metadata.get("renamed_from", ()):
-            if not warn:
-                return f.name
-            import warnings
+            if warn:
+                from usdface.errors import deprecated
 
-            from usdface.errors import UsdFaceDeprecation
-
-            old = f"--{name}" if where == "--" else f"{where}{name}"
-            new = (f.metadata.get("flag") or "--" + f.name.replace("_", "-")) if where == "--" else f.name
-            warnings.warn(f"{old} is now {new} (the old name works until the next release)", UsdFaceDeprecation,
-                          stacklevel=3)
+                old = f"--{name}" if where == "--" else f"{where}{name}"
+                new = (f.metadata.get("flag") or "--" + f.name.replace("_", "-")) if where == "--" else f.name
+                deprecated(f"{old} is now {new} (the old name works until the next release)", 2)
             return f.name
     return name
 

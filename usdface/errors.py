@@ -32,6 +32,14 @@ class UsdFaceDeprecation(FutureWarning):
     ``FutureWarning``, which Python shows by default, unlike ``DeprecationWarning``)."""
 
 
+def deprecated(message: str, stacklevel: int = 1) -> None:
+    """Warn (:class:`UsdFaceDeprecation`) that an old name or form was used: ``message`` says which and what to
+    use now; ``stacklevel`` counts from the caller (1: the caller's caller is blamed, as ``warnings.warn``'s 2)."""
+    import warnings
+
+    warnings.warn(message, UsdFaceDeprecation, stacklevel=stacklevel + 2)
+
+
 def short_path(path, limit: int = 120) -> str:
     """``path`` for a one-line message: as given, or its start and end around ``...`` when longer than ``limit``."""
     text = os.fsdecode(path) if isinstance(path, bytes) else str(path)

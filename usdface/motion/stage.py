@@ -28,6 +28,9 @@ MARKER_SUFFIXES = (".c3d", ".trc", ".csv")
 SIDES = (("left", "Left"), ("right", "Right"))
 #: Frames held in memory at once while the samples are computed.
 CHUNK = 64
+#: The warning for markers given as the eyes input (the command line's and a recipe's old form).
+MARKERS_AS_EYES = ("motion: the eyes input takes the eyes layer; give the markers file as the markers input (a "
+                   "recipe's inputs.markers; the old name works until the next release)")
 
 
 @dataclass
@@ -175,23 +178,19 @@ def _old_names(inputs: dict):
     """(markers, eyes) from ``inputs``, taking the old forms for one more release, with a warning: an eyes layer
     given positionally (``usdface motion eyes.usdc --gaze g.usdc``), a markers file as the ``eyes`` input (a
     recipe's ``inputs.eyes = "@mocap"``)."""
-    import warnings
-
-    from usdface.errors import UsdFaceDeprecation, UsdFaceError
+    from usdface.errors import UsdFaceError, deprecated
 
     markers, eyes = inputs.get("markers"), inputs.get("eyes")
     if markers is not None and markers.suffix.lower() not in MARKER_SUFFIXES:
         if eyes is not None:
             raise UsdFaceError("give the eyes layer once (with --eyes), and the markers file positionally", markers)
-        warnings.warn("motion: the positional input is the markers file; give the eyes layer with --eyes (lids "
-                      "only; the old form works until the next release)", UsdFaceDeprecation, stacklevel=2)
+        deprecated("motion: the positional input is the markers file; give the eyes layer with --eyes (lids only; "
+                   "the old form works until the next release)")
         markers, eyes = None, markers
     if eyes is not None and eyes.suffix.lower() in MARKER_SUFFIXES:
         if markers is not None:
             raise UsdFaceError("give the markers once (positionally, or a recipe's inputs.markers)", eyes)
-        warnings.warn("motion: the eyes input takes the eyes layer; give the markers file as the markers input "
-                      "(a recipe's inputs.markers; the old name works until the next release)", UsdFaceDeprecation,
-                      stacklevel=2)
+        deprecated(MARKERS_AS_EYES)
         markers, eyes = eyes, None
     return markers, eyes
 
@@ -203,13 +202,9 @@ def _legacy_recipe_inputs(inputs: dict, suffix_of) -> dict:
     eyes = inputs.get("eyes")
     if not isinstance(eyes, str) or suffix_of(eyes).lower() not in MARKER_SUFFIXES:
         return inputs
-    import warnings
+    from usdface.errors import deprecated
 
-    from usdface.errors import UsdFaceDeprecation
-
-    warnings.warn("motion: the eyes input takes the eyes layer; give the markers file as the markers input "
-                  "(a recipe's inputs.markers; the old name works until the next release)", UsdFaceDeprecation,
-                  stacklevel=2)
+    deprecated(MARKERS_AS_EYES)
     return {**{k: v for k, v in inputs.items() if k != "eyes"}, "markers": eyes}
 
 

@@ -51,12 +51,9 @@ def _renamed(sid: str, steps, what: str, path) -> str:
     new = RENAMED_STEPS.get(sid)
     if new is None or sid in steps or new not in steps:
         return sid
-    import warnings
+    from usdface.errors import deprecated
 
-    from usdface.errors import UsdFaceDeprecation
-
-    warnings.warn(f"{path.name}: {what}: the step {sid!r} is now {new!r} (the old id works until the next "
-                  f"release)", UsdFaceDeprecation, stacklevel=2)
+    deprecated(f"{path.name}: {what}: the step {sid!r} is now {new!r} (the old id works until the next release)")
     return new
 
 
