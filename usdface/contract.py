@@ -433,17 +433,25 @@ def make_params(params_type, values: Mapping | None = None, where: str = ""):
     ...
     usdface.errors.UsdFaceError: ...levels...
     """
-    given, values = dict(values or {}), {}
-    for k, v in given.items():
-        name = current_name(params_type, k, where)
-        if name in values:
-            old = k if k != name else next(g for g in given if g != k and current_name(params_type, g, warn=False)
-                                           == name)
-            raise UsdFaceError(f"{where}{name} is given twice ({old} is its old name)")
-        values[name] = v
+    values = renamed_keys(dict(values or {}), lambda k, warn=True: current_name(params_type, k, where, warn),
+                          lambda new, old: f"{where}{new} is given twice ({old} is its old name)")
     kwargs = {k: coerce_param(params_type, k, v, where) for k, v in values.items()}
     out = params_type(**kwargs)
     return check_params(out, where)
+
+
+def renamed_keys(values: Mapping, rename: Callable[..., str], twice: Callable[[str, str], str], source=None) -> dict:
+    """``values`` with each key named as ``rename(key)`` says now (``rename(key, warn=False)``: without its
+    deprecation warning); a field given under its old and its new name raises UsdFaceError ``twice(new, old)``
+    (naming ``source``)."""
+    out = {}
+    for k, v in values.items():
+        new = rename(k)
+        if new in out:
+            old = k if k != new else next(g for g in values if g != k and rename(g, warn=False) == new)
+            raise UsdFaceError(twice(new, old), source)
+        out[new] = v
+    return out
 
 
 def current_name(params_type, name: str, where: str = "", warn: bool = True) -> str:

@@ -234,19 +234,12 @@ def _normalise_names(merged: dict, doc: dict, path: pathlib.Path) -> None:
         except UsdFaceError:
             continue  # an unknown stage: named later, with the recipe's own error
         where = f"{path.name}: stages.{sid}: "
-        for table, rename in (("params", lambda k, w: contract.current_name(stage.params, k, w)),
-                              ("inputs", lambda k, w: contract.current_role(stage.inputs, k, w))):
-            values = step.get(table)
-            if not isinstance(values, dict):
-                continue
-            out = {}
-            for k, v in values.items():
-                new = rename(k, where)
-                if new in out:
-                    raise UsdFaceError(f"{where}{table[:-1]} {new!r} is given twice (under its old and its new "
-                                       f"name)", path)
-                out[new] = v
-            step[table] = out
+        for table, rename in (("params", lambda k, warn=True: contract.current_name(stage.params, k, where, warn)),
+                              ("inputs", lambda k, warn=True: contract.current_role(stage.inputs, k, where, warn))):
+            if isinstance(step.get(table), dict):
+                step[table] = contract.renamed_keys(
+                    step[table], rename, lambda new, old: f"{where}{table[:-1]} {new!r} is given twice (under its "
+                                                          f"old and its new name)", path)
         if isinstance(step.get("drop"), list):
             drops = []
             for d in step["drop"]:

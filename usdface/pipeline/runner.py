@@ -63,14 +63,9 @@ class Run:
 
 def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dict:
     """Check the inputs against the stage's declaration; fill defaults; returns role -> path(s)."""
-    given, inputs = dict(inputs or {}), {}
-    for k, v in given.items():
-        role = contract.current_role(stage.inputs, k, where)
-        if role in inputs:
-            old = k if k != role else next(g for g in given if g != k and contract.current_role(
-                stage.inputs, g, warn=False) == role)
-            raise UsdFaceError(f"{where}stage {stage.name}: input {role!r} given twice ({old!r} is its old name)")
-        inputs[role] = v
+    inputs = contract.renamed_keys(
+        dict(inputs or {}), lambda k, warn=True: contract.current_role(stage.inputs, k, where, warn),
+        lambda new, old: f"{where}stage {stage.name}: input {new!r} given twice ({old!r} is its old name)")
     unknown = sorted(set(inputs) - set(stage.inputs))
     if unknown:
         raise UsdFaceError(f"{where}stage {stage.name} has no input {contract.shown(unknown[0])!r} "
