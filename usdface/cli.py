@@ -124,23 +124,21 @@ def _run_stage_command(args) -> int:
             setattr(args, f"input_{role}", flagged)
     inputs = {role: getattr(args, f"input_{role}") for role in stage.inputs
               if getattr(args, f"input_{role}", None) not in (None, [])}
-    values = {f.name: getattr(args, f"param_{f.name}") for f in contract.param_fields(stage.params)
+    fields = contract.param_fields(stage.params)
+    values = {f.name: getattr(args, f"param_{f.name}") for f in fields
               if getattr(args, f"param_{f.name}", None) is not None}
-    for f in contract.param_fields(stage.params):
+    typed = {f.name: _flag(f) for f in fields}  # each value's option as the user typed it
+    for f in fields:
         for old in f.metadata.get("renamed_from", ()):
-            given = getattr(args, f"old_{old}", None)
-            if given is not None:
-                flag = f"--{old.replace('_', '-')}"
+            if getattr(args, f"old_{old}", None) is not None:
+                typed[old] = f"--{old.replace('_', '-')}"
                 if f.name in values:
-                    raise UsdFaceError(f"give {_flag(f)} once ({flag} is its old name)")
-                if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):
-                    raise UsdFaceError(f"{flag}: the value is empty (leave the option out for its default)")
-                values[old] = given  # make_params maps it, with the warning
-    for f in contract.param_fields(stage.params):
-        given = values.get(f.name)
+                    raise UsdFaceError(f"give {_flag(f)} once ({typed[old]} is its old name)")
+                values[old] = getattr(args, f"old_{old}")  # make_params maps it, with the warning
+    for name, given in values.items():
         if any(isinstance(v, str) and not v.strip() for v in (given if isinstance(given, list) else [given])):
             # an empty value is a typing slip (a variable that was not set): no option means "" on purpose
-            raise UsdFaceError(f"{_flag(f)}: the value is empty (leave the option out for its default)")
+            raise UsdFaceError(f"{typed[name]}: the value is empty (leave the option out for its default)")
     params = contract.make_params(stage.params, values, "--")
     result = pipeline.run_stage(stage, inputs, args.output, params, log=print)
     for name, path in result.products.items():

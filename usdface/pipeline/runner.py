@@ -168,6 +168,11 @@ def prepare(stage: Stage, inputs: Mapping | None, output: os.PathLike, params=No
     return Run(stage, inputs, output, params, products, key, hashes, record, created, reads, key_doc)
 
 
+def _digest(key_doc: Mapping) -> str:
+    """The sha256 of a key's document (:func:`run_key`)."""
+    return hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def run_key(stage: Stage, params, hashes: Mapping, record: Mapping, products: Mapping) -> tuple[dict, str]:
     """What a stage's products depend on, and its sha256: the stage, usdface's version, the parameters,
     the sha256 of every input and the inputs' paths (a layer records them, a root its sublayers: the same
@@ -177,7 +182,7 @@ def run_key(stage: Stage, params, hashes: Mapping, record: Mapping, products: Ma
     key_doc = {"stage": stage.name, "version": __version__, "params": contract.params_record(params),
                "inputs": dict(hashes), "input_paths": {k: v["path"] for k, v in record.items()},
                "products": {k: p.name for k, p in products.items()}}
-    return key_doc, hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()
+    return key_doc, _digest(key_doc)
 
 
 def same_key(stage: Stage, key: str, state: Mapping | None) -> bool:
@@ -203,7 +208,7 @@ def same_key(stage: Stage, key: str, state: Mapping | None) -> bool:
     for part in ("inputs", "input_paths"):
         if isinstance(doc.get(part), dict):
             mapped[part] = {role(r): v for r, v in doc[part].items()}
-    return hashlib.sha256(json.dumps(mapped, sort_keys=True, default=str).encode()).hexdigest() == key
+    return _digest(mapped) == key
 
 
 def key_changes(now: Mapping, then: Mapping | None) -> list[str]:
