@@ -199,6 +199,14 @@ def _pair(export_prim, asset_stage, asset_meshes, root, taken):
     return same[0] if len(same) == 1 else None
 
 
+def _refuse_animated(mesh, path: str, source) -> None:
+    """An asset mesh whose points are time-sampled cannot take the edit: a default value in a stronger layer
+    would hold the animation still."""
+    if mesh.GetPointsAttr().GetNumTimeSamples():
+        raise UsdFaceError(f"{path}'s points are time-sampled (motion): the edit's points would hold them still; "
+                           f"give --asset the rest asset (its layers without the motion layer)", source)
+
+
 def _read_pair(eprim, aprim, export_stage, asset_stage, root, to_asset, export_path, asset_path) -> MeshPair:
     """One pair read and checked: equal vertex counts and faces, the asset's points not time-sampled, no
     time-sampled transform below its component root; the matrix export local -> asset local."""
@@ -216,9 +224,7 @@ def _read_pair(eprim, aprim, export_stage, asset_stage, root, to_asset, export_p
     if not (np.array_equal(ecounts, acounts) and np.array_equal(eidx, aidx)):
         raise UsdFaceError(f"{where}: its faces differ from {apath}'s (re-triangulated or reordered; export "
                            f"with triangulate_meshes off and move vertices only)", export_path)
-    if amesh.GetPointsAttr().GetNumTimeSamples():
-        raise UsdFaceError(f"{apath}'s points are time-sampled (motion): the edit's points would hold them "
-                           f"still; give --asset the rest asset (its layers without the motion layer)", asset_path)
+    _refuse_animated(amesh, apath, asset_path)
     # export mesh local -> export component root (/root/Face) -> asset component root (/Face) -> asset
     # mesh local: relative to the roots, so a time-sampled /Face (the head layer) compares at no frame
     aroot = _component_root(aprim)
@@ -252,9 +258,7 @@ def _read_proxy(asset_stage, render_prim, source) -> Proxy | None:
     if not (prim and prim.IsA(UsdGeom.Mesh)):
         return None
     pmesh = UsdGeom.Mesh(prim)
-    if pmesh.GetPointsAttr().GetNumTimeSamples():
-        raise UsdFaceError(f"{usdstage.PROXY}'s points are time-sampled (motion): the edit's points would hold "
-                           f"them still; give --asset the rest asset (its layers without the motion layer)", source)
+    _refuse_animated(pmesh, usdstage.PROXY, source)
     points, counts, idx = usdmesh.read_polygons(pmesh, source=source)
     normals, interp = pmesh.GetNormalsAttr().Get(), str(pmesh.GetNormalsInterpolation())
     # proxy local -> render local (both below /Face/Skin: the identity in usdface's layers)
