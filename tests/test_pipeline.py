@@ -845,3 +845,80 @@ def test_a_rename_alone_reruns_nothing(tmp_path):
                        {"footage0": {"path": "f0.png"}, "footage1": {"path": "f1.png"}}, {})
     old = {**doc, "inputs": {"frames": ["a", "b"]}, "input_paths": {"frames0": "f0.png", "frames1": "f1.png"}}
     assert same_key(track, key, {"key": digest(old), "key_doc": old})
+
+
+# --------------------------------------------------------------------------- several rest layers for one input
+
+@dataclass
+class _NoParams:
+    pass
+
+
+def _who_run(inputs, output, params) -> StageResult:
+    """Reads the composed ``face`` (one file, or several layers) and records what it composed to."""
+    from usdface.usd import stage as usdstage
+
+    face = usdstage.open_stage(inputs["face"])
+    output.temp("who").write_text(face.GetPrimAtPath("/Face/Thing").GetAttribute("who").Get())
+    return StageResult(layer=usdstage.new_stage(), metrics={"several": isinstance(inputs["face"], list)})
+
+
+WHO = Stage(name="who", help="reads a rest face of several layers", params=_NoParams,
+            inputs={"face": Input("the rest face, or several layers", (".usda",), positional=True, layers=True),
+                    "one": Input("one file only", (".usda",), optional=True)},
+            output="who.usda", suffixes=(".usda",), run=_who_run,
+            products=lambda out, params: {"who": out.with_suffix(".who.txt")})
+
+
+def _thing(path, who):
+    path.write_text(f'#usda 1.0\n(\n    defaultPrim = "Face"\n    metersPerUnit = 0.001\n    upAxis = "Y"\n)\n\n'
+                    f'def Xform "Face"\n{{\n    def Xform "Thing"\n    {{\n        custom string who = "{who}"\n'
+                    f'    }}\n}}\n')
+    return path
+
+
+def test_an_input_of_several_layers_is_their_composition_strongest_first(tmp_path):
+    """``Input(layers=True)``: one file stays one path (its key and provenance as a single input's), several
+    are a list that the stage reads as one composition (the first the strongest), from run_stage, a recipe's
+    list and the command line; an input without ``layers`` still takes one file."""
+    from pxr import Sdf
+
+    from usdface.pipeline.runner import resolve_inputs
+
+    mouth, eyes = _thing(tmp_path / "mouth.usda", "mouth"), _thing(tmp_path / "eyes.usda", "eyes")
+    for sub in "abc":
+        (tmp_path / sub).mkdir()
+    assert resolve_inputs(WHO, {"face": eyes})["face"] == eyes
+    assert resolve_inputs(WHO, {"face": [eyes]})["face"] == eyes  # a list of one is one file
+    assert resolve_inputs(WHO, {"face": [mouth, eyes]})["face"] == [mouth, eyes]
+    with pytest.raises(UsdFaceError, match="nope.usda"):
+        resolve_inputs(WHO, {"face": [mouth, tmp_path / "nope.usda"]})
+    one = pipeline.run_stage(WHO, {"face": eyes}, tmp_path / "a" / "who.usda", log=lambda m: None)
+    assert (tmp_path / "a" / "who.who.txt").read_text() == "eyes" and not one.metrics["several"]
+    two = pipeline.run_stage(WHO, {"face": [mouth, eyes]}, tmp_path / "b" / "who.usda", log=lambda m: None)
+    assert (tmp_path / "b" / "who.who.txt").read_text() == "mouth" and two.metrics["several"]
+    flipped = pipeline.run_stage(WHO, {"face": [eyes, mouth]}, tmp_path / "c" / "who.usda", log=lambda m: None)
+    assert (tmp_path / "c" / "who.who.txt").read_text() == "eyes" and not flipped.extra.get("skipped")
+    from usdface.pipeline.runner import prepare
+
+    keys = [prepare(WHO, {"face": f}, tmp_path / "k.usda").key for f in ([mouth, eyes], [eyes, mouth], eyes, [eyes])]
+    assert keys[0] != keys[1] and keys[2] == keys[3] != keys[0]  # the order counts; a list of one is one file
+    record = Sdf.Layer.FindOrOpen(str(tmp_path / "b" / "who.usda")).customLayerData["usdface"]["inputs"]
+    assert [record[k]["path"] for k in ("face0", "face1")] == ["../mouth.usda", "../eyes.usda"]
+    assert Sdf.Layer.FindOrOpen(str(tmp_path / "a" / "who.usda")).customLayerData["usdface"]["inputs"]["face"][
+        "path"] == "../eyes.usda"
+    # a recipe's list, and the command line's --face A B
+    from usdface.pipeline import recipe as recipe_mod
+
+    assert recipe_mod._recipe_input(["@mouth", "@eyes"], WHO.inputs["face"], "") == ["@mouth", "@eyes"]
+    assert recipe_mod._recipe_input(["@eyes"], WHO.inputs["face"], "") == "@eyes"
+    with pytest.raises(UsdFaceError, match="input takes one file, got 2"):
+        recipe_mod._recipe_input(["a.usda", "b.usda"], WHO.inputs["one"], "")
+    import argparse
+
+    from usdface import cli as cli_mod
+
+    parser = argparse.ArgumentParser()
+    cli_mod.add_stage_command(parser.add_subparsers(dest="command"), WHO)
+    args = parser.parse_args(["who", str(mouth), str(eyes), "-o", str(tmp_path / "d.usda")])
+    assert args.input_face == [str(mouth), str(eyes)]

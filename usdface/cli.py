@@ -77,13 +77,13 @@ def add_stage_command(sub, stage) -> None:
         text = spec.help + (f" [{suffixes}]" if suffixes else "")
         if spec.positional:
             optional = spec.optional or spec.default is not None
-            nargs = ("*" if optional else "+") if spec.many else ("?" if optional else None)
+            nargs = ("*" if optional else "+") if spec.several else ("?" if optional else None)
             p.add_argument(f"input_{role}", nargs=nargs, metavar=role.upper(), help=text)
             if optional:  # `motion --eyes E --gaze G` has no MARKERS; `--markers M` (unlisted) as it had
-                p.add_argument(f"--{role.replace('_', '-')}", dest=f"flag_{role}", nargs="+" if spec.many else None,
+                p.add_argument(f"--{role.replace('_', '-')}", dest=f"flag_{role}", nargs="+" if spec.several else None,
                                default=None, help=argparse.SUPPRESS)
         else:
-            p.add_argument(f"--{role.replace('_', '-')}", dest=f"input_{role}", nargs="+" if spec.many else None,
+            p.add_argument(f"--{role.replace('_', '-')}", dest=f"input_{role}", nargs="+" if spec.several else None,
                            required=not (spec.optional or spec.default), metavar="FILE", help=text)
     p.add_argument("-o", "--output", required=True, metavar=stage.output, help=f"output ({'/'.join(stage.suffixes)})")
     hints = typing.get_type_hints(stage.params)

@@ -77,6 +77,11 @@ class Input:
         The stage runs without it (``default`` may name a shipped resource instead).
     many : bool
         A list of files (e.g. the layers a root composes).
+    layers : bool
+        A USD asset given as one file or as several layers, strongest first (``face = ["@mouth", "@eyes"]``
+        in a recipe, ``--face mouth.usda eyes.usdc``): the stage reads their composition, the layers as the
+        sublayers of one in-memory root (:func:`usdface.usd.stage.open_stage`). One file stays one path (its
+        key and provenance as before); several are a list.
     default : str, optional
         ``"resource:NAME"`` for a file shipped with usdface.
     positional : bool
@@ -97,6 +102,17 @@ class Input:
     positional: bool = False
     distinct: bool = False
     renamed_from: tuple[str, ...] = ()
+    layers: bool = False
+
+    @property
+    def several(self) -> bool:
+        """Whether the input may be given as a list of files (``many`` or ``layers``)."""
+        return self.many or self.layers
+
+    def shaped(self, paths: list):
+        """``paths`` (a list) as the stage takes them: a list for ``many``, one path for a single file, a list
+        for several ``layers``."""
+        return paths if self.many or (self.layers and len(paths) > 1) else paths[0]
 
 
 def current_role(inputs: Mapping, role: str, where: str = "", warn: bool = True) -> str:

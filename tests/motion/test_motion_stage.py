@@ -329,3 +329,31 @@ def test_the_proxy_moves_with_the_skin_under_lod_proxy_inline_and_in_clips(take,
     # the vertices the stitch cut (inside the eyes' ellipsoids) follow their nearest skin vertex
     cut = np.setdiff1d(np.arange(len(rest)), from_face[kept])
     print(f"proxy: {len(cut)} vertices cut by the stitch")
+
+
+def test_the_rest_face_given_as_several_layers_is_their_composition(take, tmp_path):
+    """``--face A B`` (a recipe's ``face = ["@mouth", "@eyes"]``): the motion reads the layers' composition,
+    strongest first. An over of the skin's taper, stronger than the eyes layer, changes the motion; the same
+    over weaker than it changes nothing (the points equal the eyes layer's own run's, bit for bit)."""
+    from pxr import Sdf, Vt
+
+    stage = Usd.Stage.Open(str(take["face"]))
+    taper = np.array(stage.GetPrimAtPath("/Face/Skin/Mesh").GetAttribute("primvars:taper").Get())
+    assert taper.min() < 0.5 < taper.max()  # the eyes layer's taper holds the lids: an over of it matters
+    over = Sdf.Layer.CreateNew(str(tmp_path / "over.usda"))
+    over.pseudoRoot.SetInfo("metersPerUnit", 0.001)
+    over.pseudoRoot.SetInfo("upAxis", "Y")
+    mesh = Sdf.CreatePrimInLayer(over, "/Face/Skin/Mesh")
+    mesh.specifier = Sdf.SpecifierOver
+    attr = Sdf.AttributeSpec(mesh, "primvars:taper", Sdf.ValueTypeNames.FloatArray)
+    attr.default = Vt.FloatArray.FromNumpy(np.ones_like(taper, np.float32))
+    over.Save()
+    base = {"markers": take["c3d"], "map": take["map"]}
+    runs = {}
+    for name, face in (("one", take["face"]), ("over", [tmp_path / "over.usda", take["face"]]),
+                       ("under", [take["face"], tmp_path / "over.usda"])):
+        (tmp_path / name).mkdir()
+        run_stage("motion", {**base, "face": face}, tmp_path / name / "motion.usdc", frames="1:12")
+        runs[name] = _frames(tmp_path / name / "motion.usdc")[1]
+    np.testing.assert_array_equal(runs["under"], runs["one"])
+    assert np.abs(runs["over"] - runs["one"]).max() > 0.05  # the stronger over's taper drove the lids' skin

@@ -99,6 +99,44 @@ def test_compose_root_sublayers_strongest_first(tmp_path):
     assert not (tmp_path / "face2.usda").exists()
 
 
+def _layer(path, who: str, **metadata):
+    """A layer of /Face/Thing with ``who`` = ``who`` and the given stage metadata."""
+    st = S.new_stage()
+    UsdGeom.Xform.Define(st, "/Face/Thing").GetPrim().CreateAttribute("who", Sdf.ValueTypeNames.String).Set(who)
+    layer = st.GetRootLayer()
+    for key, value in metadata.items():
+        layer.pseudoRoot.SetInfo(key, value)
+    return S.save_atomic(st, path)
+
+
+def test_several_layers_open_as_one_stage_strongest_first(tmp_path):
+    """An input of several layers (``layers=True``): their composition, the first the strongest, the stage's
+    metadata from the strongest layer that authors it; a layer in another frame is refused, naming it."""
+    strong = _layer(tmp_path / "mouth.usda", "strong", timeCodesPerSecond=30.0)
+    weak = _layer(tmp_path / "eyes.usda", "weak", timeCodesPerSecond=60.0, startTimeCode=5.0)
+    stage = S.open_stage([strong, weak])
+    assert stage.GetPrimAtPath("/Face/Thing").GetAttribute("who").Get() == "strong"
+    assert S.open_stage([weak, strong]).GetPrimAtPath("/Face/Thing").GetAttribute("who").Get() == "weak"
+    assert stage.GetTimeCodesPerSecond() == 30.0 and stage.GetStartTimeCode() == 5.0
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.001) and stage.GetDefaultPrim().GetName() == "Face"
+    used = {pathlib.Path(layer.realPath).name for layer in stage.GetUsedLayers() if not layer.anonymous}
+    assert used == {"mouth.usda", "eyes.usda"}
+    assert S.source_name([strong, weak]) == f"{strong} + {weak}" and S.source_name(strong) == str(strong)
+    zup = _layer(tmp_path / "zup.usda", "z", upAxis="Z")
+    with pytest.raises(UsdFaceError, match=r"zup\.usda: its upAxis is Z, but mouth\.usda's is Y") as info:
+        S.open_stage([strong, zup])
+    assert "\n" not in str(info.value)
+    cm = _layer(tmp_path / "cm.usda", "cm", metersPerUnit=0.01)
+    with pytest.raises(UsdFaceError, match=r"eyes\.usda: its metersPerUnit is 0.001, but cm\.usda's is 0.01"):
+        S.open_stage([cm, weak])
+    with pytest.raises(UsdFaceError, match=r"missing\.usda: no such file"):
+        S.open_stage([strong, tmp_path / "missing.usda"])
+    bad = tmp_path / "bad.usda"
+    bad.write_text("#usda 1.0\n(\n  this is not usda\n")
+    with pytest.raises(UsdFaceError, match=r"bad\.usda: .*cannot"):
+        S.open_stage([strong, bad])
+
+
 def test_open_stage_errors(tmp_path):
     with pytest.raises(UsdFaceError, match="no such file"):
         S.open_stage(tmp_path / "missing.usda")

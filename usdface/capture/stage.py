@@ -558,8 +558,8 @@ TRACK = Stage(
                              renamed_from=("frames",)),
             "camera": Input("the calibrated camera (camera.json)", (".json",)),
             "hat": Input("the hat's layout (hat.json)", (".json",)),
-            "face": Input("the rest asset (geometry + eyes; never a root that includes this output)",
-                          USD_SUFFIXES, optional=True),
+            "face": Input("the rest asset (geometry + eyes, one file or several layers; never a root that "
+                          "includes this output)", USD_SUFFIXES, optional=True, layers=True),
             "clicks": Input("face landmarks clicked in frames (clicks.json)", (".json",), optional=True),
             "head_pose": Input("the head's known pose in one frame (pose.json)", (".json",), optional=True)},
     output="head.usda", suffixes=USD_SUFFIXES, run=_run_track)

@@ -267,7 +267,7 @@ def _run_gaze(inputs: dict, output: Output, params: GazeParams) -> StageResult:
     from usdface.usd import stage as usdstage
 
     source = inputs["eyes"]
-    poses = read_eye_poses(usdstage.open_stage(source), source)
+    poses = read_eye_poses(usdstage.open_stage(source), usdstage.source_name(source))
     targets = _read_targets(inputs.get("targets")) if inputs.get("targets") else None
     take = gaze_take(poses, params, targets)
     sides = {side: {"quats": Rotation.from_matrix(take[side]["rotation"]).as_quat(),  # (x, y, z, w)
@@ -309,7 +309,8 @@ GAZE = Stage(
                 "and amplitudes from measured distributions, Listing's law, vergence on targets) and lid angles "
                 "(following the gaze, closing in blinks at measured rates) over the eyes layer's eyeballs.",
     params=GazeParams,
-    inputs={"eyes": Input("the eyes stage's layer (eyeball poses)", USD_SUFFIXES, positional=True),
+    inputs={"eyes": Input("the eyes stage's layer (eyeball poses), or several layers composed", USD_SUFFIXES,
+                          positional=True, layers=True),
             "targets": Input("points to look at (JSON, head frame); default: a seeded random walk", (".json",),
                              optional=True)},
     output="gaze.usdc", suffixes=USD_SUFFIXES, run=_run_gaze)

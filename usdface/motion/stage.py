@@ -88,6 +88,13 @@ def _read_lids(stage, face, source):
     return weights, poses
 
 
+def _name(path) -> str:
+    """A rest input (one file, or several layers) as messages name it."""
+    from usdface.usd.stage import source_name
+
+    return source_name(path)
+
+
 def _read_rest(path, hint: str, structure: bool = False):
     """The rest face of ``path`` (:class:`usdface.usd.restface.RestFace`, its skin stitched; with its features
     and lip pairs when ``structure``) and its stage."""
@@ -95,7 +102,8 @@ def _read_rest(path, hint: str, structure: bool = False):
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(path)  # held: the eyeballs are read from it too
-    return restface.read_rest_face(stage, path, stitched=True, structure=structure, hint=hint), stage
+    return restface.read_rest_face(stage, usdstage.source_name(path), stitched=True, structure=structure,
+                                   hint=hint), stage
 
 
 def _proxy_of(face):
@@ -187,7 +195,7 @@ def _old_names(inputs: dict):
         deprecated("motion: the positional input is the markers file; give the eyes layer with --eyes (lids only; "
                    "the old form works until the next release)")
         markers, eyes = None, markers
-    if eyes is not None and eyes.suffix.lower() in MARKER_SUFFIXES:
+    if eyes is not None and not isinstance(eyes, list) and eyes.suffix.lower() in MARKER_SUFFIXES:
         if markers is not None:
             raise UsdFaceError("give the markers once (positionally, or a recipe's inputs.markers)", eyes)
         deprecated(MARKERS_AS_EYES)
@@ -215,7 +223,7 @@ def _run(inputs: dict, output: Output, params: MotionParams) -> StageResult:
     inputs = {**inputs, "markers": markers, "eyes": eyes}
     if markers is not None:
         if eyes is not None:
-            raise UsdFaceError("with markers, give the rest face with --face, not an eyes layer", eyes)
+            raise UsdFaceError("with markers, give the rest face with --face, not an eyes layer", _name(eyes))
         return _run_markers(inputs, markers, output, params)
     if eyes is None or inputs.get("gaze") is None:
         raise UsdFaceError("give the markers file with --face and --map, or --eyes and --gaze (lids only)")
@@ -235,7 +243,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     first = int(np.flatnonzero(keep)[0])
     times = times[keep]
     proxy = _proxy_of(face)
-    lids, p_lids = _lid_rigs(face, proxy, *_read_lids(stage, face, inputs["eyes"]))
+    lids, p_lids = _lid_rigs(face, proxy, *_read_lids(stage, face, _name(inputs["eyes"])))
 
     def chunks():
         for start in range(0, len(times), CHUNK):
@@ -308,7 +316,8 @@ def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes):
         notes.append(f"{int(outside.sum())} of {len(at)} marker frames lie outside the gaze take "
                      f"({g_first / gaze_fps:g}-{g_last / gaze_fps:g} s): the lids hold its first or last "
                      f"angles there")
-    return (resample_angles(angles, at), *_lid_rigs(rest, proxy, *_read_lids(rest_stage, rest, inputs["face"])))
+    lid_rigs = _lid_rigs(rest, proxy, *_read_lids(rest_stage, rest, _name(inputs["face"])))
+    return (resample_angles(angles, at), *lid_rigs)
 
 
 def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) -> StageResult:
@@ -324,7 +333,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     take, marker_map, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
     rest, rest_stage = _read_rest(inputs["face"], "give the rest face (the eyes stage's layer, or the geometry "
                                                   "and eyes layers composed)", structure=True)
-    taper = rest.vertex_map("taper", inputs["face"], "give the eyes stage's layer")
+    taper = rest.vertex_map("taper", _name(inputs["face"]), "give the eyes stage's layer")
     points, faces = rest.points, rest.faces
     at_rest = drive.rest_markers(take, rest_frame, used, stab, markers, notes)  # (M, 3) mm
     mapped = drive.mapped_features(marker_map.features, rest.features, {n: i for i, n in enumerate(take.names)},
@@ -417,9 +426,9 @@ STAGE = Stage(
     inputs={"markers": Input("the markers file (C3D, TRC, CSV)", MARKER_SUFFIXES + USD_SUFFIXES, positional=True,
                              optional=True),
             "eyes": Input("the eyes stage's layer, for the lids alone (with --gaze, no markers)",
-                          USD_SUFFIXES + MARKER_SUFFIXES, optional=True),
-            "face": Input("the rest face with markers: geometry and eyes layers composed", USD_SUFFIXES,
-                          optional=True),
+                          USD_SUFFIXES + MARKER_SUFFIXES, optional=True, layers=True),
+            "face": Input("the rest face with markers: the eyes stage's layer, or several layers composed "
+                          "(strongest first: --face mouth.usda eyes.usdc)", USD_SUFFIXES, optional=True, layers=True),
             "map": Input("the marker map (features, stabilising markers)", (".json",), optional=True),
             "gaze": Input("the gaze stage's layer (lid angles)", USD_SUFFIXES, optional=True)},
     output="motion.usdc", suffixes=USD_SUFFIXES, run=_run, legacy_inputs=_legacy_recipe_inputs)

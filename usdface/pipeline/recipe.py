@@ -326,19 +326,19 @@ def _override_input(value, spec: contract.Input):
     values = value if isinstance(value, list) else [value]
     resolved = [v if str(v).startswith(("@", RESOURCE_PREFIX)) else str(pathlib.Path(str(v)).absolute())
                 for v in values]
-    return resolved if spec.many else resolved[0]
+    return spec.shaped(resolved)
 
 
 def _recipe_input(value, spec: contract.Input, where: str):
     values = value if isinstance(value, list) else [value]
-    if not spec.many and len(values) != 1:
+    if not spec.several and len(values) != 1:
         raise UsdFaceError(f"{where}input takes one file, got {len(values)}")
     out = []
     for v in values:
         if not isinstance(v, str) or not v:
             raise UsdFaceError(f"{where}an input must be a path, @stage or @stage.product, got {contract.shown(v)!r}")
         out.append(v)
-    return out if spec.many else out[0]
+    return spec.shaped(out)
 
 
 def references(step: Step) -> list[tuple[str, str]]:

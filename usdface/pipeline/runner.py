@@ -73,9 +73,9 @@ def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dic
     out = {}
     for role, spec in stage.inputs.items():
         value = inputs.get(role)
-        if spec.many and isinstance(value, (str, os.PathLike)):
+        if spec.several and isinstance(value, (str, os.PathLike)):
             value = [value]
-        if value is None or (spec.many and len(value) == 0):
+        if value is None or (spec.several and len(value) == 0):
             if spec.default is not None:
                 value = [spec.default] if spec.many else spec.default
             elif spec.optional:
@@ -83,14 +83,14 @@ def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dic
                 continue
             else:
                 raise UsdFaceError(f"{where}stage {stage.name} needs its input {role!r} ({spec.help})")
-        values = list(value) if spec.many and not isinstance(value, (str, os.PathLike)) else [value]
+        values = list(value) if spec.several and not isinstance(value, (str, os.PathLike)) else [value]
         paths = []
         for v in values:
             v = os.fspath(v)
             p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
             check_input_file(p, suffixes=spec.suffixes)
             paths.append(p)
-        out[role] = paths if spec.many else paths[0]
+        out[role] = spec.shaped(paths)
     return out
 
 

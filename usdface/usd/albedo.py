@@ -194,11 +194,12 @@ def skin_uv_sets(face_path) -> dict:
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(face_path)
+    source = usdstage.source_name(face_path)  # one file, or several layers
     out = {}
     for path in (usdstage.RENDER, usdstage.PROXY):
         prim = stage.GetPrimAtPath(path)
         if prim and prim.IsA(UsdGeom.Mesh):
-            _, _, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
+            _, _, uv, uv_indices = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=source)
             if uv is not None:
                 out[path] = (uv, uv_indices)
     return out

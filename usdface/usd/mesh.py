@@ -575,10 +575,11 @@ def read_rest_skin(face_path, *, corneas: bool = True):
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(face_path)
-    usdstage.check_frame(stage, face_path)
-    face = restface.read_rest_face(stage, face_path, structure=False, hint="give the rest asset (fit + eyes)")
+    source = usdstage.source_name(face_path)  # one file, or several layers
+    usdstage.check_frame(stage, source)
+    face = restface.read_rest_face(stage, source, structure=False, hint="give the rest asset (fit + eyes)")
     if face.uv is None:
-        raise UsdFaceError(f"{usdstage.RENDER} has no primvars:st (the albedo map lives in its UV chart)", face_path)
+        raise UsdFaceError(f"{usdstage.RENDER} has no primvars:st (the albedo map lives in its UV chart)", source)
     prim = stage.GetPrimAtPath(usdstage.RENDER)
     xf = UsdGeom.XformCache(Usd.TimeCode.Default())
     face_from_world = np.linalg.inv(np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath(usdstage.FACE)),
@@ -596,10 +597,10 @@ def read_rest_skin(face_path, *, corneas: bool = True):
             continue
         if not corneas and "cornea" in p.GetName().lower():
             continue
-        pts, counts, indices = read_polygons(UsdGeom.Mesh(p), Usd.TimeCode.Default(), face_path)
+        pts, counts, indices = read_polygons(UsdGeom.Mesh(p), Usd.TimeCode.Default(), source)
         tris, _ = fan_triangulate(counts, indices)
         eyes.append((in_face(p, pts), tris.reshape(-1, 3)))
-        _check_inside_skin(eyes[-1][0], skin.points, p, face_path)
+        _check_inside_skin(eyes[-1][0], skin.points, p, source)
     return skin, eyes
 
 

@@ -328,9 +328,54 @@ def type_findings(stage) -> list[Finding]:
     return findings
 
 
-def open_checked(path: str | os.PathLike):
+#: The layer metadata a stage takes from its root layer: a stage of several layers takes each from the strongest
+#: layer that authors it (and refuses layers whose units or up axis disagree).
+STAGE_METADATA = ("defaultPrim", "upAxis", "metersPerUnit", "timeCodesPerSecond", "framesPerSecond",
+                  "startTimeCode", "endTimeCode")
+#: What one stage's units and axis must agree on across the layers composed for it.
+FRAME_METADATA = ("upAxis", "metersPerUnit")
+
+
+def source_name(path) -> str:
+    """A USD input as messages name it: the file, or several layers as ``a.usdc + b.usda`` (strongest first)."""
+    if isinstance(path, (list, tuple)):
+        return " + ".join(os.fspath(p) for p in path)
+    return os.fspath(path)
+
+
+def layer_stack(paths):
+    """An in-memory root layer whose sublayers are ``paths`` (strongest first), with the stage metadata of
+    :data:`STAGE_METADATA` taken from the strongest layer that authors each; layers whose ``upAxis`` or
+    ``metersPerUnit`` disagree are refused (composing them would mix frames)."""
+    from pxr import Sdf
+
+    layers = []
+    for p in paths:
+        with guarded(p, "cannot open as USD"):
+            layer = Sdf.Layer.FindOrOpen(os.fspath(p))
+        if layer is None:
+            raise UsdFaceError("cannot open as USD", p)
+        layers.append((p, layer))
+    root = Sdf.Layer.CreateAnonymous("usdface-layers.usda")
+    for key in STAGE_METADATA:
+        authored = [(p, layer.pseudoRoot.GetInfo(key)) for p, layer in layers if layer.pseudoRoot.HasInfo(key)]
+        if not authored:
+            continue
+        if key in FRAME_METADATA:
+            first, value = authored[0]
+            for p, other in authored[1:]:
+                if other != value:
+                    raise UsdFaceError(f"its {key} is {other}, but {os.path.basename(os.fspath(first))}'s is "
+                                       f"{value}: the layers of one input must share their frame", p)
+        root.pseudoRoot.SetInfo(key, authored[0][1])
+    root.subLayerPaths = [os.path.abspath(os.fspath(p)) for p in paths]
+    return root
+
+
+def open_checked(path: str | os.PathLike | list):
     """Open a USD file as a stage (payloads loaded), read every value of every layer it uses once (sublayers,
-    references, payload layers), and collect what is wrong.
+    references, payload layers), and collect what is wrong. ``path`` may be a list of layers, strongest first:
+    the stage is their composition (:func:`layer_stack`).
 
     Returns
     -------
@@ -349,26 +394,30 @@ def open_checked(path: str | os.PathLike):
 
     from usdface.usd import depends
 
-    path = _check_path(path)
+    several = isinstance(path, (list, tuple))
+    paths = [_check_path(p) for p in (path if several else [path])]
+    if not paths:
+        raise UsdFaceError("no USD file given")
+    label = source_name(paths if several else paths[0])
     findings: list[Finding] = []
     # every layer it uses a regular file with a sane crate layout (its own too), before USD opens one
-    depends.walk([path])
-    with guarded(path, "cannot open as USD") as notes:
+    depends.walk(paths)
+    with guarded(label, "cannot open as USD") as notes:
         # payloads loaded: the layers behind the root's payload are read and checked like its sublayers
-        stage = Usd.Stage.Open(os.fspath(path), Usd.Stage.LoadAll)
+        stage = Usd.Stage.Open(layer_stack(paths) if several else os.fspath(paths[0]), Usd.Stage.LoadAll)
         if stage is None:
-            raise UsdFaceError("cannot open as USD", path)
-    root = os.path.realpath(path)
+            raise UsdFaceError("cannot open as USD", label)
+    roots = {os.path.realpath(p) for p in paths}
     for layer in stage.GetUsedLayers():
         if layer.anonymous:
             continue
         name = _layer_name(layer)
-        used_by = "" if os.path.realpath(name) == root else f" (used by {path})"
+        used_by = "" if os.path.realpath(name) in roots else f" (used by {label})"
         with guarded(name, "cannot read as USD" + used_by) as layer_notes:
             found = read_layer(layer)
         notes += layer_notes
         findings += [f._replace(where=f"{name}: {f.where}") if used_by else f for f in found]
-    with guarded(path, "cannot compose") as compose_notes:
+    with guarded(label, "cannot compose") as compose_notes:
         composition = composition_findings(stage)
         findings += composition + type_findings(stage)
     notes += compose_notes

@@ -137,7 +137,7 @@ def open_rest_face(path, **options) -> RestFace:
     """:func:`read_rest_face` of the layer (or composed root) at ``path``."""
     from usdface.usd import stage as usdstage
 
-    return read_rest_face(usdstage.open_stage(path), path, **options)
+    return read_rest_face(usdstage.open_stage(path), usdstage.source_name(path), **options)
 
 
 def render_feature_points(face_path, output_path) -> dict:
@@ -151,18 +151,19 @@ def render_feature_points(face_path, output_path) -> dict:
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(face_path)
+    source = usdstage.source_name(face_path)  # one file, or several layers
     target = os.path.realpath(output_path)
     for layer in stage.GetUsedLayers():
         real = layer.realPath
         if real and os.path.realpath(real) == target:
             raise UsdFaceError(f"includes {os.path.basename(output_path)}, the layer being written: give the rest "
-                               f"asset (geometry + eyes), not a root that composes the head motion", face_path)
+                               f"asset (geometry + eyes), not a root that composes the head motion", source)
     prim = stage.GetPrimAtPath(usdstage.RENDER)
     if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise UsdFaceError(f"has no render mesh at {usdstage.RENDER}: give the rest asset", face_path)
-    structure = usdmesh.read_face_structure(prim, face_path)
+        raise UsdFaceError(f"has no render mesh at {usdstage.RENDER}: give the rest asset", source)
+    structure = usdmesh.read_face_structure(prim, source)
     if structure is None or not structure[0]:
-        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI features to register the clicks against", face_path)
-    points, _, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=face_path)
+        raise UsdFaceError(f"{usdstage.RENDER} has no FaceMeshAPI features to register the clicks against", source)
+    points, _, _, _ = usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=source)
     features = {name: np.asarray(points[i], np.float64) for name, i in structure[0].items() if 0 <= i < len(points)}
     return features

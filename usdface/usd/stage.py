@@ -480,22 +480,34 @@ def check_frame(stage, path) -> None:
                            f"(rotate it first)", path)
 
 
-def open_stage(path: str | os.PathLike):
+def open_stage(path: str | os.PathLike | Sequence[str | os.PathLike]):
     """Open a USD file as a stage, raising :class:`UsdFaceError` (one line, not a USD traceback) if it is
     unreadable, corrupt, fails to compose (missing, cyclic or self sublayers) or authors a value of the
     wrong type; every value it uses has been read once (:func:`usdface.usd.reading.open_checked`), so
-    later reads of authored values cannot fail inside USD. USD's warnings become Python warnings."""
+    later reads of authored values cannot fail inside USD. USD's warnings become Python warnings.
+
+    ``path`` may be a list of layers, strongest first (an input declared with ``layers``): the stage is
+    their composition, as the sublayers of one in-memory root; messages name them as
+    :func:`source_name` does."""
     import warnings
 
     from usdface.usd import reading
 
     stage, findings = reading.open_checked(path)
     errors = [f for f in findings if f.severity == reading.ERROR]
+    label = source_name(path)
     if errors:
         first = errors[0]
         more = f" (and {len(errors) - 1} more; see usdface check)" if len(errors) > 1 else ""
         raise UsdFaceError((first.message if first.where == "stage" else f"{first.where}: {first.message}") + more,
-                           path)
+                           label)
     for f in findings:
-        warnings.warn(f"{os.fspath(path)}: {f.message}", stacklevel=2)
+        warnings.warn(f"{label}: {f.message}", stacklevel=2)
     return stage
+
+
+def source_name(path) -> str:
+    """A USD input as messages name it: the file, or several layers as ``a.usdc + b.usda`` (strongest first)."""
+    from usdface.usd import reading
+
+    return reading.source_name(path)
