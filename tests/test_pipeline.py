@@ -893,6 +893,8 @@ def test_an_input_of_several_layers_is_their_composition_strongest_first(tmp_pat
     assert resolve_inputs(WHO, {"face": [mouth, eyes]})["face"] == [mouth, eyes]
     with pytest.raises(UsdFaceError, match="nope.usda"):
         resolve_inputs(WHO, {"face": [mouth, tmp_path / "nope.usda"]})
+    with pytest.raises(UsdFaceError, match="input 'face' names the layer .*mouth.usda twice"):
+        resolve_inputs(WHO, {"face": [mouth, eyes, tmp_path / "." / "mouth.usda"]})
     one = pipeline.run_stage(WHO, {"face": eyes}, tmp_path / "a" / "who.usda", log=lambda m: None)
     assert (tmp_path / "a" / "who.who.txt").read_text() == "eyes" and not one.metrics["several"]
     two = pipeline.run_stage(WHO, {"face": [mouth, eyes]}, tmp_path / "b" / "who.usda", log=lambda m: None)

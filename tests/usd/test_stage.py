@@ -131,6 +131,8 @@ def test_several_layers_open_as_one_stage_strongest_first(tmp_path):
         S.open_stage([cm, weak])
     with pytest.raises(UsdFaceError, match=r"missing\.usda: no such file"):
         S.open_stage([strong, tmp_path / "missing.usda"])
+    with pytest.raises(UsdFaceError, match=r"mouth\.usda: is given twice among the layers"):
+        S.open_stage([strong, weak, strong])
     bad = tmp_path / "bad.usda"
     bad.write_text("#usda 1.0\n(\n  this is not usda\n")
     with pytest.raises(UsdFaceError, match=r"bad\.usda: .*cannot"):

@@ -89,6 +89,9 @@ def resolve_inputs(stage: Stage, inputs: Mapping | None, where: str = "") -> dic
             v = os.fspath(v)
             p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
             check_input_file(p, suffixes=spec.suffixes)
+            if spec.layers and any(os.path.realpath(p) == os.path.realpath(q) for q in paths):
+                raise UsdFaceError(f"{where}stage {stage.name}: input {role!r} names the layer {p} twice (each layer "
+                                   "composes once)")
             paths.append(p)
         out[role] = spec.shaped(paths)
     return out

@@ -349,8 +349,12 @@ def layer_stack(paths):
     ``metersPerUnit`` disagree are refused (composing them would mix frames)."""
     from pxr import Sdf
 
-    layers = []
+    layers, seen = [], set()
     for p in paths:
+        real = os.path.realpath(p)
+        if real in seen:
+            raise UsdFaceError("is given twice among the layers of one input (each layer composes once)", p)
+        seen.add(real)
         with guarded(p, "cannot open as USD"):
             layer = Sdf.Layer.FindOrOpen(os.fspath(p))
         if layer is None:
