@@ -83,7 +83,7 @@ def _codes(side):
     return side, None
 
 
-def control_weights(points, samples, radius, vertex_side=None, sample_side=None, taper=None):
+def control_weights(points, samples, radius, vertex_side=None, sample_side=None, taper=None, continuous=False):
     """The deformation weights W_ij = taper_i alpha_ij / beta_i of every vertex for every control.
 
     Parameters
@@ -96,6 +96,12 @@ def control_weights(points, samples, radius, vertex_side=None, sample_side=None,
         (codes, strengths) (``side_tags(..., strength=True)``): then alpha_ij is scaled by
         1 - t_i t_j instead, the exclusion fading out at the tagged regions' edges.
     taper : (V,) float or None, scales each row (the eyes stage's taper: 0 at the lid margins)
+    continuous : bool
+        beta_i = max(1, sum_k alpha_ik) instead of the paper's rule (the sum where a vertex has several
+        controls, else 1). The paper's rule jumps where a second control's support begins on a vertex a
+        first one reaches weakly (from alpha_1 to alpha_1 / (alpha_1 + alpha_2) ~ 1): on a sparse set those
+        fringes are wide and the jump tears the surface. The max is continuous, equals the paper's rule
+        wherever the alphas sum to at least 1, and leaves the sample matrix unchanged (alpha_kk = 1).
 
     Returns
     -------
@@ -106,11 +112,129 @@ def control_weights(points, samples, radius, vertex_side=None, sample_side=None,
     rows, cols, a = _alpha(points, samples, radius, vertex_side, sample_side)
     count = np.bincount(rows, minlength=len(points))
     total = np.bincount(rows, weights=a, minlength=len(points))
-    beta = np.where(count > 1, total, 1.0)
+    beta = np.maximum(total, 1.0) if continuous else np.where(count > 1, total, 1.0)
     val = a / beta[rows]
     if taper is not None:
         val = val * np.asarray(taper, np.float64)[rows]
     W = sp.csr_matrix((val.astype(np.float32), (rows, cols)), shape=(len(points), len(samples)))
+    W.eliminate_zeros()
+    W.sort_indices()
+    return W
+
+
+def coverage(points, samples, radius, vertex_side=None, sample_side=None):
+    """c_i = min(1, sum_j alpha_ij) (V,): how fully the controls reach each vertex (1: the weights are a
+    partition of unity there, 0: no control reaches it); the alphas of :func:`control_weights`."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    rows, _, a = _alpha(points, samples, radius, vertex_side, sample_side)
+    return np.minimum(np.bincount(rows, weights=a, minlength=len(points)), 1.0)
+
+
+def mesh_laplacian(points, faces):
+    """The cotangent Laplacian (V, V) csr of the mesh's intrinsic Delaunay triangulation (libigl), its few
+    negative off-diagonal weights (non-manifold edges, the orbits' slivers) set to 0 and the diagonal made
+    again: an M-matrix, so a harmonic function's value at a vertex is a convex combination of its
+    neighbours' (the maximum principle: an extension never overshoots the weights it extends)."""
+    import igl
+
+    L = sp.csr_matrix(igl.intrinsic_delaunay_cotmatrix(np.asarray(points, np.float64),
+                                                       np.asarray(faces, np.int64).reshape(-1, 3))[0])
+    off = (L - sp.diags(L.diagonal())).tocsr()
+    off.data = np.maximum(off.data, 0.0)
+    off.eliminate_zeros()
+    off = off.maximum(off.T)
+    return (off - sp.diags(np.asarray(off.sum(axis=1)).ravel())).tocsr()
+
+
+def extend_weights(W, cover, points, faces, samples, reach, laplacian=None):
+    """The weights W (V, S) extended to the vertices the controls do not fully reach (issue 23):
+
+        W'_i = W_i + (1 - c_i) H_i,
+
+    ``cover`` c (V,) from :func:`coverage`, and H (V, S) the harmonic extension over the mesh (the cotangent
+    Laplacian of :func:`mesh_laplacian`, L H = 0 on the free vertices) of the weights of the fully reached
+    vertices (c_i = 1, H_i = W_i: rows summing to 1), fading to 0 (the rigid head motion: no displacement in
+    the face's frame) at the vertices farther than ``reach`` mm from every sample point. So a vertex beyond
+    every marker's reach (the chin's underside, the jaw line, the mask's outline) follows its neighbourhood
+    smoothly instead of standing still under a moving chin; where the controls reach fully W' = W, the
+    paper's weights. H is a convex combination of the rows it extends (the maximum principle), W' stays
+    linear in the controls (one fixed matrix) and sums to at most 1 per row.
+
+    ``W`` the untapered weights of :func:`control_weights` (``continuous=True``: a partial row is the raw
+    alphas, so that W_i + (1 - c_i) H_i is continuous where c reaches 1); ``points`` (V, 3), ``faces`` (T, 3),
+    ``samples`` (S, 3); ``reach`` in mm (``inf``: no fade, every vertex of a connected mesh follows).
+    Returns csr (V, S) float32 with sorted indices.
+    """
+    from scipy.sparse.linalg import splu
+
+    W = sp.csr_matrix(W, dtype=np.float64)
+    cover = np.asarray(cover, np.float64)
+    far = cKDTree(np.asarray(samples, np.float64)).query(np.asarray(points, np.float64))[0] > reach
+    known = (cover >= 1.0 - 1e-9) | far
+    free = np.flatnonzero(~known)
+    if not len(free):
+        return W.astype(np.float32)
+    L = mesh_laplacian(points, faces) if laplacian is None else laplacian
+    fixed = np.flatnonzero(known)
+    Hk = W[fixed].multiply((~far[fixed])[:, None]).tocsr()  # the far vertices are held at 0
+    L_ff = L[free][:, free].tocsc()
+    rhs = -(L[free][:, fixed] @ Hk).toarray()
+    # a free region cut off from every fixed vertex (an island of the mesh) has a singular block: pin it at 0
+    from scipy.sparse.csgraph import connected_components
+
+    touches = np.asarray(abs(L[free][:, fixed]).sum(axis=1)).ravel() > 0
+    n, label = connected_components(L_ff, directed=False)
+    touched = np.zeros(n, bool)
+    touched[label[touches]] = True
+    pinned = ~touched[label]
+    if pinned.any():
+        L_ff = (L_ff - sp.diags(pinned.astype(np.float64))).tocsc()  # L is negative semi-definite
+        rhs[pinned] = 0.0
+    H_free = splu(L_ff).solve(rhs)  # (F, S)
+    H_free[np.abs(H_free) < 1e-6] = 0.0
+    extra = sp.csr_matrix((1.0 - cover[free])[:, None] * H_free)
+    E = sp.csr_matrix((extra.data, extra.indices, extra.indptr), shape=(len(free), W.shape[1]))
+    P = sp.csr_matrix((np.ones(len(free)), (free, np.arange(len(free)))), shape=(W.shape[0], len(free)))
+    out = (W + P @ E).astype(np.float32).tocsr()
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
+
+
+def widen_taper(taper, points, faces, width: float):
+    """The taper (V,) held at 0 on the lid margins (the vertices where the eyes stage's ``taper`` is 0) and
+    rising as a smoothstep of the edge-path distance d from them to 1 at ``width`` mm:
+    min(taper, smoothstep(d / width)).
+
+    The eyes stage's taper rises to 1 within 3-6 mm of the margins (its orbit band): a cheek raise or a
+    brow lowering of 6-10 mm moving the skin towards a margin held still over that band folds it (measured
+    on the hard take, benchmarks/motion_real.py: 1,571 flipped orbit triangles in one frame). Over a band
+    wider than the motion the same hold compresses the skin without a fold, and the skin near the eyes
+    follows the markers less, which the truth agrees with (the error fell too: RESULTS.md)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    taper = np.asarray(taper, np.float64)
+    margin = np.flatnonzero(taper <= 0.0)
+    if not width or not len(margin):
+        return taper
+    d = dijkstra(edge_graph(np.asarray(points, np.float64), faces), indices=margin, min_only=True,
+                 limit=float(width))
+    x = np.clip(np.where(np.isfinite(d), d, width) / width, 0.0, 1.0)
+    return np.minimum(taper, x * x * (3.0 - 2.0 * x))
+
+
+def rig_weights(points, faces, samples, radius, vertex_side, sample_side, taper, reach: float = 0.0):
+    """The skin's weights W (V, S) csr float32: the paper's (:func:`control_weights`, ``reach`` 0) or,
+    with ``reach`` > 0 mm, the continuous weights extended beyond the controls' reach
+    (:func:`extend_weights`), the taper applied last (it scales the extended rows too)."""
+    if not reach:
+        return control_weights(points, samples, radius, vertex_side, sample_side, taper)
+    W = control_weights(points, samples, radius, vertex_side, sample_side, None, continuous=True)
+    W = extend_weights(W, coverage(points, samples, radius, vertex_side, sample_side), points, faces, samples,
+                       reach)
+    if taper is not None:
+        W = (sp.diags(np.asarray(taper, np.float64)) @ W.astype(np.float64)).tocsr()
+    W = W.astype(np.float32)
     W.eliminate_zeros()
     W.sort_indices()
     return W
@@ -136,7 +260,7 @@ def clamped_inverse(A, M=1.5):
     return (Vt.T * inv) @ U.T
 
 
-def _curve_side(points, left, right, line, up, reach, lateral, mask=False):
+def curve_side(points, left, right, line, up, reach, lateral, mask=False):
     """+1 / -1 / 0: above / below a curve through ``line`` (K, 3) (sorted along right -> left, extended
     flat beyond its ends), for points within ``reach`` (mm) of the curve's middle and within
     ``lateral`` x the half-width of its middle along the right -> left axis; 0 elsewhere (``mask``: that
@@ -187,8 +311,8 @@ def _fall(v, inner, outer):
     return 0.5 + 0.5 * np.cos(np.pi * t)
 
 
-def _region_strength(points, left, right, up, reach, lateral, fade=0.3):
-    """How deep (1) inside the region of :func:`_curve_side` each point is, falling to 0 at its lateral and
+def region_strength(points, left, right, up, reach, lateral, fade=0.3):
+    """How deep (1) inside the region of :func:`curve_side` each point is, falling to 0 at its lateral and
     reach limits over the outer ``fade`` of each."""
     x_axis = left - right
     half = 0.5 * np.linalg.norm(x_axis)
@@ -244,15 +368,15 @@ def side_tags(points, features, lip_pairs, eyes=None, query=None, faces=None, up
     if "cheilion_l" in f and "cheilion_r" in f:
         left, right = f["cheilion_l"], f["cheilion_r"]
         half = 0.5 * np.linalg.norm(left - right)
-        near = _curve_side(points, left, right, np.array([left, right]), up, mouth_reach, lateral, mask=True)
-        t = _region_strength(points, left, right, up, mouth_reach, lateral)
+        near = curve_side(points, left, right, np.array([left, right]), up, mouth_reach, lateral, mask=True)
+        t = region_strength(points, left, right, up, mouth_reach, lateral)
         if graph is not None and len(pairs):
             side, diff = _geodesic_side(graph, pairs[:, 0], pairs[:, 1], max(1.5, tau * half),
                                         2 * mouth_reach * half, diff=True)
             t = t * (1.0 - _fall(np.abs(diff), max(1.5, tau * half), max(1.5, tau * half) + 0.5 * half))
         else:
             line = [left, right] + list(0.5 * (points[pairs[:, 0]] + points[pairs[:, 1]]))
-            side = _curve_side(points, left, right, np.array(line), up, mouth_reach, lateral)
+            side = curve_side(points, left, right, np.array(line), up, mouth_reach, lateral)
         tags = (MOUTH * np.where(near, side, 0)).astype(np.int8)
         depth = np.where(tags != 0, t, 0.0)
         if len(pairs):
@@ -265,14 +389,14 @@ def side_tags(points, features, lip_pairs, eyes=None, query=None, faces=None, up
             continue
         left, right = (en, ex) if en[0] > ex[0] else (ex, en)  # right -> left along the head's +X
         half = 0.5 * np.linalg.norm(left - right)
-        near = _curve_side(points, left, right, np.array([left, right]), up, eye_reach, lateral, mask=True)
-        t = _region_strength(points, left, right, up, eye_reach, lateral)
+        near = curve_side(points, left, right, np.array([left, right]), up, eye_reach, lateral, mask=True)
+        t = region_strength(points, left, right, up, eye_reach, lateral)
         sup, inf = features.get(f"palpebrale_superius_{s}"), features.get(f"palpebrale_inferius_{s}")
         if graph is not None and sup is not None and inf is not None:
             side, diff = _geodesic_side(graph, [sup], [inf], max(1.5, tau * half), 2 * eye_reach * half, diff=True)
             t = t * (1.0 - _fall(np.abs(diff), max(1.5, tau * half), max(1.5, tau * half) + 0.5 * half))
         else:
-            side = _curve_side(points, left, right, np.array([left, right]), up, eye_reach, lateral)
+            side = curve_side(points, left, right, np.array([left, right]), up, eye_reach, lateral)
         eye = np.where(near, side, 0)
         tags = np.where(eye != 0, code * eye, tags).astype(np.int8)
         depth = np.where(eye != 0, t, depth)

@@ -172,6 +172,75 @@ def register_rest(rest, used, mapped, points, faces, *, max_distance: float, nam
                         distance=dist, corners=faces[tri], bary=bary, feature_rms=feature_rms)
 
 
+def lip_sides(reg: Registration, at_rest, map_features: dict, index: dict, tau: float = 1.5):
+    """Which lip each driving marker is on, from the take's own mouth (not from where it lands on the face):
+    ``(codes (K,) int8, strengths (K,))`` as :func:`usdface.motion.deform.side_tags` gives them (+-MOUTH above /
+    below, 0 neither), or None when the map does not name both cheilia and both labiale points.
+
+    The performer's mouth line runs through the cheilion_r, the midpoint of the labiale superius and
+    inferius markers and the cheilion_l, in the face's frame (the similarity of ``reg``); a marker within the
+    mouth region (:func:`usdface.motion.deform.curve_side`) is above or below it when more than ``tau`` mm
+    off it (the corner markers sit on it: neither). On another person's face the nearest vertex can be on the
+    other lip (a lower-lip marker of a fuller mouth lands on the target's upper lip), and its tag would drive
+    the wrong lip: the upper lip then takes the lower lip's rise and the lips cross (measured on the hard take:
+    all 7 lip pairs, by up to 4.4 mm, in a smile)."""
+    from usdface.motion import deform
+
+    need = ("cheilion_l", "cheilion_r", "labiale_superius", "labiale_inferius")
+    if not all(f in map_features and map_features[f] in index for f in need):
+        return None
+    aligned = lambda i: reg.scale * np.asarray(at_rest[i], np.float64) @ reg.rotation.T + reg.translation  # noqa
+    cl, cr, ls, li = (aligned(index[map_features[f]]) for f in need)
+    line = np.array([cl, cr, 0.5 * (ls + li)])
+    up = np.array([0.0, 1.0, 0.0])
+    pts = aligned(reg.used)
+    side = deform.curve_side(pts, cl, cr, line, up, 2.0, 1.1)
+    x_axis = (cl - cr) / np.linalg.norm(cl - cr)
+    y_axis = up - np.dot(up, x_axis) * x_axis
+    y_axis /= np.linalg.norm(y_axis)
+    mid = 0.5 * (cl + cr)
+    lx, ly = (line - mid) @ x_axis, (line - mid) @ y_axis
+    order = np.argsort(lx)
+    off = (pts - mid) @ y_axis - np.interp((pts - mid) @ x_axis, lx[order], ly[order])
+    side = np.where(np.abs(off) > tau, side, 0).astype(np.int8)
+    strength = np.where(side != 0, deform.region_strength(pts, cl, cr, up, 2.0, 1.1), 0.0)
+    return (deform.MOUTH * side).astype(np.int8), strength
+
+
+def onto_own_lip(reg: Registration, sides, points, faces, vertex_codes, max_distance: float, names,
+                 source) -> Registration:
+    """``reg`` with each lip marker of ``sides`` (:func:`lip_sides`) that landed on the other lip's vertices
+    (``vertex_codes`` (V,), :func:`usdface.motion.deform.side_tags`' codes) projected again onto the surface
+    without that lip (its triangles with a corner coded the other way left out), so that its sample point, its
+    triangle and its side agree; the distance limit applies again."""
+    from usdface.motion import register
+
+    if sides is None:
+        return reg
+    codes = np.asarray(vertex_codes)
+    faces = np.asarray(faces, np.int64)
+    landed = codes[reg.corners]  # (K, 3)
+    wrong = np.flatnonzero((sides[0] != 0) & (landed == -sides[0][:, None]).any(axis=1))
+    if not len(wrong):
+        return reg
+    samples, dist = reg.samples.copy(), reg.distance.copy()
+    corners, bary = reg.corners.copy(), reg.bary.copy()
+    aligned = reg.scale * reg.rest @ reg.rotation.T + reg.translation
+    for code in np.unique(sides[0][wrong]):  # at most the two lips
+        sel = wrong[sides[0][wrong] == code]
+        allowed = np.flatnonzero(~(codes[faces] == -code).any(axis=1))
+        p, d, tri, b = register.project_to_surface(aligned[sel], points, faces[allowed])
+        samples[sel], dist[sel], corners[sel], bary[sel] = p, d, faces[allowed][tri], b
+    far = np.flatnonzero(dist > max_distance)
+    if len(far):
+        worst = far[np.argmax(dist[far])]
+        raise UsdFaceError(f"marker {names[reg.used[worst]]!r} is {dist[worst]:.1f} mm off its lip at the rest frame "
+                           f"(more than --max-distance {max_distance:g} mm)", source)
+    from dataclasses import replace
+
+    return replace(reg, samples=samples, distance=dist, corners=corners, bary=bary)
+
+
 def head_motion(take, kept, stab, rest_stab, times, source):
     """Step 3: the rigid head motion of the ``kept`` frames (sorted frame indices), before anything is
     written: ``(T (F, 4, 4) rest -> frame, rms (F,) mm, markers kept (F,))``
@@ -216,30 +285,45 @@ class Rig:
 
 
 def build_rig(points, faces, features, lip_pairs, taper, samples, radius: float, clamp: float,
-              proxy=None) -> tuple[Rig, Rig | None]:
+              proxy=None, reach: float = 0.0, lips=None, side_v=None) -> tuple[Rig, Rig | None]:
     """Step 4: the skin's rig and, for a ``proxy`` (``points`` (P, 3) and ``nearest`` (P,): each proxy vertex's
-    nearest skin vertex), the proxy's: the same controls q_t = A^-1 p_t, the weights evaluated at its own
-    rest points, side tags and taper taken from the nearest skin vertex (so a vertex both meshes share moves
-    alike in both).
+    nearest skin vertex), the proxy's: the same controls q_t = A^-1 p_t; the paper's weights (``reach`` 0)
+    evaluated at its own rest points, side tags and taper taken from the nearest skin vertex, or with the
+    extension the nearest skin vertex's row (so a vertex both meshes share moves alike in both).
 
     ``points`` (V, 3), ``faces`` (T, 3) the stitched rest skin; ``features`` name -> vertex, ``lip_pairs`` as
     :func:`usdface.motion.deform.side_tags` takes them; ``taper`` (V,) the eyes stage's taper; ``samples``
-    (S, 3) the sample points; ``radius`` r (mm); ``clamp`` M, the largest singular value of A^-1.
+    (S, 3) the sample points; ``radius`` r (mm); ``clamp`` M, the largest singular value of A^-1; ``reach``
+    (mm): 0 for the paper's weights, else the weights extended to the vertices beyond the controls' reach,
+    fading to the rigid head motion ``reach`` mm from every sample (:func:`usdface.motion.deform.rig_weights`);
+    ``lips`` the markers' own lip sides (:func:`lip_sides`), which replace their nearest vertex's mouth code
+    (an eye's code stays); ``side_v`` the vertices' tags if already computed.
     """
     from scipy.spatial import cKDTree
 
-    side_v = deform.side_tags(points, features, lip_pairs, faces=faces, strength=True)
+    if side_v is None:
+        side_v = deform.side_tags(points, features, lip_pairs, faces=faces, strength=True)
     nearest = cKDTree(points).query(samples)[1]
     side_s = (side_v[0][nearest], side_v[1][nearest])
-    W = deform.control_weights(points, samples, radius, side_v, side_s, taper)
+    if lips is not None:
+        mouth = np.abs(side_s[0]) <= deform.MOUTH  # not an eye's code
+        side_s = (np.where(mouth, lips[0], side_s[0]).astype(np.int8), np.where(mouth, lips[1], side_s[1]))
+    W = deform.rig_weights(points, faces, samples, radius, side_v, side_s, taper, reach)
     A = deform.sample_matrix(samples, radius, side_s)
     Ainv = deform.clamped_inverse(A, clamp)
     rig = Rig(W, A, Ainv, deform.Deformer(W, Ainv, A=A, M=clamp))
     if proxy is None:
         return rig, None
     nn = proxy["nearest"]
-    W_p = deform.control_weights(proxy["points"], samples, radius, (side_v[0][nn], side_v[1][nn]), side_s,
-                                 taper[nn])
+    if reach:
+        # the extension depends on the mesh it runs over: the proxy takes the skin's rows at its nearest skin
+        # vertices (exact where the stitch kept the face's vertex, which is the same point; the vertices the
+        # stitch cut, inside the eye openings, follow their nearest skin vertex)
+        W_p = W[nn]
+        W_p.sort_indices()
+    else:
+        W_p = deform.rig_weights(proxy["points"], proxy["faces"], samples, radius, (side_v[0][nn], side_v[1][nn]),
+                                 side_s, taper[nn], reach)
     return rig, Rig(W_p, A, Ainv, deform.Deformer(W_p, Ainv, A=A, M=clamp))
 
 
@@ -249,6 +333,63 @@ def sample_displacements(pos, inv_heads, reg: Registration) -> np.ndarray:
     carried by the similarity's linear part, s R (m_t - m_rest)."""
     local = np.einsum("fij,fmj->fmi", inv_heads[:, :3, :3], pos) + inv_heads[:, None, :3, 3]
     return reg.scale * (local - reg.rest) @ reg.rotation.T
+
+
+def fill_gaps(disp, A, clamp: float) -> tuple[np.ndarray, int]:
+    """The sample displacements ``disp`` (F, S, 3) with their gaps (NaN) filled, and the number of gaps (runs
+    of missing frames of one marker) filled.
+
+    A missing marker's displacement is what the present markers' surface gives at its sample point (the
+    spatial fill of :meth:`usdface.motion.deform.Deformer.gap_inverse`: the present controls solved by the
+    clamped SVD, their weights at the missing sample, renormalised) plus the marker's own offset from that
+    prediction, interpolated linearly in time from the last frame before the gap to the first after it (held
+    where the gap reaches the take's start or end). The spatial fill alone jumps where a marker drops out
+    while it moves differently from its neighbours (a forehead marker under raised brows: 13.7 mm in one
+    frame on the hard take); the offset carries its own motion across the gap, as a mocap system's pattern
+    fill does, and joins both ends without a step. Every frame stays p_t -> q_t = A^-1 p_t, so the skin is
+    still rest + W q_t."""
+    from usdface.motion.deform import _renormalise, clamped_inverse
+
+    P = np.array(disp, np.float64)
+    F, S, _ = P.shape
+    missing = ~np.isfinite(P).all(axis=2)  # (F, S)
+    if not missing.any():
+        return P, 0
+    alpha = np.asarray(A, np.float64) / np.diag(A)[:, None]  # alpha_kj: A_kj = alpha_kj / beta_k, alpha_kk = 1
+    cache: dict = {}
+
+    def row(present: np.ndarray, m: int) -> np.ndarray:
+        """(S,): sample m's displacement from the samples ``present`` (S,) bool (m itself left out)."""
+        present = present.copy()
+        present[m] = False
+        key = (np.packbits(present).tobytes(), int(m))
+        out = cache.get(key)
+        if out is None:
+            J = np.flatnonzero(present)
+            out = np.zeros(S)
+            if len(J):
+                out[J] = _renormalise(alpha[[m]][:, J]) @ clamped_inverse(_renormalise(alpha[np.ix_(J, J)]), clamp)
+            cache[key] = out
+        return out
+
+    def predict(frames: np.ndarray, m: int) -> np.ndarray:
+        """(len(frames), 3): sample m's displacement at ``frames`` from the samples present at each."""
+        patterns, inverse = np.unique(~missing[frames], axis=0, return_inverse=True)
+        rows = np.stack([row(p, m) for p in patterns])[inverse.ravel()]  # a loop over the gap patterns
+        return np.einsum("fs,fsk->fk", rows, np.nan_to_num(P[frames]))
+
+    runs = 0
+    for m in np.flatnonzero(missing.any(axis=0)):  # a loop over the markers with gaps
+        gone = missing[:, m].astype(np.int8)
+        edges = np.flatnonzero(np.diff(np.r_[0, gone, 0]))
+        for s0, e0 in zip(edges[::2], edges[1::2]):  # a loop over this marker's gaps
+            runs += 1
+            ends = np.array([f for f in (s0 - 1, e0) if 0 <= f < F], np.int64)
+            off = P[ends, m] - predict(ends, m) if len(ends) else np.zeros((1, 3))
+            frames = np.arange(s0, e0)
+            w = ((frames - s0 + 1) / (e0 - s0 + 1))[:, None]
+            P[frames, m] = predict(frames, m) + (1.0 - w) * off[0] + w * off[-1]
+    return P, runs
 
 
 def marker_distances(frames, disp, reg: Registration) -> np.ndarray:

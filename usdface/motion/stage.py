@@ -61,6 +61,16 @@ class MotionParams:
                          max=1e6)
     max_distance: float = param(10.0, "largest distance of a rest marker from the face", units="mm", min=0.0,
                                 min_open=True, max=1000.0)
+    # reach and taper_width by benchmarks/motion_real.py (RESULTS.md "motion_real.py"; the hard take, 36 markers
+    # of identity 11 on the demo's face, 900 frames): the paper's weights fold up to 2,032 triangles a frame
+    # (vertex error RMS median 1.18 mm); reach 40 / taper 20: at most 2 (seam slivers), RMS median 1.00 mm.
+    # Reach 30 folds the jaw line (19), 45-50 move more than the truth far from the markers (1.17-1.22 mm);
+    # taper 8-12 folds the orbit band (224-1,494), 16-24 does not.
+    reach: float = param(40.0, "extend the weights to the vertices no marker reaches, fading to the rigid head "
+                         "motion this far from every marker (0: the paper's weights, with its normalisation)",
+                         units="mm", min=0.0, max=1e6)
+    taper_width: float = param(20.0, "widen the eyes layer's taper: from 0 at the lid margins to 1 this far from "
+                               "them (0: the eyes layer's taper as it is)", units="mm", min=0.0, max=100.0)
     units: str = param("", "units of a CSV markers file that does not say (mm, cm, m)",
                        choices=("", "mm", "cm", "m"))
 
@@ -243,7 +253,9 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     first = int(np.flatnonzero(keep)[0])
     times = times[keep]
     proxy = _proxy_of(face)
-    lids, p_lids = _lid_rigs(face, proxy, *_read_lids(stage, face, _name(inputs["eyes"])))
+    lid_weights, eyeballs = _read_lids(stage, face, _name(inputs["eyes"]))
+    lids, p_lids = _lid_rigs(face, proxy, lid_weights, eyeballs)
+    watch = Watch(points, faces, face.lip_pairs, lid_weights, eyeballs)
 
     def chunks():
         for start in range(0, len(times), CHUNK):
@@ -251,6 +263,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
             sel = slice(first + start, first + start + f)
             frames = np.broadcast_to(points, (f,) + points.shape).copy()
             lids.turn(frames, points, angles, sel, params.gap)
+            watch.add(frames)
             if proxy is None:
                 yield _with_normals(frames, faces)
                 continue
@@ -263,6 +276,8 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     metrics = {"frames": int(len(times)), "fps": fps, "skin_vertices": int(len(points)),
                "lid_vertices": lids.n_vertices, "lowest_lid_clearance_mm": float(min(lids.lowest.values())),
                "clips": n_clips, "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
+    metrics.update(watch.metrics(times))
+    notes += watch.notes(times)
     output.log(f"motion: lids of {metrics['lid_vertices']} vertices over {len(times)} frames"
                + (f" ({n_clips} value clips)" if n_clips else "") + "; lowest clearance "
                f"from the eyeballs {metrics['lowest_lid_clearance_mm']:.3f} mm")
@@ -327,43 +342,57 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     Every check runs before the first frame is deformed: the take and the map (:func:`usdface.io.markers.
     check_map`), the rest face, the similarity from the mapped features, each marker's distance from the face
     and the stabilisation of every frame (one pass over the take: (F, K, 3) is small)."""
-    from usdface.motion import drive
+    from usdface.errors import UsdFaceError
+    from usdface.motion import deform, drive
 
     notes: list[str] = []
     take, marker_map, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
     rest, rest_stage = _read_rest(inputs["face"], "give the rest face (the eyes stage's layer, or the geometry "
                                                   "and eyes layers composed)", structure=True)
-    taper = rest.vertex_map("taper", _name(inputs["face"]), "give the eyes stage's layer")
+    taper = deform.widen_taper(rest.vertex_map("taper", _name(inputs["face"]), "give the eyes stage's layer"),
+                               rest.points, rest.faces, params.taper_width)
     points, faces = rest.points, rest.faces
     at_rest = drive.rest_markers(take, rest_frame, used, stab, markers, notes)  # (M, 3) mm
     mapped = drive.mapped_features(marker_map.features, rest.features, {n: i for i, n in enumerate(take.names)},
                                    inputs["map"])
     reg = drive.register_rest(at_rest, used, mapped, points, faces, max_distance=params.max_distance,
                               names=take.names, rest_frame=rest_frame, source=markers)
+    side_v = deform.side_tags(points, rest.features, rest.lip_pairs, faces=faces, strength=True)
+    lips = drive.lip_sides(reg, at_rest, marker_map.features, {n: i for i, n in enumerate(take.names)})
+    reg = drive.onto_own_lip(reg, lips, points, faces, side_v[0], params.max_distance, take.names, markers)
     kept = np.flatnonzero(keep)
     heads, rms, n_used = drive.head_motion(take, kept, stab, at_rest[stab], times, markers)
     proxy = _proxy_of(rest)
     rig, p_rig = drive.build_rig(points, faces, rest.features, rest.lip_pairs, taper, reg.samples, params.radius,
-                                 params.clamp, proxy)
+                                 params.clamp, proxy, reach=params.reach, lips=lips, side_v=side_v)
     # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
     angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes)
     inv = np.linalg.inv(heads)
-    residuals = drive.Residuals()  # |surface - marker| over the take
+    residuals = drive.Residuals()  # |surface - marker| over the observed markers
+    # every kept frame's sample displacements at once ((F, S, 3) is small), their gaps filled along time
+    observed = []
+    for start, pos in take.chunks(CHUNK):
+        lo, hi = np.searchsorted(kept, [start, start + len(pos)])  # kept is sorted
+        if lo < hi:
+            observed.append(drive.sample_displacements(np.asarray(pos[kept[lo:hi] - start][:, reg.used], np.float64),
+                                                       inv[lo:hi], reg))
+    observed = np.concatenate(observed)
+    filled, n_gaps = drive.fill_gaps(observed, rig.A, params.clamp)
+    try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
+        lid_weights, eyeballs = _read_lids(rest_stage, rest, _name(inputs["face"]))
+    except UsdFaceError:
+        lid_weights, eyeballs = None, {}
+    watch = Watch(points, faces, rest.lip_pairs, lid_weights, eyeballs)
 
     def chunks():
-        done = 0
-        for start, pos in take.chunks(CHUNK):
-            lo, hi = np.searchsorted(kept, [start, start + len(pos)])  # kept is sorted
-            if lo == hi:
-                continue
-            pos = np.asarray(pos[kept[lo:hi] - start][:, reg.used], np.float64)
-            disp = drive.sample_displacements(pos, inv[done:done + len(pos)], reg)
+        for done in range(0, len(filled), CHUNK):
+            sel = slice(done, done + CHUNK)
+            disp = filled[sel]
             frames = points[None] + rig.displace(disp)
-            residuals.add(drive.marker_distances(frames, disp, reg))
-            sel = slice(done, done + len(pos))
+            residuals.add(drive.marker_distances(frames, observed[sel], reg))
             if lids is not None:
                 lids.turn(frames, frames.copy(), angles, sel, params.gap)
-            done += len(pos)
+            watch.add(frames)
             if proxy is None:
                 yield _with_normals(frames, faces)
                 continue
@@ -381,17 +410,66 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                "projection_mean_mm": float(reg.distance.mean()),
                "projection_mm": {take.names[i]: round(float(d), 3) for i, d in zip(used, reg.distance)},
                "stabilise_rms_max_mm": float(np.max(rms)), "stabilisers_used_min": int(n_used.min()),
-               "gaps": residuals.gaps, "clamp": float(params.clamp),
+               "gaps": residuals.gaps, "gap_runs_filled": n_gaps, "clamp": float(params.clamp),
                "marker_residual_rms_mm": residuals.rms, "marker_residual_max_mm": residuals.largest,
                "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
     if lids is not None:
         metrics["lowest_lid_clearance_mm"] = float(min(lids.lowest.values()))
+    metrics.update(watch.metrics(times[keep]))
+    notes += watch.notes(times[keep])
     output.log(f"motion: {len(used)} markers drove {len(points)} vertices over {metrics['frames']} frames"
                + (f" ({n_clips} value clips)" if n_clips else "")
                + f"; projection <= {metrics['projection_max_mm']:.2f} mm, stabilising RMS <= "
                f"{metrics['stabilise_rms_max_mm']:.2f} mm, markers reproduced to "
                f"{metrics['marker_residual_rms_mm']:.3f} mm RMS (M = {params.clamp:g})")
     return StageResult(layer=layer, metrics=metrics, notes=notes)
+
+
+class Watch:
+    """The skin's quality over a take, frame by frame as the chunks pass (:mod:`usdface.motion.quality`):
+    folded triangles, lip pairs through each other, lid vertices inside an eyeball, the largest step of a
+    vertex between frames."""
+
+    def __init__(self, rest, faces, lip_pairs, lid_weights, eyeballs):
+        self.rest, self.faces, self.pairs = rest, faces, lip_pairs
+        self.lid = (np.zeros(0, np.int64) if lid_weights is None else
+                    np.flatnonzero((lid_weights["lidUpper"] > 0) | (lid_weights["lidLower"] > 0)))
+        self.eyeballs = list(eyeballs.values())
+        self.flips, self.crossed, self.inside, self.jumps = [], [], [], []
+        self.last = None
+
+    def add(self, frames) -> None:
+        from usdface.motion import quality
+
+        self.flips.append(quality.flipped_triangles(frames, self.rest, self.faces))
+        self.crossed.append(quality.lips_crossed(frames, self.rest, self.pairs))
+        self.inside.append(quality.inside_eyeballs(frames, self.lid, self.eyeballs))
+        self.jumps.append(quality.largest_jumps(frames, self.last))
+        self.last = np.array(frames[-1])
+
+    def metrics(self, times) -> dict:
+        flips, crossed, inside = (np.concatenate(x) for x in (self.flips, self.crossed, self.inside))
+        jumps = np.concatenate(self.jumps)
+        return {"folded_triangles_max": int(flips.max(initial=0)), "frames_with_folds": int((flips > 0).sum()),
+                "lips_crossed_max": int(crossed.max(initial=0)), "frames_with_lips_crossed": int((crossed > 0).sum()),
+                "lid_vertices_inside_eyeballs_max": int(inside.max(initial=0)),
+                "largest_step_mm": float(jumps.max(initial=0.0)),
+                "largest_step_frame": int(times[int(np.argmax(jumps)) + 1]) if len(jumps) else None}
+
+    def notes(self, times) -> list[str]:
+        from usdface.motion.quality import MIN_AREA_MM2
+
+        flips, crossed = np.concatenate(self.flips), np.concatenate(self.crossed)
+        out = []
+        if flips.any():
+            worst = int(np.argmax(flips))
+            out.append(f"{int((flips > 0).sum())} frames have folded skin triangles (of rest area over "
+                       f"{MIN_AREA_MM2} mm^2; at most {int(flips[worst])}, in frame {int(times[worst])})")
+        if crossed.any():
+            worst = int(np.argmax(crossed))
+            out.append(f"the lips pass through each other in {int((crossed > 0).sum())} frames (at most "
+                       f"{int(crossed[worst])} lip pairs, in frame {int(times[worst])})")
+        return out
 
 
 def _write_head(output: Output, times, head_to_face, rms, n_used, rate):

@@ -216,6 +216,21 @@ def _segment_distance(p, a, b):
     return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
 
 
+def stabiliser_guesses(f: dict) -> np.ndarray:
+    """(5, 3) points near the rigid parts for :data:`STABILISERS` from the features ``f`` (name -> (3,)): the
+    forehead 30 mm above the glabella and 25 mm to each side, the nose bridge 35 % of the way from the nasion
+    to the pronasale, the temples 14 mm outside, 10 mm above and 22 mm behind each exocanthion; the caller
+    takes each one's closest surface point."""
+    guesses = [f["glabella"] + (-25.0, 30.0, 0.0), f["glabella"] + (25.0, 30.0, 0.0),
+               f["nasion"] + 0.35 * (f["pronasale"] - f["nasion"])]
+    for side, sgn in (("r", -1.0), ("l", 1.0)):
+        e = f[f"exocanthion_{side}"]
+        guesses.append(e + (sgn * 14.0, 10.0, -22.0))
+    guesses = np.array(guesses)
+    guesses[:2, 2] += 30.0  # in front of the forehead: the closest point is on its front, not under it
+    return guesses
+
+
 def place_markers(subject, seed: int, n_markers: int = 150, *, lid_margin_mm: float = 5.0,
                   lip_margin_mm: float = 2.5, stabiliser_clearance_mm: float = 10.0):
     """Marker positions on the subject's rest truth surface (head frame).
@@ -245,14 +260,7 @@ def place_markers(subject, seed: int, n_markers: int = 150, *, lid_margin_mm: fl
 
     P, F, feats = np.asarray(subject.points, float), np.asarray(subject.faces), subject.features
     f = {k: np.asarray(v, float) for k, v in feats.items()}
-    # stabilisers
-    guesses = [f["glabella"] + (-25.0, 30.0, 0.0), f["glabella"] + (25.0, 30.0, 0.0),
-               f["nasion"] + 0.35 * (f["pronasale"] - f["nasion"])]
-    for side, sgn in (("r", -1.0), ("l", 1.0)):
-        e = f[f"exocanthion_{side}"]
-        guesses.append(e + (sgn * 14.0, 10.0, -22.0))
-    guesses = np.array(guesses)
-    guesses[:2, 2] += 30.0  # in front of the forehead: the closest point is on its front, not under it
+    guesses = stabiliser_guesses(f)
     # features, exactly (they lie on the surface: their closest points are themselves), in one query
     names_f = list(FEATURE_MARKERS)
     _, tri, bary, near = closest_points(np.concatenate([guesses, [f[k] for k in names_f]]), P, F)
@@ -322,7 +330,7 @@ def occlusion_gaps(seed: int, n_frames: int, n_markers: int, rate: float, per_s:
 
 def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n_markers: int = 150,
                     noise_mm: float = 0.2, gaps_per_s: float = 0.03, subject_seed: int | None = None,
-                    truth_stride: int = 1):
+                    truth_stride: int = 1, layout: str = "dense", take: str = "speech", styled: bool = False):
     """A simulated facial motion capture with its ground truth.
 
     Parameters
@@ -340,6 +348,14 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
         The subject (:func:`usdface.simulators.subject.subject_head`); default ``seed``.
     truth_stride : int
         Keep the truth surface every this many frames (1: all).
+    layout : ``"dense"`` or ``"facial"``
+        :func:`place_markers` (``n_markers`` spread over the face) or the real facial set of
+        :func:`usdface.simulators.hardtake.facial_set` (36 face markers; ``n_markers`` is not used).
+    take : ``"speech"`` or ``"strong"``
+        :func:`expression_sequence` or the hard take's :func:`usdface.simulators.hardtake.strong_sequence`.
+    styled : bool
+        The subject performs the targets its own way (:func:`usdface.simulators.hardtake.identity_style`:
+        per-identity gains, blends and a smooth spatial modulation); False: MakeHuman's deltas as they are.
 
     Returns
     -------
@@ -358,16 +374,29 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
 
     from usdface.simulators.subject import subject_head
 
+    from usdface.simulators import hardtake
+
+    if layout not in ("dense", "facial") or take not in ("speech", "strong"):
+        raise ValueError(f"simulate_motion: layout {layout!r} / take {take!r}")
     subj = subject_head(int(seed if subject_seed is None else subject_seed))
     head = makehuman.load_head()
     n_skin = subj.truth_operator.shape[1]
-    W, events = expression_sequence(seed, n_frames, rate)
+    W, events = (expression_sequence if take == "speech" else hardtake.strong_sequence)(seed, n_frames, rate)
     used = np.flatnonzero(W.any(0))
     basis = head.expression_basis()[:, :n_skin]                  # (52, n_skin, 3)
     ctrl = np.asarray(subj.control_points[:n_skin], float)
+    if styled:
+        basis = hardtake.identity_style(subj.seed, basis, ctrl)
     L = subj.truth_operator
     # markers: barycentric rows on the truth mesh -> one operator from the control points
-    lay = place_markers(subj, seed, n_markers)
+    if layout == "dense":
+        lay = place_markers(subj, seed, n_markers)
+    else:
+        from usdface.geometry.query import closest_points
+
+        guesses = stabiliser_guesses({k: np.asarray(v, float) for k, v in subj.features.items()})
+        stab_rest = closest_points(guesses, np.asarray(subj.points, float), np.asarray(subj.faces))[3]
+        lay = hardtake.facial_set(subj, (STABILISERS, stab_rest))
     M = len(lay["names"])
     B = sp.csr_matrix((lay["vertex_weights"].ravel(), (np.repeat(np.arange(M), 3), lay["vertex_rows"].ravel())),
                       shape=(M, L.shape[0]))

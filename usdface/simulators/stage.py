@@ -237,6 +237,15 @@ class MotionSampleParams:
     subject: int = param(-1, "subject seed (-1: the take seed)", min=-1, max=2**32 - 1)
     truth_stride: int = param(1, "keep the true surface every this many frames in truth.npz", min=1,
                               max=100_000)
+    layout: str = param("dense", "marker layout: dense (--markers spread over the face) or facial (a real "
+                        "facial set of 36: brows, forehead, nose, cheeks, lips, chin front, jaw line; none under "
+                        "the chin or on the lids)", choices=("dense", "facial"))
+    take: str = param("speech", "expressions: speech (speech-like jaw and lips, smiles, brow raises, blinks) or "
+                      "strong (jaw open 35 mm, brows up 12-15 mm, cheek puff, nose wrinkle, pucker, smile, "
+                      "surprise)", choices=("speech", "strong"))
+    styled: bool = param(False, "the subject performs the expressions its own way (per-identity gains, blends "
+                         "and a smooth spatial modulation of the targets)")
+    units: str = param("mm", "units the C3D file is written in", choices=("mm", "cm", "m"))
 
 
 def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams) -> StageResult:
@@ -247,10 +256,12 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
     sim = motion.simulate_motion(params.seed, params.frame_count, params.rate, n_markers=params.markers,
                                  noise_mm=params.noise, gaps_per_s=params.gaps,
                                  subject_seed=None if params.subject < 0 else params.subject,
-                                 truth_stride=params.truth_stride)
+                                 truth_stride=params.truth_stride, layout=params.layout, take=params.take,
+                                 styled=params.styled)
     from usdface.io.markers import write_c3d
 
-    write_c3d(output.temp(), sim["names"], sim["markers"], params.rate)
+    write_c3d(output.temp(), sim["names"], sim["markers"], params.rate, units=params.units)
+    sim["map"]["units"] = params.units
     motion.write_map(output.temp("map"), sim)
     motion.write_truth(output.temp("truth"), sim)
     gap = sim["gaps"]
@@ -258,16 +269,20 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
     metrics = {"frames": params.frame_count, "rate": params.rate, "markers": len(sim["names"]),
                "stabilisers": len(sim["map"]["stabilise"]), "features": sim["map"]["features"],
                "gap_fraction": float(gap.mean()), "blinks": len(sim["events"]["blinks"]),
-               "syllables": len(sim["events"]["syllables"]), "smiles": len(sim["events"]["smiles"]),
-               "brow_raises": len(sim["events"]["brows"]), "subject_seed": int(sim["subject"].seed),
+               "syllables": len(sim["events"].get("syllables", ())), "smiles": len(sim["events"].get("smiles", ())),
+               "brow_raises": len(sim["events"].get("brows", ())),
+               "expressions": [e[0] for e in sim["events"].get("expressions", ())],
+               "subject_seed": int(sim["subject"].seed),
                "truth_vertices": int(len(sim["face_index"])),
                "max_weight": {n: float(W[:, i].max()) for i, n in enumerate(sim["weight_names"]) if W[:, i].any()},
                "head_rotation_max_deg": float(np.degrees(np.arccos(np.clip(
                    (np.einsum("fii->f", sim["head_to_world"][:, :3, :3] @ sim["head_to_world"][0, :3, :3].T) - 1)
                    / 2, -1, 1))).max())}
+    what = (f"{metrics['syllables']} syllables, {metrics['blinks']} blinks, {metrics['smiles']} smiles, "
+            f"{metrics['brow_raises']} brow raises" if params.take == "speech" else
+            f"{', '.join(metrics['expressions']) or 'no expression'}, {metrics['blinks']} blinks")
     output.log(f"{params.frame_count} frames at {params.rate:g} Hz, {metrics['markers']} markers "
-               f"({100 * metrics['gap_fraction']:.1f} % gaps), {metrics['syllables']} syllables, "
-               f"{metrics['blinks']} blinks, {metrics['smiles']} smiles, {metrics['brow_raises']} brow raises")
+               f"({100 * metrics['gap_fraction']:.1f} % gaps), {what}")
     return StageResult(layer=None, metrics=metrics)
 
 

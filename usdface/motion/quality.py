@@ -1,0 +1,70 @@
+"""Figures of a deformed take's quality, frame by frame: folds, lips through each other, lids in the eyes, jumps.
+
+Pure functions on arrays; the motion stage reports them for every take it writes (its metrics), and the
+tests and benchmarks/motion_real.py measure the deformation with them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Triangles of a smaller rest area are not counted as folds (mm^2): a zero-area triangle has no side.
+MIN_AREA_MM2 = 0.01
+
+
+def folded(frames, rest, faces, min_area: float = MIN_AREA_MM2) -> np.ndarray:
+    """(F, T) bool: the triangles of rest area over ``min_area`` mm^2 whose normal turned by more than 90
+    degrees from the rest pose's (a fold), per frame. ``frames`` (F, V, 3), ``rest`` (V, 3), ``faces`` (T, 3)."""
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    rest = np.asarray(rest, np.float64)
+    n0 = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
+    big = 0.5 * np.linalg.norm(n0, axis=1) > min_area
+    frames = np.asarray(frames)
+    out = np.zeros((len(frames), len(faces)), bool)
+    for i in range(0, len(frames), 32):  # chunks of frames bound the (f, T, 3) temporaries
+        f = frames[i:i + 32]
+        n = np.cross(f[:, faces[:, 1]] - f[:, faces[:, 0]], f[:, faces[:, 2]] - f[:, faces[:, 0]])
+        out[i:i + 32] = ((n * n0).sum(axis=2) <= 0) & big
+    return out
+
+
+def flipped_triangles(frames, rest, faces, min_area: float = MIN_AREA_MM2) -> np.ndarray:
+    """(F,) int: per frame, how many triangles :func:`folded`."""
+    return folded(frames, rest, faces, min_area).sum(axis=1)
+
+
+def lips_crossed(frames, rest, lip_pairs, up=(0.0, 1.0, 0.0), tol: float = 0.1) -> np.ndarray:
+    """(F,) int: per frame, the lip pairs (upper, lower vertex, (P, 2)) whose upper vertex lies below its lower
+    partner along ``up`` by more than ``tol`` mm beyond where it lay at rest (the pairs coincide at rest, or
+    nearly): the lips passed through each other there."""
+    pairs = np.asarray(lip_pairs, np.int64).reshape(-1, 2)
+    if not len(pairs):
+        return np.zeros(len(frames), np.int64)
+    up = np.asarray(up, np.float64)
+    frames = np.asarray(frames)
+    sep = (frames[:, pairs[:, 0]] - frames[:, pairs[:, 1]]) @ up
+    rest_sep = (np.asarray(rest)[pairs[:, 0]] - np.asarray(rest)[pairs[:, 1]]) @ up
+    return (sep < np.minimum(rest_sep, 0.0) - tol).sum(axis=1)
+
+
+def inside_eyeballs(frames, vertices, eyeballs) -> np.ndarray:
+    """(F,) int: per frame, how many of ``vertices`` (indices) lie inside one of ``eyeballs`` (each a pose of
+    :func:`usdface.usd.eyes.read_eyeball`: globe and corneal cap, :func:`usdface.geometry.query.
+    eyeball_distance_local`)."""
+    from usdface.geometry.query import eyeball_distance_local as eyeball_distance
+
+    frames = np.asarray(frames)
+    out = np.zeros(len(frames), np.int64)
+    for pose in eyeballs:  # two eyes
+        local = (frames[:, vertices] - pose["center"]) @ pose["rotation"]
+        out += (eyeball_distance(local.reshape(-1, 3), *pose["eyeball"]).reshape(local.shape[:2]) < 0).sum(axis=1)
+    return out
+
+
+def largest_jumps(frames, previous=None) -> np.ndarray:
+    """(F - 1,) (or (F,) after ``previous`` (V, 3), the frame before): per step between consecutive frames, the
+    largest distance a vertex moved (mm)."""
+    frames = np.asarray(frames)
+    if previous is not None:
+        frames = np.concatenate([np.asarray(previous)[None], frames])
+    return np.linalg.norm(np.diff(frames, axis=0), axis=2).max(axis=1)
