@@ -88,7 +88,8 @@ def test_a_sparse_capture_of_another_person_does_not_fold_the_face(played):
     assert res.metrics["folded_triangles_max"] == flips.max()  # the stage's own report agrees
     assert paper_flips.max() > 300 and (paper_flips > 0).mean() > 0.5  # the take is hard
     # what is left are a few slivers of the eyes' seam (an angle over 170 degrees) near the canthi, which fold
-    # under any displacement that is not affine across them; measured: at most 6 a frame (issue 23 asks 0)
+    # under any displacement that is not affine across them; measured: at most 1 a frame on these 600 frames,
+    # 2 on the benchmark's 900 (issue 23 asks 0); the paper's alone: 2,027
     assert flips.max() <= 8
     below_mouth = rest.points[rest.faces].mean(1)[:, 1] < rest.points[rest.features["stomion"], 1] - 5.0
     assert not quality.folded(ours, rest.points, rest.faces)[:, below_mouth].any()  # chin, underside, jaw line
@@ -103,8 +104,9 @@ def test_a_sparse_capture_of_another_person_does_not_fold_the_face(played):
 
 def test_the_fold_free_deformation_is_not_damped(played):
     """The vertex error against the target's truth no worse than the paper's alone (folds are not removed by
-    moving the face less): measured RMS median 1.17 vs 1.18 mm, p95 max 12.4 vs 14.9 mm on this take; the
-    error is mostly the performer's own face (no retargeting yet: the chin drops 43 mm for the truth's 27)."""
+    moving the face less): measured RMS median 0.89 vs 1.04 mm, RMS over the frames 1.97 vs 2.44, p95 max 12.1
+    vs 14.7 mm on this take; the error is mostly the performer's own face (no retargeting yet: the chin drops
+    43 mm for the truth's 27)."""
     rest, truth = played["rest"], played["truth"]
     ours, times, _ = played["runs"]["default"]
     paper, _, _ = played["runs"]["paper"]

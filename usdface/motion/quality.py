@@ -33,18 +33,24 @@ def flipped_triangles(frames, rest, faces, min_area: float = MIN_AREA_MM2) -> np
     return folded(frames, rest, faces, min_area).sum(axis=1)
 
 
-def lips_crossed(frames, rest, lip_pairs, up=(0.0, 1.0, 0.0), tol: float = 0.1) -> np.ndarray:
-    """(F,) int: per frame, the lip pairs (upper, lower vertex, (P, 2)) whose upper vertex lies below its lower
-    partner along ``up`` by more than ``tol`` mm beyond where it lay at rest (the pairs coincide at rest, or
-    nearly): the lips passed through each other there."""
+def lip_overlap(frames, rest, lip_pairs, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """(F, P) mm, >= 0: how far each lip pair's upper vertex (``lip_pairs`` (P, 2): upper, lower) lies below its
+    lower partner along ``up``, beyond where it lay at rest (the pairs coincide at rest, or nearly): how deep
+    the lips passed through each other there (0: they did not)."""
     pairs = np.asarray(lip_pairs, np.int64).reshape(-1, 2)
-    if not len(pairs):
-        return np.zeros(len(frames), np.int64)
-    up = np.asarray(up, np.float64)
     frames = np.asarray(frames)
+    if not len(pairs):
+        return np.zeros((len(frames), 0))
+    up = np.asarray(up, np.float64)
     sep = (frames[:, pairs[:, 0]] - frames[:, pairs[:, 1]]) @ up
     rest_sep = (np.asarray(rest)[pairs[:, 0]] - np.asarray(rest)[pairs[:, 1]]) @ up
-    return (sep < np.minimum(rest_sep, 0.0) - tol).sum(axis=1)
+    return np.maximum(np.minimum(rest_sep, 0.0) - sep, 0.0)
+
+
+def lips_crossed(frames, rest, lip_pairs, up=(0.0, 1.0, 0.0), tol: float = 0.1) -> np.ndarray:
+    """(F,) int: per frame, the lip pairs that passed through each other by more than ``tol`` mm
+    (:func:`lip_overlap`)."""
+    return (lip_overlap(frames, rest, lip_pairs, up) > tol).sum(axis=1)
 
 
 def inside_eyeballs(frames, vertices, eyeballs) -> np.ndarray:

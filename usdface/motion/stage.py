@@ -435,14 +435,16 @@ class Watch:
         self.lid = (np.zeros(0, np.int64) if lid_weights is None else
                     np.flatnonzero((lid_weights["lidUpper"] > 0) | (lid_weights["lidLower"] > 0)))
         self.eyeballs = list(eyeballs.values())
-        self.flips, self.crossed, self.inside, self.jumps = [], [], [], []
+        self.flips, self.crossed, self.inside, self.jumps, self.depth = [], [], [], [], []
         self.last = None
 
     def add(self, frames) -> None:
         from usdface.motion import quality
 
         self.flips.append(quality.flipped_triangles(frames, self.rest, self.faces))
-        self.crossed.append(quality.lips_crossed(frames, self.rest, self.pairs))
+        overlap = quality.lip_overlap(frames, self.rest, self.pairs)
+        self.crossed.append((overlap > 0.1).sum(axis=1))
+        self.depth.append(overlap.max(axis=1, initial=0.0))
         self.inside.append(quality.inside_eyeballs(frames, self.lid, self.eyeballs))
         self.jumps.append(quality.largest_jumps(frames, self.last))
         self.last = np.array(frames[-1])
@@ -452,6 +454,7 @@ class Watch:
         jumps = np.concatenate(self.jumps)
         return {"folded_triangles_max": int(flips.max(initial=0)), "frames_with_folds": int((flips > 0).sum()),
                 "lips_crossed_max": int(crossed.max(initial=0)), "frames_with_lips_crossed": int((crossed > 0).sum()),
+                "lips_crossed_depth_mm": float(np.concatenate(self.depth).max(initial=0.0)),
                 "lid_vertices_inside_eyeballs_max": int(inside.max(initial=0)),
                 "largest_step_mm": float(jumps.max(initial=0.0)),
                 "largest_step_frame": int(times[int(np.argmax(jumps)) + 1]) if len(jumps) else None}
@@ -466,9 +469,11 @@ class Watch:
             out.append(f"{int((flips > 0).sum())} frames have folded skin triangles (of rest area over "
                        f"{MIN_AREA_MM2} mm^2; at most {int(flips[worst])}, in frame {int(times[worst])})")
         if crossed.any():
-            worst = int(np.argmax(crossed))
-            out.append(f"the lips pass through each other in {int((crossed > 0).sum())} frames (at most "
-                       f"{int(crossed[worst])} lip pairs, in frame {int(times[worst])})")
+            depth = np.concatenate(self.depth)
+            worst = int(np.argmax(depth))
+            out.append(f"the lips pass through each other in {int((crossed > 0).sum())} frames (by more than 0.1 mm; "
+                       f"at most {int(crossed.max())} lip pairs, deepest {depth[worst]:.2f} mm in frame "
+                       f"{int(times[worst])})")
         return out
 
 
