@@ -95,7 +95,10 @@ def facial_set(subject, stabilisers) -> dict:
             break
         want[close] = near[close] - np.array([0.0, 3.0, 0.0])
     else:
-        raise ValueError("facial_set: a marker stays on a lid (a subject with unusual eyes?)")
+        from usdface.errors import UsdFaceError
+
+        raise UsdFaceError(f"the facial marker set: marker {names[int(np.flatnonzero(close)[0])]} stays within "
+                           f"{LID_CLEARANCE_MM:g} mm of an eyeball (a subject with unusual eyes?)")
     rows = F[tri]
     rest = np.einsum("mk,mkj->mj", bary, P[rows])
     return dict(names=names, vertex_rows=rows, vertex_weights=bary, rest=rest,

@@ -230,8 +230,8 @@ class MotionSampleParams:
     frame_count: int = param(600, "frames of the take", min=1, max=1_000_000, soft_max=36_000,
                              renamed_from=("frames",))
     rate: float = param(60.0, "marker sampling rate", units="Hz", min=1.0, max=1000.0, soft_max=240.0)
-    markers: int = param(150, "face markers (the 5 stabilising markers come on top)", min=12, max=400,
-                         soft_max=200)
+    markers: int = param(150, "face markers of the dense layout (the 5 stabilising markers come on top)", min=12,
+                         max=400, soft_max=200)
     noise: float = param(0.2, "marker position noise per axis (standard deviation)", units="mm", min=0.0, max=5.0)
     gaps: float = param(0.03, "occlusion gaps per marker per second", units="1/s", min=0.0, max=5.0)
     subject: int = param(-1, "subject seed (-1: the take seed)", min=-1, max=2**32 - 1)
