@@ -166,7 +166,10 @@ def register_rest(rest, used, mapped, points, faces, *, max_distance: float, nam
     if len(far):
         worst = far[np.argmax(dist[far])]
         raise UsdFaceError(f"marker {names[used[worst]]!r} is {dist[worst]:.1f} mm off the face at the rest "
-                           f"frame (more than --max-distance {max_distance:g} mm; {len(far)} such)", source)
+                           f"frame (more than --max-distance {max_distance:g} mm; {len(far)} such): a wrong map "
+                           f"or units, or a capture of another person than the face's, whose markers lie off it: "
+                           f"then raise --max-distance to project them onto this face (the motion plays as "
+                           f"captured, not retargeted)", source)
     used = np.asarray(used)
     return Registration(used=used, rest=rest[used], scale=s, rotation=R, translation=t, samples=samples,
                         distance=dist, corners=faces[tri], bary=bary, feature_rms=feature_rms)
