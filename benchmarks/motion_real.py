@@ -60,7 +60,8 @@ def rest_face(path):
 
     stage = usdstage.open_stage(path)
     face = restface.read_rest_face(stage, usdstage.source_name(path), stitched=True, structure=True)
-    balls = [usdeyes.read_eyeball(stage, f"{usdstage.EYES}/{name}", path) for name in ("Left", "Right")]
+    balls = [usdeyes.read_eyeball(stage, f"{usdstage.EYES}/{name}", usdstage.source_name(path))
+             for name in ("Left", "Right")]
     lid = np.maximum(face.primvars.get("lidUpper", 0.0), face.primvars.get("lidLower", 0.0))
     return face, balls, np.asarray(lid)
 

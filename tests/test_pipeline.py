@@ -916,6 +916,11 @@ def test_an_input_of_several_layers_is_their_composition_strongest_first(tmp_pat
     assert recipe_mod._recipe_input(["@eyes"], WHO.inputs["face"], "") == "@eyes"
     with pytest.raises(UsdFaceError, match="input takes one file, got 2"):
         recipe_mod._recipe_input(["a.usda", "b.usda"], WHO.inputs["one"], "")
+    for spec in (WHO.inputs["face"], WHO.inputs["one"]):  # an empty list is one line, not an IndexError
+        with pytest.raises(UsdFaceError, match="got 0"):
+            recipe_mod._recipe_input([], spec, "")
+        with pytest.raises(UsdFaceError, match="empty list"):
+            recipe_mod._override_input([], spec)
     import argparse
 
     from usdface import cli as cli_mod

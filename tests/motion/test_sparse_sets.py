@@ -77,6 +77,19 @@ def test_the_extension_is_harmonic_keeps_the_reached_rows_and_fades_to_zero_far_
     np.testing.assert_allclose(E_inf[cover < 1].sum(1) + 0 * 0, np.ones((cover < 1).sum()), atol=1e-4)
 
 
+def test_the_extension_survives_a_degenerate_triangle_and_an_unused_vertex():
+    """A user's face with a triangle that repeats a corner, one of no area and a last vertex no triangle uses:
+    the Laplacian leaves them out (libigl gives NaN weights and sizes L by the largest used index)."""
+    points, faces = _plane(20)
+    points = np.r_[points, [[500.0, 500.0, 0.0]]]  # unused, far from everything
+    faces = np.r_[faces, [[5, 5, 6], [0, 1, 1]]]
+    samples = np.array([[40.0, 40.0, 0.0], [60.0, 50.0, 0.0]])
+    W = deform.control_weights(points, samples, 15.0, continuous=True)
+    E = deform.extend_weights(W, deform.coverage(points, samples, 15.0), points, faces, samples, np.inf).toarray()
+    assert np.isfinite(E).all() and np.abs(E[-1]).max() == 0.0  # the unused vertex: an island, pinned at rest
+    assert E[:-1].sum(1).min() > 0.99  # every used vertex follows (no fade)
+
+
 def test_the_widened_taper_holds_the_margins_and_rises_smoothly_to_one():
     points, faces = _plane(50)
     taper = np.ones(len(points))

@@ -461,6 +461,12 @@ def _register_head(inputs: dict, raw, H, src, clicks, pose, feature_points, came
     return np.eye(4), int(np.flatnonzero(raw.valid)[0]), {"method": "none"}
 
 
+def _face_name(face) -> str:
+    """The rest face input as a message names it: the file's name, or its layers' names (``a.usda + b.usdc``)."""
+    faces = face if isinstance(face, list) else [face]
+    return " + ".join(pathlib.Path(f).name for f in faces)
+
+
 def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult:
     import time
 
@@ -488,7 +494,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
         missing = [n for n in c["names"] if n not in feature_points]
         if missing:
             raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face "
-                               f"{pathlib.Path(inputs['face']).name} "
+                               f"{_face_name(inputs['face'])} "
                                f"(known: {', '.join(sorted(feature_points)[:12])}...)",
                                inputs["clicks"])
     src = video.open_frames(inputs["footage"], params.fps)

@@ -137,8 +137,17 @@ def mesh_laplacian(points, faces):
     neighbours' (the maximum principle: an extension never overshoots the weights it extends)."""
     import igl
 
-    L = sp.csr_matrix(igl.intrinsic_delaunay_cotmatrix(np.asarray(points, np.float64),
-                                                       np.asarray(faces, np.int64).reshape(-1, 3))[0])
+    P = np.asarray(points, np.float64)
+    T = np.asarray(faces, np.int64).reshape(-1, 3)
+    # a triangle with a repeated corner or no area has no cotangents (NaN weights): it joins nothing
+    area = np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    T = T[(T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2]) & (T[:, 0] != T[:, 2]) & (area > 1e-12)]
+    L = sp.csr_matrix((len(P), len(P)))
+    if len(T):
+        L_t = sp.coo_matrix(igl.intrinsic_delaunay_cotmatrix(P, T)[0])
+        keep = np.isfinite(L_t.data)
+        # libigl sizes L by the largest index a triangle uses: vertices past it (unused) get no row
+        L = sp.csr_matrix((L_t.data[keep], (L_t.row[keep], L_t.col[keep])), shape=(len(P), len(P)))
     off = (L - sp.diags(L.diagonal())).tocsr()
     off.data = np.maximum(off.data, 0.0)
     off.eliminate_zeros()
@@ -169,8 +178,10 @@ def extend_weights(W, cover, points, faces, samples, reach, laplacian=None):
 
     W = sp.csr_matrix(W, dtype=np.float64)
     cover = np.asarray(cover, np.float64)
-    far = cKDTree(np.asarray(samples, np.float64)).query(np.asarray(points, np.float64))[0] > reach
-    known = (cover >= 1.0 - 1e-9) | far
+    full = cover >= 1.0 - 1e-9
+    # a fully reached vertex keeps its row even past the reach (a reach shorter than the radius)
+    far = (cKDTree(np.asarray(samples, np.float64)).query(np.asarray(points, np.float64))[0] > reach) & ~full
+    known = full | far
     free = np.flatnonzero(~known)
     if not len(free):
         return W.astype(np.float32)

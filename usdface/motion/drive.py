@@ -194,6 +194,8 @@ def lip_sides(reg: Registration, at_rest, map_features: dict, index: dict, tau: 
         return None
     aligned = lambda i: reg.scale * np.asarray(at_rest[i], np.float64) @ reg.rotation.T + reg.translation  # noqa
     cl, cr, ls, li = (aligned(index[map_features[f]]) for f in need)
+    if not all(np.isfinite(p).all() for p in (cl, cr, ls, li)) or np.linalg.norm(cl - cr) < 1e-6:
+        return None  # a lip feature's marker not seen at rest (ignored by the map): the face's tags stand
     line = np.array([cl, cr, 0.5 * (ls + li)])
     up = np.array([0.0, 1.0, 0.0])
     pts = aligned(reg.used)

@@ -376,8 +376,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
         if lo < hi:
             observed.append(drive.sample_displacements(np.asarray(pos[kept[lo:hi] - start][:, reg.used], np.float64),
                                                        inv[lo:hi], reg))
-    observed = np.concatenate(observed)
+    observed = np.concatenate(observed).astype(np.float32)  # the deformer's precision, half the memory of a long take
     filled, n_gaps = drive.fill_gaps(observed, rig.A, params.clamp)
+    filled = filled.astype(np.float32)
     try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
         lid_weights, eyeballs = _read_lids(rest_stage, rest, _name(inputs["face"]))
     except UsdFaceError:

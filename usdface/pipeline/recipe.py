@@ -324,6 +324,8 @@ def _overrides(overrides) -> list[tuple[str, object]]:
 def _override_input(value, spec: contract.Input):
     """An input given with ``--set``: paths are relative to the current folder."""
     values = value if isinstance(value, list) else [value]
+    if not values:
+        raise UsdFaceError(f"--set: an input takes {'files' if spec.several else 'a file'}, got an empty list")
     resolved = [v if str(v).startswith(("@", RESOURCE_PREFIX)) else str(pathlib.Path(str(v)).absolute())
                 for v in values]
     return spec.shaped(resolved)
@@ -331,7 +333,7 @@ def _override_input(value, spec: contract.Input):
 
 def _recipe_input(value, spec: contract.Input, where: str):
     values = value if isinstance(value, list) else [value]
-    if not spec.several and len(values) != 1:
+    if not values or (not spec.several and len(values) != 1):
         raise UsdFaceError(f"{where}input takes one file, got {len(values)}")
     out = []
     for v in values:

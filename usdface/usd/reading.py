@@ -417,10 +417,11 @@ def open_checked(path: str | os.PathLike | list):
             continue
         name = _layer_name(layer)
         used_by = "" if os.path.realpath(name) in roots else f" (used by {label})"
+        named = bool(used_by) or several  # of several layers, a finding names the one it is in
         with guarded(name, "cannot read as USD" + used_by) as layer_notes:
             found = read_layer(layer)
         notes += layer_notes
-        findings += [f._replace(where=f"{name}: {f.where}") if used_by else f for f in found]
+        findings += [f._replace(where=f"{name}: {f.where}") if named else f for f in found]
     with guarded(label, "cannot compose") as compose_notes:
         composition = composition_findings(stage)
         findings += composition + type_findings(stage)
