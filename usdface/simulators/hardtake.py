@@ -133,14 +133,10 @@ def strong_sequence(seed: int, n_frames: int, rate: float = 60.0):
     Returns ``(weights, events)``; events: ``expressions`` (name, start s, end s), ``blinks`` (start s,
     duration s).
     """
-    from usdface.simulators.motion import LEAD_IN_S, _blink, _plateau, _rng
+    from usdface.simulators.motion import LEAD_IN_S, blink_shape, plateau, seeded_rng, weight_grid
 
-    names = makehuman.EXPRESSION_NAMES
-    col = {n: i for i, n in enumerate(names)}
-    t = np.arange(int(n_frames)) / float(rate)
-    end = len(t) / float(rate)
-    W = np.zeros((len(t), len(names)))
-    rng = _rng(seed, 0x4A4D)
+    names, col, t, end, W = weight_grid(n_frames, rate)
+    rng = seeded_rng(seed, 0x4A4D)
     done, s = [], LEAD_IN_S + rng.uniform(0.1, 0.3)
     while s < end:
         for k in rng.permutation(len(EXPRESSIONS)):  # a loop over the expressions of one round
@@ -149,16 +145,16 @@ def strong_sequence(seed: int, n_frames: int, rate: float = 60.0):
             if s + 2 * ramp + hold > end:
                 s = end
                 break
-            p = _plateau(t, s, s + 2 * ramp + hold, ramp) * rng.uniform(0.9, 1.0)
+            p = plateau(t, s, s + 2 * ramp + hold, ramp) * rng.uniform(0.9, 1.0)
             for target, w in EXPRESSIONS[name].items():
                 W[:, col[target]] += w * p
             done.append((name, float(s), float(s + 2 * ramp + hold)))
             s += 2 * ramp + hold + rng.uniform(0.15, 0.5)
-    rng = _rng(seed, 0xB11D)
+    rng = seeded_rng(seed, 0xB11D)
     blinks, b = [], LEAD_IN_S + rng.uniform(0.5, 1.5)
     while b < end:
         d = rng.uniform(0.12, 0.15)
-        shape = _blink(t, b, d) * rng.uniform(0.95, 1.0)
+        shape = blink_shape(t, b, d) * rng.uniform(0.95, 1.0)
         for side in ("Left", "Right"):
             W[:, col[f"eyeBlink{side}"]] += shape
         blinks.append((float(b), float(d)))
@@ -185,13 +181,13 @@ def identity_style(subject_seed: int, basis, points):
     ``n_t(x)`` in [-1, 1], the mean of three plane waves ``cos(2 pi k.x / lambda + phi)`` (random directions,
     ``lambda ~ U(60, 140)`` mm): a smooth field over the face, so the expression's shape, not only its size,
     differs from one person to the next. Returns (T, N, 3) float64."""
-    from usdface.simulators.motion import _rng
+    from usdface.simulators.motion import seeded_rng
 
     names = makehuman.EXPRESSION_NAMES
     col = {n: i for i, n in enumerate(names)}
     B = np.asarray(basis, np.float64)
     X = np.asarray(points, np.float64)
-    rng = _rng(subject_seed, 0x571E)
+    rng = seeded_rng(subject_seed, 0x571E)
     gain = rng.uniform(0.85, 1.15, len(names))
     mix = np.diag(gain)
     for a, b in BLENDS:

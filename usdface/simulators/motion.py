@@ -48,7 +48,7 @@ STABILISERS = ("STAB_FH_R", "STAB_FH_L", "STAB_NB", "STAB_TP_R", "STAB_TP_L")
 PIVOT_MM = (0.0, -70.0, -60.0)
 
 
-def _rng(seed, *tags):
+def seeded_rng(seed, *tags):
     return np.random.default_rng(np.random.SeedSequence([int(seed), *[int(t) for t in tags]]))
 
 
@@ -60,14 +60,14 @@ def _bump(t, centre, half_width):
     return np.where(np.abs(x) < 1.0, 0.5 + 0.5 * np.cos(np.pi * np.clip(x, -1.0, 1.0)), 0.0)
 
 
-def _plateau(t, start, end, ramp):
+def plateau(t, start, end, ramp):
     """0 before ``start``, a raised-cosine rise over ``ramp`` s to 1, held, a fall ending at ``end``: (len(t),)."""
     up = np.clip((t - start) / ramp, 0.0, 1.0)
     down = np.clip((end - t) / ramp, 0.0, 1.0)
     return (0.5 - 0.5 * np.cos(np.pi * up)) * (0.5 - 0.5 * np.cos(np.pi * down))
 
 
-def _blink(t, start, duration, close_fraction=0.4):
+def blink_shape(t, start, duration, close_fraction=0.4):
     """A blink: the lid closes (raised-cosine) over ``close_fraction`` of ``duration``, reopens over the rest."""
     tc = start + close_fraction * duration
     close = np.clip((t - start) / (tc - start), 0.0, 1.0)
@@ -96,6 +96,14 @@ VISEMES = {
 VISEME_P = (0.4, 0.2, 0.2, 0.2)
 
 
+def weight_grid(n_frames: int, rate: float):
+    """The frame of an expression sequence: the target names (52,), name -> column, the frames' times t (F,)
+    in seconds, the take's end (s) and zero weights (F, 52)."""
+    names = makehuman.EXPRESSION_NAMES
+    t = np.arange(int(n_frames)) / float(rate)
+    return names, {n: i for i, n in enumerate(names)}, t, len(t) / float(rate), np.zeros((len(t), len(names)))
+
+
 def expression_sequence(seed: int, n_frames: int, rate: float = 60.0):
     """Seeded ARKit expression weights per frame and the events behind them.
 
@@ -114,12 +122,8 @@ def expression_sequence(seed: int, n_frames: int, rate: float = 60.0):
     events : dict of lists (``syllables``: (centre s, rate Hz, viseme), ``smiles``, ``brows``,
         ``blinks``: (start s, duration s)), and ``blinks_per_min``
     """
-    names = makehuman.EXPRESSION_NAMES
-    col = {n: i for i, n in enumerate(names)}
-    t = np.arange(int(n_frames)) / float(rate)
-    end = len(t) / float(rate)
-    W = np.zeros((len(t), len(names)))
-    rng = _rng(seed, 0x5BEE)
+    names, col, t, end, W = weight_grid(n_frames, rate)
+    rng = seeded_rng(seed, 0x5BEE)
     # speech
     syllables, s = [], LEAD_IN_S + rng.uniform(0.0, 0.5)
     while s < end:
@@ -135,31 +139,31 @@ def expression_sequence(seed: int, n_frames: int, rate: float = 60.0):
             c += (1.0 + 0.15 * rng.uniform(-1.0, 1.0)) / r
         s = c + rng.uniform(0.4, 1.5)
     # smiles
-    rng = _rng(seed, 0x5A11)
+    rng = seeded_rng(seed, 0x5A11)
     smiles = _poisson_events(rng, LEAD_IN_S, end, 0.08, (1.0, 3.0))
     for start, d in smiles:
-        p = _plateau(t, start, start + d, rng.uniform(0.25, 0.5)) * rng.uniform(0.3, 0.8)
+        p = plateau(t, start, start + d, rng.uniform(0.25, 0.5)) * rng.uniform(0.3, 0.8)
         for side in ("Left", "Right"):
             a = 1.0 + 0.15 * rng.uniform(-1.0, 1.0)
             W[:, col[f"mouthSmile{side}"]] += a * p
             W[:, col[f"cheekSquint{side}"]] += 0.3 * a * p
     # brow raises
-    rng = _rng(seed, 0xB404)
+    rng = seeded_rng(seed, 0xB404)
     brows = _poisson_events(rng, LEAD_IN_S, end, 0.12, (0.4, 1.2))
     for start, d in brows:
-        p = _plateau(t, start, start + d, rng.uniform(0.15, 0.3))
+        p = plateau(t, start, start + d, rng.uniform(0.15, 0.3))
         W[:, col["browInnerUp"]] += rng.uniform(0.3, 0.9) * p
         outer = rng.uniform(0.2, 0.8)
         for side in ("Left", "Right"):
             W[:, col[f"browOuterUp{side}"]] += outer * (1.0 + 0.1 * rng.uniform(-1.0, 1.0)) * p
     # blinks
-    rng = _rng(seed, 0xB11C)
+    rng = seeded_rng(seed, 0xB11C)
     per_min = rng.uniform(10.0, 20.0)
     blinks, b = [], LEAD_IN_S + rng.uniform(0.0, 60.0 / per_min)
     while b < end:
         d = rng.uniform(0.10, 0.15)
         depth = rng.uniform(0.9, 1.0)
-        shape = _blink(t, b, d)
+        shape = blink_shape(t, b, d)
         for side in ("Left", "Right"):
             W[:, col[f"eyeBlink{side}"]] += depth * shape
         blinks.append((float(b), float(d)))
@@ -182,7 +186,7 @@ def head_motion(seed: int, n_frames: int, rate: float = 60.0, *, yaw_deg: float 
     """
     from usdface.simulators.capture import band_limited, rotation
 
-    rng = _rng(seed, 0x4EAD)
+    rng = seeded_rng(seed, 0x4EAD)
     t = np.arange(int(n_frames)) / float(rate)
     w = max(10.0, len(t) / float(rate))
     yaw = np.radians(band_limited(rng, t, yaw_deg, 0.1, 1.0, n=6, slope=1.5, window_s=w))
@@ -266,7 +270,7 @@ def place_markers(subject, seed: int, n_markers: int = 150, *, lid_margin_mm: fl
     _, tri, bary, near = closest_points(np.concatenate([guesses, [f[k] for k in names_f]]), P, F)
     stab, tri_f, bary_f = near[: len(guesses)], tri[len(guesses):], bary[len(guesses):]
     # candidates
-    rng = _rng(seed, 0x3A4C)
+    rng = seeded_rng(seed, 0x3A4C)
     cand = np.flatnonzero(subject.face_region > 0)
     q = P[cand]
     keep = np.ones(len(cand), bool)
@@ -313,7 +317,7 @@ def occlusion_gaps(seed: int, n_frames: int, n_markers: int, rate: float, per_s:
     Per marker a Poisson number of gaps (``per_s`` per second), each of a uniform duration in
     ``duration_s``, starting uniformly at or after ``first_frame`` (the rest frame is complete).
     """
-    rng = _rng(seed, 0x6A75)
+    rng = seeded_rng(seed, 0x6A75)
     F = int(n_frames)
     gap = np.zeros((F, n_markers), bool)
     span = max(F - first_frame, 0)
@@ -411,7 +415,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     H = head_motion(seed, n_frames, rate)
     world = _apply(H, head_all)
     # observation: noise and gaps (>= 3 stabilisers present in every frame)
-    rng = _rng(seed, 0x0B5E)
+    rng = seeded_rng(seed, 0x0B5E)
     obs = world + rng.normal(0.0, noise_mm, world.shape)
     gap = occlusion_gaps(seed, len(W), world.shape[1], rate, gaps_per_s)
     st = gap[:, M:]
