@@ -929,3 +929,16 @@ def test_an_input_of_several_layers_is_their_composition_strongest_first(tmp_pat
     cli_mod.add_stage_command(parser.add_subparsers(dest="command"), WHO)
     args = parser.parse_args(["who", str(mouth), str(eyes), "-o", str(tmp_path / "d.usda")])
     assert args.input_face == [str(mouth), str(eyes)]
+    # a flag of several layers before the positional file: argparse's nargs="+" swallows it; given back
+    take = Stage(name="take", help="t", params=_NoParams, run=_who_run, output="t.usda", suffixes=(".usda",),
+                 inputs={"markers": Input("a take", (".txt", ".usda"), positional=True, optional=True),
+                         "face": Input("layers", (".usda",), optional=True, layers=True)})
+    parser = argparse.ArgumentParser()
+    cli_mod.add_stage_command(parser.add_subparsers(dest="command"), take)
+    args = parser.parse_args(["take", "--face", str(mouth), str(eyes), "take.txt", "-o", "t.usda"])
+    assert args.input_markers is None and args.input_face[-1] == "take.txt"
+    cli_mod._unswallow(take, args)
+    assert args.input_markers == "take.txt" and args.input_face == [str(mouth), str(eyes)]
+    args = parser.parse_args(["take", "--face", str(mouth), str(eyes), "-o", "t.usda"])
+    cli_mod._unswallow(take, args)  # a layer the positional input also takes stays a layer
+    assert args.input_markers is None and args.input_face == [str(mouth), str(eyes)]

@@ -111,6 +111,32 @@ def add_stage_command(sub, stage) -> None:
     p.set_defaults(func=_run_stage_command, stage_spec=stage)
 
 
+def _unswallow(stage, args) -> None:
+    """``--face a.usda b.usdc TAKE.c3d``: a flag taking several layers (argparse's ``nargs="+"``) swallows the
+    positional file typed after it. When the positional input is empty and the flag's last files have a
+    suffix the positional input takes and the flag's does not, they are the positional input's again."""
+    positional = [(r, s) for r, s in stage.inputs.items() if s.positional]
+    for role, spec in stage.inputs.items():
+        given = getattr(args, f"input_{role}", None)
+        if spec.positional or not spec.layers or not isinstance(given, list):
+            continue
+        for p_role, p_spec in positional:
+            if getattr(args, f"input_{p_role}", None) not in (None, []) or len(given) < 2:
+                continue
+            tail = []
+            while (len(given) > 1 and (p_spec.several or not tail) and _suffix(given[-1]) in p_spec.suffixes
+                   and _suffix(given[-1]) not in spec.suffixes):
+                tail.insert(0, given.pop())
+            if tail:
+                setattr(args, f"input_{p_role}", tail if p_spec.several else tail[0])
+
+
+def _suffix(path) -> str:
+    import pathlib
+
+    return pathlib.Path(str(path)).suffix.lower()
+
+
 def _run_stage_command(args) -> int:
     from usdface import contract, pipeline
     from usdface.errors import UsdFaceError
@@ -122,6 +148,7 @@ def _run_stage_command(args) -> int:
             if given not in (None, []):
                 raise UsdFaceError(f"{stage.name}: give the {role} once (positionally or with --{role})")
             setattr(args, f"input_{role}", flagged)
+    _unswallow(stage, args)
     inputs = {role: getattr(args, f"input_{role}") for role in stage.inputs
               if getattr(args, f"input_{role}", None) not in (None, [])}
     fields = contract.param_fields(stage.params)
