@@ -188,12 +188,13 @@ def extend_weights(W, cover, points, faces, samples, reach, laplacian=None):
     L = mesh_laplacian(points, faces) if laplacian is None else laplacian
     fixed = np.flatnonzero(known)
     Hk = W[fixed].multiply((~far[fixed])[:, None]).tocsr()  # the far vertices are held at 0
-    L_ff = L[free][:, free].tocsc()
-    rhs = -(L[free][:, fixed] @ Hk).toarray()
+    L_free = L[free]
+    L_ff, L_fk = L_free[:, free].tocsc(), L_free[:, fixed]
+    rhs = -(L_fk @ Hk).toarray()
     # a free region cut off from every fixed vertex (an island of the mesh) has a singular block: pin it at 0
     from scipy.sparse.csgraph import connected_components
 
-    touches = np.asarray(abs(L[free][:, fixed]).sum(axis=1)).ravel() > 0
+    touches = np.asarray(abs(L_fk).sum(axis=1)).ravel() > 0
     n, label = connected_components(L_ff, directed=False)
     touched = np.zeros(n, bool)
     touched[label[touches]] = True
@@ -271,11 +272,11 @@ def clamped_inverse(A, M=1.5):
     return (Vt.T * inv) @ U.T
 
 
-def curve_side(points, left, right, line, up, reach, lateral, mask=False):
+def curve_side(points, left, right, line, up, reach, lateral, mask=False, tau=0.0):
     """+1 / -1 / 0: above / below a curve through ``line`` (K, 3) (sorted along right -> left, extended
-    flat beyond its ends), for points within ``reach`` (mm) of the curve's middle and within
-    ``lateral`` x the half-width of its middle along the right -> left axis; 0 elsewhere (``mask``: that
-    region as a bool array)."""
+    flat beyond its ends) by more than ``tau`` mm, for points within ``reach`` (x the half-width) of the
+    curve's middle and within ``lateral`` x the half-width of its middle along the right -> left axis; 0
+    elsewhere (``mask``: that region as a bool array)."""
     x_axis = left - right
     half = 0.5 * np.linalg.norm(x_axis)
     x_axis = x_axis / (2 * half)
@@ -290,7 +291,7 @@ def curve_side(points, left, right, line, up, reach, lateral, mask=False):
     near = (np.abs(x) <= lateral * half) & (np.linalg.norm(rel, axis=1) <= reach * half)
     if mask:
         return near
-    return np.where(near, np.sign(y - y_line), 0).astype(np.int8)
+    return np.where(near & (np.abs(y - y_line) > tau), np.sign(y - y_line), 0).astype(np.int8)
 
 
 def _geodesic_side(graph, above, below, tau, limit, diff=False):

@@ -199,15 +199,7 @@ def lip_sides(reg: Registration, at_rest, map_features: dict, index: dict, tau: 
     line = np.array([cl, cr, 0.5 * (ls + li)])
     up = np.array([0.0, 1.0, 0.0])
     pts = aligned(reg.used)
-    side = deform.curve_side(pts, cl, cr, line, up, 2.0, 1.1)
-    x_axis = (cl - cr) / np.linalg.norm(cl - cr)
-    y_axis = up - np.dot(up, x_axis) * x_axis
-    y_axis /= np.linalg.norm(y_axis)
-    mid = 0.5 * (cl + cr)
-    lx, ly = (line - mid) @ x_axis, (line - mid) @ y_axis
-    order = np.argsort(lx)
-    off = (pts - mid) @ y_axis - np.interp((pts - mid) @ x_axis, lx[order], ly[order])
-    side = np.where(np.abs(off) > tau, side, 0).astype(np.int8)
+    side = deform.curve_side(pts, cl, cr, line, up, 2.0, 1.1, tau=tau)
     strength = np.where(side != 0, deform.region_strength(pts, cl, cr, up, 2.0, 1.1), 0.0)
     return (deform.MOUTH * side).astype(np.int8), strength
 

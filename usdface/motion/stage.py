@@ -315,7 +315,7 @@ def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
     return take, marker_map, times, keep, rest_frame, used, stab
 
 
-def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes):
+def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None):
     """With ``--gaze``: the gaze take's lid angles at the markers' times ``at`` (seconds, carried into the gaze
     take's time codes by its rate), and the lid steps of the skin and the proxy; else (None, None, None)."""
     from usdface.motion.lids import resample_angles
@@ -331,7 +331,7 @@ def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes):
         notes.append(f"{int(outside.sum())} of {len(at)} marker frames lie outside the gaze take "
                      f"({g_first / gaze_fps:g}-{g_last / gaze_fps:g} s): the lids hold its first or last "
                      f"angles there")
-    lid_rigs = _lid_rigs(rest, proxy, *_read_lids(rest_stage, rest, _name(inputs["face"])))
+    lid_rigs = _lid_rigs(rest, proxy, *(lid_data or _read_lids(rest_stage, rest, _name(inputs["face"]))))
     return (resample_angles(angles, at), *lid_rigs)
 
 
@@ -365,8 +365,12 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     proxy = _proxy_of(rest)
     rig, p_rig = drive.build_rig(points, faces, rest.features, rest.lip_pairs, taper, reg.samples, params.radius,
                                  params.clamp, proxy, reach=params.reach, lips=lips, side_v=side_v)
+    try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
+        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]))
+    except UsdFaceError:
+        lid_data = None  # with --gaze, _gaze_lids reads them again and says what is missing
     # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
-    angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes)
+    angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes, lid_data)
     inv = np.linalg.inv(heads)
     residuals = drive.Residuals()  # |surface - marker| over the observed markers
     # every kept frame's sample displacements at once ((F, S, 3) is small), their gaps filled along time
@@ -379,10 +383,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     observed = np.concatenate(observed).astype(np.float32)  # the deformer's precision, half the memory of a long take
     filled, n_gaps = drive.fill_gaps(observed, rig.A, params.clamp)
     filled = filled.astype(np.float32)
-    try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
-        lid_weights, eyeballs = _read_lids(rest_stage, rest, _name(inputs["face"]))
-    except UsdFaceError:
-        lid_weights, eyeballs = None, {}
+    lid_weights, eyeballs = lid_data or (None, {})
     watch = Watch(points, faces, rest.lip_pairs, lid_weights, eyeballs)
 
     def chunks():
