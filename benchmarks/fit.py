@@ -89,7 +89,7 @@ def peer_template(face, landmarks, level):
 
     Returns (points (V, 3), refined level (loop.Level), landmark vertex indices, landmark positions (J, 3)).
     """
-    from usdface.fit.fitting import surface_operators
+    from usdface.geometry.fitting import surface_operators
 
     ops = surface_operators(face, 1)
     aligned, _ = align.align_base(face, landmarks, ops.limit)

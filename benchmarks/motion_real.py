@@ -132,6 +132,8 @@ def main(argv=None):
     ap.add_argument("--plain", action="store_true", help="MakeHuman's deltas on every identity (no style)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a motion parameter")
     ap.add_argument("--keep", help="a folder to keep the take, the motion layer and the figures in")
+    ap.add_argument("--source-face", nargs="+", help="the performer's own face (its eyes stage's layer), given to "
+                    "the stage as --source-face")
     args = ap.parse_args(argv)
     from usdface import pipeline
     from usdface.simulators import motion
@@ -147,7 +149,10 @@ def main(argv=None):
                                         take=args.take, styled=not args.plain, gaps_per_s=0.0)
         params = {"max_distance": 25.0, **dict(kv.split("=", 1) for kv in args.set)}
         t0 = time.perf_counter()
-        res = pipeline.run_stage("motion", {"markers": c3d, "face": face_in, "map": mp}, tmp / "motion.usdc",
+        inputs = {"markers": c3d, "face": face_in, "map": mp}
+        if args.source_face:
+            inputs["source_face"] = args.source_face[0] if len(args.source_face) == 1 else args.source_face
+        res = pipeline.run_stage("motion", inputs, tmp / "motion.usdc",
                                  params, log=lambda m: None)
         elapsed = time.perf_counter() - t0
         frames, times = read_motion(tmp / "motion.usdc")

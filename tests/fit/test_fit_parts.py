@@ -5,7 +5,7 @@ import pytest
 
 from usdface.fit.align import apply_similarity, similarity_transform
 from usdface.fit.displace import scalar_displacement, smooth_displacement
-from usdface.fit.fitting import Schedule, fit_surface, surface_operators, umbrella_operator
+from usdface.geometry.fitting import Schedule, fit_surface, surface_operators, umbrella_operator
 from usdface.geometry import loop
 from usdface.usd import basemesh
 from conftest import grid_patch
@@ -99,7 +99,7 @@ def test_stratified_subset_is_even_seeded_and_stable():
     draw, and the same subset for the same points in another order or after rounding-level changes."""
     from scipy.spatial import cKDTree
 
-    from usdface.fit.fitting import stratified_subset
+    from usdface.geometry.fitting import stratified_subset
 
     rng = np.random.default_rng(np.random.SeedSequence(7))
     # a surface sampled unevenly: a dense patch (x < 20, a fifth of the area, two thirds of the points)

@@ -357,3 +357,52 @@ def test_the_rest_face_given_as_several_layers_is_their_composition(take, tmp_pa
         runs[name] = _frames(tmp_path / name / "motion.usdc")[1]
     np.testing.assert_array_equal(runs["under"], runs["one"])
     assert np.abs(runs["over"] - runs["one"]).max() > 0.05  # the stronger over's taper drove the lids' skin
+
+
+def test_a_capture_of_a_similar_face_given_as_the_source_face_plays_exactly(take, tmp_path):
+    """The take captured on another face S(rest) (S a similarity: scale 1.15, turned 12 degrees about the up axis,
+    moved), with S(rest) given as ``--source-face``: the markers register on the source, their places and
+    displacements are carried onto the rest face through the shared topology, and the motion is the rest face's
+    own take played as captured (``--retarget none``), to float32 precision, through the local surface frames
+    and through one similarity alike. The head layer's motion too."""
+    from pxr import Vt
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("y", 12, degrees=True).as_matrix()
+    s, t = 1.15, np.array([8.0, -30.0, 12.0])
+    src = Usd.Stage.Open(str(take["face"]))
+    src.Export(str(tmp_path / "source.usda"))
+    src = Usd.Stage.Open(str(tmp_path / "source.usda"))
+    for path in ("/Face/Skin/Mesh", "/Face/Skin/Proxy"):
+        attr = src.GetPrimAtPath(path).GetAttribute("points")
+        attr.Set(Vt.Vec3fArray.FromNumpy((s * np.asarray(attr.Get(), np.float64) @ R.T + t).astype(np.float32)))
+    src.Save()
+    m = read_markers(take["c3d"])
+    pos = np.concatenate([p for _, p in m.chunks(512)]).astype(np.float64)
+    write_c3d(tmp_path / "source.c3d", m.names, (s * pos @ R.T + t).astype(np.float32), m.rate,
+              first_frame=m.first_frame)
+    runs = {}
+    for name, inputs, params in (("none", {"markers": take["c3d"], "face": take["face"]}, {"retarget": "none"}),
+                                 ("local", {"markers": tmp_path / "source.c3d", "face": take["face"],
+                                            "source_face": tmp_path / "source.usda"}, {"retarget": "local"}),
+                                 ("global", {"markers": tmp_path / "source.c3d", "face": take["face"],
+                                             "source_face": tmp_path / "source.usda"}, {})):
+        (tmp_path / name).mkdir()
+        res = run_stage("motion", {**inputs, "map": take["map"]}, tmp_path / name / "motion.usdc", frames="1:20",
+                        **params)
+        head_stage = Usd.Stage.Open(str(tmp_path / name / "motion.head.usda"))  # held: the prim needs it
+        head = head_stage.GetPrimAtPath("/Face").GetAttribute("xformOp:translate")
+        runs[name] = (_frames(res.path)[1], np.array([head.Get(f) for f in range(m.first_frame + 1,
+                                                                                  m.first_frame + 20)]), res)
+    assert [runs[k][2].metrics["retarget"] for k in ("local", "global")] == ["source face, local", "source face, global"]
+    moved = np.abs(runs["none"][0] - runs["none"][0][0]).max()
+    assert moved > 1.0  # the take moves the face: the equalities below are not of a still face
+    for name in ("local", "global"):
+        print(f"{name}: points within {np.abs(runs[name][0] - runs['none'][0]).max():.2e} mm, head within "
+              f"{np.abs(runs[name][1] - runs['none'][1]).max():.2e} mm of the take played on its own face")
+        np.testing.assert_allclose(runs[name][0], runs["none"][0], atol=2e-3)
+        np.testing.assert_allclose(runs[name][1], runs["none"][1], atol=2e-3)
+    # --source-face with --retarget none is refused in one line
+    with pytest.raises(UsdFaceError, match="retarget none"):
+        run_stage("motion", {"markers": tmp_path / "source.c3d", "face": take["face"], "map": take["map"],
+                             "source_face": tmp_path / "source.usda"}, tmp_path / "x.usdc", retarget="none")

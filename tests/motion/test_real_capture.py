@@ -43,9 +43,12 @@ def played(tmp_path_factory):
     run_stage("motion-sample", {}, d / "truth" / "markers.c3d", subject=0, **{**take, "gaps": 0.0})
     inputs = {"markers": d / "take" / "markers.c3d", "face": face_path, "map": d / "take" / "map.json"}
     runs = {}
-    for name, params in (("default", {}), ("paper", {"reach": 0.0, "taper_width": 0.0})):
+    # the defaults (the performer's face estimated from the markers: no --max-distance needed), and the paper's
+    # deformation alone with the capture as it is (its markers lie up to 14.8 mm off this face)
+    for name, params in (("default", {}), ("paper", {"reach": 0.0, "taper_width": 0.0, "retarget": "none",
+                                                     "max_distance": 25.0})):
         (d / name).mkdir()
-        res = run_stage("motion", inputs, d / name / "motion.usdc", max_distance=25.0, **params)
+        res = run_stage("motion", inputs, d / name / "motion.usdc", **params)
         runs[name] = (*_points(res.path), res)
     rest = restface.read_rest_face(usdstage.open_stage(face_path), str(face_path), stitched=True)
     return {"rest": rest, "runs": runs, "truth": np.load(d / "truth" / "truth.npz"),
@@ -86,6 +89,8 @@ def test_a_sparse_capture_of_another_person_does_not_fold_the_face(played):
     print(f"folded triangles a frame: ours at most {flips.max()} ({(flips > 0).sum()} frames), the paper's alone "
           f"{paper_flips.max()} ({(paper_flips > 0).sum()} frames)")
     assert res.metrics["folded_triangles_max"] == flips.max()  # the stage's own report agrees
+    assert res.metrics["retarget"] == "estimated, global" and res.metrics["offset_max_mm"] > 10.0
+    assert any("estimated from the rest frame's 36 markers" in n for n in res.notes)
     assert paper_flips.max() > 300 and (paper_flips > 0).mean() > 0.5  # the take is hard
     # what is left are a few slivers of the eyes' seam (an angle over 170 degrees) near the canthi, which fold
     # under any displacement that is not affine across them; measured: at most 1 a frame on these 600 frames,
@@ -103,10 +108,12 @@ def test_a_sparse_capture_of_another_person_does_not_fold_the_face(played):
 
 
 def test_the_fold_free_deformation_is_not_damped(played):
-    """The vertex error against the target's truth no worse than the paper's alone (folds are not removed by
-    moving the face less): measured RMS median 0.89 vs 1.04 mm, RMS over the frames 1.97 vs 2.44, p95 max 12.1
-    vs 14.7 mm on this take; the error is mostly the performer's own face (no retargeting yet: the chin drops
-    43 mm for the truth's 27)."""
+    """The vertex error against the target's truth no worse than the paper's alone with the capture as it is
+    (folds are not removed by moving the face less): measured before the retargeting RMS median 0.89 vs 1.04 mm,
+    RMS over the frames 1.97 vs 2.44, p95 max 12.1 vs 14.7 mm on this take; the estimated source's places lower
+    the RMS over the frames to 1.87 and the p95 max to 11.3 (benchmarks/motion_real.py). The rest of the error
+    is the performer's own way of moving (the chin drops 43 mm for the truth's 27: the simulator's per-identity
+    gains and modulation, which no neutral face shows)."""
     rest, truth = played["rest"], played["truth"]
     ours, times, _ = played["runs"]["default"]
     paper, _, _ = played["runs"]["paper"]

@@ -2,7 +2,7 @@
 
 Inputs: a scan (PLY/OBJ), landmarks (JSON), the base mesh. Steps, as in the
 paper's section 3.1: initial similarity alignment from the landmarks, the
-iterated least-squares fit (:mod:`usdface.fit.fitting`), subdivision of the
+iterated least-squares fit (:mod:`usdface.geometry.fitting`), subdivision of the
 fitted surface to the render level, displacement onto the scan
 (:mod:`usdface.fit.displace`). Output: the geometry layer (control mesh with
 ``FaceMeshAPI``, render mesh with ``primvars:displacement``, displaced points,
@@ -84,8 +84,8 @@ class Params:
         return min(1, self.level - 1) if self.proxy_level is None else self.proxy_level
 
     def schedule(self):
-        """The :class:`usdface.fit.fitting.Schedule` these parameters describe."""
-        from usdface.fit.fitting import Schedule
+        """The :class:`usdface.geometry.fitting.Schedule` these parameters describe."""
+        from usdface.geometry.fitting import Schedule
 
         return Schedule(iterations=self.iterations, d0_start=self.d0[0], d0_end=self.d0[1], lam_start=self.lam[0],
                         lam_end=self.lam[1], mu_start=self.mu[0], mu_end=self.mu[1], level=self.project_level)
@@ -115,7 +115,7 @@ def _near_points(scan, aligned, ops, alignment, schedule, params: Params):
     """The scan points the iterations use: those within reach of the aligned surface (``near``, (N,) bool over
     the scan), a stratified subset of them (``params.sample``) chosen in the head frame (``idx``)."""
     from usdface.fit import align
-    from usdface.fit.fitting import stratified_subset
+    from usdface.geometry.fitting import stratified_subset
     from usdface.geometry.query import closest_points
 
     # Points far beyond the reach of the fit (shoulders, hair, the back of the head) are dropped once here.
@@ -208,11 +208,11 @@ def run(inputs: dict, output: Output, params: Params) -> StageResult:
     Inputs: ``scan`` (PLY/OBJ), ``landmarks`` (JSON), ``base`` (the base mesh layer). Steps, as in
     the paper's section 3.1: similarity alignment from the landmarks (and, in the head frame, the
     scan moved rigidly into the base's frame), the iterated least-squares fit
-    (:func:`usdface.fit.fitting.fit_surface`), subdivision to the render level, displacement
+    (:func:`usdface.geometry.fitting.fit_surface`), subdivision to the render level, displacement
     onto the scan (:mod:`usdface.fit.displace`).
     """
     from usdface.fit import align
-    from usdface.fit.fitting import fit_surface, surface_operators
+    from usdface.geometry.fitting import fit_surface, surface_operators
     from usdface.fit.plot import write_convergence_plot
     from usdface.geometry.query import vertex_normals
     from usdface.usd import mesh as usdmesh

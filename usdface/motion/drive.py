@@ -144,12 +144,24 @@ class Registration:
     feature_rms: float
 
 
+#: What a marker too far from the face means, by the surface it was registered on (register_rest's ``limit``).
+TOO_FAR = {
+    "max-distance": "a wrong map or units, or a capture of another person than the face's: give the performer's "
+                    "own face with --source-face, or leave out --retarget none to have it estimated from the markers "
+                    "(or raise --max-distance to project the markers onto this face as captured)",
+    "max-offset": "too far for a face estimated from the markers: a wrong map or units, or give the performer's "
+                  "own face with --source-face (or raise --max-offset)",
+    "source": "a wrong map or units, or the source face is not the performer's (or raise --max-distance)",
+}
+
+
 def register_rest(rest, used, mapped, points, faces, *, max_distance: float, names, rest_frame: int,
-                  source) -> Registration:
+                  source, limit: str = "max-distance") -> Registration:
     """Step 2: the similarity markers -> face from the ``mapped`` (marker, vertex) pairs
     (:func:`usdface.motion.register.align_to_face`), then each marker of ``used`` onto the rest surface
     (``points`` (V, 3), ``faces`` (T, 3)): its sample point. Raises UsdFaceError when the mapped markers
-    span no plane or a marker lies more than ``max_distance`` mm off the face."""
+    span no plane or a marker lies more than ``max_distance`` mm off the face (``limit``: which option set
+    it and what to do, a key of :data:`TOO_FAR`)."""
     m_idx = np.array([i for i, _ in mapped])
     spread = np.linalg.svd(rest[m_idx] - rest[m_idx].mean(axis=0), compute_uv=False)
     if not (spread[0] > 1e-3 and spread[1] > 1e-3 * spread[0]):  # the similarity needs a plane of markers
@@ -165,14 +177,93 @@ def register_rest(rest, used, mapped, points, faces, *, max_distance: float, nam
     far = np.flatnonzero(dist > max_distance)
     if len(far):
         worst = far[np.argmax(dist[far])]
-        raise UsdFaceError(f"marker {names[used[worst]]!r} is {dist[worst]:.1f} mm off the face at the rest "
-                           f"frame (more than --max-distance {max_distance:g} mm; {len(far)} such): a wrong map "
-                           f"or units, or a capture of another person than the face's, whose markers lie off it: "
-                           f"then raise --max-distance to project them onto this face (the motion plays as "
-                           f"captured, not retargeted)", source)
+        option = "max-offset" if limit == "max-offset" else "max-distance"
+        face = "the source face" if limit == "source" else "the face"
+        raise UsdFaceError(f"marker {names[used[worst]]!r} is {dist[worst]:.1f} mm off {face} at the rest frame "
+                           f"(more than --{option} {max_distance:g} mm; {len(far)} such): {TOO_FAR[limit]}", source)
     used = np.asarray(used)
     return Registration(used=used, rest=rest[used], scale=s, rotation=R, translation=t, samples=samples,
                         distance=dist, corners=faces[tri], bary=bary, feature_rms=feature_rms)
+
+
+def estimate_source(reg: Registration, mapped, points, faces, lam: float = 1.0):
+    """The performer's rest face estimated from the rest frame's markers (issue 23): this face's skin (``points``
+    (V, 3), ``faces`` (T, 3)) fitted to the markers aligned by ``reg``'s similarity
+    (:func:`usdface.geometry.fitting.fit_mesh`: the fit's functional on the skin's own vertices), the mapped
+    features' vertices anchored to their markers (``mapped`` (marker, vertex) pairs), every other driving marker
+    pulling its closest point, the smoothness keeping this face's shape where no marker says otherwise. A face
+    of the performer's proportions where the markers measure them, with this face's topology, so that a place
+    on it is a place on this face: :class:`usdface.geometry.fitting.MeshFit`."""
+    from usdface.geometry.fitting import fit_mesh
+
+    aligned = reg.scale * reg.rest @ reg.rotation.T + reg.translation  # (K, 3): the driving markers
+    row = {int(m): k for k, m in enumerate(reg.used)}
+    anchors = [(int(v), reg.scale * reg.rotation @ reg.rest[row[int(m)]] + reg.translation)
+               for m, v in mapped if int(m) in row]
+    anchored = {int(m) for m, _ in mapped}
+    free = [k for k, m in enumerate(reg.used) if int(m) not in anchored]
+    return fit_mesh(points, faces, aligned[free], anchors, lam=lam)
+
+
+@dataclass
+class Transfer:
+    """The displacements carried from the performer's face to this one (:mod:`usdface.motion.retarget`):
+    ``maps`` (K, 3, 3) the local linear maps J_j at the driving markers' sample points (d_t = J_j d_s),
+    ``registration`` the markers' sample points on this face (the corresponding places of their sample points
+    on the performer's face)."""
+
+    maps: np.ndarray
+    registration: Registration
+
+    def carry(self, disp) -> np.ndarray:
+        """d_t (F, K, 3) for the performer's displacements ``disp`` (F, K, 3) (NaN gaps stay NaN)."""
+        from usdface.motion.retarget import apply_maps
+
+        return apply_maps(self.maps, disp)
+
+
+def transfer(reg_s: Registration, source_points, source_faces, to_target, points, faces, radius: float,
+             names, source, local: bool = True) -> Transfer:
+    """The markers registered on the performer's face (``reg_s`` on ``source_points`` (V_s, 3),
+    ``source_faces``) carried onto this face (``points`` (V, 3), ``faces``): each sample point's barycentrics
+    on the corresponding vertices (``to_target`` (V_s,), :func:`usdface.motion.retarget.correspondence`; a
+    sample on a triangle without them, the eyes stage's orbit skin, carried by the similarity between the
+    faces), projected onto this face's surface (a sub-millimetre step where the stitch re-triangulated); and
+    the local maps of radius ``radius`` mm (:func:`usdface.motion.retarget.local_maps`) over the vertices both
+    faces share (``local``), else one similarity s R between the faces over those vertices. Raises
+    UsdFaceError when a marker carried by the similarity lands more than 5 mm off this face."""
+    from dataclasses import replace
+
+    from usdface.geometry.query import vertex_normals
+    from usdface.motion import register
+    from usdface.motion.retarget import local_maps
+
+    to_target = np.asarray(to_target, np.int64)
+    shared = np.flatnonzero(to_target >= 0)
+    Xs, Xt = np.asarray(source_points, np.float64)[shared], np.asarray(points, np.float64)[to_target[shared]]
+    if len(shared) < 3:
+        raise UsdFaceError("the performer's face and this face share no fitted topology", source)
+    s, R, t = register.align_to_face(Xs, (np.arange(len(Xs)), Xt))  # one similarity between the faces
+    corners = to_target[reg_s.corners]  # (K, 3)
+    whole = (corners >= 0).all(axis=1)
+    at = np.einsum("kc,kcj->kj", reg_s.bary, np.asarray(points, np.float64)[np.maximum(corners, 0)])
+    # a sample on a triangle this face lacks (the eyes stage's own orbit skin, whose vertices have no index in
+    # the fitted topology): its point carried by the similarity, then onto this face
+    at[~whole] = s * reg_s.samples[~whole] @ R.T + t
+    samples, dist, tri, b = register.project_to_surface(at, points, faces)
+    far = np.flatnonzero(~whole & (dist > 5.0))
+    if len(far):
+        raise UsdFaceError(f"marker {names[reg_s.used[far[0]]]!r} lies on the performer's face where this face has "
+                           f"no corresponding vertex, {dist[far[0]]:.1f} mm from it ({len(far)} such): the two faces "
+                           f"do not share the fitted topology there", source)
+    if local:
+        n_s = vertex_normals(source_points, np.asarray(source_faces, np.int64))[shared]
+        n_t = vertex_normals(points, np.asarray(faces, np.int64))[to_target[shared]]
+        maps = local_maps(Xs, n_s, Xt, n_t, reg_s.samples, radius)
+    else:
+        maps = np.broadcast_to(s * R, (len(reg_s.samples), 3, 3)).copy()
+    reg_t = replace(reg_s, samples=samples, corners=np.asarray(faces, np.int64)[tri], bary=b)
+    return Transfer(maps=maps, registration=reg_t)
 
 
 def lip_sides(reg: Registration, at_rest, map_features: dict, index: dict, tau: float = 1.5):

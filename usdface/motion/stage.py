@@ -71,6 +71,20 @@ class MotionParams:
                          units="mm", min=0.0, max=1e6)
     taper_width: float = param(20.0, "widen the eyes layer's taper: from 0 at the lid margins to 1 this far from "
                                "them (0: the eyes layer's taper as it is)", units="mm", min=0.0, max=100.0)
+    # global by benchmarks/motion_real.py (RESULTS.md "Retargeting"; the hard take on the demo's face, frame RMS
+    # over 600 frames against the target's truth): performer 11: none 1.97 mm, estimated face 1.87, own face
+    # 1.79 (local frames 1.68); performer 23: none 1.75, estimated 1.71, own face 1.69 (local 1.79, folding
+    # 46 triangles). Local frames from an estimated face are worse than none (3.00: the fit's proportions).
+    retarget: str = param("global", "how a capture reaches this face: from the performer's face (--source-face, "
+                          "else estimated from the rest frame's markers) to the same places on this one, its "
+                          "displacements carried by one 'global' similarity between the faces or through 'local' "
+                          "surface frames; or 'none': the aligned markers projected onto this face, their "
+                          "displacements scaled by the markers' similarity (the capture as it is)",
+                          choices=("global", "local", "none"))
+    retarget_radius: float = param(15.0, "radius of the surface patches whose local maps carry the displacements",
+                                   units="mm", min=0.0, min_open=True, max=200.0)
+    max_offset: float = param(30.0, "largest distance of a rest marker from this face when the performer's face is "
+                              "estimated from the markers", units="mm", min=0.0, min_open=True, max=1000.0)
     units: str = param("", "units of a CSV markers file that does not say (mm, cm, m)",
                        choices=("", "mm", "cm", "m"))
 
@@ -335,6 +349,82 @@ def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None):
     return (resample_angles(angles, at), *lid_rigs)
 
 
+def _register(inputs, params: MotionParams, rest, side_v, at_rest, used, take, marker_map, rest_frame, markers,
+              notes: list):
+    """The rest markers registered on the performer's face and carried onto this one (issue 23):
+    ``(reg_s, carried, (s, R, t), lips, metrics)``.
+
+    ``reg_s`` (:class:`usdface.motion.drive.Registration`) the markers on the face they were captured on: the
+    ``--source-face``, else one estimated from the rest frame's markers (:func:`usdface.motion.drive.
+    estimate_source`), or with ``--retarget none`` this face itself; ``carried`` the
+    :class:`usdface.motion.drive.Transfer` onto this face (None for ``none``); ``(s, R, t)`` the similarity
+    from the capture to this face (the head layer's frame); ``lips`` the markers' own lip sides."""
+    from usdface.errors import UsdFaceError
+    from usdface.motion import deform, drive, register, retarget
+
+    index = {n: i for i, n in enumerate(take.names)}
+    points, faces, names = rest.points, rest.faces, take.names
+    mapped = drive.mapped_features(marker_map.features, rest.features, index, inputs["map"])
+    given = inputs.get("source_face")
+    if params.retarget == "none":
+        if given is not None:
+            raise UsdFaceError("--source-face carries the capture from the performer's face: give it without "
+                               "--retarget none", _name(given))
+        reg = drive.register_rest(at_rest, used, mapped, points, faces, max_distance=params.max_distance,
+                                  names=names, rest_frame=rest_frame, source=markers)
+        lips = drive.lip_sides(reg, at_rest, marker_map.features, index)
+        reg = drive.onto_own_lip(reg, lips, points, faces, side_v[0], params.max_distance, names, markers)
+        return reg, None, (reg.scale, reg.rotation, reg.translation), lips, {"retarget": "none"}
+    m_idx = np.array([i for i, _ in mapped])
+    if given is not None:
+        src, _ = _read_rest(given, "give the performer's face: the eyes stage's layer of their fit, or the fit's "
+                                   "geometry layer", structure=True)
+        to_target = retarget.correspondence(retarget.face_ids(src.primvars, len(src.points)),
+                                            retarget.face_ids(rest.primvars, len(rest.points)))
+        if src.level != rest.level or (to_target >= 0).sum() < 0.5 * len(rest.points):
+            raise UsdFaceError(f"does not share the rest face's fitted topology (subdivision level {src.level} "
+                               f"against {rest.level}, {(to_target >= 0).sum()} of {len(rest.points)} vertices "
+                               f"correspond): fit both with the same base mesh and --level", _name(given))
+        reg_s = drive.register_rest(at_rest, used, drive.mapped_features(marker_map.features, src.features, index,
+                                                                         inputs["map"]),
+                                    src.points, src.faces, max_distance=params.max_distance, names=names,
+                                    rest_frame=rest_frame, source=markers, limit="source")
+        s_points, s_faces = src.points, src.faces
+        s_codes = deform.side_tags(s_points, src.features, src.lip_pairs, faces=s_faces)
+        to_face = register.align_to_face(at_rest, (m_idx, points[[v for _, v in mapped]]))
+        metrics = {"retarget": f"source face, {params.retarget}"}
+        notes.append(f"the capture carried from the performer's face {_name(given)} through {_how(params)}")
+    else:
+        reg0 = drive.register_rest(at_rest, used, mapped, points, faces, max_distance=params.max_offset, names=names,
+                                   rest_frame=rest_frame, source=markers, limit="max-offset")
+        fit = drive.estimate_source(reg0, mapped, points, faces)
+        s_points, s_faces, s_codes = fit.points, faces, side_v[0]  # this face's topology, so its tags
+        to_target = np.arange(len(points))
+        reg_s = drive.register_rest(at_rest, used, mapped, s_points, s_faces, max_distance=params.max_distance,
+                                    names=names, rest_frame=rest_frame, source=markers, limit="source")
+        to_face = (reg0.scale, reg0.rotation, reg0.translation)
+        moved = np.linalg.norm(fit.points - points, axis=1)
+        metrics = {"retarget": f"estimated, {params.retarget}", "offset_max_mm": float(reg0.distance.max()),
+                   "offset_mean_mm": float(reg0.distance.mean()), "source_moved_max_mm": float(moved.max()),
+                   "source_fit_rms_mm": float(np.sqrt(np.mean(fit.distance ** 2))),
+                   "source_anchor_rms_mm": fit.anchor_rms}
+        notes.append(f"the capture carried through {_how(params)} from the performer's face estimated from the "
+                     f"rest frame's {len(used)} markers (they lay up to {reg0.distance.max():.1f} mm off this face; "
+                     f"the estimate moves it up to {moved.max():.1f} mm; give --source-face for the performer's own)")
+    lips = drive.lip_sides(reg_s, at_rest, marker_map.features, index)
+    reg_s = drive.onto_own_lip(reg_s, lips, s_points, s_faces, s_codes, params.max_distance, names, markers)
+    carried = drive.transfer(reg_s, s_points, s_faces, to_target, points, faces, params.retarget_radius, names,
+                             markers, local=params.retarget == "local")
+    return reg_s, carried, to_face, lips, metrics
+
+
+def _how(params: MotionParams) -> str:
+    """How the displacements are carried, as the notes say it."""
+    if params.retarget == "local":
+        return f"local surface frames ({params.retarget_radius:g} mm)"
+    return "one similarity between the faces"
+
+
 def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) -> StageResult:
     """Markers drive the rest face (paper section 4.1, the steps of :mod:`usdface.motion.drive`), the gaze
     layer's lids composed after.
@@ -353,13 +443,10 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                                rest.points, rest.faces, params.taper_width)
     points, faces = rest.points, rest.faces
     at_rest = drive.rest_markers(take, rest_frame, used, stab, markers, notes)  # (M, 3) mm
-    mapped = drive.mapped_features(marker_map.features, rest.features, {n: i for i, n in enumerate(take.names)},
-                                   inputs["map"])
-    reg = drive.register_rest(at_rest, used, mapped, points, faces, max_distance=params.max_distance,
-                              names=take.names, rest_frame=rest_frame, source=markers)
     side_v = deform.side_tags(points, rest.features, rest.lip_pairs, faces=faces, strength=True)
-    lips = drive.lip_sides(reg, at_rest, marker_map.features, {n: i for i, n in enumerate(take.names)})
-    reg = drive.onto_own_lip(reg, lips, points, faces, side_v[0], params.max_distance, take.names, markers)
+    reg_s, carried, to_face, lips, reg_metrics = _register(inputs, params, rest, side_v, at_rest, used, take,
+                                                           marker_map, rest_frame, markers, notes)
+    reg = reg_s if carried is None else carried.registration  # the sample points on this face
     kept = np.flatnonzero(keep)
     heads, rms, n_used = drive.head_motion(take, kept, stab, at_rest[stab], times, markers)
     proxy = _proxy_of(rest)
@@ -378,8 +465,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     for start, pos in take.chunks(CHUNK):
         lo, hi = np.searchsorted(kept, [start, start + len(pos)])  # kept is sorted
         if lo < hi:
-            observed.append(drive.sample_displacements(np.asarray(pos[kept[lo:hi] - start][:, reg.used], np.float64),
-                                                       inv[lo:hi], reg))
+            d = drive.sample_displacements(np.asarray(pos[kept[lo:hi] - start][:, reg_s.used], np.float64),
+                                           inv[lo:hi], reg_s)
+            observed.append(d if carried is None else carried.carry(d))
     observed = np.concatenate(observed).astype(np.float32)  # the deformer's precision, half the memory of a long take
     filled, n_gaps = drive.fill_gaps(observed, rig.A, params.clamp)
     filled = filled.astype(np.float32)
@@ -404,10 +492,10 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
             yield _with_normals(frames, faces), _with_normals(p_frames, proxy["faces"])
 
     layer, n_clips = _write(output, times[keep], take.rate, chunks(), params, _meshes(proxy))
-    _write_head(output, times[keep], drive.head_in_face_frame(heads, reg.scale, reg.rotation, reg.translation),
-                rms, n_used, take.rate)
+    _write_head(output, times[keep], drive.head_in_face_frame(heads, *to_face), rms, n_used, take.rate)
     metrics = {"frames": int(keep.sum()), "fps": float(take.rate), "skin_vertices": int(len(points)),
-               "markers": len(used), "stabilisers": len(stab), "clips": n_clips, "scale": float(reg.scale),
+               "markers": len(used), "stabilisers": len(stab), "clips": n_clips, "scale": float(to_face[0]),
+               **reg_metrics,
                "feature_rms_mm": reg.feature_rms, "projection_max_mm": float(reg.distance.max()),
                "projection_mean_mm": float(reg.distance.mean()),
                "projection_mm": {take.names[i]: round(float(d), 3) for i, d in zip(used, reg.distance)},
@@ -515,5 +603,7 @@ STAGE = Stage(
             "face": Input("the rest face with markers: the eyes stage's layer, or several layers composed "
                           "(strongest first: --face mouth.usda eyes.usdc)", USD_SUFFIXES, optional=True, layers=True),
             "map": Input("the marker map (features, stabilising markers)", (".json",), optional=True),
+            "source_face": Input("the performer's own face (their fit's eyes or geometry layer), when the capture is "
+                                 "of another person than the rest face's", USD_SUFFIXES, optional=True, layers=True),
             "gaze": Input("the gaze stage's layer (lid angles)", USD_SUFFIXES, optional=True)},
     output="motion.usdc", suffixes=USD_SUFFIXES, run=_run, legacy_inputs=_legacy_recipe_inputs)

@@ -1,4 +1,5 @@
-"""Fitting the base mesh's subdivision surface to a scan (Marschner et al. 2000, section 3.1).
+"""Fitting the base mesh's subdivision surface to a scan (Marschner et al. 2000, section 3.1), and a mesh to a
+few points (:func:`fit_mesh`, the same functional on the mesh's own vertices).
 
 The functional
 
@@ -336,3 +337,77 @@ def _iterate(result, q, directions, schedule, ops, M, StS_s, rest, CtC, Ctl, LtL
             break
         previous_rms = rms
     result.points = P
+
+
+@dataclass
+class MeshFit:
+    """The result of :func:`fit_mesh`: ``points`` (V, 3) the fitted vertices; ``triangle`` (N,) and ``bary``
+    (N, 3) where each target point's closest point lies on them (the last iteration's projection, so that a
+    point's place on the fitted mesh is a place on every mesh of the same topology); ``distance`` (N,) mm from
+    each target point to the fitted mesh; ``anchor_rms`` mm; ``history`` the RMS distance per iteration."""
+
+    points: np.ndarray
+    triangle: np.ndarray
+    bary: np.ndarray
+    distance: np.ndarray
+    anchor_rms: float
+    history: list = field(default_factory=list)
+
+
+def fit_mesh(points, faces, targets, anchors=(), *, lam: float = 1.0, mu: float = 1.0, iterations: int = 8,
+             tolerance: float = 1e-3) -> MeshFit:
+    """Fit a mesh's own vertices to a few target points: the functional of :func:`fit_surface` with the mesh as
+    its own surface (no subdivision, ``X = P``), for tens of points on a mesh of 10^4 vertices (the motion stage's
+    estimate of a performer's face from the rest frame's markers):
+
+        E(X) = sum_i |q_i - b_i^T X|^2 / N  +  lam |U (X - X0)|^2 / V  +  mu sum_j |X_{v_j} - l_j|^2 / J,
+
+    ``b_i`` the barycentric row of q_i's closest point on the current X (projected again before each
+    iteration, as the fit projects its scan), ``U`` the umbrella operator (:func:`umbrella_operator`) on the
+    change from the mesh's own points X0 (the fit's "relative" smoothness: where no point says otherwise the
+    mesh keeps its own shape), ``(v_j, l_j)`` the anchors (vertices tied to known positions: mapped features).
+    Each iteration's normal equations are sparse (V x V) and factorised once for the three coordinates.
+
+    Parameters
+    ----------
+    points : (V, 3) the mesh's vertices X0 (mm); faces : (T, 3)
+    targets : (N, 3) the target points q_i
+    anchors : sequence of (vertex, (3,) position) pairs
+    lam, mu : the weights of the smoothness and the anchors (every term a mean of squared mm)
+    iterations : most projections and solves; stops early when the RMS distance changes by less than
+        ``tolerance`` mm
+
+    Returns :class:`MeshFit`.
+    """
+    import scipy.sparse.linalg as spla
+
+    X0 = np.asarray(points, np.float64)
+    F = np.asarray(faces, np.int64)
+    q = np.asarray(targets, np.float64).reshape(-1, 3)
+    n = len(X0)
+    U = umbrella_operator(F, n)
+    S = (U.T @ U) * (lam / n)
+    anchors = list(anchors)
+    if anchors:
+        C = _selection([v for v, _ in anchors], n)
+        l_c = np.array([p for _, p in anchors], np.float64).reshape(-1, 3)
+        CtC, Ctl = (C.T @ C) * (mu / len(anchors)), (C.T @ l_c) * (mu / len(anchors))
+    else:
+        CtC, Ctl = sp.csr_matrix((n, n)), np.zeros((n, 3))
+    X = X0.copy()
+    history, previous = [], np.inf
+    for _ in range(max(iterations, 1)):
+        dist, tri, bary, _ = closest_points(q, X, F)
+        rms = float(np.sqrt(np.mean(dist ** 2))) if len(q) else 0.0
+        history.append(rms)
+        if abs(previous - rms) < tolerance:
+            break
+        previous = rms
+        B = sp.csr_matrix((bary.ravel(), (np.repeat(np.arange(len(q)), 3), F[tri].ravel())), shape=(len(q), n))
+        H = ((B.T @ B) / max(len(q), 1) + S + CtC).tocsc()
+        rhs = (B.T @ q) / max(len(q), 1) + S @ X0 + Ctl
+        X = spla.splu(H).solve(np.asarray(rhs))
+    dist, tri, bary, _ = closest_points(q, X, F)
+    anchor_rms = (float(np.sqrt(np.mean(np.sum((X[[v for v, _ in anchors]] - l_c) ** 2, axis=1))))
+                  if anchors else 0.0)
+    return MeshFit(points=X, triangle=tri, bary=bary, distance=dist, anchor_rms=anchor_rms, history=history)
