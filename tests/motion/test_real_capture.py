@@ -46,7 +46,7 @@ def played(tmp_path_factory):
     # the defaults (the performer's face estimated from the markers: no --max-distance needed), and the paper's
     # deformation alone with the capture as it is (its markers lie up to 14.8 mm off this face)
     for name, params in (("default", {}), ("paper", {"reach": 0.0, "taper_width": 0.0, "retarget": "none",
-                                                     "max_distance": 25.0})):
+                                                     "contact": False, "max_distance": 25.0})):
         (d / name).mkdir()
         res = run_stage("motion", inputs, d / name / "motion.usdc", **params)
         runs[name] = (*_points(res.path), res)
@@ -126,12 +126,22 @@ def test_the_fold_free_deformation_is_not_damped(played):
     assert p95.max() <= 1.02 * p950.max()
 
 
-@pytest.mark.xfail(reason="issue 23: not met yet. The lips pass through each other on another person's face "
-                          "(all 7 lip pairs, up to 7.7 mm, in the pucker: the lower lip's markers rise into the "
-                          "upper lip's; the linear deformation has no contact, and the markers' own lip sides only "
-                          "keep each lip's markers on its lip), and a few seam slivers fold.", strict=True)
-def test_no_fold_at_all_and_the_lips_never_cross(played):
+def test_the_lips_never_pass_through_each_other(played):
+    """The contact step: where the lips would pass through each other (the paper's alone: every lip pair, up to
+    4 mm, in the pucker) they are pushed back until they touch, and the stage says how deep it undid."""
+    rest = played["rest"]
+    ours, _, res = played["runs"]["default"]
+    paper, _, _ = played["runs"]["paper"]
+    assert quality.lips_crossed(paper, rest.points, rest.lip_pairs).max() == len(rest.lip_pairs)  # all 7 cross
+    assert quality.lip_overlap(paper, rest.points, rest.lip_pairs).max() > 2.0
+    assert quality.lips_crossed(ours, rest.points, rest.lip_pairs, tol=0.01).max() == 0
+    assert res.metrics["lips_crossed_max"] == 0 and res.metrics["lip_contact_max_mm"] > 2.0
+    assert any("pushed back to touching" in n for n in res.notes)
+
+
+@pytest.mark.xfail(reason="issue 23: not met yet. A few slivers of the eyes' seam (an angle over 170 degrees) fold "
+                          "under any displacement that is not affine across them: at most 1 a frame here.", strict=True)
+def test_no_fold_at_all(played):
     rest = played["rest"]
     ours, _, res = played["runs"]["default"]
     assert quality.flipped_triangles(ours, rest.points, rest.faces).max() == 0
-    assert quality.lips_crossed(ours, rest.points, rest.lip_pairs).max() == 0

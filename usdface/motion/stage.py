@@ -85,6 +85,8 @@ class MotionParams:
                                    units="mm", min=0.0, min_open=True, max=200.0)
     max_offset: float = param(30.0, "largest distance of a rest marker from this face when the performer's face is "
                               "estimated from the markers", units="mm", min=0.0, min_open=True, max=1000.0)
+    contact: bool = param(True, "push lips that pass through each other back until they touch (off: the linear "
+                          "deformation alone)")
     units: str = param("", "units of a CSV markers file that does not say (mm, cm, m)",
                        choices=("", "mm", "cm", "m"))
 
@@ -434,6 +436,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     and the stabilisation of every frame (one pass over the take: (F, K, 3) is small)."""
     from usdface.errors import UsdFaceError
     from usdface.motion import deform, drive
+    from usdface.motion.contact import LipContact
 
     notes: list[str] = []
     take, marker_map, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
@@ -473,6 +476,8 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     filled = filled.astype(np.float32)
     lid_weights, eyeballs = lid_data or (None, {})
     watch = Watch(points, faces, rest.lip_pairs, lid_weights, eyeballs)
+    contact = LipContact(points, rest.lip_pairs, side_v[0]) if params.contact else None
+    undone = []  # per frame, the deepest the lips had passed through before the contact step
 
     def chunks():
         for done in range(0, len(filled), CHUNK):
@@ -480,6 +485,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
             disp = filled[sel]
             frames = points[None] + rig.displace(disp)
             residuals.add(drive.marker_distances(frames, observed[sel], reg))
+            depth = None if contact is None else contact.apply(frames)
+            if depth is not None:
+                undone.append(depth.max(axis=1, initial=0.0))
             if lids is not None:
                 lids.turn(frames, frames.copy(), angles, sel, params.gap)
             watch.add(frames)
@@ -487,6 +495,8 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                 yield _with_normals(frames, faces)
                 continue
             p_frames = proxy["points"][None] + p_rig.displace(disp)
+            if depth is not None:
+                contact.apply(p_frames, depth, proxy["nearest"])
             if lids is not None:
                 p_lids.turn(p_frames, p_frames.copy(), angles, sel, params.gap)
             yield _with_normals(frames, faces), _with_normals(p_frames, proxy["faces"])
@@ -505,6 +515,14 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
     if lids is not None:
         metrics["lowest_lid_clearance_mm"] = float(min(lids.lowest.values()))
+    if contact is not None:
+        deepest = np.concatenate(undone) if undone else np.zeros(0)
+        metrics.update(lip_contact_frames=int((deepest > 0.1).sum()),
+                       lip_contact_max_mm=float(deepest.max(initial=0.0)))
+        if (deepest > 0.1).any():
+            notes.append(f"the lips passed through each other in {int((deepest > 0.1).sum())} frames (up to "
+                         f"{deepest.max():.2f} mm) and were pushed back to touching ({contact.n_vertices} vertices "
+                         f"of the lips can move so)")
     metrics.update(watch.metrics(times[keep]))
     notes += watch.notes(times[keep])
     output.log(f"motion: {len(used)} markers drove {len(points)} vertices over {metrics['frames']} frames"
