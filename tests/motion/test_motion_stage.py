@@ -394,7 +394,8 @@ def test_a_capture_of_a_similar_face_given_as_the_source_face_plays_exactly(take
         head = head_stage.GetPrimAtPath("/Face").GetAttribute("xformOp:translate")
         runs[name] = (_frames(res.path)[1], np.array([head.Get(f) for f in range(m.first_frame + 1,
                                                                                   m.first_frame + 20)]), res)
-    assert [runs[k][2].metrics["retarget"] for k in ("local", "global")] == ["source face, local", "source face, global"]
+    assert [runs[k][2].metrics["retarget"] for k in ("local", "global")] == ["source face, local",
+                                                                             "source face, global"]
     moved = np.abs(runs["none"][0] - runs["none"][0][0]).max()
     assert moved > 1.0  # the take moves the face: the equalities below are not of a still face
     for name in ("local", "global"):
