@@ -19,7 +19,8 @@ import numpy as np
 from usdface.geometry.query import eyeball_radius
 
 
-def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_deg, eyeball, gap_mm=0.2):
+def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_deg, eyeball, gap_mm=0.2,
+                opening=None):
     """Lid vertices at each frame.
 
     Parameters
@@ -34,6 +35,9 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
     eyeball : (globe_radius, cornea_radius, cornea_offset), mm
     gap_mm : float
         The largest tear-film gap kept when a vertex is pushed out of the eyeball.
+    opening : (w_upper_open, w_lower_open) (N,) each, optional
+        The weights of a lid opening past its rest angle (the upper lid raised, the lower lowered:
+        :func:`open_weights`); ``w_upper``, ``w_lower`` turn a lid closing from it (a blink).
 
     Returns
     -------
@@ -44,8 +48,13 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
     if local.ndim == 2:
         local = local[None]
     # elevation is a rotation about eye-local X taking +Z towards +Y: angle -theta in the right-handed sense
-    theta = (np.radians(np.asarray(d_upper_deg))[:, None] * w_upper[None, :]
-             + np.radians(np.asarray(d_lower_deg))[:, None] * w_lower[None, :])  # (T, N)
+    d_up = np.radians(np.asarray(d_upper_deg, np.float64))[:, None]
+    d_lo = np.radians(np.asarray(d_lower_deg, np.float64))[:, None]
+    if opening is None:
+        theta = d_up * w_upper[None, :] + d_lo * w_lower[None, :]  # (T, N)
+    else:  # the upper lid opens upwards (d > 0), the lower downwards (d < 0)
+        theta = (d_up * np.where(d_up > 0, opening[0][None, :], w_upper[None, :])
+                 + d_lo * np.where(d_lo < 0, opening[1][None, :], w_lower[None, :]))
     c, s = np.cos(theta), np.sin(theta)
     y, z = local[..., 1], local[..., 2]
     moved = np.empty(theta.shape + (3,))
@@ -59,7 +68,7 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
     r = np.linalg.norm(moved, axis=2)
     dirs = moved / np.maximum(r[..., None], 1e-12)
     floor = eyeball_radius(dirs.reshape(-1, 3), *eyeball).reshape(r.shape) + gap
-    moving = (w_upper + w_lower)[None, :] > 0
+    moving = (w_upper + w_lower + (0.0 if opening is None else opening[0] + opening[1]))[None, :] > 0
     scale = np.where(moving & (r < floor), floor / np.maximum(r, 1e-12), 1.0)
     moved *= scale[..., None]
     return moved @ R.T + center
@@ -68,12 +77,86 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
 SIDES = ("left", "right")
 
 
+def _smooth(t):
+    """The smoothstep 3 t^2 - 2 t^3 of ``t`` in [0, 1]."""
+    return t * t * (3.0 - 2.0 * t)
+
+
+#: The weights of the lids opening past rest, beside the eyes layer's (:func:`open_weights`).
+OPEN = {"lidUpper": "lidUpperOpen", "lidLower": "lidLowerOpen"}
+
+
+def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.0) -> dict:
+    """The lid weights of a lid opening past its rest angle: ``lidUpperOpen``, ``lidLowerOpen`` -> (N,).
+
+    A vertex turned by theta(psi) = w(psi) d about the eye's horizontal axis (psi its angle about that axis,
+    eye-local atan2(y, z)) keeps its order along psi, so its triangles do not fold, while 1 + d dw/dpsi > 0.
+    The eyes layer's weights fall from 1 to 0 within about 6 degrees of psi above the upper margin (the
+    orbit's lid skin): a lid raised past rest by more than about 6 degrees (the gaze's 17 on the demo's take)
+    compresses the skin there past zero. A lid closing (a blink) stretches it instead, so its weights stay.
+    Opening, each lid's weight is a smooth function of (x, psi) reaching onto the face beyond its margin:
+
+        g = m(x) (1 - smoothstep((psi - psi_m(x)) / width)) f,    w_open = w + (max(w, g) - w) b(psi),
+
+    ``m(x)``, ``psi_m(x)`` the lid's largest weight and the angle where it starts to fall, per 2 mm of the
+    eye-local x (interpolated; m falling to 0 over 8 mm past the lid's ends), ``f`` a smooth fade to 0 at
+    ``reach_mm`` from the eye's centre and at its plane, ``b`` a smoothstep from 0 at 3 degrees short of
+    psi_m to 1 at 3 beyond: the eyes layer's weight at the margin and the canthi (where it meets the other
+    lid's vertices, which keep theirs), the wide fall-off beyond. The smoothstep's steepest slope is
+    1.5 / width, so the lid opens by up to width / 1.5 without a fold (40 degrees: 26.7). ``points`` (N, 3),
+    ``weights`` ``lidUpper``/``lidLower`` -> (N,), ``poses`` side -> the eyes layer's eyeball."""
+    out = {OPEN[k]: np.array(weights[k], np.float64) for k in OPEN}
+    if width_deg <= 0:
+        return out
+    width = np.radians(width_deg)
+    for side in SIDES:
+        pose = poses[side]
+        other = poses["right" if side == "left" else "left"]["center"]
+        local = (points - pose["center"]) @ pose["rotation"]
+        mine = ((np.linalg.norm(points - pose["center"], axis=1) < np.linalg.norm(points - other, axis=1))
+                & (local[:, 2] > 0) & (np.linalg.norm(local, axis=1) < reach_mm))
+        x, psi = local[:, 0], np.arctan2(local[:, 1], local[:, 2])
+        for key, sign in (("lidUpper", 1.0), ("lidLower", -1.0)):  # the upper lid opens towards +psi
+            w = np.asarray(weights[key], np.float64)
+            lid = np.flatnonzero(mine & (w > 0))
+            if not len(lid):
+                continue
+            edges = np.arange(x[lid].min(), x[lid].max() + 2.0, 2.0)
+            b = np.clip(np.searchsorted(edges, x[lid], side="right") - 1, 0, len(edges) - 2)
+            m = np.zeros(len(edges) - 1)
+            np.maximum.at(m, b, w[lid])
+            top = np.full(len(m), -np.inf)  # the plateau's far end, along the opening direction
+            plateau = w[lid] >= m[b] - 0.02
+            np.maximum.at(top, b[plateau], sign * psi[lid][plateau])
+            ok = np.isfinite(top) & (m > 0)
+            centres = 0.5 * (edges[:-1] + edges[1:])[ok]
+            # m falls to 0 over 8 mm past the lid's ends (a step there would shear the skin at the canthi)
+            m_x = np.interp(x, np.r_[centres[0] - 8.0, centres, centres[-1] + 8.0], np.r_[0.0, m[ok], 0.0],
+                            left=0.0, right=0.0)
+            psi_m = sign * np.interp(x, centres, top[ok])
+            t = np.clip(sign * (psi - psi_m) / width, 0.0, 1.0)
+            # and fades out smoothly towards the region's own limits (the reach, the plane of the eye's centre)
+            fade = _smooth(np.clip((reach_mm - np.linalg.norm(local, axis=1)) / 10.0, 0.0, 1.0)) * _smooth(
+                np.clip(local[:, 2] / 5.0, 0.0, 1.0))
+            g = m_x * (1.0 - _smooth(t)) * fade  # m_x on the lid's side of psi_m, falling beyond it
+            # the eyes layer's own weight up to 3 degrees short of psi_m (the margin, the canthi: continuous with
+            # the other lid there), blended into max(w, g) over 6 degrees about psi_m
+            blend = _smooth(np.clip((sign * (psi - psi_m) + 3.0 * np.pi / 180) / (6.0 * np.pi / 180), 0.0, 1.0))
+            other_lid = np.asarray(weights["lidLower" if key == "lidUpper" else "lidUpper"], np.float64) > 0
+            region = mine & ~other_lid  # never onto the other lid
+            wide = w + (np.maximum(w, g) - w) * blend
+            out[OPEN[key]][region] = wide[region]
+    return out
+
+
 def lid_vertices(points, weights, poses) -> dict:
     """Per eye (``"left"``, ``"right"``), the indices of the vertices of ``points`` (N, 3) it turns: those with
     a lid weight (``weights``: ``lidUpper``, ``lidLower`` -> (N,)) nearer to its globe's centre than to the
     other's (``poses``: side -> :func:`usdface.usd.eyes.read_eyeball`)."""
     moving = {}
-    sel = (weights["lidUpper"] > 0) | (weights["lidLower"] > 0)
+    sel = np.zeros(len(points), bool)
+    for w in weights.values():  # the eyes layer's weights, and the opening ones where given
+        sel |= np.asarray(w) > 0
     for side in SIDES:
         other = poses["right" if side == "left" else "left"]["center"]
         near = np.linalg.norm(points - poses[side]["center"], axis=1) < np.linalg.norm(points - other, axis=1)
@@ -123,6 +206,9 @@ class LidRig:
             d_up = angles[(side, "Upper")][1][sel] - pose["lid_rest"][0]
             d_lo = angles[(side, "Lower")][1][sel] - pose["lid_rest"][1]
             src = base[idx] if base.ndim == 2 else base[:, idx]
+            opening = (tuple(self.weights[OPEN[k]][idx] for k in ("lidUpper", "lidLower"))
+                       if OPEN["lidUpper"] in self.weights else None)
             frames[:, idx] = rotate_lids(src, self.weights["lidUpper"][idx], self.weights["lidLower"][idx],
-                                         pose["center"], pose["rotation"], d_up, d_lo, pose["eyeball"], gap_mm)
+                                         pose["center"], pose["rotation"], d_up, d_lo, pose["eyeball"], gap_mm,
+                                         opening)
             self.lowest[side] = min(self.lowest[side], float(eyeball_clearance(frames[:, idx], pose).min()))

@@ -85,6 +85,10 @@ class MotionParams:
                                    units="mm", min=0.0, min_open=True, max=200.0)
     max_offset: float = param(30.0, "largest distance of a rest marker from this face when the performer's face is "
                               "estimated from the markers", units="mm", min=0.0, min_open=True, max=1000.0)
+    lid_open_width: float = param(40.0, "widen the lids' weights onto the face for a lid opening past rest (the "
+                                  "upper raised, the lower lowered): a smoothstep over this many degrees about the "
+                                  "eye's axis, so a lid opens by up to two thirds of it without folding the skin (0: "
+                                  "the eyes layer's weights)", units="deg", min=0.0, max=120.0)
     contact: bool = param(True, "push lips that pass through each other back until they touch (off: the linear "
                           "deformation alone)")
     units: str = param("", "units of a CSV markers file that does not say (mm, cm, m)",
@@ -103,14 +107,18 @@ class MotionParams:
         self.range()
 
 
-def _read_lids(stage, face, source):
-    """The eyes layer's lid weights (``lidUpper``, ``lidLower``: name -> (V,)) on the rest ``face`` and its eyes'
-    poses (side -> :func:`usdface.usd.eyes.read_eyeball`)."""
+def _read_lids(stage, face, source, open_width: float = 0.0):
+    """The eyes layer's lid weights (``lidUpper``, ``lidLower``: name -> (V,)) on the rest ``face``, with the
+    weights of the lids opening past rest widened by ``open_width`` degrees (:func:`usdface.motion.lids.
+    open_weights`; 0: the eyes layer's), and its eyes' poses (side -> :func:`usdface.usd.eyes.read_eyeball`)."""
+    from usdface.motion.lids import open_weights
     from usdface.usd import eyes as usdeyes
     from usdface.usd import stage as usdstage
 
     weights = {name: face.vertex_map(name, source, "give the eyes stage's layer") for name in ("lidUpper", "lidLower")}
     poses = {side: usdeyes.read_eyeball(stage, f"{usdstage.EYES}/{name}", source) for side, name in SIDES}
+    if open_width > 0:
+        weights.update(open_weights(face.points, weights, poses, open_width))
     return weights, poses
 
 
@@ -269,7 +277,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     first = int(np.flatnonzero(keep)[0])
     times = times[keep]
     proxy = _proxy_of(face)
-    lid_weights, eyeballs = _read_lids(stage, face, _name(inputs["eyes"]))
+    lid_weights, eyeballs = _read_lids(stage, face, _name(inputs["eyes"]), params.lid_open_width)
     lids, p_lids = _lid_rigs(face, proxy, lid_weights, eyeballs)
     watch = Watch(points, faces, face.lip_pairs, lid_weights, eyeballs)
 
@@ -331,7 +339,7 @@ def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
     return take, marker_map, times, keep, rest_frame, used, stab
 
 
-def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None):
+def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None, open_width: float = 0.0):
     """With ``--gaze``: the gaze take's lid angles at the markers' times ``at`` (seconds, carried into the gaze
     take's time codes by its rate), and the lid steps of the skin and the proxy; else (None, None, None)."""
     from usdface.motion.lids import resample_angles
@@ -347,7 +355,8 @@ def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None):
         notes.append(f"{int(outside.sum())} of {len(at)} marker frames lie outside the gaze take "
                      f"({g_first / gaze_fps:g}-{g_last / gaze_fps:g} s): the lids hold its first or last "
                      f"angles there")
-    lid_rigs = _lid_rigs(rest, proxy, *(lid_data or _read_lids(rest_stage, rest, _name(inputs["face"]))))
+    lid_rigs = _lid_rigs(rest, proxy, *(lid_data or _read_lids(rest_stage, rest, _name(inputs["face"]),
+                                                                open_width)))
     return (resample_angles(angles, at), *lid_rigs)
 
 
@@ -456,11 +465,12 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     rig, p_rig = drive.build_rig(points, faces, rest.features, rest.lip_pairs, taper, reg.samples, params.radius,
                                  params.clamp, proxy, reach=params.reach, lips=lips, side_v=side_v)
     try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
-        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]))
+        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]), params.lid_open_width)
     except UsdFaceError:
         lid_data = None  # with --gaze, _gaze_lids reads them again and says what is missing
     # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
-    angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes, lid_data)
+    angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes, lid_data,
+                                      params.lid_open_width)
     inv = np.linalg.inv(heads)
     residuals = drive.Residuals()  # |surface - marker| over the observed markers
     # every kept frame's sample displacements at once ((F, S, 3) is small), their gaps filled along time
