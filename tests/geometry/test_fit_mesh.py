@@ -52,3 +52,17 @@ def test_fit_mesh_keeps_the_mesh_where_the_points_already_lie():
     q = np.einsum("kc,kcj->kj", rng.dirichlet([2, 2, 2], 15), V[F[tri]])
     fit = fit_mesh(V, F, q, [(3, V[3])])
     np.testing.assert_allclose(fit.points, V, atol=1e-8)
+
+
+def test_a_piece_no_point_reaches_stays_where_it_was():
+    """Two disconnected sheets, points on the first only: the second keeps its place (the umbrella alone would
+    leave its translation free)."""
+    V, F = _sheet(15)
+    V2 = np.r_[V, V + [0.0, 0.0, 50.0]]
+    F2 = np.r_[F, F + len(V)]
+    rng = np.random.default_rng(np.random.SeedSequence(33))
+    tri = rng.choice(len(F), 20, replace=False)
+    q = np.einsum("kc,kcj->kj", rng.dirichlet([2, 2, 2], 20), _bulge(V)[F[tri]])
+    fit = fit_mesh(V2, F2, q, [])
+    np.testing.assert_allclose(fit.points[len(V):], V2[len(V):], atol=1e-4)  # was off by 100 mm without the pull
+    assert np.abs(fit.points[:len(V)] - V).max() > 1.0  # the reached sheet moved

@@ -403,6 +403,17 @@ def test_a_capture_of_a_similar_face_given_as_the_source_face_plays_exactly(take
               f"{np.abs(runs[name][1] - runs['none'][1]).max():.2e} mm of the take played on its own face")
         np.testing.assert_allclose(runs[name][0], runs["none"][0], atol=2e-3)
         np.testing.assert_allclose(runs[name][1], runs["none"][1], atol=2e-3)
+    # the performer's face may be an unstitched fitted mesh too (its vertices are the shared topology's): here the
+    # rest face's own geometry layer, with the take captured on it, plays as the take on the stitched face does,
+    # but for the lid skin the stitch changed (the markers there go by the similarity between the faces)
+    (tmp_path / "geometry").mkdir()
+    res = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"],
+                               "source_face": take["dir"] / "geometry.usda"}, tmp_path / "geometry" / "motion.usdc",
+                    frames="1:20")
+    pts = _frames(res.path)[1]
+    print(f"geometry layer as the source: within {np.abs(pts - runs['none'][0]).max():.3f} mm of the stitched face's")
+    assert res.metrics["retarget"] == "source face, global"
+    assert np.abs(pts - runs["none"][0]).max() < 0.1  # measured 0.033 mm
     # --source-face with --retarget none is refused in one line
     with pytest.raises(UsdFaceError, match="retarget none"):
         run_stage("motion", {"markers": tmp_path / "source.c3d", "face": take["face"], "map": take["map"],

@@ -120,3 +120,18 @@ def test_transfer_between_similar_faces_is_the_similarity():
     hole = np.linalg.norm(V[F].mean(axis=1) - out.registration.samples[4], axis=1) > 12.0
     with pytest.raises(UsdFaceError, match="no corresponding vertex, [0-9.]+ mm from it"):
         drive.transfer(replace(reg), Vs, F, lost, V, F[hole], 12.0, [f"m{i}" for i in range(12)], "test")
+
+
+def test_a_patch_too_small_for_a_local_map_takes_the_fallback():
+    """Fewer than three points within the radius leave J open: such a sample takes the fallback (the similarity
+    between the faces), the others their own maps."""
+    from usdface.geometry.query import vertex_normals
+
+    V, F = _bumpy()
+    R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    Vt = 1.1 * V @ R.T
+    far = np.array([[1000.0, 1000.0, 0.0]])  # no vertex within the radius
+    at = np.r_[V[[300]], far]
+    J = retarget.local_maps(V, vertex_normals(V, F), Vt, vertex_normals(Vt, F), at, 5.0, fallback=2.0 * np.eye(3))
+    np.testing.assert_allclose(J[0], 1.1 * R, atol=1e-9)
+    np.testing.assert_array_equal(J[1], 2.0 * np.eye(3))

@@ -394,6 +394,9 @@ def fit_mesh(points, faces, targets, anchors=(), *, lam: float = 1.0, mu: float 
         CtC, Ctl = (C.T @ C) * (mu / len(anchors)), (C.T @ l_c) * (mu / len(anchors))
     else:
         CtC, Ctl = sp.csr_matrix((n, n)), np.zeros((n, 3))
+    # a faint pull to the mesh's own points: a part of the mesh no point or anchor reaches (another connected
+    # piece) stays where it was instead of being left to the solver (the umbrella leaves its translation free)
+    eps = sp.identity(n, format="csr") * (1e-9 * max(lam, mu, 1.0) / n)
     X = X0.copy()
     history, previous = [], np.inf
     for _ in range(max(iterations, 1)):
@@ -404,8 +407,8 @@ def fit_mesh(points, faces, targets, anchors=(), *, lam: float = 1.0, mu: float 
             break
         previous = rms
         B = sp.csr_matrix((bary.ravel(), (np.repeat(np.arange(len(q)), 3), F[tri].ravel())), shape=(len(q), n))
-        H = ((B.T @ B) / max(len(q), 1) + S + CtC).tocsc()
-        rhs = (B.T @ q) / max(len(q), 1) + S @ X0 + Ctl
+        H = ((B.T @ B) / max(len(q), 1) + S + CtC + eps).tocsc()
+        rhs = (B.T @ q) / max(len(q), 1) + S @ X0 + Ctl + eps @ X0
         X = spla.splu(H).solve(np.asarray(rhs))
     dist, tri, bary, _ = closest_points(q, X, F)
     anchor_rms = (float(np.sqrt(np.mean(np.sum((X[[v for v, _ in anchors]] - l_c) ** 2, axis=1))))

@@ -146,12 +146,14 @@ class Registration:
 
 #: What a marker too far from the face means, by the surface it was registered on (register_rest's ``limit``).
 TOO_FAR = {
-    "max-distance": "a wrong map or units, or a capture of another person than the face's: give the performer's "
-                    "own face with --source-face, or leave out --retarget none to have it estimated from the markers "
-                    "(or raise --max-distance to project the markers onto this face as captured)",
+    "max-distance": "a wrong map or units, or a capture of another person than the face's: leave out --retarget "
+                    "none to carry it from the performer's face (estimated from the markers, or given with "
+                    "--source-face), or raise --max-distance to project the markers onto this face as captured",
     "max-offset": "too far for a face estimated from the markers: a wrong map or units, or give the performer's "
                   "own face with --source-face (or raise --max-offset)",
     "source": "a wrong map or units, or the source face is not the performer's (or raise --max-distance)",
+    "estimated": "the face estimated from the markers does not reach it: a wrong map or units (or raise "
+                 "--max-distance)",
 }
 
 
@@ -178,7 +180,7 @@ def register_rest(rest, used, mapped, points, faces, *, max_distance: float, nam
     if len(far):
         worst = far[np.argmax(dist[far])]
         option = "max-offset" if limit == "max-offset" else "max-distance"
-        face = "the source face" if limit == "source" else "the face"
+        face = {"source": "the source face", "estimated": "the estimated face"}.get(limit, "the face")
         raise UsdFaceError(f"marker {names[used[worst]]!r} is {dist[worst]:.1f} mm off {face} at the rest frame "
                            f"(more than --{option} {max_distance:g} mm; {len(far)} such): {TOO_FAR[limit]}", source)
     used = np.asarray(used)
@@ -253,13 +255,14 @@ def transfer(reg_s: Registration, source_points, source_faces, to_target, points
     samples, dist, tri, b = register.project_to_surface(at, points, faces)
     far = np.flatnonzero(~whole & (dist > 5.0))
     if len(far):
-        raise UsdFaceError(f"marker {names[reg_s.used[far[0]]]!r} lies on the performer's face where this face has "
-                           f"no corresponding vertex, {dist[far[0]]:.1f} mm from it ({len(far)} such): the two faces "
+        worst = far[np.argmax(dist[far])]
+        raise UsdFaceError(f"marker {names[reg_s.used[worst]]!r} lies on the performer's face where this face has "
+                           f"no corresponding vertex, {dist[worst]:.1f} mm from it ({len(far)} such): the two faces "
                            f"do not share the fitted topology there", source)
     if local:
         n_s = vertex_normals(source_points, np.asarray(source_faces, np.int64))[shared]
         n_t = vertex_normals(points, np.asarray(faces, np.int64))[to_target[shared]]
-        maps = local_maps(Xs, n_s, Xt, n_t, reg_s.samples, radius)
+        maps = local_maps(Xs, n_s, Xt, n_t, reg_s.samples, radius, fallback=s * R)
     else:
         maps = np.broadcast_to(s * R, (len(reg_s.samples), 3, 3)).copy()
     reg_t = replace(reg_s, samples=samples, corners=np.asarray(faces, np.int64)[tri], bary=b)

@@ -121,7 +121,7 @@ def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.
             lid = np.flatnonzero(mine & (w > 0))
             if not len(lid):
                 continue
-            edges = np.arange(x[lid].min(), x[lid].max() + 2.0, 2.0)
+            edges = np.arange(x[lid].min(), max(x[lid].max(), x[lid].min() + 1e-6) + 2.0, 2.0)  # >= 2 edges
             b = np.clip(np.searchsorted(edges, x[lid], side="right") - 1, 0, len(edges) - 2)
             m = np.zeros(len(edges) - 1)
             np.maximum.at(m, b, w[lid])

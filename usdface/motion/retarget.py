@@ -87,7 +87,7 @@ def correspondence(source_ids, target_ids) -> np.ndarray:
 
 
 def local_maps(source_points, source_normals, target_points, target_normals, at, radius: float,
-               neighbours: int = 256) -> np.ndarray:
+               neighbours: int = 1024, fallback=None) -> np.ndarray:
     """The local linear maps J (S, 3, 3) from the source face to the target face at the source points ``at``.
 
     ``source_points`` (P, 3) and ``target_points`` (P, 3) are corresponding vertices of the two faces (row k of
@@ -100,6 +100,9 @@ def local_maps(source_points, source_normals, target_points, target_normals, at,
     x_i, y_i the patch points about their weighted centroids, n_s, n_t the patches' mean normals, h_s, h_t the
     patches' RMS radii and W = sum_i w_i: the normal rows fix J along the normal, which a nearly flat patch
     leaves open, and scale it by the patches' size ratio. Exactly s R when the target is s R (source) + t.
+    A patch too small or too flat to fix J (fewer than three points off one line within the radius: the
+    least-squares matrix's condition number over 1e6) takes ``fallback`` (3, 3) (e.g. the similarity between
+    the faces; the identity if None).
     """
     from scipy.spatial import cKDTree
 
@@ -124,7 +127,10 @@ def local_maps(source_points, source_normals, target_points, target_normals, at,
     a, b = hs[:, None] * ns, ht[:, None] * nt
     Sxx = np.einsum("sk,ski,skj->sij", ws, x, x) + np.einsum("si,sj->sij", a, a)
     Syx = np.einsum("sk,ski,skj->sij", ws, y, x) + np.einsum("si,sj->sij", b, a)
-    return Syx @ np.linalg.inv(Sxx)
+    ok = np.linalg.cond(Sxx) < 1e6
+    out = np.broadcast_to(np.eye(3) if fallback is None else np.asarray(fallback, np.float64), Sxx.shape).copy()
+    out[ok] = Syx[ok] @ np.linalg.inv(Sxx[ok])
+    return out
 
 
 def apply_maps(maps, displacements) -> np.ndarray:

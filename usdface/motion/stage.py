@@ -81,8 +81,8 @@ class MotionParams:
                           "surface frames; or 'none': the aligned markers projected onto this face, their "
                           "displacements scaled by the markers' similarity (the capture as it is)",
                           choices=("global", "local", "none"))
-    retarget_radius: float = param(15.0, "radius of the surface patches whose local maps carry the displacements",
-                                   units="mm", min=0.0, min_open=True, max=200.0)
+    retarget_radius: float = param(15.0, "radius of the surface patches whose local maps carry the displacements "
+                                   "(--retarget local)", units="mm", min=2.0, max=200.0)
     max_offset: float = param(30.0, "largest distance of a rest marker from this face when the performer's face is "
                               "estimated from the markers", units="mm", min=0.0, min_open=True, max=1000.0)
     lid_open_width: float = param(40.0, "widen the lids' weights onto the face for a lid opening past rest (the "
@@ -129,14 +129,14 @@ def _name(path) -> str:
     return source_name(path)
 
 
-def _read_rest(path, hint: str, structure: bool = False):
-    """The rest face of ``path`` (:class:`usdface.usd.restface.RestFace`, its skin stitched; with its features
-    and lip pairs when ``structure``) and its stage."""
+def _read_rest(path, hint: str, structure: bool = False, stitched: bool | None = True):
+    """The rest face of ``path`` (:class:`usdface.usd.restface.RestFace`, its skin stitched unless ``stitched``
+    is None; with its features and lip pairs when ``structure``) and its stage."""
     from usdface.usd import restface
     from usdface.usd import stage as usdstage
 
     stage = usdstage.open_stage(path)  # held: the eyeballs are read from it too
-    return restface.read_rest_face(stage, usdstage.source_name(path), stitched=True, structure=structure,
+    return restface.read_rest_face(stage, usdstage.source_name(path), stitched=stitched, structure=structure,
                                    hint=hint), stage
 
 
@@ -389,7 +389,7 @@ def _register(inputs, params: MotionParams, rest, side_v, at_rest, used, take, m
     m_idx = np.array([i for i, _ in mapped])
     if given is not None:
         src, _ = _read_rest(given, "give the performer's face: the eyes stage's layer of their fit, or the fit's "
-                                   "geometry layer", structure=True)
+                                   "geometry layer", structure=True, stitched=None)
         to_target = retarget.correspondence(retarget.face_ids(src.primvars, len(src.points)),
                                             retarget.face_ids(rest.primvars, len(rest.points)))
         if src.level != rest.level or (to_target >= 0).sum() < 0.5 * len(rest.points):
@@ -412,12 +412,12 @@ def _register(inputs, params: MotionParams, rest, side_v, at_rest, used, take, m
         s_points, s_faces, s_codes = fit.points, faces, side_v[0]  # this face's topology, so its tags
         to_target = np.arange(len(points))
         reg_s = drive.register_rest(at_rest, used, mapped, s_points, s_faces, max_distance=params.max_distance,
-                                    names=names, rest_frame=rest_frame, source=markers, limit="source")
+                                    names=names, rest_frame=rest_frame, source=markers, limit="estimated")
         to_face = (reg0.scale, reg0.rotation, reg0.translation)
         moved = np.linalg.norm(fit.points - points, axis=1)
         metrics = {"retarget": f"estimated, {params.retarget}", "offset_max_mm": float(reg0.distance.max()),
                    "offset_mean_mm": float(reg0.distance.mean()), "source_moved_max_mm": float(moved.max()),
-                   "source_fit_rms_mm": float(np.sqrt(np.mean(fit.distance ** 2))),
+                   "source_fit_rms_mm": float(np.sqrt(np.mean(fit.distance ** 2))) if len(fit.distance) else 0.0,
                    "source_anchor_rms_mm": fit.anchor_rms}
         notes.append(f"the capture carried through {_how(params)} from the performer's face estimated from the "
                      f"rest frame's {len(used)} markers (they lay up to {reg0.distance.max():.1f} mm off this face; "
@@ -550,8 +550,9 @@ class Watch:
 
     def __init__(self, rest, faces, lip_pairs, lid_weights, eyeballs):
         self.rest, self.faces, self.pairs = rest, faces, lip_pairs
+        # every vertex the lids turn: the eyes layer's lid weights and, where given, the opening ones
         self.lid = (np.zeros(0, np.int64) if lid_weights is None else
-                    np.flatnonzero((lid_weights["lidUpper"] > 0) | (lid_weights["lidLower"] > 0)))
+                    np.flatnonzero(np.any([np.asarray(w) > 0 for w in lid_weights.values()], axis=0)))
         self.eyeballs = list(eyeballs.values())
         self.flips, self.crossed, self.inside, self.jumps, self.depth = [], [], [], [], []
         self.last = None
