@@ -4,9 +4,11 @@ The one owner of the skin's animated points. Two ways in:
 
 - lids only (``usdface motion --eyes eyes.usdc --gaze gaze.usdc``): the gaze layer's lid angles turn the eyes
   layer's stitched skin by its lid weights (paper section 4.2, :mod:`usdface.motion.lids`);
-- markers (``usdface motion MARKERS --face REST --map map.json [--gaze gaze.usdc]``): the markers,
-  stabilised (the rigid head motion goes to the ``head.usda`` product), drive the rest face through
-  the raised-cosine weights and the clamped inverse (section 4.1), the gaze layer's lids turned after.
+- markers (``usdface motion MARKERS --face REST --map map.json [--gaze gaze.usdc] [--source-face PERFORMER]``):
+  the markers, stabilised (the rigid head motion goes to the ``head.usda`` product) and carried from the
+  performer's face (given, or estimated from the rest frame's markers) to this one, drive the rest face
+  through the raised-cosine weights and the clamped inverse (section 4.1); the lips' contact is kept, and
+  the gaze layer's lids are turned after.
 
 The rest face's proxy (``/Face/Skin/Proxy``) moves too: the same controls, its weights evaluated at its own rest
 points (side tags, taper and lid weights from the nearest skin vertex). Either way the points, their recomputed
@@ -618,9 +620,11 @@ STAGE = Stage(
                         "on the stitched skin",
     description="Markers (C3D, TRC, CSV) with --face REST --map map.json: the rigid head motion is removed by a "
                 "robust fit to the stabilising markers (written as the head-motion layer <output>.head.usda), the "
-                "rest frame's markers are aligned to the face by a similarity from the mapped features and "
-                "projected onto it, and their displacements drive the skin through raised-cosine weights and the "
-                "SVD-clamped inverse (paper section 4.1); --gaze turns the lids after. Lids only: an eyes layer and "
+                "rest frame's markers are registered on the performer's face (--source-face, else one estimated "
+                "from them) and carried to the same places on this face (--retarget none: aligned by a similarity "
+                "from the mapped features and projected onto it), and their displacements drive the skin through "
+                "raised-cosine weights and the SVD-clamped inverse (paper section 4.1); lips that pass through "
+                "each other are pushed back to touching; --gaze turns the lids after. Lids only: an eyes layer and "
                 "--gaze turn each lid vertex about its eye's axis by the gaze layer's lid angles (section 4.2). "
                 "Normals and extent are recomputed per frame; long takes go to value clips.",
     params=MotionParams,
