@@ -42,14 +42,13 @@ class LipContact:
     def __init__(self, rest, lip_pairs, codes, up=(0.0, 1.0, 0.0), width: float = 6.0, spread: float = 2.0):
         from scipy.spatial import cKDTree
 
-        from usdface.motion.deform import MOUTH
+        from usdface.motion.deform import MOUTH, smoothstep
 
         self.rest = np.asarray(rest, np.float64)
         self.pairs = np.asarray(lip_pairs, np.int64).reshape(-1, 2)
         self.up = np.asarray(up, np.float64) / np.linalg.norm(up)
         codes = np.asarray(codes)
         n, P = len(self.rest), len(self.pairs)
-        self.rest_sep = ((self.rest[self.pairs[:, 0]] - self.rest[self.pairs[:, 1]]) @ self.up) if P else np.zeros(0)
         blocks = []
         for col, sign in ((0, MOUTH), (1, -MOUTH)):  # the upper lip's vertices, then the lower lip's
             own = self.pairs[:, col]
@@ -62,8 +61,7 @@ class LipContact:
             near = side[d < width]
             dist = np.linalg.norm(self.rest[near][:, None] - self.rest[own][None], axis=2)  # (N, P), N small
             k = np.exp(-(dist / spread) ** 2)
-            t = np.clip(dist.min(axis=1) / width, 0.0, 1.0)
-            fall = 1.0 - t * t * (3.0 - 2.0 * t)
+            fall = 1.0 - smoothstep(dist.min(axis=1) / width)
             rows = k / np.maximum(k.sum(axis=1, keepdims=True), 1e-300) * fall[:, None]
             # a pair vertex takes its own pairs' depth exactly (so that the pair touches), not its neighbours'
             mine = own[None, :] == near[:, None]  # (N, P)
@@ -78,11 +76,11 @@ class LipContact:
         self.n_vertices = int(len(self.vertices))
 
     def depth(self, frames) -> np.ndarray:
-        """(F, P) mm: how far each pair passed through (``frames`` (F, V, 3))."""
-        if not len(self.pairs):
-            return np.zeros((len(frames), 0))
-        sep = (frames[:, self.pairs[:, 0]] - frames[:, self.pairs[:, 1]]) @ self.up
-        return np.maximum(np.minimum(self.rest_sep, 0.0) - sep, 0.0)
+        """(F, P) mm: how far each pair passed through (``frames`` (F, V, 3); :func:`usdface.motion.quality.
+        lip_overlap`)."""
+        from usdface.motion.quality import lip_overlap
+
+        return lip_overlap(frames, self.rest, self.pairs, self.up)
 
     def apply(self, frames, depth=None, nearest=None) -> np.ndarray:
         """Push the lips of ``frames`` (F, V, 3), in place, back to touching; returns the depths (F, P) it undid

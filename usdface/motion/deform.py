@@ -38,6 +38,13 @@ from scipy.spatial import cKDTree
 MOUTH, EYE_R, EYE_L = 1, 2, 3
 
 
+def smoothstep(t):
+    """The C1 ramp 3 t^2 - 2 t^3 of ``t`` clipped to [0, 1], elementwise (the taper's widening, the lids' opening
+    weights and the lips' contact fall-off)."""
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
 def raised_cosine(x):
     """h(x) = 1/2 + 1/2 cos(pi x) for x < 1, else 0 (x >= 0 a distance over the radius); same shape as x."""
     x = np.asarray(x)
@@ -231,8 +238,7 @@ def widen_taper(taper, points, faces, width: float):
         return taper
     d = dijkstra(edge_graph(np.asarray(points, np.float64), faces), indices=margin, min_only=True,
                  limit=float(width))
-    x = np.clip(np.where(np.isfinite(d), d, width) / width, 0.0, 1.0)
-    return np.minimum(taper, x * x * (3.0 - 2.0 * x))
+    return np.minimum(taper, smoothstep(np.where(np.isfinite(d), d, width) / width))
 
 
 def rig_weights(points, faces, samples, radius, vertex_side, sample_side, taper, reach: float = 0.0):

@@ -77,11 +77,6 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
 SIDES = ("left", "right")
 
 
-def _smooth(t):
-    """The smoothstep 3 t^2 - 2 t^3 of ``t`` in [0, 1]."""
-    return t * t * (3.0 - 2.0 * t)
-
-
 #: The weights of the lids opening past rest, beside the eyes layer's (:func:`open_weights`).
 OPEN = {"lidUpper": "lidUpperOpen", "lidLower": "lidLowerOpen"}
 
@@ -105,6 +100,8 @@ def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.
     lid's vertices, which keep theirs), the wide fall-off beyond. The smoothstep's steepest slope is
     1.5 / width, so the lid opens by up to width / 1.5 without a fold (40 degrees: 26.7). ``points`` (N, 3),
     ``weights`` ``lidUpper``/``lidLower`` -> (N,), ``poses`` side -> the eyes layer's eyeball."""
+    from usdface.motion.deform import smoothstep
+
     out = {OPEN[k]: np.array(weights[k], np.float64) for k in OPEN}
     if width_deg <= 0:
         return out
@@ -136,12 +133,11 @@ def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.
             psi_m = sign * np.interp(x, centres, top[ok])
             t = np.clip(sign * (psi - psi_m) / width, 0.0, 1.0)
             # and fades out smoothly towards the region's own limits (the reach, the plane of the eye's centre)
-            fade = _smooth(np.clip((reach_mm - np.linalg.norm(local, axis=1)) / 10.0, 0.0, 1.0)) * _smooth(
-                np.clip(local[:, 2] / 5.0, 0.0, 1.0))
-            g = m_x * (1.0 - _smooth(t)) * fade  # m_x on the lid's side of psi_m, falling beyond it
+            fade = smoothstep((reach_mm - np.linalg.norm(local, axis=1)) / 10.0) * smoothstep(local[:, 2] / 5.0)
+            g = m_x * (1.0 - smoothstep(t)) * fade  # m_x on the lid's side of psi_m, falling beyond it
             # the eyes layer's own weight up to 3 degrees short of psi_m (the margin, the canthi: continuous with
             # the other lid there), blended into max(w, g) over 6 degrees about psi_m
-            blend = _smooth(np.clip((sign * (psi - psi_m) + 3.0 * np.pi / 180) / (6.0 * np.pi / 180), 0.0, 1.0))
+            blend = smoothstep((sign * (psi - psi_m) + np.radians(3.0)) / np.radians(6.0))
             other_lid = np.asarray(weights["lidLower" if key == "lidUpper" else "lidUpper"], np.float64) > 0
             region = mine & ~other_lid  # never onto the other lid
             wide = w + (np.maximum(w, g) - w) * blend
