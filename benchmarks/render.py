@@ -184,8 +184,8 @@ def dask_speedup(shot_path, args, folder):
     first = pathlib.Path(folder)
     worst = 0.0
     for t in range(1, args.frames + 1):
-        a = image.read_exr(first / "serial_0" / f"f.{t:04d}.exr")[0]
-        b = image.read_exr(first / "workers2_0" / f"f.{t:04d}.exr")[0]
+        a = image.read_exr(first / "serial_0" / f"f.{t:04d}.exr")[0][..., :3]  # the beauty: depth holds inf
+        b = image.read_exr(first / "workers2_0" / f"f.{t:04d}.exr")[0][..., :3]
         worst = max(worst, float(np.abs(a - b).max()))
     # A cluster already running (--scheduler), warmed by one range: the steady state, without start-up.
     from distributed import Client, LocalCluster

@@ -84,7 +84,8 @@ def test_shot_layer_frames_and_lights_the_face(tmp_path):
     files = list(run_stage("render", {"shot": out}, tmp_path / "frame.exr", spp=16, resolution=(48, 48))
                  .products.values())
     assert [f.name for f in files] == ["frame.exr", "frame.png"]
-    img, meta = image.read_exr(files[0])
+    layers, meta = image.read_exr_layers(files[0])
+    img = np.dstack([layers[c] for c in "RGB"])  # the finished beauty (its other layers: test_denoise.py)
     assert meta["camera"] == "/Shot/Camera" and meta["spp"] == "16" and meta["integrator"] == "direct"
     assert "variant" in meta and meta["version"].startswith("usdface")
     assert "renderSeconds" not in meta and meta["stage"] == "shot.usda"  # same inputs, same bytes

@@ -64,6 +64,14 @@ def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     return img, meta
 
 
+def read_exr_layers(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read a (multi-layer) EXR: {channel name (``R``, ``albedo.G``, ``depth.Z``, ...): (H, W) float32} and its
+    ``usdface:*`` metadata (a file's channels come back in OpenEXR's order, not the order written)."""
+    img, spec = _read(path, "image")
+    meta = {a.name[len(META_PREFIX):]: a.value for a in spec.extra_attribs if a.name.startswith(META_PREFIX)}
+    return {name: img[..., i] for i, name in enumerate(spec.channelnames)}, meta
+
+
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """The sRGB transfer function (IEC 61966-2-1) of linear values in [0, 1] (clipped), as float32:
     ``12.92 x`` up to 0.0031308, ``1.055 x^(1/2.4) - 0.055`` above (numpy: importing colour-science
@@ -78,7 +86,8 @@ def to_srgb8(image: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     lin = np.asarray(image, np.float32)[..., :3] * np.float32(2.0 ** exposure)
     return np.round(srgb_encode(lin) * 255).astype(np.uint8)
 
-def write_exr(image: np.ndarray, path, metadata: dict | None = None, timestamp: bool = True) -> pathlib.Path:
+def write_exr(image: np.ndarray, path, metadata: dict | None = None, timestamp: bool = True,
+              channels=None) -> pathlib.Path:
     """Write an (H, W, C) linear image as a float32 (not half) EXR with ``usdface:*`` string attributes.
 
     Parameters
@@ -86,6 +95,9 @@ def write_exr(image: np.ndarray, path, metadata: dict | None = None, timestamp: 
     image : (H, W, C) or (H, W) float array
     metadata : dict, optional
         Key -> value; each is written as the string attribute ``usdface:<key>``.
+    channels : sequence of C str, optional
+        The channels' names (``layer.channel`` for the layers of a multi-layer file); default R, G, B for
+        three channels, OpenImageIO's defaults otherwise.
     timestamp : bool
         Write the EXR's ``DateTime`` (a render's); False for data such as textures, so that the same
         texture gives the same bytes (and the layers that record its sha256 stay reproducible).
@@ -97,7 +109,11 @@ def write_exr(image: np.ndarray, path, metadata: dict | None = None, timestamp: 
     if img.ndim == 2:
         img = img[..., None]
     spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.FLOAT)
-    if img.shape[2] == 3:
+    if channels is not None:
+        if len(channels) != img.shape[2]:
+            raise ValueError(f"{len(channels)} channel names for {img.shape[2]} channels")
+        spec.channelnames = tuple(channels)
+    elif img.shape[2] == 3:
         spec.channelnames = ("R", "G", "B")
     spec.attribute("compression", "zip")
     # OpenEXR files carry their write time; SOURCE_DATE_EPOCH (the reproducible-builds convention)

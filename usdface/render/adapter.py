@@ -89,6 +89,10 @@ class SceneBuild:
     warnings: list = field(default_factory=list)
     source: str | None = None
     shape_paths: dict = field(default_factory=dict)
+    #: scene key of each mesh shape -> its material's kind (``"cornea"``, ``"lafortune"``, ...)
+    shape_kinds: dict = field(default_factory=dict)
+    #: the film's pixel filter (``"gaussian"``, or ``"box"`` for the denoiser)
+    rfilter: str = "gaussian"
 
     def metadata(self) -> dict:
         out = {"timeCode": "default" if self.time is None else f"{self.time:g}", "spp": self.spp,
@@ -561,7 +565,8 @@ def _scene_camera(stage, camera, tc, resolution, source):
     return cam, resolution
 
 
-def _add_meshes(mi, scene: dict, shape_paths: dict, prims, tc, reader, resolver, override_bsdf, source):
+def _add_meshes(mi, scene: dict, shape_paths: dict, shape_kinds: dict, prims, tc, reader, resolver, override_bsdf,
+                source):
     """Every renderable mesh part of ``prims`` at ``tc`` into ``scene`` (one Mitsuba BSDF object per material,
     named by the prim path), with a warning for subdivision schemes rendered unrefined. Returns the meshes'
     (path, number of points, number of faces, material kind), the materials (name -> kind) and whether any
@@ -588,6 +593,7 @@ def _add_meshes(mi, scene: dict, shape_paths: dict, prims, tc, reader, resolver,
                 name += "_"
             scene[name] = mitsuba_mesh(mi, part, bsdf, info.emission)
             shape_paths[name] = part.path
+            shape_kinds[name] = info.kind
             emissive |= info.emission is not None
             meshes.append((part.path, len(part.points), len(part.faces), info.kind))
     if len(unrefined) == 1:
@@ -601,7 +607,8 @@ def _add_meshes(mi, scene: dict, shape_paths: dict, prims, tc, reader, resolver,
 
 
 def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, integrator="direct", max_depth=8,
-                loop_level=DEFAULT_LOOP_LEVEL, seed=0, source=None, reader=None, override_bsdf=None) -> SceneBuild:
+                loop_level=DEFAULT_LOOP_LEVEL, seed=0, source=None, reader=None, override_bsdf=None,
+                rfilter="gaussian") -> SceneBuild:
     """Build the Mitsuba scene of ``stage`` at ``time``.
 
     Parameters
@@ -624,6 +631,8 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
         Reuse one across frames (it caches Loop operators).
     override_bsdf : callable, optional
         ``f(MaterialInfo) -> dict or None``: replace BSDFs (benchmarks).
+    rfilter : ``"gaussian"`` (Mitsuba's default) or ``"box"`` (each sample in its own pixel: what the
+        denoiser needs, :mod:`usdface.render.denoise`)
 
     Returns
     -------
@@ -644,10 +653,10 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
         cam, resolution = _scene_camera(stage, camera, tc, resolution, source)
         lights = lightmod.read_lights(stage, tc, source)
         scene = {"type": "scene", "integrator": integrator_dict(integrator, max_depth),
-                 "sensor": cammod.sensor_dict(cam, resolution, spp)}  # the seed is given to mi.render
-        shape_paths = {}
-        meshes, materials, emissive = _add_meshes(mi, scene, shape_paths, prims, tc, reader, resolver, override_bsdf,
-                                                  source)
+                 "sensor": cammod.sensor_dict(cam, resolution, spp, rfilter=rfilter)}  # the seed: mi.render
+        shape_paths, shape_kinds = {}, {}
+        meshes, materials, emissive = _add_meshes(mi, scene, shape_paths, shape_kinds, prims, tc, reader, resolver,
+                                                  override_bsdf, source)
         if "cornea" in materials.values():
             # Mitsuba's direct and path integrators treat every surface as opaque for shadow rays and stop
             # at the cornea's transmission; volpath passes thindielectric's straight (null) transmission for
@@ -670,7 +679,8 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     t = None if tc.IsDefault() or tc.IsEarliestTime() else float(tc.GetValue())
     return SceneBuild(scene, cam, meshes, lights, materials, t, tuple(int(x) for x in resolution), int(spp),
-                      integrator, built_warnings, None if source is None else str(source), shape_paths)
+                      integrator, built_warnings, None if source is None else str(source), shape_paths, shape_kinds,
+                      rfilter)
 
 
 #: Most camera samples Mitsuba takes in one pass (its limit is 2**32 per ``mi.render``); more samples
@@ -678,27 +688,42 @@ def build_scene(stage, time=None, camera=None, resolution=(512, 512), spp=64, in
 MAX_SAMPLES_PER_PASS = 1 << 30
 
 
-def render(build: SceneBuild, seed=0) -> tuple[np.ndarray, float]:
-    """Render a :class:`SceneBuild`; returns the (H, W, 3) float32 linear image and the seconds it took.
+def load_scene(build: SceneBuild):
+    """The loaded ``mi.Scene`` of a :class:`SceneBuild`."""
+    mi = mitsuba()
+    # optimize=False: Mitsuba's object merging orders the scene's shapes (and so its area lights, which
+    # light sampling picks by index) differently from load to load (about 1 load in 10 here), which
+    # changes the picture for the same seed; without it they keep the dict's order (measured).
+    return mi.load_dict(build.scene, optimize=False)
+
+
+def accumulate(scene, spp: int, resolution, seed=0) -> np.ndarray:
+    """``mi.render`` of a loaded scene at ``spp`` samples per pixel, in passes of at most
+    :data:`MAX_SAMPLES_PER_PASS` camera samples (each with its own seed), averaged by sample count;
+    returns the (H, W, C) float64 film, every channel the integrator writes."""
+    mi = mitsuba()
+    w, h = resolution
+    per_pass = max(1, min(spp, MAX_SAMPLES_PER_PASS // max(1, w * h)))
+    total, done, k = None, 0, 0
+    while done < spp:
+        n = min(per_pass, spp - done)
+        img = np.array(mi.render(scene, spp=n, seed=seed + k), dtype=np.float64) * n
+        total = img if total is None else total + img
+        done, k = done + n, k + 1
+    return total / spp
+
+
+def render(build: SceneBuild, seed=0, scene=None) -> tuple[np.ndarray, float]:
+    """Render a :class:`SceneBuild` (``scene``: its :func:`load_scene`, made here when not given); returns the
+    (H, W, 3) float32 linear image and the seconds it took.
 
     Raises :class:`UsdFaceError` (naming the stage and the prims seen through the bad pixels) when the
     image has NaN or infinite pixels, so that no such picture is ever written.
     """
     mi = mitsuba()
     t0 = _time.perf_counter()
-    # optimize=False: Mitsuba's object merging orders the scene's shapes (and so its area lights, which
-    # light sampling picks by index) differently from load to load (about 1 load in 10 here), which
-    # changes the picture for the same seed; without it they keep the dict's order (measured).
-    scene = mi.load_dict(build.scene, optimize=False)
-    w, h = build.resolution
-    per_pass = max(1, min(build.spp, MAX_SAMPLES_PER_PASS // max(1, w * h)))
-    total, done, k = None, 0, 0
-    while done < build.spp:
-        n = min(per_pass, build.spp - done)
-        img = np.array(mi.render(scene, spp=n, seed=seed + k), dtype=np.float64)[..., :3] * n
-        total = img if total is None else total + img
-        done, k = done + n, k + 1
-    out = (total / build.spp).astype(np.float32)
+    scene = load_scene(build) if scene is None else scene
+    out = accumulate(scene, build.spp, build.resolution, seed)[..., :3].astype(np.float32)
     bad = ~np.isfinite(out).all(axis=2)
     if bad.any():
         prims = _prims_seen(mi, scene, build, np.argwhere(bad))

@@ -334,8 +334,10 @@ def framing_camera(lo, hi, meters_per_unit=0.001, view_dir=DEFAULT_VIEW_DIR, foc
                       max(dist - 3 * radius, dist * 0.01), dist + 3 * radius)
 
 
-def sensor_dict(cam: CameraInfo, resolution=(512, 512), spp=64, seed=0, pixel_format="rgb") -> dict:
-    """The Mitsuba sensor (``perspective``, ``thinlens`` or ``orthographic``) with its film and sampler."""
+def sensor_dict(cam: CameraInfo, resolution=(512, 512), spp=64, seed=0, pixel_format="rgb",
+                rfilter="gaussian") -> dict:
+    """The Mitsuba sensor (``perspective``, ``thinlens`` or ``orthographic``) with its film (pixel filter
+    ``rfilter``: ``gaussian`` or ``box``) and sampler."""
     w, h = (int(x) for x in resolution)
     check_film(w, h)
     # Mitsuba's sensors refuse scale in their transform; a uniform scale changes no view ray (the rays
@@ -349,7 +351,7 @@ def sensor_dict(cam: CameraInfo, resolution=(512, 512), spp=64, seed=0, pixel_fo
             warnings.warn(msg, stacklevel=2)
     to_world = rigid @ USD_TO_MITSUBA_CAMERA
     film = {"type": "hdrfilm", "width": w, "height": h, "pixel_format": pixel_format,
-            "rfilter": {"type": "gaussian"}}
+            "rfilter": {"type": rfilter}}
     sampler = {"type": "independent", "sample_count": int(spp), "seed": int(seed)}
     common = {"near_clip": float(cam.near), "far_clip": float(cam.far), "film": film, "sampler": sampler}
     if cam.projection == "orthographic":

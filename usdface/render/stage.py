@@ -80,6 +80,10 @@ class RenderParams:
     integrator: str = param("direct", "direct lighting with MIS, as the paper, or full path tracing",
                             choices=("direct", "path"))
     max_depth: int = param(8, "path depth for --integrator path", min=1, max=64)
+    denoise: bool = param(True, "a finished frame: a box pixel filter, albedo, normal, depth and object-id passes "
+                          "in the EXR's layers, the beauty denoised with them (Open Image Denoise) in its RGB and "
+                          "the PNG, the noisy beauty beside; --no-denoise: the beauty alone, Gaussian-filtered, "
+                          "as rendered")
     workers: int = param(0, "render the frames on a local Dask cluster of N worker processes (0: serially, "
                          "in this process)", min=0, max=4096, soft_max=MAX_WORKERS, metavar="N",
                          output=False)
@@ -154,6 +158,7 @@ class FrameJob:
     integrator: str
     max_depth: int
     outputs: tuple
+    denoise: bool = True
     first: bool = False
     threads: int = 0
     run: str = ""
@@ -185,10 +190,16 @@ def _opened(source: str, run: str = ""):
 def render_frame(job: FrameJob) -> dict:
     """Render one frame and write its pictures to ``job.outputs``; returns its figures.
 
+    With ``job.denoise`` the frame is finished (:func:`usdface.render.passes.finish`): rendered with a box
+    filter and alpha, its passes computed and its beauty denoised, here (on the worker, for a distributed
+    range); the EXR holds every pass as a named layer (:func:`usdface.render.passes.exr_channels`), the PNG
+    the denoised beauty. Every frame uses the same sampler seed, so a region that does not move between
+    frames gets the same noise, and so the same denoised pixels: still parts of a range cannot flicker.
+
     Each file is written under a temporary name of its own (with this process's id) and renamed onto
     its output path, so that a killed attempt leaves no partial file there. Returns ``seconds`` (the
-    render), ``warnings`` (the scene build's), ``worker`` and, for the first frame, ``width``, ``height``
-    and ``mean`` (of the linear RGB).
+    render), ``denoise_seconds`` (the passes and the denoiser), ``warnings`` (the scene build's), ``worker``
+    and, for the first frame, ``width``, ``height`` and ``mean`` (of the linear RGB written).
     """
     import os
 
@@ -206,26 +217,47 @@ def render_frame(job: FrameJob) -> dict:
     mi = adapter.mitsuba()
     build = adapter.build_scene(usd, job.time, camera=job.camera or None, resolution=job.resolution, spp=job.spp,
                                 integrator=job.integrator, max_depth=job.max_depth, source=job.source,
-                                reader=reader)
-    img, seconds = adapter.render(build)
+                                reader=reader, rfilter="box" if job.denoise else "gaussian")
+    scene = adapter.load_scene(build)
+    img, seconds = adapter.render(build, scene=scene)
     meta = build.metadata()
     # Only what the picture depends on: no timings, no absolute paths (same inputs, same bytes).
     meta.update(stage=pathlib.Path(job.source).name, variant=mi.variant(), version=f"usdface {__version__}",
                 maxDepth=job.max_depth if job.integrator == "path" else "")
+    exr, names, finish_seconds = img, None, 0.0
+    if job.denoise:
+        from usdface.render import passes
+
+        frame = passes.finish(build, scene, img, threads=job.threads)
+        img, finish_seconds = frame.beauty, sum(frame.seconds.values())
+        exr, names = passes.exr_channels(frame)
+        meta.update(frame.metadata(), rfilter="box", denoiser=f"Open Image Denoise {_oidn_version()} RT high, "
+                    "prefiltered albedo and normal")
+    del scene
     for path, kind in job.outputs:
         part = temp_name(path)
         try:
-            (images.write_exr if kind == "exr" else images.write_png)(img, part, meta)
+            if kind == "exr":
+                images.write_exr(exr, part, meta, channels=names)
+            else:
+                images.write_png(img, part, meta)
             os.replace(part, path)
         finally:
             if os.path.exists(part):
                 os.remove(part)
-    out = {"seconds": seconds, "warnings": list(build.warnings), "worker": worker_name()}
+    out = {"seconds": seconds, "denoise_seconds": finish_seconds, "warnings": list(build.warnings),
+           "worker": worker_name()}
     if job.first:
         import numpy as np
 
         out.update(width=int(img.shape[1]), height=int(img.shape[0]), mean=float(np.mean(img[..., :3])))
     return out
+
+
+def _oidn_version() -> str:
+    from pyoidn.version import oidn_version
+
+    return str(oidn_version)
 
 
 def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResult:
@@ -249,7 +281,7 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
         if png in output.products:
             outputs.append((here(output.temp(png)), "png"))
         jobs.append(FrameJob(source, t, params.camera, resolution, params.spp, params.integrator, params.max_depth,
-                             tuple(outputs), first=i == 0, threads=threads, run=run))
+                             tuple(outputs), denoise=params.denoise, first=i == 0, threads=threads, run=run))
         labels.append(f"frame {t:g}" if t is not None else "the frame")
     if not distributed:
         _opened(source, run)  # open errors before any progress bar
@@ -279,9 +311,10 @@ def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResu
             bar.close()
         _OPENED.clear()
     first = results[0]
-    metrics = {"frames": len(times), "spp": params.spp, "integrator": params.integrator,
+    metrics = {"frames": len(times), "spp": params.spp, "integrator": params.integrator, "denoised": params.denoise,
                "width": first["width"], "height": first["height"], "mean": first["mean"]}
-    return StageResult(metrics=metrics, timings={"render_seconds": sum(r["seconds"] for r in results)})
+    return StageResult(metrics=metrics, timings={"render_seconds": sum(r["seconds"] for r in results),
+                                                 "denoise_seconds": sum(r["denoise_seconds"] for r in results)})
 
 
 RENDER = Stage(

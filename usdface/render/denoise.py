@@ -1,0 +1,125 @@
+"""Denoising a rendered frame with Intel Open Image Denoise (OIDN 2.5, CPU, through ``pyoidn``).
+
+OIDN's ``RT`` filter is a neural network trained on path-traced images whose pixel samples are
+independent between pixels: it needs a box pixel filter (a Gaussian film splats each sample into
+several pixels, and the correlated noise it leaves passes for texture: measured on the demo's shot at
+64 spp, relative RMSE 0.095 -> 0.086 with the Gaussian, 0.168 -> 0.021 with the box; issue 26).
+Its auxiliary inputs are the first visible surface's albedo and shading normal, averaged over the
+same samples as the colour (:mod:`usdface.render.passes`); they are noisy too at low sample counts
+(anti-aliased edges, the Lafortune skin's textured albedo), so by default they are *prefiltered*:
+each denoised with the same filter first, then the colour with ``cleanAux`` (OIDN's documented
+recipe for the highest quality).
+
+The device is created once per process (its start costs about 0.1 s); its thread count follows the
+process's share of the machine (``threads``), as the renderer's does.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from usdface.errors import UsdFaceError
+
+#: The auxiliary images' prefilter quality: "balanced" denoises the demo's shot as well as "high" (relative RMSE
+#: over the face 0.0277 and 0.0276, benchmarks/denoise.py) at 0.4 the time (OIDN's "high" prefilter is a
+#: larger network, 2.5 s a 512 x 512 image against 1 s).
+AUX_QUALITY = "balanced"
+_LOCK = threading.Lock()
+_DEVICES: dict = {}
+
+
+def _device(threads: int):
+    """A committed OIDN CPU device with ``threads`` threads (0: all cores), one per thread count."""
+    import pyoidn
+
+    key = int(threads)
+    if key not in _DEVICES:
+        dev = pyoidn.Device(pyoidn.OIDN_DEVICE_TYPE_CPU)
+        if key:
+            dev.set_int("numThreads", key)
+        dev.commit()
+        error = dev.get_error()
+        if error:
+            raise UsdFaceError(f"Open Image Denoise could not start its CPU device: {error}")
+        _DEVICES[key] = dev
+    return _DEVICES[key]
+
+
+#: OIDN's quality settings by name.
+QUALITIES = ("high", "balanced", "fast")
+
+
+def _run(dev, images: dict, out: np.ndarray, *, hdr: bool = False, clean_aux: bool = False,
+         quality: str = "high") -> np.ndarray:
+    """One execution of the ``RT`` filter over ``images`` (slot name -> (H, W, 3) float32) into ``out``."""
+    import pyoidn
+
+    flt = pyoidn.Filter(dev, pyoidn.OIDN_FILTER_TYPE_RT)
+    try:
+        for name, img in images.items():
+            flt.set_image(name, img, pyoidn.OIDN_FORMAT_FLOAT3)
+        flt.set_image(pyoidn.OIDN_IMAGE_OUTPUT, out, pyoidn.OIDN_FORMAT_FLOAT3)
+        if pyoidn.OIDN_IMAGE_COLOR in images:
+            flt.set_bool("hdr", hdr)
+            flt.set_bool("cleanAux", clean_aux)
+        flt.set_quality(getattr(pyoidn, f"OIDN_QUALITY_{quality.upper()}"))
+        flt.commit()
+        flt.execute()
+        error = dev.get_error()
+        if error:
+            raise UsdFaceError(f"Open Image Denoise failed: {error}")
+    finally:
+        flt.release()
+    return out
+
+
+def _image(a, name: str, shape) -> np.ndarray:
+    img = np.ascontiguousarray(a, dtype=np.float32)
+    if img.shape != shape:
+        raise ValueError(f"{name} has shape {img.shape}, the colour {shape}")
+    return img
+
+
+def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads: int = 0,
+            quality: str = "high", aux_quality: str = AUX_QUALITY) -> np.ndarray:
+    """The denoised linear HDR colour: OIDN's ``RT`` filter at its high quality.
+
+    Parameters
+    ----------
+    color : (H, W, 3) float array, linear radiance (non-negative; box-filtered samples)
+    albedo : (H, W, 3) float array in [0, 1], optional: the first visible surface's albedo
+    normal : (H, W, 3) float array in [-1, 1], optional (needs ``albedo``): its shading normal, any frame
+    prefilter : bool
+        Denoise the auxiliary images first (``cleanAux``); False gives them to the filter as they are.
+    threads : int
+        OIDN's worker threads (0: all cores).
+    quality, aux_quality : ``"high"``, ``"balanced"`` or ``"fast"``: the colour's filter and the auxiliary
+        images' prefilters (OIDN's "high" prefilter is a larger network: 2.5x the time of the colour's)
+
+    Returns
+    -------
+    (H, W, 3) float32
+    """
+    import pyoidn
+
+    col = np.ascontiguousarray(color, dtype=np.float32)
+    if col.ndim != 3 or col.shape[2] != 3 or 0 in col.shape:
+        raise ValueError(f"color must be (H, W, 3), got {col.shape}")
+    if quality not in QUALITIES or aux_quality not in QUALITIES:
+        raise ValueError(f"quality must be one of {', '.join(QUALITIES)}")
+    if normal is not None and albedo is None:
+        raise ValueError("OIDN takes a normal only with an albedo")
+    images = {pyoidn.OIDN_IMAGE_COLOR: np.maximum(col, 0.0)}
+    with _LOCK:  # one filter at a time on a device (threads of one process share it)
+        dev = _device(threads)
+        for slot, aux in ((pyoidn.OIDN_IMAGE_ALBEDO, albedo), (pyoidn.OIDN_IMAGE_NORMAL, normal)):
+            if aux is None:
+                continue
+            img = _image(aux, slot, col.shape)
+            if prefilter:
+                img = _run(dev, {slot: img}, np.empty_like(img), quality=aux_quality)
+            images[slot] = img
+        return _run(dev, images, np.empty_like(col), hdr=True, clean_aux=prefilter and len(images) > 1,
+                    quality=quality)
