@@ -137,6 +137,8 @@ def main(argv=None) -> int:
         ("box, + aux prefiltered (balanced)",
          *timed(lambda: dn.denoise(noisy, albedo, normal, aux_quality="balanced"))),
         ("box, + aux prefiltered (high)", *timed(lambda: dn.denoise(noisy, albedo, normal, aux_quality="high"))),
+        ("box, + aux prefiltered (balanced), OIDN's automatic input scale",
+         *timed(lambda: dn.denoise(noisy, albedo, normal, input_scale=None))),
         ("box, + aux prefiltered (balanced), colour balanced",
          *timed(lambda: dn.denoise(noisy, albedo, normal, aux_quality="balanced", quality="balanced"))),
         ("box, + aux prefiltered (fast), colour high",

@@ -78,8 +78,15 @@ def test_demo(tmp_path):
         img = oiio.ImageBuf(str(out / name)).get_pixels(oiio.UINT8)
         background = np.all(np.abs(img.astype(int) - img[0, 0].astype(int)) < 6, axis=2)
         assert 0.08 < 1 - background.mean() < 0.8, name  # the face fills a good part of the frame
-    exr = oiio.ImageBuf(str(out / "frame.exr"))
-    assert exr.spec().format == oiio.FLOAT and exr.get_pixels(oiio.FLOAT).max() > 0
+    from usdface.io import image
+
+    layers, meta = image.read_exr_layers(out / "frame.exr")  # a finished frame: the denoised beauty, its passes
+    assert oiio.ImageBuf(str(out / "frame.exr")).spec().format == oiio.FLOAT
+    assert "Open Image Denoise" in meta["denoiser"]
+    beauty = np.dstack([layers[c] for c in "RGB"])
+    assert np.isfinite(beauty).all() and beauty.max() > 0 and 0.05 < layers["coverage.X"].mean() < 0.8
+    skin = [int(k) for k, v in json.loads(meta["objectIds"]).items() if v == "/Face/Skin/Mesh"]
+    assert len(skin) == 1 and (layers["objectid.X"] == skin[0]).mean() > 0.05
     _blender_import(out, stage, tmp_path)
 
 

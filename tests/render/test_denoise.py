@@ -61,14 +61,14 @@ def test_denoiser_removes_noise_and_keeps_the_albedo_texture():
 
 
 def test_denoiser_is_deterministic_across_thread_counts():
-    """A frame denoised on a Dask worker (one thread) equals the serial render's (all cores), bit for bit."""
+    """A frame denoised on a Dask worker (one thread) equals the serial render's (all cores), bit for bit, and so
+    does one on three threads (more than this machine's cores: OIDN splits the work by tiles, not by cores)."""
     from usdface.render import denoise as dn
 
     _, noisy, albedo, normal = _checker_scene(np.random.default_rng(4), 40, 56)
     a = dn.denoise(noisy, albedo, normal, threads=1)
-    b = dn.denoise(noisy, albedo, normal, threads=0)
-    c = dn.denoise(noisy, albedo, normal, threads=1)
-    assert np.array_equal(a, b) and np.array_equal(a, c)
+    for threads in (0, 2, 3, 1):
+        assert np.array_equal(a, dn.denoise(noisy, albedo, normal, threads=threads)), threads
 
 
 def test_denoiser_refuses_mismatched_buffers():
@@ -83,11 +83,17 @@ def test_denoiser_refuses_mismatched_buffers():
         dn.denoise(np.ones((8, 8), np.float32))
     with pytest.raises(ValueError, match="quality"):
         dn.denoise(img, quality="best")
+    bad = img.copy()
+    bad[2, 3, 1] = np.inf
+    bad[4, 4, 0] = np.nan
+    with pytest.raises(ValueError, match="2 pixels that are not finite"):
+        dn.denoise(bad)
 
 
 # --------------------------------------------------------------------------- the passes of a known scene
 
 FOCAL, APERTURE, CAM_Z, RES = 50.0, 36.0, 500.0, (64, 64)
+TILTED_EYE = (160.0, 90.0, 430.0)
 PLATE_HALF, PLATE_SHIFT = 40.0, (3.3, -1.7)   # not pixel-aligned: its edge pixels are partly covered
 IRIS_Z, CORNEA_Z = 50.0, 60.0
 
@@ -95,7 +101,7 @@ IRIS_Z, CORNEA_Z = 50.0, 60.0
 def _passes_stage(path):
     """A grey plate (z = 0), an iris (z = 50, albedo 0.2 0.4 0.7) behind a cornea (z = 60, a thin dielectric),
     one rect light behind the camera, the camera on +Z looking down -Z."""
-    from pxr import UsdGeom, UsdLux
+    from pxr import Gf, UsdGeom, UsdLux
 
     from tests.render.test_adapter import _diffuse_material, _quad
     from usdface.usd import stage as st
@@ -103,7 +109,8 @@ def _passes_stage(path):
     s = st.new_stage()
     sx, sy = PLATE_SHIFT
     h = PLATE_HALF
-    plate = _quad(s, "/Face/Plate", [(sx - h, sy - h, 0), (sx + h, sy - h, 0), (sx + h, sy + h, 0), (sx - h, sy + h, 0)])
+    plate = _quad(s, "/Face/Plate", [(sx - h, sy - h, 0), (sx + h, sy - h, 0), (sx + h, sy + h, 0),
+                                     (sx - h, sy + h, 0)])
     iris = _quad(s, "/Face/Eye/Iris", [(-8, -8, IRIS_Z), (8, -8, IRIS_Z), (8, 8, IRIS_Z), (-8, 8, IRIS_Z)])
     cornea = _quad(s, "/Face/Eye/Cornea", [(-12, -12, CORNEA_Z), (12, -12, CORNEA_Z), (12, 12, CORNEA_Z),
                                            (-12, 12, CORNEA_Z)])
@@ -121,8 +128,33 @@ def _passes_stage(path):
     cam.CreateHorizontalApertureAttr(APERTURE)
     cam.CreateVerticalApertureAttr(APERTURE)
     cam.CreateClippingRangeAttr((1.0, 10000.0))
+    # a camera off the axis, looking at the plate's centre: its rotation is not symmetric
+    tilted = UsdGeom.Camera.Define(s, "/Face/Tilted")
+    UsdGeom.Xformable(tilted).AddTransformOp().Set(Gf.Matrix4d(*_look_at(TILTED_EYE, (0, 0, 0)).T.ravel()))
+    tilted.CreateFocalLengthAttr(FOCAL)
+    tilted.CreateHorizontalApertureAttr(APERTURE)
+    tilted.CreateVerticalApertureAttr(APERTURE)
+    tilted.CreateClippingRangeAttr((1.0, 10000.0))
+    ortho = UsdGeom.Camera.Define(s, "/Face/Ortho")
+    UsdGeom.Xformable(ortho).AddTranslateOp().Set((0.0, 0.0, CAM_Z))
+    ortho.CreateProjectionAttr("orthographic")
+    ortho.CreateHorizontalApertureAttr(1200.0)  # tenths of a scene unit: 120 mm across
+    ortho.CreateVerticalApertureAttr(1200.0)
+    ortho.CreateClippingRangeAttr((1.0, 10000.0))
     st.save_atomic(s, path)
     return path
+
+
+def _look_at(eye, target):
+    """(4, 4) camera-to-world (column vectors) of a camera at ``eye`` looking at ``target``, Y up (USD cameras
+    look along their -Z)."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    back = (eye - target) / np.linalg.norm(eye - target)
+    right = np.cross([0.0, 1.0, 0.0], back)
+    right /= np.linalg.norm(right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, np.cross(back, right), back, eye
+    return m
 
 
 @pytest.fixture(scope="module")
@@ -156,13 +188,16 @@ def test_albedo_and_normal_behind_the_cornea_are_the_iris(known):
     np.testing.assert_allclose(frame.normal[centre], (0, 0, 1), atol=1e-4)
     np.testing.assert_allclose(frame.normal[plate], (0, 0, 1), atol=1e-4)
     assert not frame.albedo[0, 0].any() and not frame.normal[0, 0].any()  # nothing there
+    edge = (frame.coverage > 0.2) & (frame.coverage < 0.8)  # half the plate, half nothing: a mean normal
+    assert 0.15 < np.linalg.norm(frame.normal[edge], axis=1).min() < 0.85
 
 
 def test_depth_is_planar_and_ids_name_the_prims(known):
     _, _, _, _, frame = known
     ids = {v: k for k, v in frame.ids.items()}
-    assert set(ids) == {"/Face/Plate", "/Face/Eye/Iris", "/Face/Eye/Cornea", "/Face/Light"}
-    assert sorted(frame.ids) == list(range(1, 5))  # numbered over the sorted paths
+    # the rect light is a shape (it could be seen); the ids are numbered over the sorted paths
+    assert list(frame.ids.values()) == sorted(["/Face/Plate", "/Face/Eye/Iris", "/Face/Eye/Cornea", "/Face/Light"])
+    assert sorted(frame.ids) == list(range(1, 5))
     centre, plate = _pixel_of(0, 0, CORNEA_Z), _pixel_of(30, 30, 0)
     assert frame.object_id[centre] == ids["/Face/Eye/Cornea"]  # what the camera sees first
     assert frame.object_id[plate] == ids["/Face/Plate"] and frame.object_id[0, 0] == 0
@@ -172,47 +207,68 @@ def test_depth_is_planar_and_ids_name_the_prims(known):
     assert frame.depth[0, 0] == np.inf
 
 
-def test_alpha_is_the_covered_area(known):
+@pytest.mark.parametrize("camera", ["/Face/Tilted", "/Face/Ortho"])
+def test_depth_is_planar_for_any_camera(known, camera):
+    """Off the axis (a rotation that is not symmetric) and orthographic: the depth is the hit's distance along
+    the camera's own viewing axis, worked out here from the USD camera, not from Mitsuba's."""
+    from pxr import Usd, UsdGeom
+
+    from usdface.render import adapter, passes
+    from usdface.usd import stage as usdstage
+
+    path = known[0]
+    stage = usdstage.open_stage(path)
+    build = adapter.build_scene(stage, None, camera=camera, resolution=RES, spp=1, rfilter="box", source=str(path))
+    hits = passes.pixel_hits(build, adapter.load_scene(build))
+    m = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(camera)).ComputeLocalToWorldTransform(Usd.TimeCode.Default())).T
+    forward, eye = -m[:3, 2] / np.linalg.norm(m[:3, 2]), m[:3, 3]
+    plate = hits.object_id == {v: k for k, v in hits.ids.items()}["/Face/Plate"]
+    assert plate.sum() > 150
+    np.testing.assert_allclose(hits.points[plate][:, 2], 0.0, atol=1e-3)  # the hits are on the plate
+    np.testing.assert_allclose(hits.depth[plate], (hits.points[plate] - eye) @ forward, rtol=1e-5)
+    if camera == "/Face/Tilted":  # the ray's length is longer, and differs from the depth by a visible amount
+        length = np.linalg.norm(hits.points[plate] - eye, axis=1)
+        assert (length - hits.depth[plate]).max() > 1.0
+    else:  # parallel rays: every plate pixel at the camera's height above it
+        np.testing.assert_allclose(hits.depth[plate], CAM_Z, rtol=1e-5)
+    assert np.isinf(hits.depth[hits.object_id == 0]).all()
+
+
+def test_coverage_is_the_covered_area(known):
     """The coverage summed over the image is the plate's projected area in pixels (its edges partly covered),
-    within what 64 samples on its ~60 edge pixels leave."""
+    within what 64 samples on its ~57 edge pixels leave."""
     _, _, _, _, frame = known
     side = 2 * PLATE_HALF * FOCAL / CAM_Z * RES[0] / APERTURE
-    assert frame.alpha.sum() == pytest.approx(side * side, abs=1.5)
-    partial = (frame.alpha > 0.02) & (frame.alpha < 0.98)
-    assert 40 <= partial.sum() <= 80  # the plate's four edges, about side pixels each... once
-    assert frame.alpha[0, 0] == 0.0 and frame.alpha[_pixel_of(0, 0, 0)] == 1.0
-
-
-def test_finished_frame_is_the_denoised_render(known):
-    from usdface.render import denoise as dn
-
-    _, _, _, img, frame = known
-    np.testing.assert_array_equal(frame.noisy, img)
-    np.testing.assert_array_equal(frame.beauty, dn.denoise(img, frame.albedo, frame.normal))
-    assert np.abs(frame.beauty - img).max() > 0  # it did something
+    assert frame.coverage.sum() == pytest.approx(side * side, abs=1.5)
+    partial = (frame.coverage > 0.02) & (frame.coverage < 0.98)
+    assert 50 <= partial.sum() <= 64  # the plate's four edges of about 14.2 pixels, crossing 57 pixels
+    assert frame.coverage[0, 0] == 0.0 and frame.coverage[_pixel_of(0, 0, 0)] == 1.0
 
 
 # --------------------------------------------------------------------------- the render command
 
 def test_render_writes_the_layers_and_the_denoised_png(known, tmp_path, cli):
-    from usdface.io import image
-
-    path = known[0]
-    r = cli("render", path, "-o", tmp_path / "frame.exr", "--spp", "16", "--resolution", "32", "32")
-    assert r.returncode == 0, r.stderr
-    layers, meta = image.read_exr_layers(tmp_path / "frame.exr")
-    assert set(layers) == {"R", "G", "B", "A", "noisy.R", "noisy.G", "noisy.B", "albedo.R", "albedo.G",
-                           "albedo.B", "normal.X", "normal.Y", "normal.Z", "depth.Z", "objectid.X"}
-    assert meta["rfilter"] == "box" and "Open Image Denoise" in meta["denoiser"]
-    ids = json.loads(meta["objectIds"])
-    assert set(ids.values()) == {"/Face/Plate", "/Face/Eye/Iris", "/Face/Eye/Cornea", "/Face/Light"}
-    beauty = np.dstack([layers[c] for c in "RGB"])
+    """``usdface render`` in a fresh process writes every pass of the frame :func:`passes.finish` makes in this
+    one (the same scene, samples and seed), each under its name; the PNG is the denoised beauty."""
     import OpenImageIO as oiio
 
+    from usdface.io import image
+    from usdface.render import passes
+
+    path, _, _, _, frame = known
+    r = cli("render", path, "-o", tmp_path / "frame.exr", "--spp", "64", "--resolution", *map(str, RES),
+            "--camera", "/Face/Camera")
+    assert r.returncode == 0, r.stderr
+    layers, meta = image.read_exr_layers(tmp_path / "frame.exr")
+    assert set(layers) == {name for name, _, _ in passes.CHANNELS} and len(layers) == 15
+    for name, field, k in passes.CHANNELS:
+        want = getattr(frame, field) if k is None else getattr(frame, field)[..., k]
+        np.testing.assert_allclose(layers[name], want, rtol=1e-6, atol=1e-7, err_msg=name)
+    assert meta["rfilter"] == "box" and "Open Image Denoise" in meta["denoiser"]
+    assert json.loads(meta["objectIds"]) == {str(k): v for k, v in frame.ids.items()}
+    beauty = np.dstack([layers[c] for c in "RGB"])
     png = oiio.ImageBuf(str(tmp_path / "frame.png")).get_pixels(oiio.UINT8)
     np.testing.assert_array_equal(png, image.to_srgb8(beauty))  # the PNG is the denoised beauty
-    noisy = np.dstack([layers[f"noisy.{c}"] for c in "RGB"])
-    assert np.abs(beauty - noisy).max() > 0
     # --no-denoise: today's picture (the Gaussian filter, the beauty alone)
     r = cli("render", path, "-o", tmp_path / "plain.exr", "--spp", "16", "--resolution", "32", "32",
             "--no-denoise")
@@ -242,4 +298,4 @@ def test_blender_compositor_reads_the_layers_by_name(known, tmp_path, cli):
     assert r.returncode == 0, r.stderr
     got = run_bpy(BLENDER_LAYERS, tmp_path / "frame.exr")
     assert got["outputs"] == {"Combined": "RGBA", "Alpha": "VALUE", "noisy": "RGBA", "albedo": "RGBA",
-                              "normal": "VECTOR", "depth": "VALUE", "objectid": "VALUE"}, got
+                              "normal": "VECTOR", "depth": "VALUE", "objectid": "VALUE", "coverage": "VALUE"}, got

@@ -4,8 +4,8 @@ OIDN's ``RT`` filter is a neural network trained on path-traced images whose pix
 independent between pixels: it needs a box pixel filter (a Gaussian film splats each sample into
 several pixels, and the correlated noise it leaves passes for texture: measured on the demo's shot at
 64 spp, relative RMSE 0.095 -> 0.086 with the Gaussian, 0.168 -> 0.021 with the box; issue 26).
-Its auxiliary inputs are the first visible surface's albedo and shading normal, averaged over the
-same samples as the colour (:mod:`usdface.render.passes`); they are noisy too at low sample counts
+Its auxiliary inputs are the first visible surface's albedo and shading normal, averaged over each
+pixel's box like the colour (:mod:`usdface.render.passes`); they are noisy too at low sample counts
 (anti-aliased edges, the Lafortune skin's textured albedo), so by default they are *prefiltered*:
 each denoised with the same filter first, then the colour with ``cleanAux`` (OIDN's documented
 recipe for the highest quality).
@@ -22,6 +22,10 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 
+#: OIDN's input scale: usdface's radiance is display-referred (1 is white in the PNG, the face about 0.1-0.6),
+#: the range OIDN's HDR network expects at scale 1; fixed rather than OIDN's automatic exposure, which is a
+#: function of the whole image and so of what moves elsewhere in the frame (benchmarks/denoise.py).
+INPUT_SCALE = 1.0
 #: The auxiliary images' prefilter quality: "balanced" denoises the demo's shot as well as "high" (relative RMSE
 #: over the face 0.0277 and 0.0276, benchmarks/denoise.py) at 0.4 the time (OIDN's "high" prefilter is a
 #: larger network, 2.5 s a 512 x 512 image against 1 s).
@@ -39,6 +43,9 @@ def _device(threads: int):
         dev = pyoidn.Device(pyoidn.OIDN_DEVICE_TYPE_CPU)
         if key:
             dev.set_int("numThreads", key)
+            # a share of the machine (one of several Dask workers): OIDN would pin its threads to the first
+            # cores, the same ones in every worker
+            dev.set_bool("setAffinity", False)
         dev.commit()
         error = dev.get_error()
         if error:
@@ -52,7 +59,7 @@ QUALITIES = ("high", "balanced", "fast")
 
 
 def _run(dev, images: dict, out: np.ndarray, *, hdr: bool = False, clean_aux: bool = False,
-         quality: str = "high") -> np.ndarray:
+         quality: str = "high", input_scale: float | None = None) -> np.ndarray:
     """One execution of the ``RT`` filter over ``images`` (slot name -> (H, W, 3) float32) into ``out``."""
     import pyoidn
 
@@ -64,6 +71,8 @@ def _run(dev, images: dict, out: np.ndarray, *, hdr: bool = False, clean_aux: bo
         if pyoidn.OIDN_IMAGE_COLOR in images:
             flt.set_bool("hdr", hdr)
             flt.set_bool("cleanAux", clean_aux)
+            if input_scale is not None:
+                flt.set_float("inputScale", float(input_scale))
         flt.set_quality(getattr(pyoidn, f"OIDN_QUALITY_{quality.upper()}"))
         flt.commit()
         flt.execute()
@@ -83,7 +92,8 @@ def _image(a, name: str, shape) -> np.ndarray:
 
 
 def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads: int = 0,
-            quality: str = "high", aux_quality: str = AUX_QUALITY) -> np.ndarray:
+            quality: str = "high", aux_quality: str = AUX_QUALITY,
+            input_scale: float | None = INPUT_SCALE) -> np.ndarray:
     """The denoised linear HDR colour: OIDN's ``RT`` filter at its high quality.
 
     Parameters
@@ -97,6 +107,10 @@ def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads:
         OIDN's worker threads (0: all cores).
     quality, aux_quality : ``"high"``, ``"balanced"`` or ``"fast"``: the colour's filter and the auxiliary
         images' prefilters (OIDN's "high" prefilter is a larger network: 2.5x the time of the colour's)
+    input_scale : float or None
+        OIDN's ``inputScale`` (the factor that brings the radiance to its network's range); None: OIDN's
+        automatic exposure, which depends on the whole image (so a change anywhere moves every pixel a
+        little); :data:`INPUT_SCALE` by default, the same for every frame of a range.
 
     Returns
     -------
@@ -107,6 +121,8 @@ def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads:
     col = np.ascontiguousarray(color, dtype=np.float32)
     if col.ndim != 3 or col.shape[2] != 3 or 0 in col.shape:
         raise ValueError(f"color must be (H, W, 3), got {col.shape}")
+    if not np.isfinite(col).all():  # OIDN passes an inf through and spreads a huge firefly over the image
+        raise ValueError(f"color has {int((~np.isfinite(col)).any(axis=2).sum())} pixels that are not finite")
     if quality not in QUALITIES or aux_quality not in QUALITIES:
         raise ValueError(f"quality must be one of {', '.join(QUALITIES)}")
     if normal is not None and albedo is None:
@@ -117,9 +133,9 @@ def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads:
         for slot, aux in ((pyoidn.OIDN_IMAGE_ALBEDO, albedo), (pyoidn.OIDN_IMAGE_NORMAL, normal)):
             if aux is None:
                 continue
-            img = _image(aux, slot, col.shape)
+            img = np.nan_to_num(_image(aux, slot, col.shape), nan=0.0, posinf=1.0, neginf=-1.0)
             if prefilter:
                 img = _run(dev, {slot: img}, np.empty_like(img), quality=aux_quality)
             images[slot] = img
         return _run(dev, images, np.empty_like(col), hdr=True, clean_aux=prefilter and len(images) > 1,
-                    quality=quality)
+                    quality=quality, input_scale=input_scale)

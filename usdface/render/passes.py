@@ -4,25 +4,29 @@
 build made with ``rfilter="box"``) and computes, from the same scene:
 
 - **albedo** and **normal** (world-space shading normal), the first visible surface's, averaged over
-  ``spp`` jittered camera samples per pixel exactly as the beauty's samples are (Mitsuba's ``aov``
-  integrator, box filter, same sensor): OIDN's auxiliary inputs. A cornea (a thin dielectric: specular
-  reflection, straight transmission) has no diffuse albedo, and OIDN's guidance for such a delta surface is
-  the surface seen through it: the auxiliary scene leaves the corneas out, so behind a cornea these are the
-  iris's, the pupil's and the sclera's.
-- **alpha**: the fraction of those samples that hit a surface (the beauty's own alpha cannot say it: with an
-  environment light Mitsuba counts every camera ray as valid).
+  ``min(spp, MAX_AUX_SPP)`` jittered camera samples over each pixel's box, as the beauty's are (Mitsuba's
+  ``aov`` integrator, the same sensor and box filter, samples of their own): OIDN's auxiliary inputs.
+  A cornea (a thin dielectric: specular reflection, straight transmission) has no diffuse albedo, and
+  OIDN's guidance for such a delta surface is the surface seen through it: the auxiliary scene leaves the
+  corneas out, so behind a cornea these are the iris's, the pupil's and the sclera's.
+- **coverage**: the fraction of those samples that hit a surface (corneas left out, so the eyes count
+  through them). It is a matte in a layer of its own, not the beauty's alpha: the beauty shows the dome (the
+  studio backdrop) wherever the face does not cover the pixel, so its RGB is not premultiplied by it (and
+  with an environment light Mitsuba's own alpha counts every camera ray as valid).
 - **depth**: the distance along the camera's viewing axis (planar Z) to the first surface a ray through the
   pixel's centre hits, in the stage's units; ``inf`` where it hits nothing (OpenEXR's convention for an
   empty pixel). Not anti-aliased, as compositors expect of Z.
-- **object id**: the prim hit by the ray through the pixel's centre, numbered 1..n over the renderable prims
-  sorted by path (0: nothing); the table id -> prim path travels in the file's metadata (``objectIds``).
+- **object id**: the prim hit by the ray through the pixel's centre, numbered 1..n over the prims of the
+  scene's shapes (meshes, and lights with a shape) sorted by path (0: nothing); the table id -> prim path
+  travels in the file's metadata (``objectIds``).
 - the beauty **denoised** (:func:`usdface.render.denoise.denoise`, prefiltered auxiliaries), and the
   noisy beauty beside it.
 
 :func:`exr_channels` lays them out as named layers the way Nuke and Blender's compositor read them:
-``R G B A`` (the denoised beauty and its coverage), ``noisy.R/G/B``, ``albedo.R/G/B``, ``normal.X/Y/Z``,
-``depth.Z``, ``objectid.X`` (Blender shows them as the Image node's outputs ``Combined``, ``Alpha``,
-``noisy``, ``albedo``, ``normal``, ``depth``, ``objectid``).
+``R G B`` (the denoised beauty), ``noisy.R/G/B``, ``albedo.R/G/B``, ``normal.X/Y/Z``, ``depth.Z``,
+``objectid.X``, ``coverage.X`` (Blender shows them as the Image node's outputs ``Combined``, ``noisy``,
+``albedo``, ``normal``, ``depth``, ``objectid``, ``coverage``). OpenEXR stores channels sorted by name:
+read them by name (:func:`usdface.io.image.read_exr_layers`), not by position.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ class Frame:
 
     beauty : (H, W, 3) float32, the denoised linear RGB (the noisy one when not denoised)
     noisy : (H, W, 3) float32, the rendered linear RGB
-    alpha : (H, W) float32, the fraction of the pixel's camera rays that hit a surface
+    coverage : (H, W) float32, the fraction of the pixel's camera rays that hit a surface
     albedo, normal : (H, W, 3) float32
     depth : (H, W) float32, planar distance from the camera, stage units (inf: nothing)
     object_id : (H, W) float32, integer ids (0: nothing)
@@ -56,7 +60,7 @@ class Frame:
 
     beauty: np.ndarray
     noisy: np.ndarray
-    alpha: np.ndarray
+    coverage: np.ndarray
     albedo: np.ndarray
     normal: np.ndarray
     depth: np.ndarray
@@ -66,16 +70,17 @@ class Frame:
 
     def metadata(self) -> dict:
         return {"objectIds": json.dumps({str(k): v for k, v in sorted(self.ids.items())}, separators=(",", ":")),
-                "passes": "R G B A: denoised beauty (OIDN RT, prefiltered albedo and normal); noisy: beauty as "
-                          "rendered (box filter); albedo, normal (world): OIDN's inputs; depth.Z: planar, stage "
-                          "units, inf where empty; objectid: objectIds"}
+                "passes": "R G B: denoised beauty (OIDN RT, prefiltered albedo and normal); noisy: beauty as "
+                          "rendered (box filter); albedo, normal (world, pixel means): OIDN's inputs; coverage: "
+                          "the fraction of camera rays that hit a surface; depth.Z: planar, stage units, inf "
+                          "where empty; objectid: objectIds"}
 
 
 def aux_scene(build) -> dict:
-    """The Mitsuba dict of ``build`` for the auxiliary passes: its sensor with an RGBA film, every shape but the
-    corneas, no lights, and the ``aov`` integrator writing albedo and shading normal after its inner
-    ``direct`` integrator's RGBA (light samples only, and no lights: black, no second ray; its alpha is the
-    coverage)."""
+    """The Mitsuba dict of ``build`` for the auxiliary passes: its sensor with an RGBA film, its meshes but the
+    corneas (an emissive mesh stays), none of its lights, and the ``aov`` integrator writing albedo and
+    shading normal after its inner ``direct`` integrator's RGBA (light samples only: no second ray; its
+    alpha is the coverage)."""
     sensor = dict(build.scene["sensor"])
     sensor["film"] = {**sensor["film"], "pixel_format": "rgba"}
     scene = {"type": "scene", "sensor": sensor,
@@ -88,21 +93,19 @@ def aux_scene(build) -> dict:
 
 
 def render_aux(build, seed: int = 0, spp: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(albedo (H, W, 3), normal (H, W, 3), alpha (H, W)) float32 of ``build`` (:func:`aux_scene`), at ``spp``
-    samples per pixel (default ``min(build.spp, MAX_AUX_SPP)``); the normal is renormalised where any sample
-    hit (a pixel's mean of unit normals is shorter at a crease), zero elsewhere."""
+    """(albedo (H, W, 3), normal (H, W, 3), coverage (H, W)) float32 of ``build`` (:func:`aux_scene`), at
+    ``spp`` samples per pixel (default ``min(build.spp, MAX_AUX_SPP)``): each the mean over the pixel's samples
+    (zero for the samples that hit nothing), as OIDN takes them (a normal need not be unit length)."""
     from usdface.render import adapter
 
     mi = adapter.mitsuba()
     scene = mi.load_dict(aux_scene(build), optimize=False)
     n = min(build.spp, MAX_AUX_SPP) if spp is None else int(spp)
     img = adapter.accumulate(scene, n, build.resolution, seed)
-    alpha = np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
+    coverage = np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
     albedo = np.clip(img[..., 4:7], 0.0, 1.0).astype(np.float32)
-    n = img[..., 7:10]
-    length = np.linalg.norm(n, axis=2, keepdims=True)
-    normal = np.where(length > 1e-6, n / np.maximum(length, 1e-12), 0.0).astype(np.float32)
-    return albedo, normal, alpha
+    normal = np.clip(img[..., 7:10], -1.0, 1.0).astype(np.float32)
+    return albedo, normal, coverage
 
 
 class Hits(NamedTuple):
@@ -135,13 +138,12 @@ def pixel_hits(build, scene) -> Hits:
     forward = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])
     hit = np.where(valid[:, None], np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1), 0.0)
     depth = np.where(valid, (hit - to_world[:3, 3]) @ forward, np.inf).astype(np.float32)
-    paths = sorted(set(build.shape_paths.values()))
+    shapes = [(shape, build.shape_paths.get(shape.id(), shape.id())) for shape in scene.shapes()]
+    paths = sorted({path for _, path in shapes})
     number = {p: i + 1 for i, p in enumerate(paths)}
     ids = np.zeros(w * h, np.float32)
-    for shape in scene.shapes():  # a loop over the scene's few shapes, not over pixels
-        path = build.shape_paths.get(shape.id())
-        if path is not None:
-            ids[np.array(si.shape == mi.ShapePtr(shape), bool) & valid] = number[path]
+    for shape, path in shapes:  # a loop over the scene's few shapes, not over pixels
+        ids[np.array(si.shape == mi.ShapePtr(shape), bool) & valid] = number[path]
     return Hits(depth.reshape(h, w), ids.reshape(h, w), {number[p]: p for p in paths}, hit.reshape(h, w, 3))
 
 
@@ -152,26 +154,26 @@ def finish(build, scene, image: np.ndarray, *, denoise: bool = True, prefilter: 
     from usdface.render import denoise as dn
 
     t0 = _time.perf_counter()
-    albedo, normal, alpha = render_aux(build, seed)
+    albedo, normal, coverage = render_aux(build, seed)
     t1 = _time.perf_counter()
     depth, object_id, ids, _ = pixel_hits(build, scene)
     t2 = _time.perf_counter()
     noisy = np.ascontiguousarray(image[..., :3], np.float32)
     beauty = dn.denoise(noisy, albedo, normal, prefilter=prefilter, threads=threads) if denoise else noisy
     t3 = _time.perf_counter()
-    return Frame(beauty, noisy, alpha, albedo, normal, depth, object_id, ids,
+    return Frame(beauty, noisy, coverage, albedo, normal, depth, object_id, ids,
                  {"aux": t1 - t0, "hits": t2 - t1, "denoise": t3 - t2})
 
 
-#: The EXR's channels, in order, and the Frame field and component each comes from.
-CHANNELS = (("R", "beauty", 0), ("G", "beauty", 1), ("B", "beauty", 2), ("A", "alpha", None),
+#: The EXR's channels (as written: OpenEXR stores them sorted by name) and the Frame field and component of each.
+CHANNELS = (("R", "beauty", 0), ("G", "beauty", 1), ("B", "beauty", 2),
             ("noisy.R", "noisy", 0), ("noisy.G", "noisy", 1), ("noisy.B", "noisy", 2),
             ("albedo.R", "albedo", 0), ("albedo.G", "albedo", 1), ("albedo.B", "albedo", 2),
             ("normal.X", "normal", 0), ("normal.Y", "normal", 1), ("normal.Z", "normal", 2),
-            ("depth.Z", "depth", None), ("objectid.X", "object_id", None))
+            ("depth.Z", "depth", None), ("objectid.X", "object_id", None), ("coverage.X", "coverage", None))
 
 
 def exr_channels(frame: Frame) -> tuple[np.ndarray, tuple[str, ...]]:
-    """The frame's (H, W, 15) float32 pixels and their channel names (:data:`CHANNELS`)."""
+    """The frame's (H, W, 15) float32 pixels and their channel names (:data:`CHANNELS`), in that order."""
     planes = [getattr(frame, field) if k is None else getattr(frame, field)[..., k] for _, field, k in CHANNELS]
     return np.stack(planes, axis=2).astype(np.float32), tuple(name for name, _, _ in CHANNELS)

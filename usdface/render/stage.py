@@ -191,10 +191,11 @@ def render_frame(job: FrameJob) -> dict:
     """Render one frame and write its pictures to ``job.outputs``; returns its figures.
 
     With ``job.denoise`` the frame is finished (:func:`usdface.render.passes.finish`): rendered with a box
-    filter and alpha, its passes computed and its beauty denoised, here (on the worker, for a distributed
-    range); the EXR holds every pass as a named layer (:func:`usdface.render.passes.exr_channels`), the PNG
-    the denoised beauty. Every frame uses the same sampler seed, so a region that does not move between
-    frames gets the same noise, and so the same denoised pixels: still parts of a range cannot flicker.
+    filter, its passes computed and its beauty denoised, here (on the worker, for a distributed range); the
+    EXR holds every pass as a named layer (:func:`usdface.render.passes.exr_channels`), the PNG the denoised
+    beauty. Every frame uses the same sampler seed and the denoiser a fixed input scale, so a region that
+    does not move between frames gets the same noise and changes only as far as the denoiser's reach sees
+    what moves near it (benchmarks/denoise.py measures it).
 
     Each file is written under a temporary name of its own (with this process's id) and renamed onto
     its output path, so that a killed attempt leaves no partial file there. Returns ``seconds`` (the
