@@ -178,6 +178,23 @@ def main(argv=None) -> int:
         sd = a.std(axis=0)
         print(f"  {name}: {np.sqrt((sd ** 2)[face].mean()) / a.mean(axis=0)[face].mean():.5f}"
               f" (largest change {float(np.abs(a - a[0]).max()):.3g})")
+    # a still region beside a moving one: frame B is frame A with the mouth's pixels from another seed's render
+    # (the mouth moved); how far the denoised change reaches into the pixels that did not change
+    from scipy.ndimage import distance_transform_edt
+
+    moving = dilate(masks["lips"], 6)
+    frame_b = np.where(moving[..., None], noisy2, noisy)
+    den_a, den_b = dn.denoise(noisy, albedo, normal), dn.denoise(frame_b, albedo, normal)
+    far = distance_transform_edt(~moving)
+    mean = den_a[face].mean()
+    print("\na moving mouth beside a still face (frame B = frame A with the mouth's pixels re-rendered): the "
+          "denoised still pixels' change, RMS and largest, relative to the face's mean, by distance from the mouth:")
+    for lo, hi in ((1, 4), (4, 16), (16, 64), (64, 10 ** 6)):
+        ring = face & (far >= lo) & (far < hi)
+        if ring.any():
+            d = np.abs(den_b - den_a)[ring]
+            print(f"  {lo}-{hi} px ({int(ring.sum())} pixels): RMS {np.sqrt((d ** 2).mean()) / mean:.2e}, "
+                  f"largest {d.max() / mean:.2e}")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 
