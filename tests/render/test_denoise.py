@@ -16,7 +16,6 @@ import pytest
 from conftest import bpy_skip_reason, run_bpy
 
 pytest.importorskip("mitsuba")
-pytest.importorskip("pyoidn")
 
 
 def _checker_scene(rng, h=96, w=128, sigma=0.6):
