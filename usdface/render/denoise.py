@@ -3,15 +3,16 @@
 OIDN's ``RT`` filter is a neural network trained on path-traced images whose pixel samples are
 independent between pixels: it needs a box pixel filter (a Gaussian film splats each sample into
 several pixels, and the correlated noise it leaves passes for texture: measured on the demo's shot at
-64 spp, relative RMSE 0.095 -> 0.086 with the Gaussian, 0.168 -> 0.021 with the box; issue 26).
+64 spp over the face, relative RMSE 0.118 -> 0.110 with the Gaussian, 0.208 -> 0.028 with the box;
+benchmarks/denoise.py).
 Its auxiliary inputs are the first visible surface's albedo and shading normal, averaged over each
 pixel's box like the colour (:mod:`usdface.render.passes`); they are noisy too at low sample counts
 (anti-aliased edges, the Lafortune skin's textured albedo), so by default they are *prefiltered*:
 each denoised with the same filter first, then the colour with ``cleanAux`` (OIDN's documented
 recipe for the highest quality).
 
-The device is created once per process (its start costs about 0.1 s); its thread count follows the
-process's share of the machine (``threads``), as the renderer's does.
+The device is created once per process (and thread count); its thread count follows the process's
+share of the machine (``threads``), as the renderer's does.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from usdface.errors import UsdFaceError
 #: function of the whole image and so of what moves elsewhere in the frame (benchmarks/denoise.py).
 INPUT_SCALE = 1.0
 #: The auxiliary images' prefilter quality: "balanced" denoises the demo's shot as well as "high" (relative RMSE
-#: over the face 0.0277 and 0.0276, benchmarks/denoise.py) at 0.4 the time (OIDN's "high" prefilter is a
-#: larger network, 2.5 s a 512 x 512 image against 1 s).
+#: over the face 0.0278 both, benchmarks/denoise.py) at a third of the time (OIDN's "high" prefilter is a
+#: larger network: 3.9 s a 512 x 512 image here against 1.2-1.3 s).
 AUX_QUALITY = "balanced"
 _LOCK = threading.Lock()
 _DEVICES: dict = {}
@@ -106,7 +107,7 @@ def denoise(color, albedo=None, normal=None, *, prefilter: bool = True, threads:
     threads : int
         OIDN's worker threads (0: all cores).
     quality, aux_quality : ``"high"``, ``"balanced"`` or ``"fast"``: the colour's filter and the auxiliary
-        images' prefilters (OIDN's "high" prefilter is a larger network: 2.5x the time of the colour's)
+        images' prefilters (OIDN's "high" prefilter is a larger network: about 3x the time of the colour's)
     input_scale : float or None
         OIDN's ``inputScale`` (the factor that brings the radiance to its network's range); None: OIDN's
         automatic exposure, which depends on the whole image (so a change anywhere moves every pixel a

@@ -40,7 +40,7 @@ import numpy as np
 
 #: OIDN's auxiliary passes take at most this many samples per pixel: they converge far faster than the
 #: beauty (one camera ray each, no light sampling) and are prefiltered anyway (the demo's shot at 64 spp,
-#: benchmarks/denoise.py: the denoised face's relative RMSE 0.0279 with 16, 0.0276 with 64, at half the time).
+#: benchmarks/denoise.py: the denoised face's relative RMSE 0.0278 with 16, 0.0276 with 64, at half the time).
 MAX_AUX_SPP = 16
 
 
