@@ -119,31 +119,37 @@ class Hits(NamedTuple):
     points: np.ndarray
 
 
+#: Pixels whose centre rays are traced at once (bounds Dr.Jit's memory: about 200 bytes a ray and its hit).
+HIT_BLOCK = 1 << 20
+
+
 def pixel_hits(build, scene) -> Hits:
     """One ray through each pixel's centre (the aperture's centre for a thin lens) into the loaded beauty
-    ``scene`` (corneas included: they are what the camera sees first). The shapes are numbered by their
-    prims' sorted paths."""
+    ``scene`` (corneas included: they are what the camera sees first), :data:`HIT_BLOCK` pixels at a time.
+    The shapes are numbered by their prims' sorted paths."""
     from usdface.render import adapter
 
     mi = adapter.mitsuba()
     w, h = build.resolution
-    yy, xx = np.mgrid[0:h, 0:w]
-    pos = np.stack([(xx.ravel() + 0.5) / w, (yy.ravel() + 0.5) / h], axis=1)
     sensor = scene.sensors()[0]
-    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(pos[:, 0], pos[:, 1]), mi.Point2f(0.5, 0.5))
-    si = scene.ray_intersect(ray)
-    valid = np.array(si.is_valid(), bool)
     # planar depth: the hit's distance along the camera's forward axis (Mitsuba's cameras look along +Z)
     to_world = np.array(sensor.world_transform().matrix, np.float64).reshape(4, 4)
     forward = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])
-    hit = np.where(valid[:, None], np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1), 0.0)
-    depth = np.where(valid, (hit - to_world[:3, 3]) @ forward, np.inf).astype(np.float32)
     shapes = [(shape, build.shape_paths.get(shape.id(), shape.id())) for shape in scene.shapes()]
     paths = sorted({path for _, path in shapes})
     number = {p: i + 1 for i, p in enumerate(paths)}
-    ids = np.zeros(w * h, np.float32)
-    for shape, path in shapes:  # a loop over the scene's few shapes, not over pixels
-        ids[np.array(si.shape == mi.ShapePtr(shape), bool) & valid] = number[path]
+    n = w * h
+    depth, ids, hit = np.full(n, np.inf, np.float32), np.zeros(n, np.float32), np.zeros((n, 3))
+    for start in range(0, n, HIT_BLOCK):  # blocks of a million pixels, not a loop over pixels
+        k = np.arange(start, min(n, start + HIT_BLOCK))
+        ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f((k % w + 0.5) / w, (k // w + 0.5) / h), mi.Point2f(0.5, 0.5))
+        si = scene.ray_intersect(ray)
+        valid = np.array(si.is_valid(), bool)
+        p = np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1)
+        hit[k[valid]] = p[valid]
+        depth[k[valid]] = (p[valid] - to_world[:3, 3]) @ forward
+        for shape, path in shapes:  # a loop over the scene's few shapes, not over pixels
+            ids[k[np.array(si.shape == mi.ShapePtr(shape), bool) & valid]] = number[path]
     return Hits(depth.reshape(h, w), ids.reshape(h, w), {number[p]: p for p in paths}, hit.reshape(h, w, 3))
 
 
