@@ -187,7 +187,10 @@ def test_resolution_memory_bound(tmp_path, monkeypatch):
     st = _stage(tmp_path)
     with pytest.raises(UsdFaceError, match="USDFACE_MAX_PIXELS") as exc:
         run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(16384, 16384))
-    assert "268435456 pixels" in str(exc.value) and "16 GiB" in str(exc.value)
+    assert "268435456 pixels" in str(exc.value) and "128 GiB" in str(exc.value)  # a finished frame's memory
+    with pytest.raises(UsdFaceError, match="USDFACE_MAX_PIXELS") as exc:
+        run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(16384, 16384), denoise=False)
+    assert "268435456 pixels" in str(exc.value) and "16 GiB" in str(exc.value)  # the beauty's alone
     monkeypatch.setenv("USDFACE_MAX_PIXELS", "63")
     with pytest.raises(UsdFaceError, match="more than the limit of 63 pixels"):
         run_stage("render", {"shot": st}, tmp_path / "frame.exr", spp=1, resolution=(8, 8))

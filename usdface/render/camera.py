@@ -202,6 +202,9 @@ def check_camera(cam: CameraInfo, source=None) -> None:
 #: Peak memory per image pixel of a render, bytes: Mitsuba's film block (RGB, alpha, weight: 5 float32),
 #: its developed RGBA image, the float32 copy and the EXR/PNG encoders' buffers (about 35-60 measured).
 FILM_BYTES_PER_PIXEL = 64
+#: The same for a finished frame (``render``'s default: its auxiliary film, the passes, OIDN's tiles at
+#: usdface.render.denoise.MAX_MEMORY_MB, the 15-channel EXR): 2.5 GB peak at 2048 x 2048, measured.
+FINISHED_BYTES_PER_PIXEL = 512
 #: Default largest image (pixels); the environment variable USDFACE_MAX_PIXELS raises (or lowers) it, and
 #: USDFACE_ALLOW_LARGE=1 (which lifts every size limit) multiplies the default by 16.
 DEFAULT_MAX_PIXELS = 1 << 25
@@ -227,17 +230,19 @@ def max_pixels() -> int:
     return value
 
 
-def check_film(width: int, height: int, where: str = "resolution", source=None) -> None:
+def check_film(width: int, height: int, where: str = "resolution", source=None,
+               bytes_per_pixel: int = FILM_BYTES_PER_PIXEL) -> None:
     """Raise :class:`UsdFaceError` when a ``width`` x ``height`` image would need more memory than allowed.
 
-    The bound is on pixels (:func:`max_pixels`), at :data:`FILM_BYTES_PER_PIXEL` bytes each.
+    The bound is on pixels (:func:`max_pixels`); the message's memory at ``bytes_per_pixel`` bytes each
+    (:data:`FINISHED_BYTES_PER_PIXEL` for a finished frame).
     """
     w, h = int(width), int(height)
     if w <= 0 or h <= 0:
         raise UsdFaceError(f"{where} must be positive, got {w} x {h}", source)
     limit = max_pixels()
     if w * h > limit:
-        gib = w * h * FILM_BYTES_PER_PIXEL / 2 ** 30
+        gib = w * h * bytes_per_pixel / 2 ** 30
         raise UsdFaceError(f"{where} {w} x {h} is {w * h} pixels (about {gib:.3g} GiB of film), more than the limit "
                            f"of {limit} pixels; use a smaller image or raise it with {MAX_PIXELS_ENV}=N", source)
 

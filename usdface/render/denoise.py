@@ -23,6 +23,9 @@ import numpy as np
 
 from usdface.errors import UsdFaceError
 
+#: OIDN's scratch memory, MB: larger images are denoised in tiles (a 2048 x 2048 frame's three passes peaked at
+#: 3.3 GB without it, 0.9 GB at 512 MB, 1.6x slower; a 512 x 512 frame needs no tiles).
+MAX_MEMORY_MB = 1024
 #: OIDN's input scale: usdface's radiance is display-referred (1 is white in the PNG, the face about 0.1-0.6),
 #: the range OIDN's HDR network expects at scale 1; fixed rather than OIDN's automatic exposure, which is a
 #: function of the whole image and so of what moves elsewhere in the frame (benchmarks/denoise.py).
@@ -75,6 +78,7 @@ def _run(dev, images: dict, out: np.ndarray, *, hdr: bool = False, clean_aux: bo
             if input_scale is not None:
                 flt.set_float("inputScale", float(input_scale))
         flt.set_quality(getattr(pyoidn, f"OIDN_QUALITY_{quality.upper()}"))
+        flt.set_int("maxMemoryMB", MAX_MEMORY_MB)
         flt.commit()
         flt.execute()
         error = dev.get_error()

@@ -101,7 +101,7 @@ def render_aux(build, seed: int = 0, spp: int | None = None) -> tuple[np.ndarray
     mi = adapter.mitsuba()
     scene = mi.load_dict(aux_scene(build), optimize=False)
     n = min(build.spp, MAX_AUX_SPP) if spp is None else int(spp)
-    img = adapter.accumulate(scene, n, build.resolution, seed)
+    img = adapter.accumulate(scene, n, build.resolution, seed).astype(np.float32)
     coverage = np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
     albedo = np.clip(img[..., 4:7], 0.0, 1.0).astype(np.float32)
     normal = np.clip(img[..., 7:10], -1.0, 1.0).astype(np.float32)
@@ -110,7 +110,7 @@ def render_aux(build, seed: int = 0, spp: int | None = None) -> tuple[np.ndarray
 
 class Hits(NamedTuple):
     """What the ray through each pixel's centre hits first: depth (H, W) float32 (planar, stage units; inf:
-    nothing), object_id (H, W) float32 (0: nothing), ids {id: prim path}, points (H, W, 3) float64 (world
+    nothing), object_id (H, W) float32 (0: nothing), ids {id: prim path}, points (H, W, 3) float32 (world
     space; 0 where nothing)."""
 
     depth: np.ndarray
@@ -139,13 +139,13 @@ def pixel_hits(build, scene) -> Hits:
     paths = sorted({path for _, path in shapes})
     number = {p: i + 1 for i, p in enumerate(paths)}
     n = w * h
-    depth, ids, hit = np.full(n, np.inf, np.float32), np.zeros(n, np.float32), np.zeros((n, 3))
+    depth, ids, hit = np.full(n, np.inf, np.float32), np.zeros(n, np.float32), np.zeros((n, 3), np.float32)
     for start in range(0, n, HIT_BLOCK):  # blocks of a million pixels, not a loop over pixels
         k = np.arange(start, min(n, start + HIT_BLOCK))
         ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f((k % w + 0.5) / w, (k // w + 0.5) / h), mi.Point2f(0.5, 0.5))
         si = scene.ray_intersect(ray)
         valid = np.array(si.is_valid(), bool)
-        p = np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1)
+        p = np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1).astype(np.float64)
         hit[k[valid]] = p[valid]
         depth[k[valid]] = (p[valid] - to_world[:3, 3]) @ forward
         for shape, path in shapes:  # a loop over the scene's few shapes, not over pixels

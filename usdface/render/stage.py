@@ -108,9 +108,10 @@ class RenderParams:
         if (w == 0) != (h == 0):
             raise UsdFaceError(f"--resolution {w} {h}: give both sides (or 0 0 for the default)")
         if w:
-            from usdface.render.camera import check_film
+            from usdface.render.camera import FILM_BYTES_PER_PIXEL, FINISHED_BYTES_PER_PIXEL, check_film
 
-            check_film(w, h, "--resolution")
+            check_film(w, h, "--resolution",
+                       bytes_per_pixel=FINISHED_BYTES_PER_PIXEL if self.denoise else FILM_BYTES_PER_PIXEL)
         self.times()
 
     def times(self) -> list:
