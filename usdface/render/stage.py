@@ -233,8 +233,11 @@ def render_frame(job: FrameJob) -> dict:
         frame = passes.finish(build, scene, img, threads=job.threads)
         img, finish_seconds = frame.beauty, sum(frame.seconds.values())
         exr, names = passes.exr_channels(frame)
-        meta.update(frame.metadata(), rfilter="box", denoiser=f"Open Image Denoise {_oidn_version()} RT high, "
-                    "prefiltered albedo and normal")
+        from usdface.render import denoise
+
+        meta.update(frame.metadata(), rfilter="box",
+                    denoiser=f"Open Image Denoise {_oidn_version()} RT high, albedo and normal prefiltered "
+                             f"({denoise.AUX_QUALITY}), input scale {denoise.INPUT_SCALE:g}")
     del scene
     for path, kind in job.outputs:
         part = temp_name(path)
