@@ -60,16 +60,19 @@ def read_image(path: str | os.PathLike, color_space: str = "auto") -> np.ndarray
 def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     """Read an EXR written by :func:`write_exr`: the (H, W, C) float32 image and its ``usdface:*`` metadata."""
     img, spec = _read(path, "image")
-    meta = {a.name[len(META_PREFIX):]: a.value for a in spec.extra_attribs if a.name.startswith(META_PREFIX)}
-    return img, meta
+    return img, _metadata(spec)
 
 
 def read_exr_layers(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """Read a (multi-layer) EXR: {channel name (``R``, ``albedo.G``, ``depth.Z``, ...): (H, W) float32} and its
     ``usdface:*`` metadata (a file's channels come back in OpenEXR's order, not the order written)."""
     img, spec = _read(path, "image")
-    meta = {a.name[len(META_PREFIX):]: a.value for a in spec.extra_attribs if a.name.startswith(META_PREFIX)}
-    return {name: img[..., i] for i, name in enumerate(spec.channelnames)}, meta
+    return {name: img[..., i] for i, name in enumerate(spec.channelnames)}, _metadata(spec)
+
+
+def _metadata(spec) -> dict:
+    """The ``usdface:*`` attributes of an OpenImageIO ``ImageSpec``, without the prefix."""
+    return {a.name[len(META_PREFIX):]: a.value for a in spec.extra_attribs if a.name.startswith(META_PREFIX)}
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:

@@ -62,6 +62,14 @@ def _device(threads: int):
 QUALITIES = ("high", "balanced", "fast")
 
 
+def describe() -> str:
+    """What :func:`denoise` does at its defaults, for a picture's metadata."""
+    from pyoidn.version import oidn_version
+
+    return (f"Open Image Denoise {oidn_version} RT high, albedo and normal prefiltered ({AUX_QUALITY}), "
+            f"input scale {INPUT_SCALE:g}")
+
+
 def _run(dev, images: dict, out: np.ndarray, *, hdr: bool = False, clean_aux: bool = False,
          quality: str = "high", input_scale: float | None = None) -> np.ndarray:
     """One execution of the ``RT`` filter over ``images`` (slot name -> (H, W, 3) float32) into ``out``."""

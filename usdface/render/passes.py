@@ -48,7 +48,7 @@ MAX_AUX_SPP = 16
 class Frame:
     """One finished frame (H x W pixels).
 
-    beauty : (H, W, 3) float32, the denoised linear RGB (the noisy one when not denoised)
+    beauty : (H, W, 3) float32, the denoised linear RGB
     noisy : (H, W, 3) float32, the rendered linear RGB
     coverage : (H, W) float32, the fraction of the pixel's camera rays that hit a surface
     albedo, normal : (H, W, 3) float32
@@ -69,8 +69,12 @@ class Frame:
     seconds: dict
 
     def metadata(self) -> dict:
-        return {"objectIds": json.dumps({str(k): v for k, v in sorted(self.ids.items())}, separators=(",", ":")),
-                "passes": "R G B: denoised beauty (OIDN RT, prefiltered albedo and normal); noisy: beauty as "
+        """The EXR's ``usdface:*`` attributes that say what its layers hold."""
+        from usdface.render import denoise
+
+        return {"denoiser": denoise.describe(), "rfilter": "box",
+                "objectIds": json.dumps({str(k): v for k, v in sorted(self.ids.items())}, separators=(",", ":")),
+                "passes": "R G B: denoised beauty (see denoiser); noisy: beauty as "
                           "rendered (box filter); albedo, normal (world, pixel means): OIDN's inputs; coverage: "
                           "the fraction of camera rays that hit a surface; depth.Z: planar, stage units, inf "
                           "where empty; objectid: objectIds"}
@@ -153,10 +157,10 @@ def pixel_hits(build, scene) -> Hits:
     return Hits(depth.reshape(h, w), ids.reshape(h, w), {number[p]: p for p in paths}, hit.reshape(h, w, 3))
 
 
-def finish(build, scene, image: np.ndarray, *, denoise: bool = True, prefilter: bool = True, threads: int = 0,
-           seed: int = 0) -> Frame:
+def finish(build, scene, image: np.ndarray, *, threads: int = 0, seed: int = 0) -> Frame:
     """The finished :class:`Frame` of ``image`` ((H, W, 3) linear RGB, rendered from ``build`` with a box
-    filter) and its loaded ``scene``: auxiliary passes, depth and ids, the denoised beauty (``denoise``)."""
+    filter) and its loaded ``scene``: auxiliary passes (sampler ``seed``), depth and ids, the denoised beauty
+    (OIDN on ``threads`` threads, 0: all)."""
     from usdface.render import denoise as dn
 
     t0 = _time.perf_counter()
@@ -165,7 +169,7 @@ def finish(build, scene, image: np.ndarray, *, denoise: bool = True, prefilter: 
     depth, object_id, ids, _ = pixel_hits(build, scene)
     t2 = _time.perf_counter()
     noisy = np.ascontiguousarray(image[..., :3], np.float32)
-    beauty = dn.denoise(noisy, albedo, normal, prefilter=prefilter, threads=threads) if denoise else noisy
+    beauty = dn.denoise(noisy, albedo, normal, threads=threads)
     t3 = _time.perf_counter()
     return Frame(beauty, noisy, coverage, albedo, normal, depth, object_id, ids,
                  {"aux": t1 - t0, "hits": t2 - t1, "denoise": t3 - t2})

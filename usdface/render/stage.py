@@ -233,11 +233,7 @@ def render_frame(job: FrameJob) -> dict:
         frame = passes.finish(build, scene, img, threads=job.threads)
         img, finish_seconds = frame.beauty, sum(frame.seconds.values())
         exr, names = passes.exr_channels(frame)
-        from usdface.render import denoise
-
-        meta.update(frame.metadata(), rfilter="box",
-                    denoiser=f"Open Image Denoise {_oidn_version()} RT high, albedo and normal prefiltered "
-                             f"({denoise.AUX_QUALITY}), input scale {denoise.INPUT_SCALE:g}")
+        meta.update(frame.metadata())
     del scene
     for path, kind in job.outputs:
         part = temp_name(path)
@@ -257,12 +253,6 @@ def render_frame(job: FrameJob) -> dict:
 
         out.update(width=int(img.shape[1]), height=int(img.shape[0]), mean=float(np.mean(img[..., :3])))
     return out
-
-
-def _oidn_version() -> str:
-    from pyoidn.version import oidn_version
-
-    return str(oidn_version)
 
 
 def _run_render(inputs: dict, output: Output, params: RenderParams) -> StageResult:
