@@ -228,3 +228,30 @@ def test_simulated_boards_are_the_boards_detected(legacy):
     np.testing.assert_array_equal(tex[10:-10, 10:-10], cv_board(board).generateImage((240, 160), marginSize=0,
                                                                                         borderBits=1))
     assert tex.shape == (180, 260) and (tex[:10] == 255).all()
+
+
+def test_the_photo_rig_seats_the_hat_on_the_hair():
+    """place_hat(seat="hair"): the hat's lowest point in front (boards, band, strap) clears the mask's hairline
+    by its clearance, and the band still rests on the head (the mask's rim carried up: not the most posterior
+    candidate); seat="forehead" puts the boards just above the brows, across the forehead; others are refused."""
+    rng = np.random.default_rng(np.random.SeedSequence(27))
+    u = rng.normal(size=(20000, 3))
+    p = u / np.linalg.norm(u, axis=1, keepdims=True) * [75.0, 110.0, 90.0]  # a head-like ellipsoid
+    mask = p[(p[:, 2] > -20.0) & (p[:, 1] < 80.0) & (p[:, 1] > -100.0)]  # the face's mask, hairline at y 80
+    features = {"brow_inner_l": np.array([15.0, 40.0, 80.0]), "brow_outer_r": np.array([-45.0, 38.0, 60.0])}
+    hat = C.default_hat()
+    for seed in range(3):
+        hair = C.place_hat(seed, mask, features, hat, seat="hair")
+        fore = C.place_hat(seed, mask, features, hat, seat="forehead")
+        R = hair[:3, :3]
+        lowest_hair = C._lowest_front(hat, R) + hair[1, 3]
+        lowest_fore = C._lowest_front(hat, fore[:3, :3]) + fore[1, 3]
+        assert 80.0 + 3.0 - 1e-9 <= lowest_hair <= 80.0 + 6.0 + 1e-9, lowest_hair
+        assert lowest_fore < 60.0  # boards a few mm above the brows (y 40): the forehead under them
+        to_hats, sizes = C.hat_arrays(hat)
+        from usdface.geometry.hat import band_ellipse
+
+        _, b = band_ellipse(to_hats, sizes, C.BAND_GAP_MM, C.BAND_THICKNESS_MM)
+        assert hair[2, 3] > mask[:, 2].max() - 2.0 * b + 1.0  # it rests on the head, not at the last candidate
+    with pytest.raises(ValueError, match="seat"):
+        C.place_hat(0, mask, features, hat, seat="chin")

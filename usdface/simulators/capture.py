@@ -158,30 +158,55 @@ def default_hat() -> Hat:
     return read_hat(resource_path("capture", "hat.json"))
 
 
-def place_hat(seed: int, head_points, features: dict, hat: Hat, *, brow_clearance_mm: float = 4.0,
-              tilt_deg: float = 8.0, jitter_deg: float = 2.5, jitter_mm: float = 2.0) -> np.ndarray:
+def place_hat(seed: int, head_points, features: dict, hat: Hat, *, seat: str = "forehead",
+              brow_clearance_mm: float = 4.0, hair_clearance_mm: float = 3.0, tilt_deg: float = 8.0,
+              jitter_deg: float = 2.5, jitter_mm: float = 2.0) -> np.ndarray:
     """Where the hat sits on the head: its (4, 4) hat-to-head transform.
 
     The band is tipped back by ``tilt_deg`` (front higher, as a band on the forehead sits) plus
-    seeded jitter on every axis; its front boards' lower edge ``brow_clearance_mm`` (+ jitter)
-    above the highest brow feature; then it is slid along the head's -Z until its inner surface
-    rests on the forehead: the most posterior position at which no head point within the band's
-    height pokes through the band's inner ellipse.
+    seeded jitter on every axis. Its height depends on ``seat``:
+
+    - ``"forehead"``: the front boards' lower edge ``brow_clearance_mm`` (+ jitter) above the
+      highest brow feature, the band across the forehead (where a tracking session wears it: the
+      boards close to the face's rigid bone);
+    - ``"hair"``: as a photo rig seats it, to hide as little skin as possible: the boards' lower edge
+      ``hair_clearance_mm`` (+ jitter) above the hairline (the highest point of the head's mask near
+      the midline), the band on the hair, the forehead seen.
+
+    Then it is slid along the head's -Z until its inner surface rests on the head: the most
+    posterior position at which no head point within the band's height pokes through the band's
+    inner ellipse. Above the mask (the hair seat) the head is taken as the mask's top rim (its
+    points within 15 mm of the hairline) carried straight up through the band's height: the skull
+    behind the hairline curves back, so the band rests a few millimetres off the scalp, as on hair.
     """
     from usdface.geometry.hat import band_ellipse
 
+    if seat not in ("forehead", "hair"):
+        raise ValueError(f"place_hat: seat is 'forehead' or 'hair', not {seat!r}")
     rng = _rng(seed, 0x4A7)
     to_hats, sizes = hat_arrays(hat)
     a, b = band_ellipse(to_hats, sizes, BAND_GAP_MM, BAND_THICKNESS_MM)
     R = rotation(np.radians(rng.normal(0.0, jitter_deg)), np.radians(-tilt_deg + rng.normal(0.0, jitter_deg)),
                  np.radians(rng.normal(0.0, jitter_deg)))
-    brow = max(float(v[1]) for k, v in features.items() if k.startswith("brow"))
     side = np.abs(-to_hats[:, 1, 2]) < 0.5
     half_board = float(sizes[side, 1].max()) / 2.0
-    y = brow + brow_clearance_mm + half_board + rng.uniform(0.0, 3.0)
-    x = rng.normal(0.0, jitter_mm)
     p = np.asarray(head_points, np.float64)
     z_hi = float(p[:, 2].max())
+    if seat == "forehead":
+        brow = max(float(v[1]) for k, v in features.items() if k.startswith("brow"))
+        y = brow + brow_clearance_mm + half_board + rng.uniform(0.0, 3.0)
+    else:
+        front = p[(np.abs(p[:, 0]) < 25.0) & (p[:, 2] > z_hi - 60.0)]
+        hairline = float((front if len(front) else p)[:, 1].max())
+        # the hat's lowest point over the face (its boards, band and strap in front, as tipped by R)
+        y = hairline + hair_clearance_mm + rng.uniform(0.0, 3.0) - _lowest_front(hat, R)
+        # the scalp above the mask: its top rim carried straight up, through the band's height at any tilt
+        rim = p[p[:, 1] > hairline - 15.0]
+        heights = y + np.arange(-BAND_MM - 20.0, BAND_MM + 20.0 + 1e-9, 2.5)
+        wall = np.repeat(rim, len(heights), axis=0)
+        wall[:, 1] = np.tile(heights, len(rim))
+        p = np.concatenate([p, wall])
+    x = rng.normal(0.0, jitter_mm)
     # only points that can reach the band's height at any candidate position (tilts are small)
     p = p[(np.abs(p[:, 1] - y) < BAND_MM + 0.5 * b) & (p[:, 2] > z_hi - 2.5 * b)]
     zs = np.linspace(z_hi - 2.0 * b, z_hi, 400)  # candidate z of the band's centre in the head frame
@@ -190,6 +215,20 @@ def place_hat(seed: int, head_points, features: dict, hat: Hat, *, brow_clearanc
         raise ValueError("the hat's band is too small for this head")
     z = zs[np.argmax(ok)]  # the first (most posterior) position where nothing pokes through
     return _rigid(R, [x, y, z])
+
+
+def _lowest_front(hat: Hat, R: np.ndarray) -> float:
+    """The lowest height (Y, mm) of the hat's boards, band and strap in its front half (hat frame +Z,
+    where the face is), in the hat frame rotated by ``R`` (3, 3)."""
+    to_hats, sizes = hat_arrays(hat)
+    pts = [hat_band(hat)[0]]
+    for m, (w, h) in zip(to_hats, sizes):  # a loop over the hat's few boards: their corners
+        q = np.array([[-BOARD_MARGIN_MM, -BOARD_MARGIN_MM, 0], [w + BOARD_MARGIN_MM, -BOARD_MARGIN_MM, 0],
+                      [w + BOARD_MARGIN_MM, h + BOARD_MARGIN_MM, 0], [-BOARD_MARGIN_MM, h + BOARD_MARGIN_MM, 0]])
+        pts.append(q @ m[:3, :3].T + m[:3, 3])
+    pts = np.concatenate(pts) @ R.T
+    front = pts[pts[:, 2] > 0.0]
+    return float((front if len(front) else pts)[:, 1].min())
 
 
 def _poking_points(p, R, zs, a, b, half_height):

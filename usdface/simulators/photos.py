@@ -4,7 +4,8 @@ A stationary camera photographs the subject (the rest asset's stitched skin ``/F
 a seeded true albedo texture, and its eyeballs) turning on a chair, wearing the target hat, lit by
 2-3 small sphere lights near the lens, cross-polarised: only the diffuse reflection is recorded, so
 the skin renders **Lambertian** with the true albedo, and the cornea (a specular reflector) is hidden.
-A reference sample (a ColorChecker grey patch) stands beside the head in every photograph; a white
+A reference sample (a ColorChecker grey patch) and a grey scale of three more stand beside the head in
+every photograph (they correct the response between their codes); a white
 card is photographed once under the same lights; a bracket of exposures calibrates the response.
 
 Rendering goes through usdface's own adapter (:mod:`usdface.render.adapter`): :func:`photo_stage`
@@ -92,15 +93,39 @@ def _quad(centre, normal, up, size) -> np.ndarray:
     return np.stack([c - r * w - u * h, c + r * w - u * h, c + r * w + u * h, c - r * w + u * h])
 
 
+#: The grey scale mounted with the reference sample (ColorChecker's neutral row, linear reflectance 0.59, 0.20,
+#: 0.09): with the reference (0.36) four known reflectances across the codes of the skin. (A fifth, the white
+#: patch, measured worse: it sets the exposure, and a cubic through five patches follows the bracket curve's
+#: wiggles no better: seed 5, R 3.12 % against 2.80 %.)
+GREY_SCALE_PATCHES = ("neutral 8 (.23 D)", "neutral 5 (.70 D)", "neutral 3.5 (1.05 D)")
+#: The patches' side and the gap between them (mm).
+PATCH_MM, PATCH_GAP_MM = 36.0, 4.0
+
+
 def reference_sample(seed: int, head_distance_mm: float) -> Patch:
-    """The reference sample on its stand: a 50 mm ColorChecker grey patch 175-195 mm to the right
-    of the head (camera frame), at the head's depth less 60-90 mm (in front of the turning head,
-    so that it is never shadowed by it), facing the camera within a few degrees."""
+    """The reference sample on its stand: a 36 mm ColorChecker grey patch 145-160 mm to the right of the
+    head (camera frame), beside the chin, at the head's depth less 60-90 mm (in front of the turning head,
+    so that it is never shadowed by it nor hides the face in profile), facing the camera within a few
+    degrees: the top-left patch of the block whose others are :func:`grey_scale`."""
     rng = _rng(seed, 0x5A3B)
-    c = np.array([rng.uniform(175, 195), rng.uniform(40, 80), head_distance_mm - rng.uniform(60, 90)])
+    c = np.array([rng.uniform(145, 160), rng.uniform(40, 70), head_distance_mm - rng.uniform(60, 90)])
     normal = -c / np.linalg.norm(c) + rng.normal(0, 0.05, 3)
     rho = patch_reflectance(REFERENCE_PATCH, REFERENCE_CHART)
-    return Patch(rho, _quad(c, normal, (0.0, -1.0, 0.0), (50.0, 50.0)), REFERENCE_PATCH)
+    return Patch(rho, _quad(c, normal, (0.0, -1.0, 0.0), (PATCH_MM, PATCH_MM)), REFERENCE_PATCH)
+
+
+def grey_scale(reference: Patch) -> tuple[Patch, ...]:
+    """The grey scale mounted with the reference sample: :data:`GREY_SCALE_PATCHES` right of it, below it and
+    diagonally (a 2 x 2 block in the reference's plane, :data:`PATCH_GAP_MM` apart)."""
+    c = np.asarray(reference.corners, np.float64)
+    right = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])  # the quad's corners run right, then up
+    down = (c[0] - c[3]) / np.linalg.norm(c[0] - c[3])
+    step = PATCH_MM + PATCH_GAP_MM
+    out = []
+    for name, (i, j) in zip(GREY_SCALE_PATCHES, ((1, 0), (0, 1), (1, 1))):
+        shift = step * (i * right + j * down)
+        out.append(Patch(patch_reflectance(name, REFERENCE_CHART), c + shift, name))
+    return tuple(out)
 
 
 def white_card(seed: int, camera: Camera, distance_mm: float) -> Patch:
@@ -113,13 +138,13 @@ def white_card(seed: int, camera: Camera, distance_mm: float) -> Patch:
     return Patch(np.full(3, CARD_REFLECTANCE), _quad([0.0, 0.0, distance_mm], normal, (0.0, -1.0, 0.0), size))
 
 
-def measured_rig(seed: int, lights, reference: Patch, card: Patch) -> Rig:
+def measured_rig(seed: int, lights, reference: Patch, card: Patch, grey=()) -> Rig:
     """The rig as measured (what ``lights.json`` holds): positions with ``POSITION_ERROR_MM`` of seeded
     error per axis, sizes stated ``SIZE_MARGIN`` too large, the nominal (drift-free) intensities."""
     rng = _rng(seed, 0x3EA5)
     out = tuple(Light(lt.name, lt.shape, lt.position + rng.normal(0, POSITION_ERROR_MM, 3), lt.intensity,
                       radius=lt.radius * SIZE_MARGIN) for lt in lights)
-    return Rig(out, reference, card)
+    return Rig(out, reference, card, tuple(grey))
 
 
 def flat_field(size: tuple[int, int], corner: float) -> np.ndarray:
@@ -149,7 +174,7 @@ def irradiance(points: np.ndarray, normals: np.ndarray, lights) -> np.ndarray:
 # --------------------------------------------------------------------------- the USD stage
 
 def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None, hat=None, hat_to_head=None,
-                reference: Patch | None = None, card: Patch | None = None, pinhole: Camera,
+                reference: Patch | None = None, card: Patch | None = None, grey=(), pinhole: Camera,
                 backdrop_mm: float = 1600.0):
     """The temporary USD stage of the photographs (world = the camera's OpenCV frame, mm), written by
     :func:`usdface.usd.scene.photo_stage` from the rig's geometry made here.
@@ -163,7 +188,8 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
         ``intensity`` = the radiance ``I / (pi r^2)`` of its brightest channel, ``color`` the ratios)
     face_to_cam : (N, 4, 4) the face's pose at time codes 0 .. N-1
     hat, hat_to_head : the hat and its placement on the head (moves with the face)
-    reference, card : the reference sample and the white card (camera frame), when shown
+    reference, card : the reference sample and the white card (camera frame), when shown; grey: the grey
+        scale's patches
     pinhole : the ideal pinhole :class:`Camera` the stage's ``/Sim/Camera`` renders
     backdrop_mm : depth of the black backdrop
 
@@ -193,7 +219,7 @@ def photo_stage(face_path, albedo_texture, tmp_dir, *, lights, face_to_cam=None,
             look = scene.Diffuse(f"Board{k}", texture=str(tex), scale=(PAPER - INK,) * 3 + (1.0,),
                                  bias=(INK,) * 3 + (0.0,))
             hat_meshes.append(scene.SceneMesh(f"Board{k}", pos, [[0, 3, 2, 1]], look, st=st))
-    patches = [("Reference", reference), ("Card", card)]
+    patches = [("Reference", reference), ("Card", card)] + [(f"Grey{k}", g) for k, g in enumerate(grey)]
     if backdrop_mm > 0:
         patches.append(("Backdrop", Patch(np.full(3, BACKDROP_REFLECTANCE),
                                           _quad([0.0, 0.0, backdrop_mm], [0, 0, -1], [0, -1, 0],
@@ -272,8 +298,12 @@ def padded_albedo(albedo: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *, texture_size: int = 1024,
-                    spp: int = 2, supersample: int = 1, bracket: int = 5, work_dir=None, log=None) -> dict:
+                    spp: int = 2, supersample: int = 1, bracket: int = 5, hat_seat: str = "hair", work_dir=None,
+                    log=None) -> dict:
     """The albedo capture session of the rest asset ``face_path``: photographs, card, bracket, truth.
+
+    ``hat_seat``: where the target hat sits (:func:`usdface.simulators.capture.place_hat`): ``"hair"``
+    (above the hairline, the forehead seen) or ``"forehead"`` (its band across the forehead).
 
     Returns a dict: ``photos`` (list of (H, W, 3) uint8), ``card`` ((H, W, 3) uint8), ``bracket``
     (list of (H, W, 3) uint8), ``times`` (photo, card and bracket exposure times), ``rig`` (measured
@@ -300,13 +330,16 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     camera = capture.random_camera(int(seed) + 7919, size, focal_px=FOCAL_PER_WIDTH * 1280.0)
     hat = capture.default_hat()
     feature_points = skin.feature_points()
-    hat_to_head = capture.place_hat(seed, skin.points, feature_points, hat)
+    # the band on the hair, as a photo rig seats it (``hat_seat="forehead"``: across the forehead, the
+    # hole-filling's hard case)
+    hat_to_head = capture.place_hat(seed, skin.points, feature_points, hat, seat=hat_seat)
     head_to_cam = capture.chair_poses(seed, n)
     distance = float(np.median(head_to_cam[:, 2, 3]))
     lights = true_lights(seed)
     reference = reference_sample(seed, distance)
+    grey = grey_scale(reference)
     card = white_card(seed, camera, distance)
-    rig = measured_rig(seed, lights, reference, card)
+    rig = measured_rig(seed, lights, reference, card, grey)
     rng = _rng(seed, 0x9407)
     drift = 1.0 + rng.uniform(-0.03, 0.03, n)
     card_drift = 1.0 + float(rng.uniform(-0.03, 0.03))
@@ -321,7 +354,7 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
 
         write_exr(padded_albedo(albedo, mask), tex, timestamp=False)
         stage = photo_stage(face_path, str(tex), tmp, lights=lights, face_to_cam=head_to_cam, hat=hat,
-                            hat_to_head=hat_to_head, reference=reference, pinhole=pinhole)
+                            hat_to_head=hat_to_head, reference=reference, grey=grey, pinhole=pinhole)
         reader = MeshReader(0)
         linear = []
         for k in range(n):  # a loop over photographs
@@ -362,7 +395,8 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
         bracket_scene = None
     return {"photos": photos, "card": card_img, "bracket": bracket_imgs, "bracket_scene": bracket_scene,
             "times": {"photo": PHOTO_TIME, "card": card_time, "bracket": bracket_times}, "rig": rig,
-            "lights": lights, "reference": reference, "card_patch": card, "camera": camera, "hat": hat,
+            "lights": lights, "reference": reference, "grey_scale": grey, "card_patch": card, "camera": camera,
+            "hat": hat,
             "hat_to_head": hat_to_head, "head_to_cam": head_to_cam, "drift": drift, "card_drift": card_drift,
             "response": response, "flat": flat, "albedo": albedo, "mask": mask, "exposure_scale": exposure_scale,
             "linear": linear, "pinhole": pinhole, "K": K, "skin": skin, "eyes": eyes, "render_seconds": render_s,
@@ -394,5 +428,6 @@ def truth_dict(sim: dict, files: list[str], names: dict) -> dict:
                          "with E = sum_l I_l cos / d^2 (true lights)",
             "lights": [lt.to_dict() for lt in sim["lights"]],
             "reference_sample": sim["reference"].to_dict(), "white_card": sim["card_patch"].to_dict(),
+            "grey_scale": [g.to_dict() for g in sim["grey_scale"]],
             "spp": int(sim["spp"]), "supersample": int(sim["supersample"]), **names}
 

@@ -326,6 +326,9 @@ class AlbedoSampleParams:
                          max=9)
     board_photos: int = param(14, "photographs of the ChArUco board (resources/capture/board.json) with the same "
                               "camera, for `usdface calibrate` (0: none)", min=0, max=60)
+    hat_seat: str = param("hair", "where the target hat sits: on the hair above the hairline, as a photo rig seats it, "
+                          "or with its band across the forehead (a hole in every photograph)",
+                          choices=("hair", "forehead"))
     clicks: int | None = param(None, "photographs with clicked landmarks (clicks.json; at most --photos; default 2, "
                                "1 with --photos 1)", min=1, max=10)
 
@@ -367,7 +370,8 @@ def _run_albedo_sample(inputs: dict, output: Output, params: AlbedoSampleParams)
     size = int(params.texture_size)
     photos.skin_arrays(inputs["face"])  # checks the asset (skin, st) before any rendering
     sim = photos.simulate_photos(inputs["face"], params.seed, params.photos, (params.width, params.height),
-                                 texture_size=size, spp=params.spp, bracket=params.bracket, log=output.log)
+                                 texture_size=size, spp=params.spp, bracket=params.bracket,
+                                 hat_seat=params.hat_seat, log=output.log)
     times = sim["times"]
     names = []
     for k, img in enumerate(sim["photos"]):
