@@ -6,7 +6,12 @@
   :func:`merge_hdr`;
 * the flat field from a white-card photograph (:func:`flat_field`, :func:`apply_flat_field`);
 * the absolute scale and per-photograph light drift from a reference sample of known reflectance
-  (:func:`colourchecker_reflectance`, :func:`measure_patch`, :func:`reference_scale`).
+  (:func:`colourchecker_reflectance`, :func:`measure_patch`, :func:`reference_scale`);
+* the response corrected between the codes of a grey scale beside the reference sample
+  (:func:`grey_scale_correction`, :func:`corrected_response`): a bracket's solve leaves the curve's
+  shape a few per cent off across the codes of the skin (2.2 % between the reference's codes and the
+  skin's, measured on the simulator: the map's largest error, issue 27), which known reflectances at
+  those codes measure directly.
 
 A response is the inverse camera response as a (256, C) lookup: the relative linear exposure
 exp g_c(z) of code z in channel c, normalised at mid-grey (g_c(128) = 0 in every channel). Debevec
@@ -15,6 +20,8 @@ absolute scale are left to the reference sample.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -474,3 +481,87 @@ def reference_scale(measured_patch_rgb: np.ndarray, known_reflectance: np.ndarra
     if bad.size:
         raise UsdFaceError("the reference sample is black or unlit in this photograph", names[bad[0]])
     return rho[None, :] * e / m
+
+
+@dataclass(frozen=True)
+class GreyScaleCorrection:
+    """A per-channel correction of an inverse response, fitted to patches of known reflectance.
+
+    The corrected relative exposure of a value x the response gave is ``x exp(p_c(log x))`` with
+    ``p_c(u) = sum_j coef[c, j] (u - u0[c])^(j + 1)``, for u clamped to ``[lo[c], hi[c]]`` (the patches'
+    span: beyond it the correction is held at its end value, never extrapolated). ``worst`` (C,): the
+    largest |exp(p) - 1| over the span; ``rms`` (C,): the fit's residual (log units); ``patches``: how many
+    patches took part.
+    """
+
+    coef: np.ndarray
+    u0: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    worst: np.ndarray
+    rms: np.ndarray
+    patches: int
+
+    def factor(self, x: np.ndarray) -> np.ndarray:
+        """exp(p_c(log x)) (..., C) for values x (..., C) > 0."""
+        u = np.clip(np.log(np.maximum(np.asarray(x, np.float64), 1e-30)), self.lo, self.hi) - self.u0
+        p = sum(self.coef[:, j] * u ** (j + 1) for j in range(self.coef.shape[1]))
+        return np.exp(p)
+
+
+def grey_scale_correction(readings: np.ndarray, valid: np.ndarray, reflectance: np.ndarray,
+                          irradiance: np.ndarray, *, degree: int = 2) -> GreyScaleCorrection:
+    """Correct a response curve between the codes of K neutral patches seen in N photographs.
+
+    Each patch k of known reflectance rho_k under the lights' irradiance E_k records, in photograph n,
+    m_nk = rho_k E_k / s_n through a correct response (s_n the photograph's unknown scale and drift).
+    Through a response off by a smooth factor, log m_nk + p(log m_nk) = log(rho_k E_k) - log s_n; per
+    channel, p (a polynomial of ``degree`` in u - u0, no constant term: the constant is the scale the
+    reference sample sets) and the N log s_n are the linear least-squares solution over the valid
+    readings. The degree drops to the number of distinct patches less one.
+
+    readings : (N, K, C) the patches' mean linear values (flat-fielded) through the current response
+    valid : (N, K) or (N, K, C) bool, readings to use (not clipped, not in the noise)
+    reflectance : (K, C); irradiance : (K, C) or (K,)
+
+    Returns :class:`GreyScaleCorrection`; ValueError when fewer than two patches are usable in a channel.
+    """
+    m = np.asarray(readings, np.float64)
+    n, k, c = m.shape
+    ok = np.broadcast_to(np.asarray(valid, bool).reshape(n, k, -1), m.shape) & np.isfinite(m) & (m > 0)
+    target = np.log(np.asarray(reflectance, np.float64).reshape(k, -1) *
+                    np.asarray(irradiance, np.float64).reshape(k, -1))
+    target = np.broadcast_to(target, (k, c))
+    deg = max(min(int(degree), int(ok.any(axis=0).sum(axis=0).min()) - 1), 0)
+    if deg < 1:
+        raise ValueError("fewer than two patches of the grey scale are usable in some channel")
+    coef, u0, lo, hi, worst, rms = (np.zeros((c, deg)), np.zeros(c), np.zeros(c), np.zeros(c), np.zeros(c),
+                                    np.zeros(c))
+    for ch in range(c):  # a loop over the 3 channels: a small dense least-squares problem each
+        nn, kk = np.nonzero(ok[..., ch])
+        u = np.log(m[nn, kk, ch])
+        u0[ch], lo[ch], hi[ch] = u.mean(), u.min(), u.max()
+        du = u - u0[ch]
+        a = np.zeros((len(u), deg + n))
+        for j in range(deg):
+            a[:, j] = du ** (j + 1)
+        a[np.arange(len(u)), deg + nn] = -1.0  # -log s_n
+        b = target[kk, ch] - u
+        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+        coef[ch] = sol[:deg]
+        rms[ch] = float(np.sqrt(np.mean((a @ sol - b) ** 2)))
+        grid = np.linspace(lo[ch], hi[ch], 64) - u0[ch]
+        p = sum(coef[ch, j] * grid ** (j + 1) for j in range(deg))
+        worst[ch] = float(np.abs(np.expm1(p)).max())
+    return GreyScaleCorrection(coef, u0, lo, hi, worst, rms, int(ok.any(axis=(0, 2)).sum()))
+
+
+def corrected_response(response: np.ndarray, correction: GreyScaleCorrection) -> np.ndarray:
+    """The inverse response (256, C) with :class:`GreyScaleCorrection` applied, 1 at code 128 again.
+    ValueError if the corrected curve is not increasing where the original is (a grey scale at odds with
+    the bracket)."""
+    r = np.asarray(response, np.float64)
+    out = r * correction.factor(r)
+    if np.any((np.diff(out, axis=0) <= 0) & (np.diff(r, axis=0) > 0)):
+        raise ValueError("the grey scale's correction would make the response curve fold back")
+    return out / out[128][None, :]

@@ -14,6 +14,8 @@ lights deliver, so the file describes them as measured on the rig, in the **came
        {"name": "bare", "shape": "point", "position": [0, 200, -20]}],
      "reference_sample": {"patch": "neutral 6.5 (.44 D)", "chart": "ColorChecker N Ohta",
                           "corners": [[x, y, z], [x, y, z], [x, y, z], [x, y, z]]},
+     "grey_scale": [{"patch": "neutral 8 (.23 D)", "corners": [[...], ...]},
+                    {"patch": "neutral 5 (.70 D)", "corners": [[...], ...]}],
      "white_card": {"reflectance": [0.9, 0.9, 0.9], "corners": [[...], [...], [...], [...]]}}
 
 Lights
@@ -36,6 +38,13 @@ Reference sample (optional, needed for absolute reflectance)
     A flat Lambertian patch of known reflectance seen in every photograph (cross-polarised like
     the face): ``reflectance`` (RGB, linear) or a ColorChecker ``patch`` name and its ``chart``
     (colour-science's names), and its four ``corners`` in the camera frame, in order round the patch.
+
+Grey scale (optional, beside the reference sample)
+    Further neutral patches of known reflectance seen in every photograph (a ColorChecker's grey row),
+    each given as the reference sample is. With the reference sample they are two or more known
+    reflectances at different codes: the albedo stage corrects the camera's response curve between
+    their codes (where the skin lies), which a bracket's curve alone leaves a few per cent off. The
+    reference sample stays the absolute scale.
 
 White card (optional, for the flat field)
     The flat white card photographed once to measure the flat field (vignetting): ``reflectance``
@@ -170,12 +179,15 @@ class Rig:
     lights: tuple[Light, ...]
     reference: Patch | None = None
     card: Patch | None = None
+    grey_scale: tuple[Patch, ...] = ()
 
     def to_dict(self) -> dict:
         d = {"usdface": "lights", "units": "mm", "frame": "camera (OpenCV: +X right, +Y down, +Z forward)",
              "lights": [light.to_dict() for light in self.lights]}
         if self.reference is not None:
             d["reference_sample"] = self.reference.to_dict()
+        if self.grey_scale:
+            d["grey_scale"] = [patch.to_dict() for patch in self.grey_scale]
         if self.card is not None:
             d["white_card"] = self.card.to_dict()
         return d
@@ -320,7 +332,14 @@ def rig_from_dict(data: dict, path=None) -> Rig:
         raise UsdFaceError(f"light name {dup[0]!r} appears twice", path)
     ref = patch_from_dict(data["reference_sample"], path, "reference_sample") if "reference_sample" in data else None
     card = patch_from_dict(data["white_card"], path, "white_card") if "white_card" in data else None
-    return Rig(out, ref, card)
+    grey = data.get("grey_scale", [])
+    if not isinstance(grey, list):
+        raise UsdFaceError("'grey_scale' must be a list of patch objects", path)
+    if grey and ref is None:
+        raise UsdFaceError("has a 'grey_scale' but no 'reference_sample' (the grey scale corrects the response; "
+                           "the reference sample is the scale)", path)
+    patches = tuple(patch_from_dict(e, path, f"grey_scale[{k}]") for k, e in enumerate(grey))
+    return Rig(out, ref, card, patches)
 
 
 def read_lights(path: str | os.PathLike) -> Rig:
