@@ -13,13 +13,14 @@ S = 256
 @pytest.fixture(scope="module")
 def field():
     """A smooth 3-channel field (sinusoids, a ramp, a quadratic), a disc chart, two holes in it (one
-    12 % of the chart across, one thin ellipse) and one touching the chart's border."""
+    12 % of the chart across, one thin ellipse) and one touching the chart's border (data nearly all round it:
+    filled by the spline, as the closed ones; the open holes' own tests are below)."""
     yy, xx = np.mgrid[0:S, 0:S] / S
     f = np.stack([0.4 + 0.2 * np.sin(2 * np.pi * xx * 1.5 + 0.3) * np.cos(2 * np.pi * yy) + 0.1 * xx,
                   0.3 + 0.1 * yy ** 2, 0.2 + 0.05 * np.cos(3 * xx + 2 * yy)], -1)
     chart = (xx - 0.5) ** 2 + (yy - 0.5) ** 2 < 0.4 ** 2
     holes = (((xx - 0.45) ** 2 + (yy - 0.5) ** 2 < 0.08 ** 2) | ((xx - 0.7) ** 2 / 4 + (yy - 0.3) ** 2 < 0.03 ** 2)
-             | ((xx - 0.5) ** 2 + (yy - 0.9) ** 2 < 0.05 ** 2)) & chart
+             | ((xx - 0.5) ** 2 + (yy - 0.86) ** 2 < 0.045 ** 2)) & chart
     known = chart & ~holes
     img = np.where(known[..., None], f, np.nan).astype(np.float32)
     return f, chart, holes, known, img
@@ -159,3 +160,69 @@ def test_a_hole_reaching_the_edge_stays_within_the_known_range():
     first = push_pull(image, known)
     tp = solve_holes(np.where(known[..., None], image, first), ~known, chart, "biharmonic", prior=first)
     assert tp[-1].max() > kv.max() + 0.2  # the pure thin plate does run away here: the case is a real one
+
+
+def _textured_skin(s=256, seed=3):
+    """A skin-like albedo (S, S, 3): a smooth tone with a gentle vertical ramp, seeded mottling (a Gaussian
+    field of 2-6 texel features) and dark freckles (discs of 1-3 texels), each channel its own tint."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    yy, xx = np.mgrid[0:s, 0:s] / s
+    base = np.array([0.45, 0.30, 0.25]) * (1.0 + 0.08 * yy + 0.03 * np.sin(2 * np.pi * xx))[..., None]
+    mott = ndimage.gaussian_filter(rng.standard_normal((s, s)), 2.0)
+    mott /= mott.std()
+    spots = np.zeros((s, s))
+    spots[rng.integers(0, s, 300), rng.integers(0, s, 300)] = 1.0
+    spots = np.clip(ndimage.gaussian_filter(spots, 1.2) * 9.0, 0, 1)
+    return base * (1.0 + 0.04 * mott[..., None]) * (1.0 - spots[..., None] * np.array([0.2, 0.3, 0.38]))
+
+
+def test_an_open_hole_gets_the_colour_and_texture_of_the_skin_around_it():
+    """A strip across the chart from one side to the other, reaching its top edge (the forehead under the
+    hat's band, up to the hairline): the fill's mean is the surrounding skin's (within 2 %), its 1-5 mm
+    band-pass energy within 1.5x of the skin's (the spline's is near zero: a flat, plastic patch), no
+    trend towards the chart's edge, values within the skin's range; seeded."""
+    from usdface.simulators.evaluate import fill_statistics
+
+    s, texel = 256, 0.25  # a 64 mm chart: the 1-5 mm band is 4-20 texels
+    truth = _textured_skin(s)
+    chart = np.ones((s, s), bool)
+    chart[:20] = False  # the chart's top edge (the hairline) at row 20
+    hole = chart & (np.arange(s)[:, None] < 80)  # rows 20-79: 15 mm of skin under the band
+    known = chart & ~hole
+    img = np.where(known[..., None], truth, np.nan)
+    out, filled = fill_holes(img, known, chart, texel_mm=texel, seed=1)
+    assert filled[hole].all() and np.isfinite(out).all()
+    np.testing.assert_array_equal(out[known], img[known])
+    st = fill_statistics(out, hole, chart, texel_mm=texel)
+    assert np.all(np.abs(st["mean_ratio"] - 1.0) < 0.02), st
+    assert np.all((st["energy_ratio"] > 1 / 1.5) & (st["energy_ratio"] < 1.5)), st
+    # the spline alone (what a closed hole gets) carries no texture in: the measure does see the difference
+    closed = known | (np.arange(s)[:, None] < 20)  # the same strip with skin above it too
+    spline = fill_holes(np.where(closed[..., None], truth, np.nan), closed, np.ones((s, s), bool), texel_mm=texel)[0]
+    assert np.all(fill_statistics(spline, hole, chart, texel_mm=texel)["energy_ratio"] < 0.3)
+    # no trend: the rows nearest the chart's edge have the mean of the rows nearest the data (2 %)
+    top, bottom = out[20:35][..., :].reshape(-1, 3).mean(0), out[65:80].reshape(-1, 3).mean(0)
+    assert np.all(np.abs(top / bottom - 1.0) < 0.02), (top, bottom)
+    lo, hi = truth[known].min(0), truth[known].max(0)  # the synthesis stays within the skin's extremes
+    assert np.all(out[hole] >= lo - 0.02 * (hi - lo)) and np.all(out[hole] <= hi + 0.02 * (hi - lo))
+    again = fill_holes(img, known, chart, texel_mm=texel, seed=1)[0]
+    other = fill_holes(img, known, chart, texel_mm=texel, seed=2)[0]
+    np.testing.assert_array_equal(out, again)
+    assert not np.array_equal(out[hole], other[hole])
+    with pytest.raises(ValueError, match="texel_mm"):
+        fill_holes(img, known, chart, texel_mm=0.0)
+
+
+def test_a_hole_only_touching_the_edge_is_a_closed_one():
+    """A hole with data nearly all round that touches the chart's edge at a few texels is filled by the spline
+    (it interpolates across it); one whose border is a quarter the chart's edge is filled from statistics."""
+    from usdface.albedo.fill import _open_holes
+
+    s = 128
+    chart = np.ones((s, s), bool)
+    chart[:, :8] = False
+    yy, xx = np.mgrid[0:s, 0:s]
+    touching = (yy - 64) ** 2 + (xx - 28) ** 2 < 20 ** 2  # reaches column 8 over a few texels
+    assert not _open_holes(touching & chart, chart & ~touching, chart).any()
+    half = (yy - 64) ** 2 + (xx - 8) ** 2 < 20 ** 2  # cut in half by the edge
+    assert _open_holes(half & chart, chart & ~half, chart)[half & chart].all()

@@ -16,10 +16,15 @@ Two steps, both vectorised over texels:
    sum (u_x^2 + u_y^2) instead (C0 only); ``method="pushpull"`` keeps the push-pull values alone.
    By default a little membrane energy is added to the thin plate's (:data:`TENSION`, a tension
    spline): on real, textured albedo the pure thin plate carries a border texel's gradient (a
-   freckle, noise) far into the hole; the tension lets it die out over a few texels. In a hole that
-   reaches the chart's edge, far from the known texels (beyond ``max(16, S / 16)`` texels, blending
-   over as many again) the fill becomes the harmonic (membrane) fill: there the thin plate extrapolates
-   without bound (to white, seen under the hat's band), the harmonic fill is bounded by the data.
+   freckle, noise) far into the hole; the tension lets it die out over a few texels.
+   **Open holes** (the chart's edge at least :data:`OPEN_FRACTION` of their border: the forehead under
+   the target hat's band, up to the hairline) have data on one side only: a spline would carry the
+   border's slope on without bound and no texture at all (a flat, plastic band). They are filled
+   from the statistics of the skin within :data:`RING_MM` of them: the smooth part of the skin (a
+   normalised Gaussian blur at :data:`TEXTURE_MM`) interpolated across the hole by the harmonic fill,
+   which the maximum principle bounds by it (nothing brightens or darkens towards the chart's edge),
+   plus a texture synthesised from that skin's finer detail (Heeger & Bergen 1995 on a Laplacian
+   stack, colour decorrelated by PCA: its colour, its spots' skew and its energy per octave), seeded.
 2. **The gutter outside the chart**: push-pull (Gortler et al. 1996, the Lumigraph's pyramid of
    weighted averages) from the filled chart, so that bilinear lookups and mip-maps (whose coarse
    levels average whole blocks of the texture) never read black across the chart's border. Push:
@@ -206,8 +211,170 @@ def solve_holes(values: np.ndarray, holes: np.ndarray, domain: np.ndarray, metho
     return out
 
 
+#: What a texel measures when the caller does not say: a face's chart spans about 200 mm, so a texel of
+#: an S x S map is 200 / S mm.
+CHART_SPAN_MM = 200.0
+#: The skin around an open hole whose statistics its fill takes (mm): its colour and its texture.
+RING_MM = 10.0
+#: The finest scales the open holes' texture synthesis draws, up to this (mm, the Gaussian's sigma of the
+#: split into a smooth part and the texture): the texture of the skin within RING_MM of a hole; coarser
+#: variation (the mottling's 12-45 mm) comes from the smooth part, interpolated across the hole.
+TEXTURE_MM = 2.5
+#: Heeger-Bergen iterations of the texture synthesis (its statistics settle after two or three).
+SYNTHESIS_ITERATIONS = 3
+
+
+def _normalised_blur(x: np.ndarray, weight: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur (sigma in texels) of x (H, W, C) over the texels of ``weight`` (H, W) only
+    (normalised convolution: blur(w x) / blur(w)); NaN where no weight reaches."""
+    from scipy import ndimage
+
+    w = weight.astype(np.float64)
+    num = ndimage.gaussian_filter(x * w[..., None], (sigma, sigma, 0), mode="constant", truncate=3.0)
+    den = ndimage.gaussian_filter(w, sigma, mode="constant", truncate=3.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den[..., None] > 1e-6, num / den[..., None], np.nan)
+
+
+def _match_histogram(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``values`` (n,) remapped so that their sorted order takes the quantiles of ``reference`` (m,)."""
+    order = np.argsort(values, kind="stable")
+    q = (np.arange(len(values)) + 0.5) / len(values)
+    out = np.empty(len(values))
+    out[order] = np.quantile(reference, q)
+    return out
+
+
+def _bands(x: np.ndarray, sigmas, weight=None) -> list:
+    """The Laplacian stack of x (H, W, C): differences of Gaussian blurs at 0 < sigmas[0] < sigmas[1] ...,
+    the finest band x - blur(sigmas[0]) first; the blurs are normalised over ``weight`` when given."""
+    from scipy import ndimage
+
+    blur = (lambda a, s: _normalised_blur(a, weight, s)) if weight is not None else \
+        (lambda a, s: ndimage.gaussian_filter(a, (s, s, 0), mode="reflect", truncate=3.0))
+    levels = [x] + [blur(x, s) for s in sigmas]
+    return [levels[k] - levels[k + 1] for k in range(len(sigmas))]
+
+
+def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray, sigmas, seed: int = 0,
+                       iterations: int = SYNTHESIS_ITERATIONS, ring_bands=None) -> np.ndarray:
+    """A texture with the statistics of the measured skin beside a hole (Heeger & Bergen 1995,
+    "Pyramid-based texture analysis/synthesis", on an isotropic Laplacian stack, colour decorrelated
+    by PCA as they do).
+
+    The measured texture's colour is rotated to its principal axes (the eigenvectors of its 3 x 3
+    covariance), where its channels are uncorrelated; in each, seeded white noise is split into the
+    same bands as the measurement, each band's histogram matched to the measured band's, the bands
+    summed and the sum's histogram matched to the measured texture's, ``iterations`` times. So the
+    result has the measurement's colour, its spots' skew (dark freckles) and its energy per octave,
+    but none of its positions.
+
+    Parameters
+    ----------
+    ring_detail : (n, C) the measured texture (the skin minus its smooth part) at the ring's texels
+    shape : (h, w) of the synthesis window; region : (h, w) bool, its texels whose statistics are matched
+    sigmas : the bands' Gaussian sigmas in texels (increasing)
+    ring_bands : list of (n, C), the measured texture's bands at the ring's texels (same sigmas)
+
+    Returns
+    -------
+    (h, w, C) float64 texture (zero mean), matched over ``region``
+    """
+    d = np.asarray(ring_detail, np.float64)
+    c = d.shape[1]
+    cov = np.cov(d, rowvar=False).reshape(c, c) if len(d) > 1 else np.eye(c)
+    _, vec = np.linalg.eigh(cov)  # columns: principal axes
+    ref = d @ vec
+    ref_bands = [np.asarray(b, np.float64) @ vec for b in ring_bands]
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E47]))
+    t = rng.standard_normal((*shape, c))
+    for _ in range(int(iterations)):
+        bands = _bands(t, sigmas)
+        t = np.zeros_like(t)
+        for band, rb in zip(bands, ref_bands):  # a loop over the few octaves, each vectorised over texels
+            for j in range(c):
+                band[..., j][region] = _match_histogram(band[..., j][region], rb[:, j])
+            t += band
+        for j in range(c):
+            t[..., j][region] = _match_histogram(t[..., j][region], ref[:, j])
+    return t @ vec.T
+
+
+def _open_hole_fill(x, known, holes, domain, open_labels, texel_mm: float, seed: int):
+    """The fill of the holes a chart's edge bounds (see :func:`fill_holes`): per hole, the smooth part
+    of the skin around it (a normalised Gaussian blur at :data:`TEXTURE_MM`) interpolated across it by
+    the harmonic (membrane) fill, bounded by it (the maximum principle: nothing brightens or darkens
+    towards the chart's edge), plus a texture synthesised from the skin within :data:`RING_MM` of it
+    (:func:`synthesize_texture`), faded in over the first :data:`TEXTURE_MM` / 2 from the hole's border.
+
+    x : (H, W, C) float64 with the known values; known, holes, domain : (H, W) bool;
+    open_labels : (H, W) int, 0 outside the open holes, one label per hole. Returns (H, W, C), set in
+    the open holes only (NaN elsewhere).
+    """
+    from scipy import ndimage
+
+    out = np.full(x.shape, np.nan)
+    open_holes = open_labels > 0
+    sigma_smooth = TEXTURE_MM / texel_mm
+    ring_px = RING_MM / texel_mm
+    smooth = _normalised_blur(np.where(known[..., None], x, 0.0), known, sigma_smooth)
+    smooth = np.where(known[..., None] & np.isfinite(smooth), smooth, np.nan_to_num(x))
+    base = solve_holes(smooth, open_holes, domain, "harmonic")
+    out[open_holes] = base[open_holes]
+    sigmas = [float(s) for s in 2.0 ** np.arange(0, 8) if s < sigma_smooth] + [sigma_smooth]
+    margin = int(np.ceil(ring_px + 3.0 * sigma_smooth)) + 1
+    dist_in = ndimage.distance_transform_edt(open_holes)  # texels from the hole's border, inside it
+    fade = np.clip(dist_in / max(0.5 * sigma_smooth, 1.0), 0.0, 1.0)
+    for label, sl in enumerate(ndimage.find_objects(open_labels), start=1):  # a loop over the few open holes
+        if sl is None:
+            continue
+        r0, r1 = max(sl[0].start - margin, 0), min(sl[0].stop + margin, x.shape[0])
+        c0, c1 = max(sl[1].start - margin, 0), min(sl[1].stop + margin, x.shape[1])
+        win = (slice(r0, r1), slice(c0, c1))
+        hole = open_labels[win] == label
+        if hole.sum() < 4:
+            continue
+        kn = known[win]
+        ring = kn & (ndimage.distance_transform_edt(~hole) <= ring_px)
+        if ring.sum() < 16:
+            continue
+        xw = np.where(kn[..., None], x[win], 0.0)
+        detail = xw - np.nan_to_num(_normalised_blur(xw, kn, sigma_smooth))
+        bands = _bands(xw, sigmas, weight=kn)
+        texture = synthesize_texture(detail[ring], hole.shape, hole, sigmas, seed=seed + label,
+                                     ring_bands=[np.nan_to_num(b[ring]) for b in bands])
+        out[win][hole] += fade[win][hole, None] * texture[hole]
+    return out
+
+
+#: A hole is open (filled from statistics) when at least this fraction of its border lies on the chart's
+#: edge: a hole that only touches the edge somewhere has data nearly all round, which the spline uses.
+OPEN_FRACTION = 0.2
+
+
+def _open_holes(holes: np.ndarray, known: np.ndarray, chart: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the holes (8-connected components of ``holes``) whose border lies on the chart's edge
+    (or the texture's) for at least :data:`OPEN_FRACTION` of its texels, the rest of it on known texels."""
+    from scipy import ndimage
+
+    ring8 = np.ones((3, 3))
+    labels, n = ndimage.label(holes, structure=ring8)
+    if not n:
+        return np.zeros(holes.shape, bool)
+    outside = np.pad(~(chart | known), 1, constant_values=True)
+    near_out = ndimage.binary_dilation(outside, structure=ring8)[1:-1, 1:-1]
+    near_known = ndimage.binary_dilation(known, structure=ring8)
+    border = holes & (near_out | near_known)
+    n_out = np.bincount(labels[border & near_out], minlength=n + 1)
+    n_all = np.bincount(labels[border], minlength=n + 1)
+    is_open = n_out >= OPEN_FRACTION * np.maximum(n_all, 1)
+    is_open[0] = False
+    return is_open[labels]
+
+
 def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: int | None = None,
-               method: str = "biharmonic", tension: float = TENSION) -> tuple[np.ndarray, np.ndarray]:
+               method: str = "biharmonic", tension: float = TENSION, texel_mm: float | None = None,
+               seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Fill a texture's holes inside its chart smoothly, and a gutter outside it (see the module).
 
     Parameters
@@ -220,6 +387,9 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
         texels beyond ``pad`` are 0
     method : "biharmonic" (default), "harmonic" or "pushpull" for the holes inside the chart
     tension : the biharmonic fill's membrane weight (see :data:`TENSION`; 0 = pure thin plate)
+    texel_mm : the size of a texel on the surface (mm; default :data:`CHART_SPAN_MM` / S), the scale of
+        the open holes' statistics (:data:`RING_MM`, :data:`TEXTURE_MM`)
+    seed : the open holes' texture synthesis
 
     Returns
     -------
@@ -237,31 +407,25 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
         raise ValueError(f"fill_holes: image {img.shape}, known {known.shape} and chart {chart.shape} differ")
     if not known.any():
         raise ValueError("fill_holes: no known texel to fill from")
+    texel_mm = CHART_SPAN_MM / x.shape[0] if texel_mm is None else float(texel_mm)
+    if not (np.isfinite(texel_mm) and texel_mm > 0):
+        raise ValueError(f"fill_holes: texel_mm must be a positive size, not {texel_mm}")
     first = push_pull(x, known)
     holes = chart & ~known
-    if method == "pushpull":
+    values = np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first)
+    if method == "pushpull" or not holes.any():
         inside = first
     else:
-        inside = solve_holes(np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first), holes,
-                             chart | known, method, prior=first, tension=tension)
-    # A hole reaching the chart's edge (the scalp under the hat) leaves the thin plate free to extrapolate
-    # a ramp without bound (to white, or below zero) far from any data: beyond FAR texels from the
-    # nearest known texel the fill blends, over as many again, into the push-pull values (weighted
-    # averages of known texels, bounded by them); near the data it stays the thin plate (C1 at the border).
-    if method != "pushpull" and holes.any():
-        labels, n = ndimage.label(holes, structure=np.ones((3, 3)))
-        outside = ndimage.binary_dilation(np.pad(~chart, 1, constant_values=True), structure=np.ones((3, 3)))
-        edge = np.unique(labels[holes & outside[1:-1, 1:-1]])  # beyond the texture's border is outside too
-        open_holes = np.isin(labels, edge[edge > 0])  # holes the chart's edge bounds on some side
+        # A hole the chart's edge bounds on some side (the forehead under the target hat's band, reaching
+        # the hairline) has data on one side only: a spline carries the border's slope on without bound
+        # (to white or below zero) and its texture not at all. Such holes are filled from the statistics
+        # of the skin around them (_open_hole_fill); the closed ones, data all round, by the spline.
+        open_holes = _open_holes(holes, known, chart)
+        inside = solve_holes(values, holes & ~open_holes, chart | known, method, prior=first, tension=tension)
         if open_holes.any():
-            far = max(16.0, x.shape[0] / 16.0)
-            dist = ndimage.distance_transform_edt(~known)
-            blend = np.where(open_holes, np.clip(dist / far - 1.0, 0.0, 1.0), 0.0)[..., None]
-            # the membrane (harmonic) fill of the open holes: bounded by the data (a maximum principle)
-            # and closer to it than push-pull (measured: see tests/albedo/test_albedo_fill.py)
-            values = np.where(known[..., None], np.nan_to_num(x.astype(np.float64)), first)
-            bounded = solve_holes(values, open_holes, chart | known, "harmonic", prior=first)
-            inside = (1.0 - blend) * inside + blend * bounded
+            open_labels, _ = ndimage.label(open_holes, structure=np.ones((3, 3)))
+            stats = _open_hole_fill(values, known, holes, chart | known, open_labels, texel_mm, seed)
+            inside = np.where(open_holes[..., None], stats, inside)
     inside = np.where(known[..., None], x, inside)
     # The gutter from the whole (filled) chart, so it continues the holes' values too.
     source = chart | known

@@ -54,6 +54,8 @@ class Calibration:
     reference_linear : (N, 3) the reference sample's linear value in each photograph (None without one)
     linear : N (H, W, 3) float32 photographs linearised and flat-fielded (what the reverse mapping reads)
     notes : list of str
+    grey_scale : the response's correction from the grey scale (:func:`calibrate.grey_scale_correction`),
+        when the rig has one (``response`` is then the corrected curve)
     """
 
     response: np.ndarray | None
@@ -62,6 +64,7 @@ class Calibration:
     reference_linear: np.ndarray | None = None
     linear: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    grey_scale: calibrate.GreyScaleCorrection | None = None
 
 
 def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarray:
@@ -72,6 +75,27 @@ def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarra
             return image.astype(np.float32) / np.float32(255.0)
         return calibrate.linearise(image, response)
     return np.asarray(image, np.float32)
+
+
+def _patch_readings(photos, linear, camera, patches, lights_name=None):
+    """(N, K, 3) mean linear value of each patch in each photograph and (N, K, 3) whether it is usable
+    (under 1 % of its pixels clipped at code 250 or more, its median code at least 8: above the noise)."""
+    readings = np.zeros((len(photos), len(patches), 3))
+    valid = np.zeros(readings.shape, bool)
+    for k, pt in enumerate(patches):  # a loop over the few patches
+        try:
+            mask = lighting.patch_mask(camera, pt)
+        except ValueError as exc:
+            raise UsdFaceError(f"grey_scale: {exc}", lights_name or "lights.json") from None
+        if not mask.any():
+            raise UsdFaceError(f"grey_scale: patch {k} ({pt.name or 'given by reflectance'}) projects outside the "
+                               "photographs (or to no whole pixel): check its corners (camera frame, mm)",
+                               lights_name or "lights.json")
+        for j, (img, lin) in enumerate(zip(photos, linear)):
+            codes = np.asarray(img)[mask]
+            readings[j, k] = lin[mask].mean(axis=0)
+            valid[j, k] = (np.mean(codes >= 250, axis=0) <= 0.01) & (np.median(codes, axis=0) >= 8)
+    return readings, valid
 
 
 def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
@@ -106,22 +130,45 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     elif steps.response and photos and np.asarray(photos[0]).dtype == np.uint8:
         notes.append("no bracket: the photographs' codes are used as linear (give --bracket to measure the "
                      "camera's response)")
-    flat = None
-    if card is not None and steps.flat_field and rig.card is not None:
-        card_lin = linearise_photo(np.asarray(card), response)
-        try:
-            predicted, mask = lighting.plane_irradiance(camera, rig.card, rig.lights)
-            flat = calibrate.flat_field(card_lin, predicted, mask=mask)
-        except ValueError as exc:  # the card behind the camera, out of the frame, ...
-            raise UsdFaceError(f"the white card's photograph cannot give the flat field ({exc}); check white_card "
-                               "in lights.json", card_name or "the card photograph") from None
-    elif card is not None and rig.card is None:
+    def flat_and_linear(response):
+        flat = None
+        if card is not None and steps.flat_field and rig.card is not None:
+            card_lin = linearise_photo(np.asarray(card), response)
+            try:
+                predicted, mask = lighting.plane_irradiance(camera, rig.card, rig.lights)
+                flat = calibrate.flat_field(card_lin, predicted, mask=mask)
+            except ValueError as exc:  # the card behind the camera, out of the frame, ...
+                raise UsdFaceError(f"the white card's photograph cannot give the flat field ({exc}); check "
+                                   "white_card in lights.json", card_name or "the card photograph") from None
+        linear = []
+        for img in photos:  # a loop over photographs: each linearised and flat-fielded once, here
+            lin = linearise_photo(np.asarray(img), response)
+            linear.append(calibrate.apply_flat_field(lin, flat) if flat is not None else lin)
+        return flat, linear
+
+    if card is not None and rig.card is None:
         notes.append("a white-card photograph but no white_card in lights.json: no flat field")
     n = len(photos)
-    linear = []
-    for img in photos:  # a loop over photographs: each linearised and flat-fielded once, here
-        lin = linearise_photo(np.asarray(img), response)
-        linear.append(calibrate.apply_flat_field(lin, flat) if flat is not None else lin)
+    flat, linear = flat_and_linear(response)
+    grey = None
+    eight_bit = bool(photos) and all(np.asarray(img).dtype == np.uint8 for img in photos)
+    if rig.grey_scale and rig.reference is not None and steps.reference and steps.response and eight_bit:
+        # the grey scale and the reference sample: known reflectances at several codes, which correct the
+        # response between them (a bracket's curve is a few per cent off there, measured: issue 27)
+        table = response if response is not None else np.repeat(np.arange(256.0)[:, None] / 255.0, 3, axis=1)
+        patches = (rig.reference,) + tuple(rig.grey_scale)
+        readings, valid = _patch_readings(photos, linear, camera, patches, lights_name)
+        rho = np.stack([np.asarray(pt.reflectance, np.float64).reshape(3) for pt in patches])
+        e = np.stack([np.asarray(lighting.patch_irradiance(pt, rig.lights), np.float64).reshape(3) for pt in patches])
+        try:
+            grey = calibrate.grey_scale_correction(readings, valid, rho, e)
+            response = calibrate.corrected_response(table, grey)
+        except ValueError as exc:
+            raise UsdFaceError(f"grey_scale: {exc}; check the patches' names and corners", lights_name
+                               or "lights.json") from None
+        flat, linear = flat_and_linear(response)
+        notes.append(f"grey scale: {grey.patches} patches corrected the response by up to "
+                     f"{' / '.join(f'{100 * w:.1f}' for w in grey.worst)} % (R / G / B) between their codes")
     gains = np.ones((n, 3))
     ref_lin = None
     if rig.reference is not None and steps.reference:
@@ -144,7 +191,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
                                           clipped_fraction=np.asarray(clipped), names=names)
     elif rig.reference is None:
         notes.append("no reference_sample in lights.json: the albedo is relative (one unknown scale)")
-    return Calibration(response, flat, gains, ref_lin, linear, notes)
+    return Calibration(response, flat, gains, ref_lin, linear, notes, grey)
 
 
 @dataclass
@@ -160,6 +207,7 @@ class AlbedoResult:
     per_photo : list of N (S, S, 3) float32 per-photograph reflectance maps (NaN where unusable), kept
         only with ``keep_photo_maps``; weights likewise (S, S)
     rays : int, rays traced; samples : int, texel samples mapped
+    texel_mm : float, what a texel measures on the face (:func:`texel_size`)
     """
 
     albedo: np.ndarray
@@ -172,6 +220,7 @@ class AlbedoResult:
     weights: list
     rays: int
     samples: int
+    texel_mm: float = 0.0
 
 
 def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size: int, gains=None,
@@ -228,22 +277,37 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     confidence = _to_image(samples, conf_m, size, 0.0).astype(np.float32)
     count = _to_image(samples, count_m, size, 0).astype(np.int32)
     known = count > 0
+    positions = _positions(samples, size)
+    texel_mm = texel_size(positions, chart)
     if steps.fill_holes:
-        albedo, filled = fill.fill_holes(albedo, known, chart)
+        albedo, filled = fill.fill_holes(albedo, known, chart, texel_mm=texel_mm, seed=seed)
         albedo = np.clip(albedo, 0.0, MAX_REFLECTANCE)  # the thin plate may overshoot near dark brows
         filled &= chart  # the texels of the chart the fill made (the gutter outside is not flagged)
     else:
         filled = chart & ~known
     reverse.release_cache()
-    spec = specular.specular_map(_positions(samples, size), chart, skin.points, skin.features,
+    spec = specular.specular_map(positions, chart, skin.points, skin.features,
                                  albedo=albedo, confidence=confidence)
     return AlbedoResult(albedo.astype(np.float32), spec.astype(np.float32), confidence, count, filled, chart,
-                        per_photo, weight_maps, rays, int(samples.valid.sum()))
+                        per_photo, weight_maps, rays, int(samples.valid.sum()), texel_mm)
 
 
 def _to_image(samples, values, size, fill_value):
     """Per-texel values (M, ...) -> a (size, size, ...) image (:func:`usdface.albedo.merge.scatter`)."""
     return merge.scatter(samples.index, values, size, fill=fill_value)
+
+
+def texel_size(positions: np.ndarray, chart: np.ndarray) -> float:
+    """The median distance (mm) between the surface points of neighbouring chart texels, along rows and
+    columns: what a texel measures on the face. positions (S, S, 3), chart (S, S) bool."""
+    d = []
+    for ax in (0, 1):  # rows, then columns
+        both = np.take(chart, np.arange(1, chart.shape[ax]), axis=ax) & np.take(chart, np.arange(chart.shape[ax] - 1),
+                                                                               axis=ax)
+        d.append(np.linalg.norm(np.diff(positions, axis=ax), axis=-1)[both])
+    d = np.concatenate(d)
+    d = d[d > 0]
+    return float(np.median(d)) if len(d) else fill.CHART_SPAN_MM / chart.shape[0]
 
 
 def _positions(samples, size):

@@ -95,3 +95,56 @@ def albedo_errors(estimate: np.ndarray, truth: np.ndarray, count: np.ndarray, *,
             out["mean_abs"][c], out["p95_abs"][c] = ab.mean(), np.percentile(ab, 95)
         out["rms_abs"][c] = np.sqrt(np.mean((e[:, c] - t[:, c]) ** 2))
     return out
+
+
+#: The band of issue 27's texture measure: wavelengths 1-5 mm. A Gaussian blur of sigma keeps half the
+#: amplitude of a wavelength of 2 pi sigma / sqrt(2 ln 2) = 5.34 sigma, so the band is the difference of
+#: the blurs at sigma = 1 / 5.34 and 5 / 5.34 mm.
+BAND_MM = (1.0, 5.0)
+_HALF_AMPLITUDE = 2.0 * np.pi / np.sqrt(2.0 * np.log(2.0))
+
+
+def fill_region(filled: np.ndarray) -> np.ndarray:
+    """(S, S) bool: the largest 8-connected component of a map's filled texels (the strip under the hat)."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(np.asarray(filled, bool), structure=np.ones((3, 3)))
+    if not n:
+        return np.zeros(np.shape(filled), bool)
+    return labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+
+
+def fill_statistics(image: np.ndarray, region: np.ndarray, chart: np.ndarray, *, texel_mm: float,
+                    ring_mm: float = 10.0) -> dict:
+    """A filled region of an albedo map against the skin within ``ring_mm`` of it (issue 27's measure).
+
+    ``mean_ratio`` (C,): the region's mean over the ring's, per channel; ``energy_ratio`` (C,): the mean
+    square of the 1-5 mm band-pass (:data:`BAND_MM`: the difference of Gaussian blurs over the chart, each
+    normalised by the chart's coverage) in the region over that in the ring, both away from the region's
+    border by the band's largest sigma (so that neither mixes the other); ``region`` / ``ring`` texel counts.
+
+    image : (S, S, C); region, chart : (S, S) bool; texel_mm : a texel's size on the surface
+    """
+    from scipy import ndimage
+
+    x = np.asarray(image, np.float64)
+    region = np.asarray(region, bool) & chart
+    chart = np.asarray(chart, bool)
+    dist_out = ndimage.distance_transform_edt(~region) * texel_mm
+    dist_in = ndimage.distance_transform_edt(region) * texel_mm
+    ring = chart & ~region & (dist_out <= ring_mm)
+    lo, hi = (b / _HALF_AMPLITUDE / texel_mm for b in BAND_MM)
+    w = chart.astype(np.float64)
+
+    def blur(s):
+        num = ndimage.gaussian_filter(x * w[..., None], (s, s, 0), mode="constant")
+        den = ndimage.gaussian_filter(w, s, mode="constant")
+        return num / np.maximum(den, 1e-9)[..., None]
+
+    band = blur(lo) - blur(hi)
+    margin = BAND_MM[1] / _HALF_AMPLITUDE
+    inner = region & (dist_in > margin)
+    outer = ring & (dist_out > margin) & (ndimage.distance_transform_edt(chart) * texel_mm > margin)
+    energy = lambda m: (band[m] ** 2).mean(axis=0)  # noqa: E731
+    return {"mean_ratio": x[region].mean(axis=0) / x[ring].mean(axis=0),
+            "energy_ratio": energy(inner) / energy(outer), "region": int(region.sum()), "ring": int(ring.sum())}
