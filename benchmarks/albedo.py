@@ -50,19 +50,18 @@ def main(argv=None):
     ap.add_argument("--height", type=int, default=1200)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048])
     ap.add_argument("--folder", type=pathlib.Path, default=None)
+    ap.add_argument("--hat-seat", default="hair", choices=("hair", "forehead"))
+    ap.add_argument("--sections", nargs="+", default=["stage", "calibration", "causes", "steps", "speed"],
+                    choices=("stage", "calibration", "causes", "steps", "speed", "fill"))
     args = ap.parse_args(argv)
 
-    from usdface.albedo import calibrate, lighting, reconstruct
     from usdface.albedo.stage import load_inputs
-    from usdface.geometry.query import RayCaster
-    from usdface.io.image import read_exr
     from usdface.simulators.albedo import true_albedo
-    from usdface.simulators.evaluate import albedo_errors
 
     folder = args.folder or pathlib.Path(tempfile.mkdtemp(prefix="usdface-albedo-"))
     sets = [f"subject.seed={args.seed}", f"photos.seed={args.seed}", f"photos.photos={args.photos}",
             f"photos.width={args.width}", f"photos.height={args.height}", f"albedo.size={args.sizes[0]}",
-            f"photos.texture_size={args.sizes[0]}"]
+            f"photos.texture_size={args.sizes[0]}", f"photos.hat_seat={args.hat_seat}"]
     t = time.perf_counter()
     pipeline.build(RECIPE, folder, sets, only=["albedo"], log=lambda m: None)
     print(f"folder: {folder}; the chain up to albedo built in {time.perf_counter() - t:.0f} s "
@@ -80,6 +79,22 @@ def main(argv=None):
             truths[size] = true_albedo(args.seed, size, uv=skin.uv, features=skin.features,
                                        points=skin.points, faces=skin.faces, uv_indices=skin.uv_indices)[0]
         return truths[size]
+
+    if "stage" in args.sections:
+        stage_section(args, folder, inputs, truth_at)
+    if "calibration" in args.sections:
+        calibration_section(d, data)
+    if "causes" in args.sections:
+        causes_section(args, d, inputs, data, truth_at)
+    if "fill" in args.sections:
+        fill_section(args, d, data, truth_at)
+    if "steps" in args.sections or "speed" in args.sections:
+        steps_and_speed(args, inputs, data, truth_at)
+
+
+def stage_section(args, folder, inputs, truth_at):
+    from usdface.io.image import read_exr
+    from usdface.simulators.evaluate import albedo_errors
 
     print("\n## accuracy and time of the stage (texels of the true chart seen by >= 2 photographs; percent)\n")
     print("| map | texels | mean rel R G B | p95 rel R G B | median est/true R G B | map s | stage s | rays/texel |")
@@ -99,8 +114,14 @@ def main(argv=None):
         print(f"\nmap time {b}^2 / {a}^2: {timing[b]['map_seconds'] / timing[a]['map_seconds']:.2f} "
               f"(texels {(b / a) ** 2:.0f}x)")
 
-    # the response and the flat field against the truth
+
+
+def calibration_section(d, data):
+    """The response and the flat field against the truth."""
     import json
+
+    from usdface.albedo import calibrate, lighting
+    from usdface.io.image import read_exr
 
     truth = json.loads((d / "truth.json").read_text())
     true_inv = np.asarray(truth["response_inverse"], np.float64)
@@ -116,16 +137,26 @@ def main(argv=None):
     print(f"flat field: mean {100 * fe.mean():.2f} %, p95 {100 * np.percentile(fe, 95):.2f} %, max "
           f"{100 * fe.max():.2f} % relative error where the card is seen")
 
-    # each step switched off in turn
+
+
+def steps_and_speed(args, inputs, data, truth_at):
+    """Each step switched off in turn; texel samples per second against bare Embree rays."""
+    from usdface.albedo import reconstruct
+    from usdface.albedo.stage import load_inputs
+    from usdface.geometry.query import RayCaster
+    from usdface.simulators.evaluate import albedo_errors
+
+    skin = data["skin"]
     size = args.sizes[0]
     print(f"\n## each step switched off ({size}^2; percent)\n")
     print("| configuration | texels | mean rel R G B | p95 rel R G B | median est/true R G B |")
     print("|---|---|---|---|---|")
-    configs = [("all steps", reconstruct.Steps()), ("no visibility classes", reconstruct.Steps(visibility=False)),
+    configs = [("all steps", reconstruct.Steps())] + ([] if "steps" not in args.sections else [
+               ("no visibility classes", reconstruct.Steps(visibility=False)),
                ("uniform weight", reconstruct.Steps(weights=False)),
                ("no flat field", reconstruct.Steps(flat_field=False)),
                ("no response curve", reconstruct.Steps(response=False)),
-               ("no reference sample", reconstruct.Steps(reference=False))]
+               ("no reference sample", reconstruct.Steps(reference=False))])
     runs = {}
     for name, steps in configs:
         dd = load_inputs(inputs, steps=steps) if name != "all steps" else data
@@ -135,7 +166,8 @@ def main(argv=None):
         runs[name] = (time.perf_counter() - t, res)
         print(_row(name, albedo_errors(res.albedo, truth_at(size), res.count)))
 
-    # texel samples per second against bare Embree rays on the same scene
+    if "speed" not in args.sections:
+        return
     t_map, res = runs["all steps"]
     caster = RayCaster(*data["occluders"])
     rng = np.random.default_rng(0)
@@ -149,10 +181,82 @@ def main(argv=None):
         best = max(best, n / (time.perf_counter() - t))
     photos = len(inputs["photos"])
     sps = res.samples * photos / t_map
-    print(f"\nspeed ({size}^2, {photos} photographs): map {t_map:.1f} s, {res.rays / res.chart.sum() / photos:.1f} rays "
+    per = res.rays / res.chart.sum() / photos
+    print(f"\nspeed ({size}^2, {photos} photographs): map {t_map:.1f} s, {per:.1f} rays "
           f"per chart texel and photograph, {res.rays / t_map / 1e6:.2f} M rays/s; texel samples {sps / 1e6:.2f} M/s; "
           f"bare Embree any-hit rays {best / 1e6:.2f} M/s; samples / bare rays {sps / best:.2f}, rays / bare rays "
           f"{res.rays / t_map / best:.2f}")
+
+
+def causes_section(args, d, inputs, data, truth_at):
+    """The map's error by cause: each measured calibration replaced by the simulator's truth, cumulatively
+    (the response, then the flat field, then the lights); what remains is the tracking's (poses against the
+    calibrated camera), the sensor's (noise, blur, JPEG) and the sampling's. The reference sample stays the
+    scale in every row; the grey scale, when the rig has one, corrects the measured response in the first row
+    only (the true response needs none)."""
+    import json
+
+    from usdface.albedo import calibrate, reconstruct
+    from usdface.io.image import read_exr
+    from usdface.io.lights import Rig, light_from_dict
+    from usdface.simulators.evaluate import albedo_errors
+
+    truth = json.loads((d / "truth.json").read_text())
+    size = args.sizes[0]
+    inv = np.asarray(truth["response_inverse"], np.float64)
+    flat_true, _ = read_exr(d / "truth_flat.exr")
+    flat_true = np.asarray(flat_true, np.float32)
+    flat_true = flat_true[..., :1] if flat_true.ndim == 3 else flat_true[..., None]
+    true_lights = tuple(light_from_dict(e, None, k) for k, e in enumerate(truth["lights"]))
+    print(f"\n## the error by cause ({size}^2; each row adds the truth of one more calibration; percent)\n")
+    print("| calibration from the truth | mean rel R G B | p95 rel R G B | median est/true R G B | mean gain R G B |")
+    print("|---|---|---|---|---|")
+    rows = [("none (as measured)", {}), ("none, without the grey scale", {"no grey"}), ("+ the response", {"response"}),
+            ("+ the flat field", {"response", "flat"}),
+            ("+ the lights", {"response", "flat", "lights"})]
+    images, card = data["images"], data["card"]
+    for name, oracle in rows:
+        if not oracle:
+            cal, rig, face_to_cam = data["calibration"], data["rig"], data["face_to_cam"]
+        elif oracle == {"no grey"}:
+            rig, face_to_cam = Rig(data["rig"].lights, data["rig"].reference, data["rig"].card), data["face_to_cam"]
+            cal = reconstruct.calibrate_photos(images, data["camera"], rig, bracket=data["bracket"],
+                                               bracket_times=data["bracket_times"], card=card)
+        else:
+            rig = Rig(true_lights, data["rig"].reference, data["rig"].card) if "lights" in oracle else data["rig"]
+            lin = [calibrate.linearise(im, inv) for im in images]
+            cardl = calibrate.linearise(card, inv)
+            if "flat" in oracle:
+                lin = [li / flat_true for li in lin]
+                cardl = None
+            cal = reconstruct.calibrate_photos(lin, data["camera"], rig, card=cardl)  # float: no grey-scale step
+            # the poses stay the tracked ones: the true poses belong to the true camera, not the calibrated one
+            face_to_cam = data["face_to_cam"]
+        res = reconstruct.albedo_map(cal.linear, face_to_cam, data["camera"], rig, data["skin"], data["occluders"],
+                                     size=size, gains=cal.gains)
+        e = albedo_errors(res.albedo, truth_at(size), res.count)
+        pct = lambda a: " ".join(f"{100 * v:.2f}" for v in a)  # noqa: E731
+        ratio, gain = (" ".join(f"{v:.3f}" for v in a) for a in (e["median_ratio"], cal.gains.mean(0)))
+        print(f"| {name} | {pct(e['mean_rel'])} | {pct(e['p95_rel'])} | {ratio} | {gain} |")
+
+
+def fill_section(args, d, data, truth_at):
+    """The filled texels against the skin around them: mean and 1-5 mm band-pass energy (issue 27)."""
+    from usdface.albedo import reconstruct
+    from usdface.simulators.evaluate import fill_region, fill_statistics
+
+    size = args.sizes[0]
+    res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
+                                 data["occluders"], size=size, gains=data["calibration"].gains)
+    region = fill_region(res.filled)
+    print(f"\n## the largest filled region ({size}^2, hat seat {args.hat_seat}): {int(region.sum())} of "
+          f"{int(res.filled.sum())} filled texels, a texel {res.texel_mm:.3f} mm\n")
+    print("| map | region mean / ring mean R G B | band-pass energy region / ring R G B |")
+    print("|---|---|---|")
+    for name, img in (("measured, filled", res.albedo), ("truth", truth_at(size))):
+        st = fill_statistics(img, region, res.chart, texel_mm=res.texel_mm)
+        print(f"| {name} | {' '.join(f'{v:.3f}' for v in st['mean_ratio'])} | "
+              f"{' '.join(f'{v:.2f}' for v in st['energy_ratio'])} |")
 
 
 if __name__ == "__main__":

@@ -4,9 +4,12 @@ frames of the hat video above the composed face rendered through the calibrated 
 tracked head motion (``capture_tracking.png``); the motion: the composed shot at six time codes across a
 marker-driven take (``motion_take.png``, when the build's motion layer was driven by markers); the
 albedo: per-photograph maps, weights and the merged map (``albedo_maps.png``) and the face with the
-measured maps next to the true albedo (``albedo_renders.png``); the shot imported into Blender and
+measured maps next to the true albedo (``albedo_renders.png``), and the hard session of the hole filling,
+the hat's band across the forehead, its filled map and renders beside the truth (``albedo_fill.png``); the
+shot imported into Blender and
 rendered by Cycles beside usdface's render of the same preview material, one light at a time
-(``cycles_shot.png``; ``python docs/pictures.py --cycles DEMO_DIR`` renders only it, from a built demo).
+(``cycles_shot.png``; ``python docs/pictures.py --cycles DEMO_DIR`` renders only it, from a built demo;
+``--albedo DEMO_DIR`` only the albedo's three, building the forehead session beside the demo).
 
 Usage: ``python docs/pictures.py [DEMO_DIR]`` (builds the sample recipe into DEMO_DIR first; a current
 build is skipped). Each variant is a layer over the demo's ``shot.usda`` that deactivates the portrait
@@ -228,8 +231,6 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     ``albedo_renders.png``: the face at rest rendered by usdface with the measured albedo and specular
     maps (top row: the portrait shot, a side light, rim lights) and the same views with the simulator's
     true albedo in place of the measured one (bottom row)."""
-    from pxr import Sdf
-
     from usdface.albedo import reconstruct
     from usdface.albedo.stage import load_inputs
     from usdface.io import image
@@ -272,22 +273,13 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     image.write_png(contact_sheet([image.to_srgb8(r) for r in rows], columns=3), out / "albedo_maps.png")
     print(f"albedo_maps.png: photographs {picks} of {n}")
 
-    # the same views with the true albedo: a layer over shot.usda pointing the skin shader's map at the truth
-    def with_truth(src: pathlib.Path) -> pathlib.Path:
-        layer = Sdf.Layer.CreateAnonymous(".usda")
-        layer.subLayerPaths = [f"./{src.name}"]
-        spec = Sdf.CreatePrimInLayer(layer, "/Face/Looks/Skin/AlbedoTexture")
-        spec.specifier = Sdf.SpecifierOver
-        attr = Sdf.AttributeSpec(spec, "inputs:file", Sdf.ValueTypeNames.Asset)
-        attr.default = Sdf.AssetPath("./photos/truth_albedo.exr")
-        return usdstage.save_atomic(layer, src.with_name(f"{src.stem}_truth.usda"))
-
+    # the same views with the true albedo: a layer over each shot pointing the skin shader's map at the truth
     views = [work / "shot.usda", work / "shot_side.usda", work / "shot_rim.usda"]
     shots = []
     small = {**settings, "resolution": (360, 360), "spp": 128}
     for truth_too in (False, True):
         for v in views:
-            stage_path = with_truth(v) if truth_too else v
+            stage_path = _with_truth(v) if truth_too else v
             r = usdface.run_stage("render", {"shot": stage_path}, work / "albedo_views" / f"{stage_path.stem}.png",
                                   small, create_folder=True)
             import OpenImageIO as oiio
@@ -315,6 +307,72 @@ for usd, out, frame, seed in jobs:  # a loop over renders
 """ + cycles_render("    ")
 
 SHOT_LIGHTS = ("Key", "Fill", "Rim", "Dome")
+
+
+def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> pathlib.Path:
+    """The hole filling's hard session (``albedo_fill.png``): the demo rebuilt beside itself with the target
+    hat's band across the forehead (``photos.hat_seat = forehead``: a strip of forehead no photograph sees,
+    up to the chart's edge). Top row: the measured map with the filled texels outlined, the true albedo, the
+    measured map's forehead enlarged; bottom rows: the portrait and the rim-lit views rendered with the
+    measured map, then with the true albedo. Returns the forehead session's folder."""
+    import cv2
+
+    from usdface.io import image
+    from usdface.io.image import read_exr
+    from usdface.render.frames import contact_sheet
+
+    hard = work.with_name(f"{work.name}-forehead")
+    if not hard.exists():
+        shutil.copytree(work, hard, ignore=shutil.ignore_patterns("pictures", "albedo_views", "*_truth.usda"))
+    products = usdface.build("sample", hard, ["photos.hat_seat=forehead"]).results["albedo"].products
+    albedo, _ = read_exr(products["albedo_exr"])
+    confidence, _ = read_exr(products["confidence_exr"])
+    truth, _ = read_exr(hard / "photos" / "truth_albedo.exr")
+    size = albedo.shape[0]
+    truth = cv2.resize(truth, (size, size), interpolation=cv2.INTER_AREA) if truth.shape[0] != size else truth
+    tile = 320
+    known = confidence[..., 0] > 0
+    chart = truth.max(axis=-1) > 0
+    filled = chart & ~known
+    edge = filled & ~cv2.erode(filled.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    outlined = np.where(cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8))[..., None] > 0,
+                        np.array([0.0, 0.6, 1.0], np.float32), albedo)
+    rows, cols = np.nonzero(filled)
+    r0, r1 = max(rows.min() - size // 16, 0), min(rows.max() + size // 16, size)
+    c0, c1 = max(cols.min(), 0), min(cols.max() + 1, size)
+    fit = lambda img: cv2.resize(np.ascontiguousarray(img, np.float32), (tile, tile),  # noqa: E731
+                                 interpolation=cv2.INTER_AREA)
+    crop = cv2.resize(np.ascontiguousarray(albedo[r0:r1, c0:c1], np.float32), (tile, tile),
+                      interpolation=cv2.INTER_AREA)
+    tiles = [image.to_srgb8(fit(outlined)), image.to_srgb8(fit(truth)), image.to_srgb8(crop)]
+    small = {**settings, "resolution": (tile, tile), "spp": 128}
+    views = [hard / "shot.usda", variant_layer(hard / "shot.usda", hard / "shot_rim.usda", VARIANTS["rim"])]
+    import OpenImageIO as oiio
+
+    for truth_too in (False, True):
+        for v in views:
+            stage_path = _with_truth(v) if truth_too else v
+            r = usdface.run_stage("render", {"shot": stage_path}, hard / "albedo_views" / f"{stage_path.stem}.png",
+                                  small, create_folder=True)
+            tiles.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
+        tiles.append(np.zeros_like(tiles[-1]))
+    image.write_png(contact_sheet(tiles, columns=3), out / "albedo_fill.png")
+    print(f"albedo_fill.png: the forehead session ({int(filled.sum())} texels filled), measured (middle row) "
+          "and true albedo (bottom row)")
+    return hard
+
+
+def _with_truth(src: pathlib.Path) -> pathlib.Path:
+    """A layer over ``src`` (a shot) pointing the skin shader's albedo map at the simulator's true albedo."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths = [f"./{src.name}"]
+    spec = Sdf.CreatePrimInLayer(layer, "/Face/Looks/Skin/AlbedoTexture")
+    spec.specifier = Sdf.SpecifierOver
+    attr = Sdf.AttributeSpec(spec, "inputs:file", Sdf.ValueTypeNames.Asset)
+    attr.default = Sdf.AssetPath("./photos/truth_albedo.exr")
+    return usdstage.save_atomic(layer, src.with_name(f"{src.stem}_truth.usda"))
 
 
 def preview_layer(shot: pathlib.Path, out: pathlib.Path, light: str | None) -> pathlib.Path:
@@ -403,6 +461,19 @@ def cycles_pictures(work: pathlib.Path, out: pathlib.Path, size: int = 320, spp:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--albedo":
+        work = pathlib.Path(argv[1]) if len(argv) > 1 else pathlib.Path("demo")
+        usdface.build("sample", work)
+        (work / "pictures").mkdir(exist_ok=True)
+        settings = {"spp": 256, "resolution": (640, 640), "time": rest_time(work / "shot.usda")}
+        for name, lights in VARIANTS.items():
+            variant_layer(work / "shot.usda", work / f"shot_{name}.usda", lights)
+        albedo_pictures(work, work / "pictures", settings)
+        albedo_fill_pictures(work, work / "pictures", settings)
+        for name in ("albedo_maps.png", "albedo_renders.png", "albedo_fill.png"):
+            shutil.copy(work / "pictures" / name, HERE / name)
+            print(f"docs/{name}")
+        return 0
     if argv and argv[0] == "--cycles":
         work = pathlib.Path(argv[1]) if len(argv) > 1 else pathlib.Path("demo")
         (work / "pictures").mkdir(exist_ok=True)
@@ -425,6 +496,7 @@ def main(argv=None) -> int:
         motion_pictures(work, work / "pictures")
     if (work / "albedo.usda").is_file():
         albedo_pictures(work, work / "pictures", settings)
+        albedo_fill_pictures(work, work / "pictures", settings)
     cycles_pictures(work, work / "pictures")
     for png in sorted((work / "pictures").glob("*.png")):
         shutil.copy(png, HERE / png.name)
