@@ -162,7 +162,8 @@ def steps_and_speed(args, inputs, data, truth_at):
         dd = load_inputs(inputs, steps=steps) if name != "all steps" else data
         t = time.perf_counter()
         res = reconstruct.albedo_map(dd["linear"], dd["face_to_cam"], dd["camera"], dd["rig"], dd["skin"],
-                                     dd["occluders"], size=size, gains=dd["calibration"].gains, steps=steps)
+                                     dd["occluders"], size=size, gains=dd["calibration"].gains, steps=steps,
+                                     shadow_occluders=dd["shadow_occluders"])
         runs[name] = (time.perf_counter() - t, res)
         print(_row(name, albedo_errors(res.albedo, truth_at(size), res.count)))
 
@@ -233,7 +234,7 @@ def causes_section(args, d, inputs, data, truth_at):
             # the poses stay the tracked ones: the true poses belong to the true camera, not the calibrated one
             face_to_cam = data["face_to_cam"]
         res = reconstruct.albedo_map(cal.linear, face_to_cam, data["camera"], rig, data["skin"], data["occluders"],
-                                     size=size, gains=cal.gains)
+                                     size=size, gains=cal.gains, shadow_occluders=data["shadow_occluders"])
         e = albedo_errors(res.albedo, truth_at(size), res.count)
         pct = lambda a: " ".join(f"{100 * v:.2f}" for v in a)  # noqa: E731
         ratio, gain = (" ".join(f"{v:.3f}" for v in a) for a in (e["median_ratio"], cal.gains.mean(0)))
@@ -247,7 +248,8 @@ def fill_section(args, d, data, truth_at):
 
     size = args.sizes[0]
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
-                                 data["occluders"], size=size, gains=data["calibration"].gains)
+                                 data["occluders"], size=size, gains=data["calibration"].gains,
+                                 shadow_occluders=data["shadow_occluders"])
     region = fill_region(res.filled)
     print(f"\n## the largest filled region ({size}^2, hat seat {args.hat_seat}): {int(region.sum())} of "
           f"{int(res.filled.sum())} filled texels, a texel {res.texel_mm:.3f} mm\n")

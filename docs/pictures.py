@@ -245,7 +245,8 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     size = 512
     data = load_inputs(inputs, seed=0)
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
-                                 data["occluders"], size=size, gains=data["calibration"].gains, keep_photo_maps=True)
+                                 data["occluders"], size=size, gains=data["calibration"].gains, keep_photo_maps=True,
+                                 shadow_occluders=data["shadow_occluders"])
     n = len(inputs["photos"])
     picks = [0, n // 2, n - 1]
     tile = 256

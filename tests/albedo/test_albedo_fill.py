@@ -151,12 +151,7 @@ def test_a_hole_reaching_the_edge_stays_within_the_known_range():
     known = chart.copy()
     known[-60:] = False  # the bottom rows, up to the chart's edge
     filled, mask = fill_holes(image, known, chart)
-    # the hole and its measured rim (BORDER_MM: 3 mm at the default 200 / 128 mm texel, 2 rows) are filled
-    from usdface.albedo.fill import BORDER_MM, CHART_SPAN_MM
-
-    rim = int(np.floor(BORDER_MM / (CHART_SPAN_MM / s)))
-    assert mask[-60 - rim:].all() and not mask[:-60 - rim].any()
-    known = ~mask
+    assert mask[-60:].all() and not mask[:-60].any()
     kv = image[known]
     far = filled[-27:]  # 33 texels and more from the last known row
     assert far.max() <= kv.max() + 1e-6 and far.min() >= kv.min() - 1e-6
@@ -197,13 +192,8 @@ def test_an_open_hole_gets_the_colour_and_texture_of_the_skin_around_it():
     img = np.where(known[..., None], truth, np.nan)
     out, filled = fill_holes(img, known, chart, texel_mm=texel, seed=1)
     assert filled[hole].all() and np.isfinite(out).all()
-    # the measured rim within BORDER_MM of the hole is refilled with it (the least reliable texels); the rest kept
-    from usdface.albedo.fill import BORDER_MM
-
-    rim = chart & ~hole & (np.arange(s)[:, None] < 80 + BORDER_MM / texel)
-    assert np.array_equal(filled & chart, hole | rim)
-    np.testing.assert_array_equal(out[known & ~rim], img[known & ~rim])
-    hole = hole | rim
+    assert np.array_equal(filled & chart, hole)
+    np.testing.assert_array_equal(out[known], img[known])
     st = fill_statistics(out, hole, chart, texel_mm=texel)
     assert np.all(np.abs(st["mean_ratio"] - 1.0) < 0.02), st
     assert np.all((st["energy_ratio"] > 1 / 1.5) & (st["energy_ratio"] < 1.5)), st

@@ -144,10 +144,12 @@ def test_albedo_lowers_it_on_hair_only(skin):
 def test_fill_on_the_skin_chart(skin):
     """Holes where no photograph sees (under the chin, reaching the chart's border, and around the
     nostrils) filled on the true albedo: close to the truth (its freckles and mottling cannot be
-    guessed), like OpenImageIO's push-pull or better, the known texels unchanged."""
+    guessed), like OpenImageIO's push-pull pointwise, the known texels unchanged; the open hole under the
+    chin with the colour and texture of the skin around it, which push-pull's lacks."""
     import OpenImageIO as oiio
 
     from usdface.albedo.fill import fill_holes
+    from usdface.simulators.evaluate import fill_region, fill_statistics
 
     tm, P, f, a = skin["tm"], skin["points"], skin["features"], skin["albedo"]
     m, p = tm.mask, tm.positions
@@ -155,16 +157,24 @@ def test_fill_on_the_skin_chart(skin):
     known = m & ~holes
     assert holes.sum() > 5000
     img = np.where(known[..., None], a, np.nan).astype(np.float32)
-    out, filled = fill_holes(img, known, m)
+    texel = sp.texel_spacing(p, m)
+    out, filled = fill_holes(img, known, m, texel_mm=texel)
     np.testing.assert_array_equal(out[known], a[known])
     assert filled[holes].all() and not filled[known].any() and np.isfinite(out).all()
     rgba = np.concatenate([np.nan_to_num(img), known[..., None].astype(np.float32)], -1)
     theirs = oiio.ImageBufAlgo.fillholes_pushpull(oiio.ImageBuf(rgba)).get_pixels(oiio.FLOAT)[..., :3]
     rel = lambda x: np.abs(x - a)[holes] / a[holes]
     ours, oi = rel(out), rel(theirs)
-    assert (np.median(ours, 0) < 0.02).all() and (np.percentile(ours, 95, 0) < 0.07).all()
-    # within 5 % of OpenImageIO's median: the holes under the chin reach the chart's edge, where the fill blends
-    # into the harmonic one far from the data (bounded: the thin plate alone ran away to white under the hat's
-    # band on the simulator's photographs); that costs ~4 % of the median here, measured
-    assert (np.median(ours, 0) <= 1.05 * np.median(oi, 0)).all()
-    assert (np.percentile(ours, 95, 0) < 1.4 * np.percentile(oi, 95, 0)).all()
+    # Pointwise: the open hole under the chin gets a texture synthesised from the skin around it, whose
+    # statistics are the skin's but not its texels (a texture's pointwise error is about sqrt(2) times its own
+    # spread), so it is a little further from the truth texel by texel than a smooth fill (push-pull, the
+    # least pointwise error and a flat patch to look at): measured median 2.2 / 1.2 / 1.4 % (1.3 / 0.8 / 0.9
+    # with the spline alone)
+    assert (np.median(ours, 0) < 0.03).all() and (np.percentile(ours, 95, 0) < 0.08).all()
+    assert (np.median(ours, 0) <= 1.5 * np.median(oi, 0)).all()
+    chin = fill_region(holes)
+    assert chin.sum() > 0.5 * holes.sum()
+    st, st_oi = (fill_statistics(x, chin, m, texel_mm=texel) for x in (out, theirs))
+    assert np.all(np.abs(st["mean_ratio"] - 1.0) < 0.02), st
+    assert np.all((st["energy_ratio"] > 1 / 1.5) & (st["energy_ratio"] < 1.5)), st
+    assert np.all(st_oi["energy_ratio"] < 0.2), st_oi

@@ -380,3 +380,47 @@ def test_occlusion_rays_agree_with_first_hits(sphere_scene):
     t, _, _ = rc.intersect(o, d, tmax)
     np.testing.assert_array_equal(rc.occluded(o, d, tmax), np.isfinite(t))
     assert 0.2 < np.isfinite(t).mean() < 0.8 and rc.occluded(o[:0], d[:0]).shape == (0,)
+
+
+def test_a_light_hidden_only_by_the_grown_occluder_is_not_dark(sphere_scene):
+    """With ``shadow_scene`` (the occluders at their smallest) a light the grown occluders hide counts as
+    none of it only where the small ones hide it too: texels in the grown ball's shadow but fully lit past the
+    small ball are partly lit (1, unusable), not dark (which would divide their radiance by too little light:
+    1.5x too bright beside the hat's band, issue 27); the small ball's own shadow stays dark, the rest lit."""
+    mesh, _ = sphere_scene
+    s = rv.texel_samples(mesh[2], mesh[3], mesh[0], mesh[1], 256, n_samples=4, seed=1)
+    cam = camera()
+    f2c = face_to_cam(10.0)
+    c2f = np.linalg.inv(f2c)
+    key = light("sphere", [220.0, -120.0, 260.0], 1.0, radius=15.0)
+    fill = light("point", [-180.0, 40.0, 0.0], 0.6)
+    target = CENTRE + RADIUS * np.array([0.45, -0.35, -0.82])
+    occ_c = target + 0.25 * (key.position - target)
+    to_face = lambda x: x @ c2f[:3, :3].T + c2f[:3, 3]   # noqa: E731
+    occ_face, key_face = to_face(occ_c), to_face(key.position)
+    ball = uv_sphere(1.0, 64, 32)
+    scenes = {r: RayCaster(*rv.occluder_mesh((mesh[0], mesh[1]), [(ball[0] * r + occ_face, ball[1])]))
+              for r in (6.0, 16.0)}
+    img = render(mesh, cam, f2c, [fill])
+    pm = rv.photo_reflectance(s, img, GAIN, f2c, cam, [key, fill], scenes[16.0], light_rays=16,
+                              shadow_scene=scenes[6.0])
+    p = s.positions.astype(np.float64)
+    cls = {r: np.stack([_cone_class(p[j], key_face, key.radius, occ_face, r, 0.004) for j in range(4)])
+           for r in (6.0, 16.0)}
+    for r in cls:
+        cls[r][~s.valid] = -2
+    to_key = key_face - p
+    dist_key = np.linalg.norm(to_key, axis=-1)
+    elev = np.arcsin(np.clip(np.einsum("jmk,jmk->jm", to_key, s.normals.astype(np.float64)) / dist_key, -1, 1))
+    clear = np.all((elev > np.arcsin(key.radius / dist_key) + math.radians(5)) | ~s.valid, axis=0)
+    ok = (pm.visible == 2) & pm.inside & clear
+    every = lambda c, v: np.all((c == v) | (c == -2), 0)  # noqa: E731
+    dark = ok & every(cls[6.0], 0)                          # hidden by the small ball: certainly dark
+    between = ok & every(cls[16.0], 0) & every(cls[6.0], 2)  # hidden by the grown ball only
+    lit = ok & every(cls[16.0], 2)
+    assert dark.sum() > 20 and between.sum() > 20 and lit.sum() > 500, (dark.sum(), between.sum(), lit.sum())
+    assert np.all(pm.lit[dark, 0] == 0) and np.all(pm.lit[between, 0] == 1) and np.all(pm.lit[lit, 0] == 2)
+    assert not np.any(pm.usable[between])
+    # without it (the grown ball alone) the in-between texels were called dark, and usable by the fill light
+    old = rv.photo_reflectance(s, img, GAIN, f2c, cam, [key, fill], scenes[16.0], light_rays=16)
+    assert np.all(old.lit[between, 0] == 0) and np.any(old.usable[between])

@@ -220,11 +220,6 @@ RING_MM = 10.0
 #: split into a smooth part and the texture): the texture of the skin within RING_MM of a hole; coarser
 #: variation (the mottling's 12-45 mm) comes from the smooth part, interpolated across the hole.
 TEXTURE_MM = 2.5
-#: Measured texels this close to an open hole (mm) are refilled with it: the edge of whatever hid the hole
-#: (the hat's band) is where a measurement is least reliable: in the forehead session (issue 27) the
-#: texels within 2.2 mm of the band measured 1.5x too bright (the occluder, grown for the camera's
-#: rays, also shadows a light there that reality does not), beyond 2.5 mm within the map's 3 %.
-BORDER_MM = 3.0
 #: Heeger-Bergen iterations of the texture synthesis (its statistics settle after two or three).
 SYNTHESIS_ITERATIONS = 3
 
@@ -278,6 +273,7 @@ def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray
     ----------
     ring_detail : (n, C) the measured texture (the skin minus its smooth part) at the ring's texels
     shape : (h, w) of the synthesis window; region : (h, w) bool, its texels whose statistics are matched
+        (the whole window, unless what lies outside the region is set to match too: a blur mixes it in)
     sigmas : the bands' Gaussian sigmas in texels (increasing)
     ring_bands : list of (n, C), the measured texture's bands at the ring's texels (same sigmas)
 
@@ -346,7 +342,9 @@ def _open_hole_fill(x, known, holes, domain, open_labels, texel_mm: float, seed:
         xw = np.where(kn[..., None], x[win], 0.0)
         detail = xw - np.nan_to_num(_normalised_blur(xw, kn, sigma_smooth))
         bands = _bands(xw, sigmas, weight=kn)
-        texture = synthesize_texture(detail[ring], hole.shape, hole, sigmas, seed=seed + label,
+        # matched over the whole window, not the hole alone: unmatched noise beside a thin hole would leak into
+        # its bands through the blurs and take the extreme quantiles, leaving the hole's middle flat
+        texture = synthesize_texture(detail[ring], hole.shape, np.ones(hole.shape, bool), sigmas, seed=seed + label,
                                      ring_bands=[np.nan_to_num(b[ring]) for b in bands])
         out[win][hole] += fade[win][hole, None] * texture[hole]
     return out
@@ -398,10 +396,8 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
 
     Returns
     -------
-    filled : like image (float32 unless image is float64), the known texels unchanged but an open hole's
-        rim (:data:`BORDER_MM`), refilled with it
-    filled_mask : (S, S) bool, the texels whose value the fill made (holes and open holes' rims in the chart,
-        and the gutter)
+    filled : like image (float32 unless image is float64), the known texels unchanged
+    filled_mask : (S, S) bool, the texels whose value the fill made (holes in the chart and gutter)
     """
     from scipy import ndimage
 
@@ -428,12 +424,6 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
         # (to white or below zero) and its texture not at all. Such holes are filled from the statistics
         # of the skin around them (_open_hole_fill); the closed ones, data all round, by the spline.
         open_holes = _open_holes(holes, known, chart)
-        if open_holes.any():  # the measured rim of an open hole is refilled with it (BORDER_MM)
-            rim = known & (ndimage.distance_transform_edt(~open_holes) <= BORDER_MM / texel_mm)
-            known = known & ~rim
-            holes = chart & ~known
-            values = np.where(known[..., None], values, first)
-            open_holes = _open_holes(holes, known, chart)
         inside = solve_holes(values, holes & ~open_holes, chart | known, method, prior=first, tension=tension)
         if open_holes.any():
             open_labels, _ = ndimage.label(open_holes, structure=np.ones((3, 3)))

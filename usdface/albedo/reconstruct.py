@@ -207,7 +207,7 @@ class AlbedoResult:
     per_photo : list of N (S, S, 3) float32 per-photograph reflectance maps (NaN where unusable), kept
         only with ``keep_photo_maps``; weights likewise (S, S)
     rays : int, rays traced; samples : int, texel samples mapped
-    texel_mm : float, what a texel measures on the face (:func:`texel_size`)
+    texel_mm : float, what a texel measures on the face (:func:`usdface.albedo.specular.texel_spacing`)
     """
 
     albedo: np.ndarray
@@ -225,7 +225,8 @@ class AlbedoResult:
 
 def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size: int, gains=None,
                n_samples: int = 4, light_rays: int = 4, c: float = 0.2, p: float = 4.0, seed: int = 0,
-               steps: Steps = Steps(), keep_photo_maps: bool = False, progress=None) -> AlbedoResult:
+               steps: Steps = Steps(), keep_photo_maps: bool = False, progress=None,
+               shadow_occluders=None) -> AlbedoResult:
     """The merged albedo and specular maps of the skin's chart.
 
     Parameters
@@ -236,7 +237,9 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     skin : dict with ``points`` (V, 3), ``faces`` (F, 3), ``uv`` (K, 2), ``uv_indices`` (F, 3) or None,
         ``features`` (name -> vertex)
     occluders : (points (P, 3), faces (Q, 3)) everything that casts shadows or hides the skin, in the face
-        frame (the skin itself, the eyeballs, the hat)
+        frame (the skin itself, the eyeballs, the hat, grown to err on the large side)
+    shadow_occluders : the same with the hat shrunk (what certainly shadows), or None: a light ``occluders``
+        hides counts as dark only where these hide it too (:func:`usdface.albedo.reverse.photo_reflectance`)
     size : texels per side; gains : (N, 3) from :func:`calibrate_photos` (default 1)
     n_samples : jittered samples per texel; light_rays : points per light each texel's shadow rays test
         (shared among its samples; at least ``n_samples``, rounded up to a multiple of 4)
@@ -250,12 +253,14 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     samples = reverse.texel_samples(skin.uv, skin.uv_indices, skin.points, skin.faces, size,
                                     n_samples=n_samples, seed=seed)
     scene = RayCaster(*occluders)
+    shadow_scene = RayCaster(*shadow_occluders) if shadow_occluders is not None else None
     m = len(samples.index)
     acc = merge.Accumulator(m)
     per_photo, weight_maps, rays = [], [], 0
     for k in range(n):
         pm = reverse.photo_reflectance(samples, photos_linear[k], gains[k], face_to_cam[k], camera, rig.lights,
-                                       scene, light_rays=light_rays, visibility=steps.visibility)
+                                       scene, light_rays=light_rays, visibility=steps.visibility,
+                                       shadow_scene=shadow_scene)
         rays += int(pm.rays)
         # a diffuse reflectance outside [0, 1] is a measurement that failed (a sliver of a white plate, a
         # specular glint the polarisers let through, a misregistered edge): not used
@@ -278,7 +283,7 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     count = _to_image(samples, count_m, size, 0).astype(np.int32)
     known = count > 0
     positions = _positions(samples, size)
-    texel_mm = texel_size(positions, chart)
+    texel_mm = specular.texel_spacing(positions, chart)
     if steps.fill_holes:
         albedo, filled = fill.fill_holes(albedo, known, chart, texel_mm=texel_mm, seed=seed)
         albedo = np.clip(albedo, 0.0, MAX_REFLECTANCE)  # the thin plate may overshoot near dark brows
@@ -295,19 +300,6 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
 def _to_image(samples, values, size, fill_value):
     """Per-texel values (M, ...) -> a (size, size, ...) image (:func:`usdface.albedo.merge.scatter`)."""
     return merge.scatter(samples.index, values, size, fill=fill_value)
-
-
-def texel_size(positions: np.ndarray, chart: np.ndarray) -> float:
-    """The median distance (mm) between the surface points of neighbouring chart texels, along rows and
-    columns: what a texel measures on the face. positions (S, S, 3), chart (S, S) bool."""
-    d = []
-    for ax in (0, 1):  # rows, then columns
-        both = np.take(chart, np.arange(1, chart.shape[ax]), axis=ax) & np.take(chart, np.arange(chart.shape[ax] - 1),
-                                                                               axis=ax)
-        d.append(np.linalg.norm(np.diff(positions, axis=ax), axis=-1)[both])
-    d = np.concatenate(d)
-    d = d[d > 0]
-    return float(np.median(d)) if len(d) else fill.CHART_SPAN_MM / chart.shape[0]
 
 
 def _positions(samples, size):

@@ -17,7 +17,9 @@ footprint (:func:`texel_samples`). For one photograph (:func:`photo_reflectance`
    penumbra, so this classifies it as well as every sample to every point would at 1/J the rays.
    A light point below a sample's tangent plane, or a sample behind a one-sided light, counts as
    blocked without a ray. The **lighting class** per light is full when every ray reaches the
-   light, partial when some do, none otherwise;
+   light, none when every ray is blocked, partial otherwise. With an uncertain occluder (the hat,
+   registered to a millimetre or two) both err on the safe side: full past the occluders grown,
+   none only where they block even shrunk (``shadow_scene``), partial in between;
 4. gets its image value (bilinear, in the linearised, flat-fielded photograph) and the irradiance
    of each light (inverse-square law and the light's size, :func:`lighting.vector_irradiance`).
    The lights are hundreds of millimetres away, so over one texel ``E = n . V`` is linear in the
@@ -313,12 +315,14 @@ def _samples(sl, samples: TexelSamples, cam_f, offset_mm, keep=None) -> _Samples
 
 
 def _light_rays(sm: _Samples, todo: np.ndarray, lights_f, scene: RayCaster, n: int, stride: int, phase,
-                stop_mm: float):
-    """Shadow rays for the (texel, light) pairs ``todo`` (B, L) bool: rays that reach the light and
-    rays tried per pair ((B, L) int each; a point below the sample's tangent plane, or a sample
-    behind a one-sided light, is tried and fails without a ray), and the rays traced."""
+                stop_mm: float, inner: RayCaster | None = None):
+    """Shadow rays for the (texel, light) pairs ``todo`` (B, L) bool: rays that reach the light, rays
+    certainly dark and rays tried per pair ((B, L) int each; a point below the sample's tangent plane, or a
+    sample behind a one-sided emitter, is tried and dark without a ray), and the rays traced. A ray ``scene``
+    blocks is dark only if ``inner`` (the occluders at their smallest, when given) blocks it too."""
     b = len(sm.count)
     reached = np.zeros((b, len(lights_f)), np.int64)
+    dark = np.zeros((b, len(lights_f)), np.int64)
     tried = np.zeros((b, len(lights_f)), np.int64)
     rays = 0
     for li, light in enumerate(lights_f):
@@ -337,9 +341,17 @@ def _light_rays(sm: _Samples, todo: np.ndarray, lights_f, scene: RayCaster, n: i
             o = sm.origin[s_r[idx]]
             reach[idx] = _unblocked(scene, o, q[idx] - o, stop_mm)
             rays += idx.size
+        blocked = ~reach
+        if inner is not None:
+            again = np.flatnonzero(ok & ~reach)
+            if again.size:
+                o = sm.origin[s_r[again]]
+                blocked[again] = ~_unblocked(inner, o, q[again] - o, stop_mm)
+                rays += again.size
         reached[:, li] = np.bincount(t_s[rep], reach, minlength=b)
+        dark[:, li] = np.bincount(t_s[rep], blocked, minlength=b)
         tried[:, li] = np.bincount(t_s[rep], minlength=b)
-    return reached, tried, rays
+    return reached, dark, tried, rays
 
 
 def _pass1(sl, samples, rot, trans, camera, bounds, lights_f, cam_f, scene, n, phase, offset_mm, stop_mm):
@@ -359,19 +371,21 @@ def _pass1(sl, samples, rot, trans, camera, bounds, lights_f, cam_f, scene, n, p
     cos_e = np.bincount(sm.tb, np.maximum(sm.cos_e, 0.0), minlength=b) / np.maximum(sm.count, 1)
     go = (visible == 2) & inside
     todo = np.repeat(go[:, None], len(lights_f), axis=1)
-    reached, tried, rays = _light_rays(sm, todo, lights_f, scene, n, STRIDE, phase[sl], stop_mm)
+    reached, _, tried, rays = _light_rays(sm, todo, lights_f, scene, n, STRIDE, phase[sl], stop_mm)
     return visible, inside, cos_e, reached == tried, rays + cand.size
 
 
 def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
-           offset_mm, stop_mm, n_quad):
+           offset_mm, stop_mm, n_quad, inner=None):
     """The lighting classes of texels ``sl`` (all n points where ``suspect`` (B, L), full elsewhere
-    where ``full`` (B, L)), then radiance / irradiance where usable."""
+    where ``full`` (B, L)), then radiance / irradiance where usable. A light is all of it (2) where every
+    ray reaches it past ``scene``, none (0) where ``inner`` blocks every ray too, some (1) otherwise."""
     traced = np.any(full[sl] | suspect[sl], axis=1)
     sm = _samples(sl, samples, cam_f, offset_mm, keep=traced)
     b = len(sm.count)
-    reached, tried, rays = _light_rays(sm, suspect[sl], lights_f, scene, n, 1, None, stop_mm)
-    lit = np.where(suspect[sl], _texel_class(reached, tried), np.where(full[sl], 2, 0)).astype(np.uint8)
+    reached, dark, tried, rays = _light_rays(sm, suspect[sl], lights_f, scene, n, 1, None, stop_mm, inner)
+    shade = np.where((reached == tried) & (tried > 0), 2, np.where(dark == tried, 0, 1))
+    lit = np.where(suspect[sl], shade, np.where(full[sl], 2, 0)).astype(np.uint8)
     usable = np.any(full[sl] | suspect[sl], axis=1) & np.any(lit == 2, axis=1) & ~np.any(lit == 1, axis=1)
     # Radiance and irradiance (only where usable), E from the fully lit lights (the module, step 4).
     e_sum = np.zeros((b, 3))
@@ -409,7 +423,7 @@ def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f
 def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, camera: Camera, lights,
                       scene: RayCaster, *, light_rays: int = 8, block: int = BLOCK, offset_mm: float = 0.02,
                       stop_mm: float = 0.5, n_quad: int = lighting.N_QUAD, threads: int | None = None,
-                      visibility: bool = True) -> PhotoMap:
+                      visibility: bool = True, shadow_scene: RayCaster | None = None) -> PhotoMap:
     """One photograph's reverse map: reflectance, cosines and visibility classes per texel (see the module).
 
     Parameters
@@ -427,6 +441,10 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     visibility : False skips the occlusion tests (the visibility classes switched off, for measuring
         what they are worth: every front-facing sample inside the image counts as seen, every light
         above its tangent plane as reaching it)
+    shadow_scene : the occluders at their smallest (the hat as registered, not grown), or None: a light
+        ``scene`` hides from a texel counts as none of it only where these hide it too, else the texel
+        is partly lit and unusable (an occluder grown for the camera's rays would otherwise shadow lights
+        that reach the skin beside it: 1.5x too bright next to the hat's band, measured in issue 27)
 
     Returns
     -------
@@ -434,7 +452,7 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
     """
     # over 80 lines, kept whole: the two ray passes share every per-texel array
     if not visibility:
-        scene = _nothing()
+        scene, shadow_scene = _nothing(), None
     image = np.asarray(image_linear, np.float32)
     w, h = camera.image_size
     if image.shape[:2] != (h, w) or image.ndim != 3 or image.shape[2] != 3:
@@ -487,7 +505,7 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
         full[:, li] = go & (cv2.dilate(bad.reshape(size, size), kernel).ravel()[samples.index] == 0)
     suspect = go[:, None] & ~full
     parts = run(_pass2, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
-                offset_mm, stop_mm, n_quad)
+                offset_mm, stop_mm, n_quad, shadow_scene)
     refl, cos_i, lit, usable = (np.concatenate([p[k] for p in parts]) for k in range(4))
     rays += sum(p[4] for p in parts)
     return PhotoMap(refl.astype(np.float32), cos_i.astype(np.float32), cos_e.astype(np.float32), visible, lit,

@@ -139,19 +139,34 @@ def _match_photos(photos, head, poses_path):
     return out
 
 
-def _hat_mesh(hat, head_to_hat):
-    """The hat's band, strap and plates in the face frame (None without a registration)."""
+#: The hat's fabric and plates for the occlusion tests, grown and shrunk (mm): the band's height, its
+#: thickness, the strap's width and the plates' margin round their chessboards. The hat as built has a
+#: 30 mm band 2 mm thick, a 20 mm strap and a few millimetres of white margin (resources/capture).
+HAT_GROWN = dict(band_mm=40.0, thickness_mm=6.0, strap_mm=30.0)
+HAT_SHRUNK = dict(band_mm=24.0, thickness_mm=2.0, strap_mm=14.0)
+
+
+def _hat_mesh(hat, head_to_hat, grown: bool = True):
+    """The hat's band, strap and plates in the face frame (None without a registration).
+
+    ``grown``: erring on the large side (the paper's footnote, for the lights; the same holds for the hat):
+    the registration is good to a millimetre or two, and a texel that sees a sliver of a white plate or of
+    the band's edge is a bright or dark outlier, so the camera's rays meet a hat grown by ~5 mm. Shrunk
+    (``grown=False``: the band 3 mm lower and higher, the plates their chessboards alone): what certainly
+    shadows, for the lights' "none of it" (:func:`usdface.albedo.reverse.photo_reflectance`)."""
     import numpy as np
 
     from usdface.geometry.hat import plate_quads, strap_mesh
 
     to_hats = np.array([t.to_hat for t in hat.targets], np.float64)
     sizes = np.array([t.board.size_mm for t in hat.targets], np.float64)
-    # Erring on the large side (the paper's footnote, for the lights; the same holds for the hat): the
-    # registration is good to a millimetre or two, and a texel that sees a sliver of a white plate or of the
-    # band's edge is a bright or dark outlier, so the band, the strap and the plates are grown by ~5 mm.
-    bp, bf = strap_mesh(to_hats, sizes, band_mm=40.0, thickness_mm=6.0, strap_mm=30.0)
-    qp, qf = plate_quads(to_hats, sizes, margin_mm=max(0.5 * max(t.board.square_mm for t in hat.targets), 4.0) + 6.0)
+    if grown:
+        bp, bf = strap_mesh(to_hats, sizes, **HAT_GROWN)
+        margin = max(0.5 * max(t.board.square_mm for t in hat.targets), 4.0) + 6.0
+    else:
+        bp, bf = strap_mesh(to_hats, sizes, **HAT_SHRUNK)
+        margin = 0.0
+    qp, qf = plate_quads(to_hats, sizes, margin_mm=margin)
     pts = np.concatenate([bp, qp])
     faces = np.concatenate([bf, qf + len(bp)])
     hat_to_face = np.linalg.inv(head_to_hat)
@@ -204,7 +219,8 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     ``inputs``: the stage's roles (``photos``, ``face``, ``camera``, ``lights``, ``poses``, ``hat``, and
     optionally ``bracket`` and ``card``); ``bracket_times``: seconds, or None for EXIF; ``steps``:
     :class:`usdface.albedo.reconstruct.Steps`. Returns a dict with ``photos`` (paths), ``camera``,
-    ``rig``, ``face_to_cam`` (N, 4, 4), ``skin``, ``occluders`` (points, faces; face frame),
+    ``rig``, ``face_to_cam`` (N, 4, 4), ``skin``, ``occluders`` (points, faces; face frame; the hat grown),
+    ``shadow_occluders`` (the same with the hat shrunk: what certainly shadows),
     ``calibration`` (:class:`usdface.albedo.reconstruct.Calibration`), ``images`` (the 8-bit photographs),
     ``linear`` (calibrated, flat-fielded), ``bracket``, ``bracket_times``, ``card``, ``notes`` and
     ``seconds`` (``read``, ``calibrate``)."""
@@ -271,10 +287,14 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     notes += cal.notes
     linear = cal.linear
     t_cal = time.perf_counter() - t0 - t_read
-    hat_mesh = _hat_mesh(hat, head["head_to_hat"]) if head.get("head_to_hat") is not None else None
+    registered = head.get("head_to_hat") is not None
+    hat_mesh = _hat_mesh(hat, head["head_to_hat"]) if registered else None
     occluders = occluder_mesh((skin.points, skin.faces), eyes, hat_mesh)
+    shrunk = _hat_mesh(hat, head["head_to_hat"], grown=False) if registered else None
+    shadow_occluders = occluder_mesh((skin.points, skin.faces), eyes, shrunk) if registered else occluders
     return {"photos": photos, "camera": camera, "rig": rig, "face_to_cam": face_to_cam, "skin": skin,
-            "occluders": occluders, "calibration": cal, "images": images, "linear": linear, "bracket": bracket,
+            "occluders": occluders, "shadow_occluders": shadow_occluders, "calibration": cal, "images": images,
+            "linear": linear, "bracket": bracket,
             "bracket_times": times, "card": card, "notes": notes, "seconds": {"read": t_read, "calibrate": t_cal}}
 
 
@@ -299,7 +319,7 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
                                  data["occluders"], size=params.size, gains=cal.gains, n_samples=params.texel_samples,
                                  light_rays=params.shadow_points(), c=params.merge_offset, p=params.merge_power,
-                                 seed=params.seed)
+                                 seed=params.seed, shadow_occluders=data["shadow_occluders"])
     t_map = time.perf_counter() - t0 - t_read - t_cal
     if not (res.count > 0).any():
         raise UsdFaceError("no texel of the skin is usable in any photograph (check the poses, the camera and "
