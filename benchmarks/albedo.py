@@ -180,7 +180,7 @@ def steps_and_speed(args, inputs, data, truth_at):
         t = time.perf_counter()
         caster.occluded(o, dirs, np.ones(n))
         best = max(best, n / (time.perf_counter() - t))
-    photos = len(inputs["photos"])
+    photos = len(data["photos"])
     sps = res.samples * photos / t_map
     per = res.rays / res.chart.sum() / photos
     print(f"\nspeed ({size}^2, {photos} photographs): map {t_map:.1f} s, {per:.1f} rays "

@@ -247,7 +247,7 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
     res = reconstruct.albedo_map(data["linear"], data["face_to_cam"], data["camera"], data["rig"], data["skin"],
                                  data["occluders"], size=size, gains=data["calibration"].gains, keep_photo_maps=True,
                                  shadow_occluders=data["shadow_occluders"])
-    n = len(inputs["photos"])
+    n = len(data["photos"])
     picks = [0, n // 2, n - 1]
     tile = 256
 
@@ -314,8 +314,9 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
     """The hole filling's hard session (``albedo_fill.png``): the demo rebuilt beside itself with the target
     hat's band across the forehead (``photos.hat_seat = forehead``: a strip of forehead no photograph sees,
     up to the chart's edge). Top row: the measured map with the filled texels outlined, the true albedo, the
-    measured map's forehead enlarged; bottom rows: the portrait and the rim-lit views rendered with the
-    measured map, then with the true albedo. Returns the forehead session's folder."""
+    measured map's filled forehead enlarged (a square about the strip's middle); then the portrait, side-lit
+    and rim-lit views rendered with the measured map (middle row) and with the true albedo (bottom row).
+    Returns the forehead session's folder."""
     import cv2
 
     from usdface.io import image
@@ -338,16 +339,22 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
     edge = filled & ~cv2.erode(filled.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     outlined = np.where(cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8))[..., None] > 0,
                         np.array([0.0, 0.6, 1.0], np.float32), albedo)
-    rows, cols = np.nonzero(filled)
-    r0, r1 = max(rows.min() - size // 16, 0), min(rows.max() + size // 16, size)
-    c0, c1 = max(cols.min(), 0), min(cols.max() + 1, size)
+    from usdface.simulators.evaluate import fill_region
+
+    rows, cols = np.nonzero(fill_region(filled))  # the strip under the band: the largest filled region
+    # a square about the strip's middle: its height and 1/16 of the map above and below, half its width
+    side = min(max(int(rows.max() - rows.min()) + size // 8, int(cols.max() - cols.min()) // 2), size)
+    rc, cc = (int(rows.min() + rows.max()) // 2, int(cols.min() + cols.max()) // 2)
+    r0, c0 = (int(np.clip(v - side // 2, 0, size - side)) for v in (rc, cc))
+    r1, c1 = r0 + side, c0 + side
     fit = lambda img: cv2.resize(np.ascontiguousarray(img, np.float32), (tile, tile),  # noqa: E731
                                  interpolation=cv2.INTER_AREA)
     crop = cv2.resize(np.ascontiguousarray(albedo[r0:r1, c0:c1], np.float32), (tile, tile),
                       interpolation=cv2.INTER_AREA)
     tiles = [image.to_srgb8(fit(outlined)), image.to_srgb8(fit(truth)), image.to_srgb8(crop)]
     small = {**settings, "resolution": (tile, tile), "spp": 128}
-    views = [hard / "shot.usda", variant_layer(hard / "shot.usda", hard / "shot_rim.usda", VARIANTS["rim"])]
+    views = [hard / "shot.usda"] + [variant_layer(hard / "shot.usda", hard / f"shot_{name}.usda", VARIANTS[name])
+                                    for name in ("side", "rim")]
     import OpenImageIO as oiio
 
     for truth_too in (False, True):
@@ -356,7 +363,6 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
             r = usdface.run_stage("render", {"shot": stage_path}, hard / "albedo_views" / f"{stage_path.stem}.png",
                                   small, create_folder=True)
             tiles.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
-        tiles.append(np.zeros_like(tiles[-1]))
     image.write_png(contact_sheet(tiles, columns=3), out / "albedo_fill.png")
     print(f"albedo_fill.png: the forehead session ({int(filled.sum())} texels filled), measured (middle row) "
           "and true albedo (bottom row)")

@@ -223,7 +223,23 @@ def test_a_hole_only_touching_the_edge_is_a_closed_one():
     chart = np.ones((s, s), bool)
     chart[:, :8] = False
     yy, xx = np.mgrid[0:s, 0:s]
-    touching = (yy - 64) ** 2 + (xx - 28) ** 2 < 20 ** 2  # reaches column 8 over a few texels
+    touching = (yy - 64) ** 2 + (xx - 27) ** 2 < 20 ** 2  # reaches column 8 (the chart's edge) over a few texels
+    assert (touching & chart)[:, 8].sum() > 0
     assert not _open_holes(touching & chart, chart & ~touching, chart).any()
     half = (yy - 64) ** 2 + (xx - 8) ** 2 < 20 ** 2  # cut in half by the edge
     assert _open_holes(half & chart, chart & ~half, chart)[half & chart].all()
+
+
+def test_a_chart_island_no_photograph_saw_is_not_black():
+    """A UV island with no measured texel at all (the back of an ear) is an open hole with no skin round it:
+    it takes the push-pull values of the rest (here the one known island's colour), never zero."""
+    s = 64
+    chart = np.zeros((s, s), bool)
+    chart[8:28, 8:56] = True
+    chart[40:56, 8:56] = True  # the second island, unseen
+    known = chart.copy()
+    known[40:56] = False
+    img = np.where(known[..., None], np.array([0.5, 0.35, 0.3]), np.nan)
+    out, filled = fill_holes(img, known, chart)
+    assert filled[40:56, 8:56].all()
+    np.testing.assert_allclose(out[40:56, 8:56], np.broadcast_to([0.5, 0.35, 0.3], (16, 48, 3)), atol=1e-5)

@@ -18,7 +18,7 @@ from usdface.files import resource_path
 SEED = 6
 SIZE = 256
 SETS = [f"subject.seed={SEED}", f"photos.seed={SEED}", "fit.level=2", "eyes.texture_size=64", "photos.photos=8",
-        "photos.width=960", "photos.height=720", f"photos.texture_size={SIZE}", "photos.board_photos=10",
+        "photos.width=1280", "photos.height=960", f"photos.texture_size={SIZE}", "photos.board_photos=10",
         "photos.bracket=3", f"albedo.size={SIZE}"]
 
 
@@ -72,10 +72,15 @@ def test_products_layer_and_accuracy(build):
 
 def test_per_photograph_gains_follow_the_lights_drift(build):
     """The reference sample's gain per photograph undoes the flash's drift: gain x drift is constant."""
+    from usdface.usd.capture import read_head_motion
+
     state = json.loads(next((build / ".usdface" / "state").glob("*albedo.usda*.json")).read_text())
     truth = json.loads((build / "photos" / "truth.json").read_text())
     gains = np.asarray(state["metrics"]["gains"])
-    drift = np.asarray(truth["drift"], np.float64).reshape(len(gains), -1)[:, :1]
+    # the photographs the albedo stage used: those the track stage found the hat in (in the pose layer's order)
+    used = [truth["files"].index(f) for f in read_head_motion(build / "photos" / "poses.usda")["files"]]
+    assert len(used) == len(gains) == 8 - state["metrics"]["photos_left_out"]
+    drift = np.asarray(truth["drift"], np.float64)[used].reshape(len(gains), -1)[:, :1]
     product = gains * drift
     assert np.ptp(product, axis=0).max() / product.mean() < 0.01, (gains, drift)
 
@@ -100,7 +105,7 @@ def test_bad_inputs_name_the_file_and_write_nothing(build, tmp_path):
     # a photograph the camera file does not match (size)
     small = tmp_path / "photo_00.jpg"
     write_jpeg(read_photo_rgb(good["photos"][0])[::2, ::2].copy(), small)
-    msg = _fails({**good, "photos": [small, *good["photos"][1:]]}, out, "calibrated at 960 x 720")
+    msg = _fails({**good, "photos": [small, *good["photos"][1:]]}, out, "calibrated at 1280 x 960")
     assert "photo_00.jpg" in msg
     # a pose layer missing a photograph's time
     other = tmp_path / "IMG_9999.jpg"
@@ -184,3 +189,31 @@ def test_the_parameters_interleave_is_the_reverse_maps():
     assert LIGHT_RAY_STRIDE == reverse.STRIDE
     assert [AlbedoParams(texel_samples=s, light_rays=r).shadow_points() for s, r in [(4, 4), (9, 4), (1, 8), (16, 12)]] \
         == [4, 12, 8, 16]
+
+
+def test_photographs_the_track_stage_left_out_are_skipped(tmp_path):
+    """A photograph the track stage found no hat in (named in the pose layer's usdface:capture:untracked) is
+    left out with a note; a photograph the pose layer does not know at all is still an error naming it."""
+    from usdface.albedo.stage import _match_photos
+
+    a, b, c, d = (tmp_path / f"photo_0{k}.jpg" for k in range(4))
+    head = {"files": ["photo_00.jpg", "photo_01.jpg"], "times": [0.0, 1.0], "untracked": ["photo_02.jpg"]}
+    index, kept, skipped = _match_photos([a, b, c], head, tmp_path / "poses.usda")
+    assert index == [0, 1] and kept == [a, b] and skipped == [c]
+    with pytest.raises(UsdFaceError, match="photo_03.jpg: the pose layer poses.usda has no time code"):
+        _match_photos([a, d], head, tmp_path / "poses.usda")
+    with pytest.raises(UsdFaceError, match="found the hat in none"):
+        _match_photos([c], head, tmp_path / "poses.usda")
+
+
+def test_the_track_stage_names_the_stills_it_left_out(tmp_path):
+    """write_head_motion's untracked names round-trip through read_head_motion (empty when none)."""
+    from usdface.usd import capture as usdcap
+    from usdface.usd import stage as usdstage
+
+    for lost in (["photo_04.jpg"], None):
+        stage = usdstage.new_stage()
+        usdcap.write_head_motion(stage, np.arange(2.0), np.stack([np.eye(4)] * 2), {}, 0.0,
+                                 files=["photo_00.jpg", "photo_01.jpg"], untracked=lost)
+        path = usdstage.save_atomic(stage.GetRootLayer(), tmp_path / "poses.usda")
+        assert usdcap.read_head_motion(path)["untracked"] == (lost or [])

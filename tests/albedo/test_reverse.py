@@ -424,3 +424,36 @@ def test_a_light_hidden_only_by_the_grown_occluder_is_not_dark(sphere_scene):
     # without it (the grown ball alone) the in-between texels were called dark, and usable by the fill light
     old = rv.photo_reflectance(s, img, GAIN, f2c, cam, [key, fill], scenes[16.0], light_rays=16)
     assert np.all(old.lit[between, 0] == 0) and np.any(old.usable[between])
+
+
+def test_no_texel_reads_pixels_across_the_silhouette(sphere_scene):
+    """With ``skin_faces`` a texel whose samples fall on pixels beside the sphere's silhouette (where the
+    bilinear lookup and the lens mix in the black backdrop) is not used: every usable texel, grazing ones
+    included, is within 15 % of the truth (measured 9.8 %: a pixel's footprint along a grazing surface spans
+    a stretch of the albedo), 99 % within 1 %; without it the silhouette's texels are off by up to 280 %."""
+    mesh, s = sphere_scene
+    cam = camera()
+    scene = RayCaster(mesh[0], mesh[1])
+    truth = _truth(s, 128)
+    worst = {}
+    for guard in (False, True):
+        errs = []
+        for yaw, pitch in [(0.0, 0.0), (40.0, -15.0)]:
+            f2c = face_to_cam(yaw, pitch)
+            img = render(mesh, cam, f2c, LIGHTS)
+            pm = rv.photo_reflectance(s, img, GAIN, f2c, cam, LIGHTS, scene, light_rays=8,
+                                      skin_faces=len(mesh[1]) if guard else None)
+            errs.append(np.abs(pm.reflectance[pm.usable] / truth[pm.usable] - 1))
+        worst[guard] = float(np.concatenate(errs).max())
+        if guard:
+            assert np.percentile(np.concatenate(errs), 99) < 0.01
+    assert worst[True] < 0.15 and worst[False] > 1.0, worst
+    # the mask itself: the silhouette and a pixel inside it are not clean, the disc's middle is
+    f2c = face_to_cam(0.0, 0.0)
+    m = f2c
+    clean = rv.clean_pixels(s, m[:3, :3], m[:3, 3], cam, rv._normalised_bounds(cam), -m[:3, :3].T @ m[:3, 3], scene,
+                            len(mesh[1]))
+    centre = cam.project(CENTRE[None])[0]
+    assert clean[int(round(centre[1])), int(round(centre[0]))]
+    edge = cam.project(np.array([CENTRE + [RADIUS, 0.0, 0.0]]))[0]
+    assert not clean[int(round(edge[1])), int(round(edge[0])) - 1]

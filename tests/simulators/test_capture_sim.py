@@ -246,7 +246,11 @@ def test_the_photo_rig_seats_the_hat_on_the_hair():
         R = hair[:3, :3]
         lowest_hair = C._lowest_front(hat, R) + hair[1, 3]
         lowest_fore = C._lowest_front(hat, fore[:3, :3]) + fore[1, 3]
-        assert 80.0 + 3.0 - 1e-9 <= lowest_hair <= 80.0 + 6.0 + 1e-9, lowest_hair
+        # the hairline: the mask's highest point near the midline in front (what a rig sees as the hair's edge)
+        front = mask[(np.abs(mask[:, 0]) < 25.0) & (mask[:, 2] > mask[:, 2].max() - 60.0)]
+        hairline = front[:, 1].max()
+        assert 79.0 < hairline < 80.0
+        assert hairline + 3.0 - 1e-9 <= lowest_hair <= hairline + 6.0 + 1e-9, (lowest_hair, hairline)
         assert lowest_fore < 60.0  # boards a few mm above the brows (y 40): the forehead under them
         to_hats, sizes = C.hat_arrays(hat)
         from usdface.geometry.hat import band_ellipse

@@ -520,9 +520,10 @@ def grey_scale_correction(readings: np.ndarray, valid: np.ndarray, reflectance: 
     reference sample sets) and the N log s_n are the linear least-squares solution over the valid
     readings. The degree drops to the number of distinct patches less one.
 
-    readings : (N, K, C) the patches' mean linear values (flat-fielded) through the current response
+    readings : (N, K, C) the patches' mean linear values through the current response (before any flat field:
+        the correction is of the curve's codes)
     valid : (N, K) or (N, K, C) bool, readings to use (not clipped, not in the noise)
-    reflectance : (K, C); irradiance : (K, C) or (K,)
+    reflectance : (K, C); irradiance : (K, C) or (K,), times the flat field's value at each patch when there is one
 
     Returns :class:`GreyScaleCorrection`; ValueError when fewer than two patches are usable in a channel.
     """

@@ -239,9 +239,12 @@ def _normalised_blur(x: np.ndarray, weight: np.ndarray, sigma: float) -> np.ndar
 def _match_histogram(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """``values`` (n,) remapped so that their sorted order takes the quantiles of ``reference`` (m,)."""
     order = np.argsort(values, kind="stable")
-    q = (np.arange(len(values)) + 0.5) / len(values)
+    ref = np.sort(np.asarray(reference, np.float64))
+    # the reference's quantiles at (i + 0.5) / n, linearly interpolated between its sorted values (np.quantile
+    # with n levels partitions once per level: minutes for a million texels)
+    q = (np.arange(len(values)) + 0.5) / len(values) * (len(ref) - 1)
     out = np.empty(len(values))
-    out[order] = np.quantile(reference, q)
+    out[order] = np.interp(q, np.arange(len(ref)), ref)
     return out
 
 
@@ -256,8 +259,8 @@ def _bands(x: np.ndarray, sigmas, weight=None) -> list:
     return [levels[k] - levels[k + 1] for k in range(len(sigmas))]
 
 
-def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray, sigmas, seed: int = 0,
-                       iterations: int = SYNTHESIS_ITERATIONS, ring_bands=None) -> np.ndarray:
+def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray, sigmas, ring_bands, seed: int = 0,
+                       iterations: int = SYNTHESIS_ITERATIONS) -> np.ndarray:
     """A texture with the statistics of the measured skin beside a hole (Heeger & Bergen 1995,
     "Pyramid-based texture analysis/synthesis", on an isotropic Laplacian stack, colour decorrelated
     by PCA as they do).
@@ -273,7 +276,8 @@ def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray
     ----------
     ring_detail : (n, C) the measured texture (the skin minus its smooth part) at the ring's texels
     shape : (h, w) of the synthesis window; region : (h, w) bool, its texels whose statistics are matched
-        (the whole window, unless what lies outside the region is set to match too: a blur mixes it in)
+        (the hole and a margin of the bands' largest blur round it); outside it the texture is held at 0,
+        its mean, so that no unmatched noise leaks into the region's bands through the blurs
     sigmas : the bands' Gaussian sigmas in texels (increasing)
     ring_bands : list of (n, C), the measured texture's bands at the ring's texels (same sigmas)
 
@@ -289,7 +293,9 @@ def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray
     ref_bands = [np.asarray(b, np.float64) @ vec for b in ring_bands]
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E47]))
     t = rng.standard_normal((*shape, c))
+    outside = ~np.asarray(region, bool)
     for _ in range(int(iterations)):
+        t[outside] = 0.0  # the texture's mean: nothing unmatched leaks into the region's bands
         bands = _bands(t, sigmas)
         t = np.zeros_like(t)
         for band, rb in zip(bands, ref_bands):  # a loop over the few octaves, each vectorised over texels
@@ -298,6 +304,7 @@ def synthesize_texture(ring_detail: np.ndarray, shape: tuple, region: np.ndarray
             t += band
         for j in range(c):
             t[..., j][region] = _match_histogram(t[..., j][region], ref[:, j])
+    t[outside] = 0.0
     return t @ vec.T
 
 
@@ -320,7 +327,8 @@ def _open_hole_fill(x, known, holes, domain, open_labels, texel_mm: float, seed:
     ring_px = RING_MM / texel_mm
     smooth = _normalised_blur(np.where(known[..., None], x, 0.0), known, sigma_smooth)
     smooth = np.where(known[..., None] & np.isfinite(smooth), smooth, np.nan_to_num(x))
-    base = solve_holes(smooth, open_holes, domain, "harmonic")
+    # the push-pull values (in x) decide what no stencil reaches: a chart island no photograph saw at all
+    base = solve_holes(smooth, open_holes, domain, "harmonic", prior=x)
     out[open_holes] = base[open_holes]
     sigmas = [float(s) for s in 2.0 ** np.arange(0, 8) if s < sigma_smooth] + [sigma_smooth]
     margin = int(np.ceil(ring_px + 3.0 * sigma_smooth)) + 1
@@ -342,10 +350,11 @@ def _open_hole_fill(x, known, holes, domain, open_labels, texel_mm: float, seed:
         xw = np.where(kn[..., None], x[win], 0.0)
         detail = xw - np.nan_to_num(_normalised_blur(xw, kn, sigma_smooth))
         bands = _bands(xw, sigmas, weight=kn)
-        # matched over the whole window, not the hole alone: unmatched noise beside a thin hole would leak into
-        # its bands through the blurs and take the extreme quantiles, leaving the hole's middle flat
-        texture = synthesize_texture(detail[ring], hole.shape, np.ones(hole.shape, bool), sigmas, seed=seed + label,
-                                     ring_bands=[np.nan_to_num(b[ring]) for b in bands])
+        # matched over the hole and a margin of the largest blur, not the hole alone: beside a thin hole the
+        # blurs would otherwise mix in whatever lies outside it (measured: a flat middle, 0.06 of the energy)
+        near = ndimage.distance_transform_edt(~hole) <= 3.0 * sigma_smooth
+        texture = synthesize_texture(detail[ring], hole.shape, near, sigmas,
+                                     [np.nan_to_num(b[ring]) for b in bands], seed=seed + label)
         out[win][hole] += fade[win][hole, None] * texture[hole]
     return out
 
@@ -388,7 +397,8 @@ def fill_holes(image: np.ndarray, known: np.ndarray, chart: np.ndarray, *, pad: 
     pad : the gutter's width in texels outside the chart; None (the default) fills every texel
         outside the chart, which is what mip-maps need (their coarse levels average whole blocks);
         texels beyond ``pad`` are 0
-    method : "biharmonic" (default), "harmonic" or "pushpull" for the holes inside the chart
+    method : "biharmonic" (default), "harmonic" or "pushpull" for the closed holes inside the chart (the open
+        ones are filled from statistics unless "pushpull")
     tension : the biharmonic fill's membrane weight (see :data:`TENSION`; 0 = pure thin plate)
     texel_mm : the size of a texel on the surface (mm; default :data:`CHART_SPAN_MM` / S), the scale of
         the open holes' statistics (:data:`RING_MM`, :data:`TEXTURE_MM`)

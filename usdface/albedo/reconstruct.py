@@ -77,25 +77,31 @@ def linearise_photo(image: np.ndarray, response: np.ndarray | None) -> np.ndarra
     return np.asarray(image, np.float32)
 
 
-def _patch_readings(photos, linear, camera, patches, lights_name=None):
-    """(N, K, 3) mean linear value of each patch in each photograph and (N, K, 3) whether it is usable
-    (under 1 % of its pixels clipped at code 250 or more, its median code at least 8: above the noise)."""
+def _patch_readings(photos, response, camera, patches, flat=None, lights_name=None):
+    """The patches (the reference sample first, then the grey scale) in every photograph, through ``response``
+    but not the flat field (the correction is of the response's codes): (N, K, 3) mean linear values, (N, K, 3)
+    whether usable (under 1 % of the pixels clipped at code 250 or more, the median code at least 8: above the
+    noise) and (K, 3) the flat field's mean over each patch (1 without one)."""
     readings = np.zeros((len(photos), len(patches), 3))
     valid = np.zeros(readings.shape, bool)
+    flat_at = np.ones((len(patches), 3))
     for k, pt in enumerate(patches):  # a loop over the few patches
+        what = "reference_sample" if k == 0 else f"grey_scale[{k - 1}]"
         try:
             mask = lighting.patch_mask(camera, pt)
         except ValueError as exc:
-            raise UsdFaceError(f"grey_scale: {exc}", lights_name or "lights.json") from None
+            raise UsdFaceError(f"{what}: {exc}", lights_name or "lights.json") from None
         if not mask.any():
-            raise UsdFaceError(f"grey_scale: patch {k} ({pt.name or 'given by reflectance'}) projects outside the "
-                               "photographs (or to no whole pixel): check its corners (camera frame, mm)",
-                               lights_name or "lights.json")
-        for j, (img, lin) in enumerate(zip(photos, linear)):
+            raise UsdFaceError(f"{what}: its corners project outside the photographs (or to no whole pixel): check "
+                               "them (camera frame, mm)", lights_name or "lights.json")
+        if flat is not None:
+            flat_at[k] = np.broadcast_to(np.asarray(flat, np.float64)[mask].reshape(int(mask.sum()), -1),
+                                         (int(mask.sum()), 3)).mean(axis=0)
+        for j, img in enumerate(photos):
             codes = np.asarray(img)[mask]
-            readings[j, k] = lin[mask].mean(axis=0)
+            readings[j, k] = linearise_photo(codes[None], response)[0].mean(axis=0)
             valid[j, k] = (np.mean(codes >= 250, axis=0) <= 0.01) & (np.median(codes, axis=0) >= 8)
-    return readings, valid
+    return readings, valid, flat_at
 
 
 def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, card=None, steps: Steps = Steps(),
@@ -157,9 +163,10 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
         # response between them (a bracket's curve is a few per cent off there, measured: issue 27)
         table = response if response is not None else np.repeat(np.arange(256.0)[:, None] / 255.0, 3, axis=1)
         patches = (rig.reference,) + tuple(rig.grey_scale)
-        readings, valid = _patch_readings(photos, linear, camera, patches, lights_name)
+        readings, valid, flat_at = _patch_readings(photos, table, camera, patches, flat, lights_name)
         rho = np.stack([np.asarray(pt.reflectance, np.float64).reshape(3) for pt in patches])
         e = np.stack([np.asarray(lighting.patch_irradiance(pt, rig.lights), np.float64).reshape(3) for pt in patches])
+        e = e * flat_at  # what the camera records before the flat field: the vignetting is the patches' too
         try:
             grey = calibrate.grey_scale_correction(readings, valid, rho, e)
             response = calibrate.corrected_response(table, grey)
@@ -260,7 +267,7 @@ def albedo_map(photos_linear, face_to_cam, camera, rig, skin, occluders, *, size
     for k in range(n):
         pm = reverse.photo_reflectance(samples, photos_linear[k], gains[k], face_to_cam[k], camera, rig.lights,
                                        scene, light_rays=light_rays, visibility=steps.visibility,
-                                       shadow_scene=shadow_scene)
+                                       shadow_scene=shadow_scene, skin_faces=len(skin.faces))
         rays += int(pm.rays)
         # a diffuse reflectance outside [0, 1] is a measurement that failed (a sliver of a white plate, a
         # specular glint the polarisers let through, a misregistered edge): not used

@@ -376,10 +376,11 @@ def _pass1(sl, samples, rot, trans, camera, bounds, lights_f, cam_f, scene, n, p
 
 
 def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
-           offset_mm, stop_mm, n_quad, inner=None):
+           offset_mm, stop_mm, n_quad, inner=None, clean=None):
     """The lighting classes of texels ``sl`` (all n points where ``suspect`` (B, L), full elsewhere
     where ``full`` (B, L)), then radiance / irradiance where usable. A light is all of it (2) where every
-    ray reaches it past ``scene``, none (0) where ``inner`` blocks every ray too, some (1) otherwise."""
+    ray reaches it past ``scene``, none (0) where ``inner`` blocks every ray too, some (1) otherwise.
+    ``clean`` (H, W) bool: the pixels whose neighbourhood shows the skin alone (:func:`clean_pixels`)."""
     traced = np.any(full[sl] | suspect[sl], axis=1)
     sm = _samples(sl, samples, cam_f, offset_mm, keep=traced)
     b = len(sm.count)
@@ -404,10 +405,17 @@ def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f
                 v_sum[t_u[f]] += v_l
         n_unit[t_u] = unit_n
         s_u = np.flatnonzero(usable[sm.tb])
-        value = _bilinear(image, _project(sm.pos[s_u], rot, trans, camera, bounds)[0])
+        px = _project(sm.pos[s_u], rot, trans, camera, bounds)[0]
+        value = _bilinear(image, px)
         for c in range(3):
             val[:, c] = np.bincount(sm.tb[s_u], value[:, c], minlength=b)
         val /= np.maximum(sm.count, 1)[:, None]                      # mean_j value_j
+        if clean is not None:  # a texel any of whose samples reads a pixel beside an edge is not used
+            h, w = clean.shape
+            ix = np.clip(np.rint(px[:, 0]).astype(np.int64), 0, w - 1)
+            iy = np.clip(np.rint(px[:, 1]).astype(np.int64), 0, h - 1)
+            mixed = np.bincount(sm.tb[s_u], ~clean[iy, ix], minlength=b) > 0
+            usable &= ~mixed
     usable &= np.all(e_sum > 0, axis=1)
     refl = np.full((b, 3), np.nan)
     refl[usable] = gain * val[usable] / e_sum[usable]
@@ -423,7 +431,8 @@ def _pass2(sl, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f
 def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, camera: Camera, lights,
                       scene: RayCaster, *, light_rays: int = 8, block: int = BLOCK, offset_mm: float = 0.02,
                       stop_mm: float = 0.5, n_quad: int = lighting.N_QUAD, threads: int | None = None,
-                      visibility: bool = True, shadow_scene: RayCaster | None = None) -> PhotoMap:
+                      visibility: bool = True, shadow_scene: RayCaster | None = None,
+                      skin_faces: int | None = None) -> PhotoMap:
     """One photograph's reverse map: reflectance, cosines and visibility classes per texel (see the module).
 
     Parameters
@@ -445,6 +454,10 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
         ``scene`` hides from a texel counts as none of it only where these hide it too, else the texel
         is partly lit and unusable (an occluder grown for the camera's rays would otherwise shadow lights
         that reach the skin beside it: 1.5x too bright next to the hat's band, measured in issue 27)
+    skin_faces : the number of the skin's triangles at the start of ``scene``'s mesh (:func:`occluder_mesh`),
+        or None: with it, a texel whose image value would mix pixels across an edge (the face's silhouette
+        against the backdrop, the nose's over the cheek, the hat's or an eyeball's) is not used
+        (:func:`clean_pixels`)
 
     Returns
     -------
@@ -504,12 +517,59 @@ def photo_reflectance(samples: TexelSamples, image_linear, gain, face_to_cam, ca
         bad[samples.index] = ~(go & clear[:, li])
         full[:, li] = go & (cv2.dilate(bad.reshape(size, size), kernel).ravel()[samples.index] == 0)
     suspect = go[:, None] & ~full
+    clean = None
+    if skin_faces is not None and visibility:
+        clean = clean_pixels(samples, rot, trans, camera, bounds, cam_f, scene, int(skin_faces))
     parts = run(_pass2, samples, image, gain, rot, trans, camera, bounds, lights_f, cam_f, scene, n, suspect, full,
-                offset_mm, stop_mm, n_quad, shadow_scene)
+                offset_mm, stop_mm, n_quad, shadow_scene, clean)
     refl, cos_i, lit, usable = (np.concatenate([p[k] for p in parts]) for k in range(4))
     rays += sum(p[4] for p in parts)
     return PhotoMap(refl.astype(np.float32), cos_i.astype(np.float32), cos_e.astype(np.float32), visible, lit,
                     usable, int(rays), inside)
+
+
+#: A jump in depth (mm) between neighbouring pixels that makes an edge (the nose's silhouette over the cheek):
+#: the skin's own slope between pixel centres stays below it at grazing angles (0.4 mm pixels on the face at
+#: 850 mm, a cosine of 0.2: 2 mm).
+EDGE_JUMP_MM = 5.0
+
+
+def clean_pixels(samples: TexelSamples, rot, trans, camera: Camera, bounds, cam_f, scene: RayCaster,
+                 skin_faces: int) -> np.ndarray:
+    """(H, W) bool: the pixels whose 3 x 3 neighbourhood shows the skin alone, without an edge.
+
+    One ray through each pixel centre (through the lens model) of the skin's bounding box in the image
+    meets ``scene`` first at the skin (a face index below ``skin_faces``) or not; a pixel is an edge where
+    its depth differs from a neighbour's by more than :data:`EDGE_JUMP_MM`; ``clean`` is the skin less its
+    edges, eroded by one pixel, so that a bilinear lookup (2 x 2 pixels) and the lens's blur around a
+    clean pixel read the skin alone: at the face's silhouette the image mixes in the backdrop (texels seen
+    only there measured 0.03-0.05 against a true 0.48), at the hat's or an eyeball's edge their colours.
+    """
+    import cv2
+
+    w, h = camera.image_size
+    fl = _flat(samples)
+    px, inside = _project(fl.centroid, rot, trans, camera, bounds)
+    clean = np.zeros((h, w), bool)
+    if not inside.any():
+        return clean
+    lo = np.floor(px[inside].min(axis=0)).astype(int) - 2
+    hi = np.ceil(px[inside].max(axis=0)).astype(int) + 3
+    x0, y0 = max(lo[0], 0), max(lo[1], 0)
+    x1, y1 = min(hi[0], w), min(hi[1], h)
+    xs, ys = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+    xy = camera.undistort_pixels(np.stack([xs.ravel(), ys.ravel()], axis=1))
+    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)       # z = 1: t is the depth
+    d_face = d_cam @ rot                                                # rot.T @ d, row-wise
+    t, face, _ = scene.intersect(np.broadcast_to(cam_f, d_face.shape), d_face)
+    shape = (y1 - y0, x1 - x0)
+    skin = ((face >= 0) & (face < skin_faces)).reshape(shape)
+    depth = np.where(np.isfinite(t), t, 1e9).reshape(shape).astype(np.float32)
+    k = np.ones((3, 3), np.uint8)
+    jump = (cv2.dilate(depth, k) - cv2.erode(depth, k)) > EDGE_JUMP_MM
+    ok = (skin & ~jump).astype(np.uint8)
+    clean[y0:y1, x0:x1] = cv2.erode(ok, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return clean
 
 
 def release_cache() -> None:

@@ -116,7 +116,9 @@ def _products(out, params) -> dict:
 
 def _match_photos(photos, head, poses_path):
     """Each photograph's time code in the pose layer (its ``usdface:capture:files``), by relative path
-    suffix or file name; a photograph without one is an error naming it."""
+    suffix or file name, and the photographs the track stage left out (``usdface:capture:untracked``: no
+    hat found in them), which are skipped; any other photograph without a time code is an error naming it.
+    Returns (time code indices, kept photographs, skipped photographs)."""
     from usdface.errors import UsdFaceError
 
     files = head.get("files")
@@ -125,18 +127,25 @@ def _match_photos(photos, head, poses_path):
                            poses_path)
     if len(files) != len(head["times"]):
         raise UsdFaceError(f"names {len(files)} files for {len(head['times'])} time codes", poses_path)
-    out = []
+    untracked = {pathlib.PurePosixPath(f).name for f in head.get("untracked") or ()}
+    out, kept, skipped = [], [], []
     for photo in photos:
         p = pathlib.Path(photo).resolve()
         hits = [i for i, f in enumerate(files) if p.as_posix().endswith("/" + pathlib.PurePosixPath(f).as_posix())]
         if not hits:
             hits = [i for i, f in enumerate(files) if pathlib.PurePosixPath(f).name == p.name]
+        if not hits and p.name in untracked:
+            skipped.append(photo)
+            continue
         if len(hits) != 1:
             why = "no time code" if not hits else f"{len(hits)} time codes"
             raise UsdFaceError(f"the pose layer {pathlib.Path(poses_path).name} has {why} for this photograph "
                                f"(it has poses for {', '.join(files[:6])}{' ...' if len(files) > 6 else ''})", photo)
         out.append(hits[0])
-    return out
+        kept.append(photo)
+    if not kept:
+        raise UsdFaceError("the track stage found the hat in none of the photographs given", poses_path)
+    return out, kept, skipped
 
 
 #: The hat's fabric and plates for the occlusion tests, grown and shrunk (mm): the band's height, its
@@ -219,7 +228,8 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     ``inputs``: the stage's roles (``photos``, ``face``, ``camera``, ``lights``, ``poses``, ``hat``, and
     optionally ``bracket`` and ``card``); ``bracket_times``: seconds, or None for EXIF; ``steps``:
     :class:`usdface.albedo.reconstruct.Steps`. Returns a dict with ``photos`` (paths), ``camera``,
-    ``rig``, ``face_to_cam`` (N, 4, 4), ``skin``, ``occluders`` (points, faces; face frame; the hat grown),
+    ``skipped`` (the photographs the track stage found no hat in, left out), ``rig``, ``face_to_cam`` (N, 4, 4),
+    ``skin``, ``occluders`` (points, faces; face frame; the hat grown),
     ``shadow_occluders`` (the same with the hat shrunk: what certainly shadows),
     ``calibration`` (:class:`usdface.albedo.reconstruct.Calibration`), ``images`` (the 8-bit photographs),
     ``linear`` (calibrated, flat-fielded), ``bracket``, ``bracket_times``, ``card``, ``notes`` and
@@ -244,10 +254,10 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     rig = read_lights(inputs["lights"])
     head = usdcap.read_head_motion(inputs["poses"])
     hat = iocap.read_hat(inputs["hat"])
-    names = [p.name for p in photos]
     if len(set(map(str, photos))) != len(photos):
         raise UsdFaceError("is given twice", next(p for p in photos if photos.count(p) > 1))
-    index = _match_photos(photos, head, inputs["poses"])
+    index, photos, skipped = _match_photos(photos, head, inputs["poses"])
+    names = [p.name for p in photos]
     if head.get("cam_to_world") is None:
         raise UsdFaceError("has no /Capture/Camera (the camera's placement): run `usdface track`", inputs["poses"])
     cam_from_world = np.linalg.inv(head["cam_to_world"])
@@ -259,6 +269,9 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
             raise UsdFaceError(f"is {size[0]} x {size[1]}, but the camera {pathlib.Path(inputs['camera']).name} "
                                f"was calibrated at {camera.image_size[0]} x {camera.image_size[1]}", p)
     notes = []
+    if skipped:
+        notes.append(f"{len(skipped)} photograph(s) the track stage found no hat in, left out: "
+                     f"{', '.join(pathlib.Path(p).name for p in skipped[:8])}{' ...' if len(skipped) > 8 else ''}")
     if head.get("head_to_hat") is None:
         notes.append("the pose layer has no hat-to-head registration: the hat is not masked")
     skin, eyes = read_rest_skin(inputs["face"])
@@ -292,7 +305,8 @@ def load_inputs(inputs: dict, *, seed: int = 0, bracket_times=None, steps=None, 
     occluders = occluder_mesh((skin.points, skin.faces), eyes, hat_mesh)
     shrunk = _hat_mesh(hat, head["head_to_hat"], grown=False) if registered else None
     shadow_occluders = occluder_mesh((skin.points, skin.faces), eyes, shrunk) if registered else occluders
-    return {"photos": photos, "camera": camera, "rig": rig, "face_to_cam": face_to_cam, "skin": skin,
+    return {"photos": photos, "skipped": skipped, "camera": camera, "rig": rig, "face_to_cam": face_to_cam,
+            "skin": skin,
             "occluders": occluders, "shadow_occluders": shadow_occluders, "calibration": cal, "images": images,
             "linear": linear, "bracket": bracket,
             "bracket_times": times, "card": card, "notes": notes, "seconds": {"read": t_read, "calibrate": t_cal}}
@@ -349,12 +363,14 @@ def _run(inputs: dict, output: Output, params: AlbedoParams) -> StageResult:
     usdalbedo.write_display_colors(stage, res.albedo, usdalbedo.skin_uv_sets(inputs["face"]))
     chart = res.chart
     seen = res.count[chart]
-    metrics = {"photos": len(photos), "size": params.size, "texels": int(chart.sum()),
+    metrics = {"photos": len(photos), "photos_left_out": len(data["skipped"]), "size": params.size,
+               "texels": int(chart.sum()),
                "seen_by_two_or_more": round(float(np.mean(seen >= 2)), 4),
                "filled": round(float(res.filled[chart].mean()), 4), "rays": int(res.rays),
                "rays_per_texel": round(res.rays / max(int(chart.sum()), 1), 2),
                "light_points": params.shadow_points(),
-               "response": "debevec-malik" if cal.response is not None else "none",
+               "response": ("debevec-malik" if data["bracket"] is not None else "none")
+               + (" + grey scale" if cal.grey_scale is not None else ""),
                "flat_field": cal.flat is not None, "gains": np.round(cal.gains, 6).tolist(),
                "albedo_median": np.round(np.median(res.albedo[chart & ~res.filled], axis=0), 4).tolist()}
     output.log(f"albedo: {len(photos)} photographs, {metrics['texels']} texels "

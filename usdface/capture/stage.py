@@ -534,7 +534,8 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
                              0.0 if stills else src.fps,
                              files=[src.names[i] for i in keep] if src.names is not None else None,
                              camera=camera, cam_to_world=cam_to_world,
-                             head_to_hat=None if registration["method"] == "none" else head_to_hat)
+                             head_to_hat=None if registration["method"] == "none" else head_to_hat,
+                             untracked=lost if stills and src.names is not None else None)
     v = raw.valid
     metrics = {"frames": int(len(raw)), "tracked": int(v.sum()), "fps": 0.0 if stills else float(src.fps),
                "stills": bool(stills), "smoothing": "none" if stills else params.smooth,

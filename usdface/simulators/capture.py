@@ -163,8 +163,8 @@ def place_hat(seed: int, head_points, features: dict, hat: Hat, *, seat: str = "
               jitter_deg: float = 2.5, jitter_mm: float = 2.0) -> np.ndarray:
     """Where the hat sits on the head: its (4, 4) hat-to-head transform.
 
-    The band is tipped back by ``tilt_deg`` (front higher, as a band on the forehead sits) plus
-    seeded jitter on every axis. Its height depends on ``seat``:
+    The band is tipped back by ``tilt_deg`` (front higher, as a band on the forehead sits; level on the
+    hair, on the crown) plus seeded jitter on every axis. Its height depends on ``seat``:
 
     - ``"forehead"``: the front boards' lower edge ``brow_clearance_mm`` (+ jitter) above the
       highest brow feature, the band across the forehead (where a tracking session wears it: the
@@ -186,7 +186,8 @@ def place_hat(seed: int, head_points, features: dict, hat: Hat, *, seat: str = "
     rng = _rng(seed, 0x4A7)
     to_hats, sizes = hat_arrays(hat)
     a, b = band_ellipse(to_hats, sizes, BAND_GAP_MM, BAND_THICKNESS_MM)
-    R = rotation(np.radians(rng.normal(0.0, jitter_deg)), np.radians(-tilt_deg + rng.normal(0.0, jitter_deg)),
+    tilt = tilt_deg if seat == "forehead" else 0.0  # on the crown a band sits level
+    R = rotation(np.radians(rng.normal(0.0, jitter_deg)), np.radians(-tilt + rng.normal(0.0, jitter_deg)),
                  np.radians(rng.normal(0.0, jitter_deg)))
     side = np.abs(-to_hats[:, 1, 2]) < 0.5
     half_board = float(sizes[side, 1].max()) / 2.0
@@ -699,19 +700,20 @@ def click_features(truth: dict, frames, rng, sigma_px: float = 1.0, max_px: floa
 # --------------------------------------------------------------------------- stills
 
 def chair_poses(seed: int, n: int = 15, yaw_deg=(-70.0, 70.0), distance_mm: float = 850.0,
-                axis_head=(0.0, 0.0, -90.0)) -> np.ndarray:
+                axis_head=(0.0, 0.0, -90.0), height_mm: float = -25.0) -> np.ndarray:
     """(n, 4, 4) head-to-camera transforms of a subject on a rotating chair before a still camera.
 
     The chair turns about a vertical axis through ``axis_head`` (head frame, behind the eyes);
     the yaws are evenly spaced over ``yaw_deg`` with +-2 degrees of jitter, with small seeded
-    pitch (sd 3 degrees) and roll (sd 2) of the head, the axis ``distance_mm`` from the camera.
+    pitch (sd 3 degrees) and roll (sd 2) of the head, the axis ``distance_mm`` from the camera and
+    ``height_mm`` along the camera's +Y (down) from its optical axis.
     """
     rng = _rng(seed, 0xC4A1)
     yaw = np.linspace(np.radians(yaw_deg[0]), np.radians(yaw_deg[1]), int(n)) + np.radians(rng.uniform(-2, 2, n))
     pitch, roll = np.radians(rng.normal(0, 3, n)), np.radians(rng.normal(0, 2, n))
     R = FACING @ rotation(yaw, pitch, roll)
     a = np.asarray(axis_head, np.float64)
-    centre = np.array([0.0, -25.0, distance_mm]) + rng.normal(0, 3, (n, 3))
+    centre = np.array([0.0, height_mm, distance_mm]) + rng.normal(0, 3, (n, 3))
     return _rigid(R, centre - R @ a)
 
 

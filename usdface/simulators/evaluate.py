@@ -123,13 +123,14 @@ def fill_statistics(image: np.ndarray, region: np.ndarray, chart: np.ndarray, *,
     normalised by the chart's coverage) in the region over that in the ring, both away from the region's
     border by the band's largest sigma (so that neither mixes the other); ``region`` / ``ring`` texel counts.
 
-    image : (S, S, C); region, chart : (S, S) bool; texel_mm : a texel's size on the surface
+    image : (S, S, C) or (S, S); region, chart : (S, S) bool; texel_mm : a texel's size on the surface
     """
     from scipy import ndimage
 
     x = np.asarray(image, np.float64)
-    region = np.asarray(region, bool) & chart
+    x = x[..., None] if x.ndim == 2 else x
     chart = np.asarray(chart, bool)
+    region = np.asarray(region, bool) & chart
     dist_out = ndimage.distance_transform_edt(~region) * texel_mm
     dist_in = ndimage.distance_transform_edt(region) * texel_mm
     ring = chart & ~region & (dist_out <= ring_mm)
@@ -145,6 +146,9 @@ def fill_statistics(image: np.ndarray, region: np.ndarray, chart: np.ndarray, *,
     margin = BAND_MM[1] / _HALF_AMPLITUDE
     inner = region & (dist_in > margin)
     outer = ring & (dist_out > margin) & (ndimage.distance_transform_edt(chart) * texel_mm > margin)
+    if not inner.any() or not outer.any():
+        raise ValueError("fill_statistics: the region or its ring is thinner than the band's margin "
+                         f"({margin:.2f} mm)")
     energy = lambda m: (band[m] ** 2).mean(axis=0)  # noqa: E731
     return {"mean_ratio": x[region].mean(axis=0) / x[ring].mean(axis=0),
             "energy_ratio": energy(inner) / energy(outer), "region": int(region.sum()), "ring": int(ring.sum())}

@@ -333,7 +333,9 @@ def simulate_photos(face_path, seed: int = 0, n: int = 15, size=(1600, 1200), *,
     # the band on the hair, as a photo rig seats it (``hat_seat="forehead"``: across the forehead, the
     # hole-filling's hard case)
     hat_to_head = capture.place_hat(seed, skin.points, feature_points, hat, seat=hat_seat)
-    head_to_cam = capture.chair_poses(seed, n)
+    # framed 30 mm lower than the capture's stills: the hat on the hair stands some 40 mm higher, and its
+    # band's boards must stay in the frame for the tracking (9 of 40 seeds lost them at 960 x 720)
+    head_to_cam = capture.chair_poses(seed, n, height_mm=5.0)
     distance = float(np.median(head_to_cam[:, 2, 3]))
     lights = true_lights(seed)
     reference = reference_sample(seed, distance)

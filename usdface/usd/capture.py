@@ -135,6 +135,9 @@ STABILISE_MARKERS = "usdface:stabilise:markers"
 STABILISE_RMS = "usdface:stabilise:rmsMm"
 STABILISE_INTERPOLATED = "usdface:stabilise:interpolated"
 CAPTURE_FILES = "usdface:capture:files"
+#: The stills the track stage found no hat in (uniform string[]): left out of the poses, named so that the
+#: albedo stage leaves them out too instead of taking them for photographs of another session.
+CAPTURE_UNTRACKED = "usdface:capture:untracked"
 #: The hat-to-head registration (head frame -> hat frame), uniform matrix4d on /Face (row-vector USD order).
 TRACK_HEAD_TO_HAT = "usdface:track:headToHat"
 CAMERA_JSON = "usdface:camera:json"
@@ -153,7 +156,8 @@ def _write_camera_min(stage, path: str, camera: Camera, cam_to_world: np.ndarray
 
 
 def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, files=None, camera: Camera | None = None,
-                      cam_to_world: np.ndarray | None = None, source: str = "track", head_to_hat=None):
+                      cam_to_world: np.ndarray | None = None, source: str = "track", head_to_hat=None,
+                      untracked=None):
     """Author the head's rigid motion on ``/Face`` of ``stage`` (a :func:`usdface.usd.stage.new_stage`).
 
     ``/Face`` gets ``xformOp:translate`` (double3) and ``xformOp:orient`` (quatd) time-sampled at
@@ -176,6 +180,7 @@ def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, f
     source : ``"track"`` (the capture stage: corners and pixels) or ``"stabilise"`` (the motion stage's
         markers: ``quality`` holds ``markers`` (F,) int and ``rms_mm`` (F,) float, written as
         ``usdface:stabilise:markers`` / ``rmsMm`` / ``interpolated``)
+    untracked : names of the stills with no hat pose, left out (``usdface:capture:untracked``), or None
     """
     from pxr import Gf, Sdf, UsdGeom, Vt
     from scipy.spatial.transform import Rotation
@@ -221,6 +226,9 @@ def write_head_motion(stage, times, head_to_world, quality: dict, rate: float, f
     if files is not None:
         prim.CreateAttribute(CAPTURE_FILES, Sdf.ValueTypeNames.StringArray, custom=True,
                              variability=Sdf.VariabilityUniform).Set(Vt.StringArray([str(f) for f in files]))
+    if untracked:
+        prim.CreateAttribute(CAPTURE_UNTRACKED, Sdf.ValueTypeNames.StringArray, custom=True,
+                             variability=Sdf.VariabilityUniform).Set(Vt.StringArray([str(f) for f in untracked]))
     if head_to_hat is not None:
         prim.CreateAttribute(TRACK_HEAD_TO_HAT, Sdf.ValueTypeNames.Matrix4d, custom=True,
                              variability=Sdf.VariabilityUniform).Set(usdstage.gf_matrix(head_to_hat))
@@ -236,7 +244,8 @@ def read_head_motion(path: str | os.PathLike) -> dict:
     Returns
     -------
     dict with ``times`` (F,), ``head_to_world`` (F, 4, 4), ``corners`` (F,), ``rms_px`` (F,),
-    ``interpolated`` (F,), ``files`` (list or None), ``rate``, ``camera`` (Camera or None),
+    ``interpolated`` (F,), ``files`` (list or None), ``untracked`` (list, maybe empty), ``rate``, ``camera``
+    (Camera or None),
     ``cam_to_world`` ((4, 4) OpenCV camera frame, or None), ``head_to_hat`` ((4, 4) or None) and ``source`` (``track``; ``stabilise`` for the
     motion stage's layer, which adds ``markers`` (F,) and ``rms_mm`` (F,))
     """
@@ -284,6 +293,8 @@ def read_head_motion(path: str | os.PathLike) -> dict:
            "source": "stabilise" if stabilised else "track",
            "files": list(files.Get()) if files and files.Get() is not None else None,
            "rate": float(stage.GetTimeCodesPerSecond()), "camera": None, "cam_to_world": None}
+    lost = prim.GetAttribute(CAPTURE_UNTRACKED)
+    out["untracked"] = list(lost.Get()) if lost and lost.Get() is not None else []
     h2h = prim.GetAttribute(TRACK_HEAD_TO_HAT)
     out["head_to_hat"] = np.array(h2h.Get(), np.float64).T if h2h and h2h.Get() is not None else None
     if stabilised:
