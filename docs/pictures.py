@@ -314,7 +314,7 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
     """The hole filling's hard session (``albedo_fill.png``): the demo rebuilt beside itself with the target
     hat's band across the forehead (``photos.hat_seat = forehead``: a strip of forehead no photograph sees,
     up to the chart's edge). Top row: the measured map with the filled texels outlined, the true albedo, the
-    measured map's filled forehead enlarged (a square about the strip's middle); then the portrait, side-lit
+    measured map's forehead enlarged (a square over the chart's top, half its width); then the portrait, side-lit
     and rim-lit views rendered with the measured map (middle row) and with the true albedo (bottom row).
     Returns the forehead session's folder."""
     import cv2
@@ -339,13 +339,11 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
     edge = filled & ~cv2.erode(filled.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     outlined = np.where(cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8))[..., None] > 0,
                         np.array([0.0, 0.6, 1.0], np.float32), albedo)
-    from usdface.simulators.evaluate import fill_region
-
-    rows, cols = np.nonzero(fill_region(filled))  # the strip under the band: the largest filled region
-    # a square about the strip's middle: its height and 1/16 of the map above and below, half its width
-    side = min(max(int(rows.max() - rows.min()) + size // 8, int(cols.max() - cols.min()) // 2), size)
-    rc, cc = (int(rows.min() + rows.max()) // 2, int(cols.min() + cols.max()) // 2)
-    r0, c0 = (int(np.clip(v - side // 2, 0, size - side)) for v in (rc, cc))
+    # the forehead, where the band was: a square over the chart's top, half the chart's width, centred
+    rows, cols = np.nonzero(chart)
+    side = int(cols.max() - cols.min()) // 2
+    r0 = int(np.clip(rows.min() - size // 32, 0, size - side))
+    c0 = int(np.clip((cols.min() + cols.max()) // 2 - side // 2, 0, size - side))
     r1, c1 = r0 + side, c0 + side
     fit = lambda img: cv2.resize(np.ascontiguousarray(img, np.float32), (tile, tile),  # noqa: E731
                                  interpolation=cv2.INTER_AREA)
