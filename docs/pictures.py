@@ -276,16 +276,7 @@ def albedo_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) -> No
 
     # the same views with the true albedo: a layer over each shot pointing the skin shader's map at the truth
     views = [work / "shot.usda", work / "shot_side.usda", work / "shot_rim.usda"]
-    shots = []
-    small = {**settings, "resolution": (360, 360), "spp": 128}
-    for truth_too in (False, True):
-        for v in views:
-            stage_path = _with_truth(v) if truth_too else v
-            r = usdface.run_stage("render", {"shot": stage_path}, work / "albedo_views" / f"{stage_path.stem}.png",
-                                  small, create_folder=True)
-            import OpenImageIO as oiio
-
-            shots.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
+    shots = _measured_and_true_views(views, work / "albedo_views", {**settings, "resolution": (360, 360), "spp": 128})
     image.write_png(contact_sheet(shots, columns=3), out / "albedo_renders.png")
     print("albedo_renders.png: measured maps (top), true albedo (bottom)")
 
@@ -350,21 +341,29 @@ def albedo_fill_pictures(work: pathlib.Path, out: pathlib.Path, settings: dict) 
     crop = cv2.resize(np.ascontiguousarray(albedo[r0:r1, c0:c1], np.float32), (tile, tile),
                       interpolation=cv2.INTER_AREA)
     tiles = [image.to_srgb8(fit(outlined)), image.to_srgb8(fit(truth)), image.to_srgb8(crop)]
-    small = {**settings, "resolution": (tile, tile), "spp": 128}
     views = [hard / "shot.usda"] + [variant_layer(hard / "shot.usda", hard / f"shot_{name}.usda", VARIANTS[name])
                                     for name in ("side", "rim")]
-    import OpenImageIO as oiio
-
-    for truth_too in (False, True):
-        for v in views:
-            stage_path = _with_truth(v) if truth_too else v
-            r = usdface.run_stage("render", {"shot": stage_path}, hard / "albedo_views" / f"{stage_path.stem}.png",
-                                  small, create_folder=True)
-            tiles.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
+    small = {**settings, "resolution": (tile, tile), "spp": 128}
+    tiles += _measured_and_true_views(views, hard / "albedo_views", small)
     image.write_png(contact_sheet(tiles, columns=3), out / "albedo_fill.png")
     print(f"albedo_fill.png: the forehead session ({int(filled.sum())} texels filled), measured (middle row) "
           "and true albedo (bottom row)")
     return hard
+
+
+def _measured_and_true_views(views, folder: pathlib.Path, settings: dict) -> list:
+    """Each shot of ``views`` rendered with the measured albedo, then each with the true one (:func:`_with_truth`):
+    a list of (H, W, 3) uint8 images, the measured first."""
+    import OpenImageIO as oiio
+
+    out = []
+    for truth_too in (False, True):
+        for v in views:
+            stage_path = _with_truth(v) if truth_too else v
+            r = usdface.run_stage("render", {"shot": stage_path}, folder / f"{stage_path.stem}.png", settings,
+                                  create_folder=True)
+            out.append(oiio.ImageBuf(str(r.products["main"])).get_pixels(oiio.UINT8)[..., :3])
+    return out
 
 
 def _with_truth(src: pathlib.Path) -> pathlib.Path:

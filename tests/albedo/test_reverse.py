@@ -281,25 +281,28 @@ def _hidden_fraction(p, light_c, light_r, occ_c, occ_r):
     return np.where(d_o < d_l, frac, 0.0)
 
 
-def test_visibility_classes_follow_the_geometry(sphere_scene):
-    mesh, _ = sphere_scene
-    # Texels of 0.6 x 1.2 mm: smaller than the penumbra (7 mm here), as on a face at 1024^2,
-    # so that sharing the light points among a texel's samples classifies as all pairs would.
+def _key_shadow_setup(mesh):
+    """The shadow tests' scene: texels of 0.6 x 1.2 mm (smaller than the penumbra, 7 mm here, as on a face at
+    1024^2, so that sharing the light points among a texel's samples classifies as all pairs would), a sphere key
+    light and a point fill, the camera, and where a ball between the key and the sphere goes (face frame)."""
     s = rv.texel_samples(mesh[2], mesh[3], mesh[0], mesh[1], 256, n_samples=4, seed=1)
-    cam = camera()
     f2c = face_to_cam(10.0)
     c2f = np.linalg.inv(f2c)
     key = light("sphere", [220.0, -120.0, 260.0], 1.0, radius=15.0)
     fill = light("point", [-180.0, 40.0, 0.0], 0.6)
+    target = CENTRE + RADIUS * np.array([0.45, -0.35, -0.82])
+    to_face = lambda x: x @ c2f[:3, :3].T + c2f[:3, 3]   # noqa: E731
+    return s, camera(), f2c, c2f, key, fill, to_face(target + 0.25 * (key.position - target)), to_face
+
+
+def test_visibility_classes_follow_the_geometry(sphere_scene):
+    mesh, _ = sphere_scene
+    s, cam, f2c, c2f, key, fill, occ_face, to_face = _key_shadow_setup(mesh)
     # An occluding ball between the key and the sphere (shadows part of it), and a 'hat' ball
     # between the camera and the sphere (hides part of it), both in the camera frame.
-    target = CENTRE + RADIUS * np.array([0.45, -0.35, -0.82])
-    occ_c = target + 0.25 * (key.position - target)
     hat_c = CENTRE + np.array([-14.0, 12.0, -125.0])
     occ_r, hat_r = 12.0, 7.0
     ball = uv_sphere(1.0, 64, 32)
-    to_face = lambda x: x @ c2f[:3, :3].T + c2f[:3, 3]   # noqa: E731
-    occ_face = to_face(occ_c)
     hat_face = to_face(hat_c)
     pts, faces = rv.occluder_mesh((mesh[0], mesh[1]), [(ball[0] * occ_r + occ_face, ball[1])],
                                   (ball[0] * hat_r, ball[1]), np.block([[np.eye(3), hat_face[:, None]],
@@ -388,16 +391,8 @@ def test_a_light_hidden_only_by_the_grown_occluder_is_not_dark(sphere_scene):
     small ball are partly lit (1, unusable), not dark (which would divide their radiance by too little light:
     1.5x too bright beside the hat's band, issue 27); the small ball's own shadow stays dark, the rest lit."""
     mesh, _ = sphere_scene
-    s = rv.texel_samples(mesh[2], mesh[3], mesh[0], mesh[1], 256, n_samples=4, seed=1)
-    cam = camera()
-    f2c = face_to_cam(10.0)
-    c2f = np.linalg.inv(f2c)
-    key = light("sphere", [220.0, -120.0, 260.0], 1.0, radius=15.0)
-    fill = light("point", [-180.0, 40.0, 0.0], 0.6)
-    target = CENTRE + RADIUS * np.array([0.45, -0.35, -0.82])
-    occ_c = target + 0.25 * (key.position - target)
-    to_face = lambda x: x @ c2f[:3, :3].T + c2f[:3, 3]   # noqa: E731
-    occ_face, key_face = to_face(occ_c), to_face(key.position)
+    s, cam, f2c, c2f, key, fill, occ_face, to_face = _key_shadow_setup(mesh)
+    key_face = to_face(key.position)
     ball = uv_sphere(1.0, 64, 32)
     scenes = {r: RayCaster(*rv.occluder_mesh((mesh[0], mesh[1]), [(ball[0] * r + occ_face, ball[1])]))
               for r in (6.0, 16.0)}

@@ -174,8 +174,10 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
             raise UsdFaceError(f"grey_scale: {exc}; check the patches' names and corners", lights_name
                                or "lights.json") from None
         flat, linear = flat_and_linear(response)
-        notes.append(f"grey scale: {grey.patches} patches corrected the response by up to "
+        what = "the response" if bracket is not None else "the codes taken as linear (no bracket)"
+        notes.append(f"grey scale: {grey.patches} patches corrected {what} by up to "
                      f"{' / '.join(f'{100 * w:.1f}' for w in grey.worst)} % (R / G / B) between their codes")
+        notes = [n for n in notes if not n.startswith("no bracket: the photographs' codes are used as linear")]
     gains = np.ones((n, 3))
     ref_lin = None
     if rig.reference is not None and steps.reference:
