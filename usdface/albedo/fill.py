@@ -344,17 +344,18 @@ def _open_hole_fill(x, known, holes, domain, open_labels, texel_mm: float, seed:
         if hole.sum() < 4:
             continue
         kn = known[win]
-        ring = kn & (ndimage.distance_transform_edt(~hole) <= ring_px)
+        dist_out = ndimage.distance_transform_edt(~hole)
+        ring = kn & (dist_out <= ring_px)
         if ring.sum() < 16:
             continue
         xw = np.where(kn[..., None], x[win], 0.0)
-        detail = xw - np.nan_to_num(_normalised_blur(xw, kn, sigma_smooth))
-        bands = _bands(xw, sigmas, weight=kn)
+        ring_bands = [np.nan_to_num(b[ring]) for b in _bands(xw, sigmas, weight=kn)]
+        # the skin's texture at the ring: the bands' sum, the skin less its blur at the last sigma (TEXTURE_MM)
+        detail = np.sum(ring_bands, axis=0)
         # matched over the hole and a margin of the largest blur, not the hole alone: beside a thin hole the
         # blurs would otherwise mix in whatever lies outside it (measured: a flat middle, 0.06 of the energy)
-        near = ndimage.distance_transform_edt(~hole) <= 3.0 * sigma_smooth
-        texture = synthesize_texture(detail[ring], hole.shape, near, sigmas,
-                                     [np.nan_to_num(b[ring]) for b in bands], seed=seed + label)
+        texture = synthesize_texture(detail, hole.shape, dist_out <= 3.0 * sigma_smooth, sigmas, ring_bands,
+                                     seed=seed + label)
         out[win][hole] += fade[win][hole, None] * texture[hole]
     return out
 

@@ -133,9 +133,14 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
             raise UsdFaceError(f"the bracket cannot calibrate the camera's response: {exc}",
                                bracket_name or "the bracket") from None
         response = np.repeat(response, 3, axis=1)[:, :3] if response.shape[1] == 1 else response
-    elif steps.response and photos and np.asarray(photos[0]).dtype == np.uint8:
+    eight_bit = bool(photos) and all(np.asarray(img).dtype == np.uint8 for img in photos)
+    # the grey scale and the reference sample: known reflectances at several codes, which correct the response
+    # between them (a bracket's curve is a few per cent off there, measured: issue 27)
+    use_grey = bool(rig.grey_scale) and rig.reference is not None and steps.reference and steps.response and eight_bit
+    if bracket is None and steps.response and photos and np.asarray(photos[0]).dtype == np.uint8 and not use_grey:
         notes.append("no bracket: the photographs' codes are used as linear (give --bracket to measure the "
                      "camera's response)")
+
     def flat_and_linear(response):
         flat = None
         if card is not None and steps.flat_field and rig.card is not None:
@@ -157,10 +162,7 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
     n = len(photos)
     flat, linear = flat_and_linear(response)
     grey = None
-    eight_bit = bool(photos) and all(np.asarray(img).dtype == np.uint8 for img in photos)
-    if rig.grey_scale and rig.reference is not None and steps.reference and steps.response and eight_bit:
-        # the grey scale and the reference sample: known reflectances at several codes, which correct the
-        # response between them (a bracket's curve is a few per cent off there, measured: issue 27)
+    if use_grey:
         table = response if response is not None else np.repeat(np.arange(256.0)[:, None] / 255.0, 3, axis=1)
         patches = (rig.reference,) + tuple(rig.grey_scale)
         readings, valid, flat_at = _patch_readings(photos, table, camera, patches, flat, lights_name)
@@ -177,7 +179,6 @@ def calibrate_photos(photos, camera, rig, *, bracket=None, bracket_times=None, c
         what = "the response" if bracket is not None else "the codes taken as linear (no bracket)"
         notes.append(f"grey scale: {grey.patches} patches corrected {what} by up to "
                      f"{' / '.join(f'{100 * w:.1f}' for w in grey.worst)} % (R / G / B) between their codes")
-        notes = [n for n in notes if not n.startswith("no bracket: the photographs' codes are used as linear")]
     gains = np.ones((n, 3))
     ref_lin = None
     if rig.reference is not None and steps.reference:

@@ -221,13 +221,10 @@ def place_hat(seed: int, head_points, features: dict, hat: Hat, *, seat: str = "
 def _lowest_front(hat: Hat, R: np.ndarray) -> float:
     """The lowest height (Y, mm) of the hat's boards, band and strap in its front half (hat frame +Z,
     where the face is), in the hat frame rotated by ``R`` (3, 3)."""
-    to_hats, sizes = hat_arrays(hat)
-    pts = [hat_band(hat)[0]]
-    for m, (w, h) in zip(to_hats, sizes):  # a loop over the hat's few boards: their corners
-        q = np.array([[-BOARD_MARGIN_MM, -BOARD_MARGIN_MM, 0], [w + BOARD_MARGIN_MM, -BOARD_MARGIN_MM, 0],
-                      [w + BOARD_MARGIN_MM, h + BOARD_MARGIN_MM, 0], [-BOARD_MARGIN_MM, h + BOARD_MARGIN_MM, 0]])
-        pts.append(q @ m[:3, :3].T + m[:3, 3])
-    pts = np.concatenate(pts) @ R.T
+    from usdface.geometry.hat import plate_quads
+
+    boards, _ = plate_quads(*hat_arrays(hat), margin_mm=BOARD_MARGIN_MM)  # the boards with their white margins
+    pts = np.concatenate([hat_band(hat)[0], boards]) @ R.T
     front = pts[pts[:, 2] > 0.0]
     return float((front if len(front) else pts)[:, 1].min())
 

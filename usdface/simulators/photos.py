@@ -96,7 +96,7 @@ def _quad(centre, normal, up, size) -> np.ndarray:
 #: The grey scale mounted with the reference sample (ColorChecker's neutral row, linear reflectance 0.59, 0.20,
 #: 0.09): with the reference (0.36) four known reflectances across the codes of the skin. (A fifth, the white
 #: patch, measured worse: it sets the exposure, and a cubic through five patches follows the bracket curve's
-#: wiggles no better: seed 5, R 3.12 % against 2.80 %.)
+#: wiggles no better: seed 5, R 3.12 % against 2.80 %, both before the shadow and silhouette guards.)
 GREY_SCALE_PATCHES = ("neutral 8 (.23 D)", "neutral 5 (.70 D)", "neutral 3.5 (1.05 D)")
 #: The patches' side and the gap between them (mm).
 PATCH_MM, PATCH_GAP_MM = 36.0, 4.0
