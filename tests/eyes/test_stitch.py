@@ -178,6 +178,48 @@ def test_deterministic(case):
     print(f"orbits, warps and stitch of {len(face.points)} face vertices: {seconds:.2f} s")
 
 
+def test_the_zip_leaves_no_sliver():
+    """Loops whose parameters run unevenly against their geometry (the inner one's points bunched by a sine of
+    their angle, as the orbit's rim is against the face's hole): the merge by parameter alone leaves slivers and
+    a flipped triangle; the least-angle order of events has neither, and the band still covers the annulus
+    once."""
+    n, m = 24, 40
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    b = np.linspace(0, 2 * np.pi, m, endpoint=False)
+    for amp, merged_worst, worst in ((1.0, 165.0, 145.0), (2.0, 175.0, 145.0)):
+        bunched = b + amp * (2 * np.pi / m) * np.sin(3 * b)
+        pts = np.concatenate([np.c_[2 * np.cos(a), 2 * np.sin(a), 0 * a],
+                              np.c_[1.85 * np.cos(bunched), 1.85 * np.sin(bunched), 0 * b]])
+        plain = st.zip_loops(np.arange(n), n + np.arange(m), a, b)
+        better = st.zip_loops(np.arange(n), n + np.arange(m), a, b, pts, np.tile([0.0, 0.0, 1.0], (n + m, 1)))
+        assert better.shape == plain.shape == (n + m, 3)
+        assert np.degrees(st._max_angles(pts[plain]).max()) > merged_worst
+        assert np.degrees(st._max_angles(pts[better]).max()) < worst
+        p = pts[better]
+        area = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] / 2
+        assert (area > 0).all()
+        shoelace = lambda q: 0.5 * (q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]).sum()  # noqa
+        assert area.sum() == pytest.approx(shoelace(pts[:n]) - shoelace(pts[n:]))
+        # every loop edge still in exactly one band triangle
+        half = np.sort(better[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        loop_edges = np.sort(np.r_[np.c_[np.arange(n), (np.arange(n) + 1) % n],
+                                   np.c_[n + np.arange(m), n + (np.arange(m) + 1) % m]], axis=1)
+        keys = half[:, 0] * 1000 + half[:, 1]
+        assert all((keys == e0 * 1000 + e1).sum() == 1 for e0, e1 in loop_edges)
+
+
+def test_no_sliver_at_the_seam(case):
+    """The seam's triangles on a stitched subject: none with an angle over 170 degrees (a sliver folds under any
+    motion that is not affine across it; the demo's seam had two of 178-179.5 before the least-angle zip)."""
+    face, poses, orbits, r, seconds = case
+    for side, tri in r["zip_faces"].items():
+        p = r["points"][tri]
+        area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+        worst = np.degrees(st._max_angles(p[area > 0.01]).max())
+        print(f"{side}: the seam's largest angle {worst:.1f} degrees over {len(tri)} triangles")
+        assert worst < 170.0
+
+
 def test_zip_loops_formula():
     """Two concentric regular polygons zipped: every triangle is counter-clockwise and the band is covered once."""
     n, m = 7, 5

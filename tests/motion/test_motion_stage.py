@@ -167,14 +167,23 @@ def test_head_motion_layer_matches_the_true_head_motion(take, tmp_path):
     assert worst_deg < 1.0 and worst_mm < 1.5
 
 
-def test_unclamped_inverse_reproduces_the_markers_and_long_takes_go_to_clips(take, tmp_path):
-    for sub in "ab":  # a stage run never creates the folder it writes into
+def test_the_clamp_keeps_the_skin_whole_and_long_takes_go_to_clips(take, tmp_path):
+    for sub in "abc":  # a stage run never creates the folder it writes into
         (tmp_path / sub).mkdir()
     inline = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
                        tmp_path / "a" / "motion.usdc", clamp=1e6)
-    print(f"unclamped: marker residual RMS {inline.metrics['marker_residual_rms_mm']:.4f}, max "
-          f"{inline.metrics['marker_residual_max_mm']:.4f} mm")
-    assert inline.metrics["marker_residual_rms_mm"] < 0.3
+    clamped = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
+                        tmp_path / "c" / "motion.usdc")
+    for name, res in (("unclamped", inline), ("clamped (M = 1.5)", clamped)):
+        print(f"{name}: marker residual RMS {res.metrics['marker_residual_rms_mm']:.4f}, max "
+              f"{res.metrics['marker_residual_max_mm']:.4f} mm; folded at most {res.metrics['folded_triangles_max']}")
+    # the paper's reason for the clamp (section 4.1): A's small singular values blow the controls up; unclamped
+    # the skin folds (measured: 7,402 triangles in the worst frame), clamped not at all
+    assert inline.metrics["folded_triangles_max"] > 1000 and clamped.metrics["folded_triangles_max"] == 0
+    # and the clamped surface passes the markers within 0.3 mm RMS (measured 0.279). The unclamped one is no
+    # closer (0.258 with the seam's old slivers, 0.353 without): the skin's rows of W carry the taper and the
+    # side rule, A's do not, and A^-1's large components amplify that difference
+    assert clamped.metrics["marker_residual_rms_mm"] < 0.3
     clipped = run_stage("motion", {"markers": take["c3d"], "face": take["face"], "map": take["map"]},
                         tmp_path / "b" / "motion.usdc", clamp=1e6, max_frames=16)
     assert clipped.metrics["clips"] == 4 and len(list((tmp_path / "b" / "motion.clips").glob("*.usdc"))) == 4

@@ -139,9 +139,9 @@ def test_the_lips_never_pass_through_each_other(played):
     assert any("pushed back to touching" in n for n in res.notes)
 
 
-@pytest.mark.xfail(reason="issue 23: not met yet. A few slivers of the eyes' seam (an angle over 170 degrees) fold "
-                          "under any displacement that is not affine across them: at most 1 a frame here.", strict=True)
 def test_no_fold_at_all(played):
+    """Not one triangle over 0.01 mm^2 folds in any frame (the seam's slivers, which had folded under any motion
+    that is not affine across them, are gone with the least-angle zip of usdface.eyes.stitch)."""
     rest = played["rest"]
     ours, _, res = played["runs"]["default"]
     assert quality.flipped_triangles(ours, rest.points, rest.faces).max() == 0

@@ -17,6 +17,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from usdface.errors import UsdFaceError
+from usdface.geometry.query import vertex_normals
 
 #: Per-vertex primvars that measure the skin's offset from the fitted surface: zero near the eye
 #: (the orbit model is not displaced), the face's value where the orbit lies on the face.
@@ -132,14 +133,79 @@ def _monotone_parameter(angle):
     return np.maximum.accumulate(u - u[0]), turn
 
 
-def zip_loops(outer_seq, inner_seq, outer_param, inner_param):
+def _max_angles(p):
+    """(..., ) the largest interior angle (radians) of triangles ``p`` (..., 3, 3); pi for a degenerate one."""
+    e = [p[..., (k + 1) % 3, :] - p[..., k, :] for k in range(3)]
+    out = np.zeros(p.shape[:-2])
+    for k in range(3):  # the angle at vertex k, between the edges to k + 1 and from k + 2
+        u, v = e[k], -e[(k + 2) % 3]
+        nu, nv = np.linalg.norm(u, axis=-1), np.linalg.norm(v, axis=-1)
+        cos = (u * v).sum(axis=-1) / np.maximum(nu * nv, 1e-300)
+        out = np.maximum(out, np.where((nu > 0) & (nv > 0), np.arccos(np.clip(cos, -1.0, 1.0)), np.pi))
+    return out
+
+
+def _zip_triangles(kind, outer_seq, inner_seq):
+    """The band's triangles for an order of events (``kind`` (n + m,) bool, True where the inner loop advances)."""
+    n, m = len(outer_seq), len(inner_seq)
+    i = np.cumsum(~kind) - (~kind)  # outer position before each event
+    j = np.cumsum(kind) - kind      # inner position before each event
+    a, a1 = outer_seq[i % n], outer_seq[(i + 1) % n]
+    b, b1 = inner_seq[j % m], inner_seq[(j + 1) % m]
+    return np.where(kind[:, None], np.stack([b1, b, a], 1), np.stack([a, a1, b], 1)).astype(np.int64)
+
+
+def _best_zip(outer_seq, inner_seq, points, normals, power: float = 16.0):
+    """The band's order of events (``kind`` (n + m,) bool, True where the inner loop advances) that minimises the
+    sum over its triangles of (largest angle / pi) ** ``power`` (close to the least largest angle, and then the
+    least of the rest), none facing against ``normals`` (V, 3) (the meshes' vertex normals at the loops: a
+    triangle faces their sum at its vertices, or it is never chosen). Dynamic programming over the grid of the
+    two loops' positions (Fuchs, Kedem & Uselton 1977), one anti-diagonal at a time; both loops start at their
+    first vertices (they face each other)."""
+    n, m = len(outer_seq), len(inner_seq)
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(m + 1), indexing="ij")
+    a, a1 = outer_seq[i % n], outer_seq[(i + 1) % n]
+    b, b1 = inner_seq[j % m], inner_seq[(j + 1) % m]
+
+    def cost(tri):  # (n + 1, m + 1, 3) vertex indices -> penalty
+        p = points[tri]
+        face = np.cross(p[..., 1, :] - p[..., 0, :], p[..., 2, :] - p[..., 0, :])
+        facing = (face * normals[tri].sum(axis=-2)).sum(axis=-1) > 0
+        return np.where(facing, (_max_angles(p) / np.pi) ** power, np.inf)
+
+    c_out = cost(np.stack([a, a1, b], axis=-1))  # from (i, j) to (i + 1, j)
+    c_in = cost(np.stack([b1, b, a], axis=-1))   # from (i, j) to (i, j + 1)
+    total = np.full((n + 1, m + 1), np.inf)
+    total[0, 0] = 0.0
+    came_in = np.zeros((n + 1, m + 1), bool)
+    for d in range(1, n + m + 1):  # the cells i + j = d from those at d - 1
+        ii = np.arange(max(0, d - m), min(n, d) + 1)
+        jj = d - ii
+        from_out = np.where(ii > 0, total[np.maximum(ii - 1, 0), jj] + c_out[np.maximum(ii - 1, 0), jj], np.inf)
+        from_in = np.where(jj > 0, total[ii, np.maximum(jj - 1, 0)] + c_in[ii, np.maximum(jj - 1, 0)], np.inf)
+        came_in[ii, jj] = from_in < from_out
+        total[ii, jj] = np.minimum(from_out, from_in)
+    if not np.isfinite(total[n, m]):
+        return None
+    kind = np.zeros(n + m, bool)
+    ci, cj = n, m
+    for k in range(n + m - 1, -1, -1):  # back along the path: one step per event
+        kind[k] = came_in[ci, cj]
+        ci, cj = (ci, cj - 1) if kind[k] else (ci - 1, cj)
+    return kind
+
+
+def zip_loops(outer_seq, inner_seq, outer_param, inner_param, points=None, normals=None):
     """Triangulate the band between two closed loops by an advancing front (a merge of their parameters).
 
     Both loops run the same way (increasing parameter, counter-clockwise seen from the front);
     ``outer_seq`` is the face's hole, ``inner_seq`` the orbit's outer boundary; their first vertices face
     each other. The edges of both loops are taken in the order of their midpoints' parameters; each
     makes one triangle with the other loop's current vertex, so the band gets ``len(outer) + len(inner)``
-    triangles, each band edge two of them.
+    triangles, each band edge two of them. With ``points`` (V, 3) and ``normals`` (V, 3) (the meshes' vertex
+    normals at the loops), the order of events is instead the one whose triangles have the smallest largest
+    angles (:func:`_best_zip`: the merge by angle alone leaves slivers of 172-179.5 degrees where the loops'
+    spacings differ), unless no order keeps every triangle facing the normals.
 
     Parameters
     ----------
@@ -163,11 +229,11 @@ def zip_loops(outer_seq, inner_seq, outer_param, inner_param):
     kind = np.concatenate([np.zeros(n, bool), np.ones(m, bool)])  # True: the inner loop advances
     order = np.lexsort((kind, keys))
     kind = kind[order]
-    i = np.cumsum(~kind) - (~kind)  # outer position before each event
-    j = np.cumsum(kind) - kind      # inner position before each event
-    a, a1 = outer_seq[i % n], outer_seq[(i + 1) % n]
-    b, b1 = inner_seq[j % m], inner_seq[(j + 1) % m]
-    return np.where(kind[:, None], np.stack([b1, b, a], 1), np.stack([a, a1, b], 1)).astype(np.int64)
+    if points is not None:
+        best = _best_zip(np.asarray(outer_seq), np.asarray(inner_seq), np.asarray(points, np.float64),
+                         np.asarray(normals, np.float64))
+        kind = kind if best is None else best
+    return _zip_triangles(kind, np.asarray(outer_seq), np.asarray(inner_seq))
 
 
 def _orbit_cut(orbit, inner):
@@ -286,10 +352,11 @@ def stitch(face, orbits, ellipsoids=None):
 
     # 3. the zips
     face_loops = boundary_loops(face_new[ff[keep_face]], n_new)
+    normals = vertex_normals(points, np.concatenate(faces_out))  # which way the band's triangles must face
     openings, zip_faces = {}, {}
     for s in sides:
         openings[s], zip_faces[s] = _zip(s, orbits[s], face_loops, points, faces_out[1 + sides.index(s)],
-                                         orbit_new[s], n_new, ell[s][1])
+                                         orbit_new[s], n_new, ell[s][1], normals)
         faces_out.append(zip_faces[s])
     faces_new = np.concatenate(faces_out)
 
@@ -336,7 +403,7 @@ def _vertex_data(face, orbits, sides, used, orbit_used, fp, ff) -> dict:
             "lid_upper": lid_upper, "lid_lower": lid_lower, "taper": taper}
 
 
-def _zip(s, o, face_loops, points, orbit_faces, orbit_new, n_new, outer):
+def _zip(s, o, face_loops, points, orbit_faces, orbit_new, n_new, outer, normals):
     """One eye's seam: the face's hole (the face loop around the orbit) zipped to the cut orbit's outer rim,
     both loops started where they face each other and parametrised monotonically by their angle about the outer
     ellipsoid. Returns (the palpebral opening's loop, the zip's triangles)."""
@@ -361,7 +428,7 @@ def _zip(s, o, face_loops, points, orbit_faces, orbit_new, n_new, outer):
     if turn_o < 0 or turn_i < 0:
         raise UsdFaceError(f"the face and the {s} orbit are not oriented alike (outward): cannot stitch them")
     p_i = p_i + np.angle(np.exp(1j * (ang_i[0] - ang_o[0])))
-    return opening, zip_loops(outer_seq, rim, p_o, p_i)
+    return opening, zip_loops(outer_seq, rim, p_o, p_i, points, normals)
 
 
 def _stitched_uvs(face, orbits, orbit_used, used, face_new, keep_face, faces_out, n_new, fp, ff):

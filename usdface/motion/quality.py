@@ -12,25 +12,50 @@ import numpy as np
 MIN_AREA_MM2 = 0.01
 
 
-def folded(frames, rest, faces, min_area: float = MIN_AREA_MM2) -> np.ndarray:
+def folded(frames, rest, faces, min_area: float = MIN_AREA_MM2, turns=None) -> np.ndarray:
     """(F, T) bool: the triangles of rest area over ``min_area`` mm^2 whose normal turned by more than 90
-    degrees from the rest pose's (a fold), per frame. ``frames`` (F, V, 3), ``rest`` (V, 3), ``faces`` (T, 3)."""
+    degrees from the rest pose's (a fold), per frame. ``frames`` (F, V, 3), ``rest`` (V, 3), ``faces`` (T, 3).
+
+    ``turns``: the lids' rotations, a list of (rotation (3, 3): the eye's frame, its columns the eye-local axes;
+    vertices (k,); theta (F, k) radians: each vertex's turn about the eye-local X axis, :func:`usdface.motion.
+    lids.lid_theta`). A triangle with a turned vertex is judged against its rest normal turned with its lid (by
+    its vertices' mean theta), as the whole face is judged in the head's frame: a lid closes by up to 57 degrees,
+    and its margin's edge, which faces the fissure, turns with it as well as it tilts where the margin's arch
+    flattens, without a fold."""
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
     rest = np.asarray(rest, np.float64)
     n0 = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
     big = 0.5 * np.linalg.norm(n0, axis=1) > min_area
     frames = np.asarray(frames)
+    lids = []
+    for R, idx, theta in turns or ():
+        slot = np.full(len(rest), -1, np.int64)
+        slot[np.asarray(idx, np.int64)] = np.arange(len(idx))
+        s = slot[faces]
+        tri = np.flatnonzero((s >= 0).any(axis=1))
+        if len(tri):
+            lids.append((np.asarray(R, np.float64), tri, s[tri], np.asarray(theta, np.float64)))
     out = np.zeros((len(frames), len(faces)), bool)
     for i in range(0, len(frames), 32):  # chunks of frames bound the (f, T, 3) temporaries
         f = frames[i:i + 32]
         n = np.cross(f[:, faces[:, 1]] - f[:, faces[:, 0]], f[:, faces[:, 2]] - f[:, faces[:, 0]])
-        out[i:i + 32] = ((n * n0).sum(axis=2) <= 0) & big
+        ref = np.broadcast_to(n0, n.shape)
+        if lids:
+            ref = ref.copy()
+            for R, tri, s, theta in lids:
+                th = np.where(s[None] >= 0, theta[i:i + 32][:, np.maximum(s, 0)], 0.0).mean(axis=2)  # (f, k)
+                loc = n0[tri] @ R  # eye-local rest normals, turned about X like the vertices (lids.rotate_lids)
+                c, sn = np.cos(th), np.sin(th)
+                turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
+                                   -sn * loc[:, 1] + c * loc[:, 2]], axis=-1)
+                ref[:, tri] = turned @ R.T
+        out[i:i + 32] = ((n * ref).sum(axis=2) <= 0) & big
     return out
 
 
-def flipped_triangles(frames, rest, faces, min_area: float = MIN_AREA_MM2) -> np.ndarray:
+def flipped_triangles(frames, rest, faces, min_area: float = MIN_AREA_MM2, turns=None) -> np.ndarray:
     """(F,) int: per frame, how many triangles :func:`folded`."""
-    return folded(frames, rest, faces, min_area).sum(axis=1)
+    return folded(frames, rest, faces, min_area, turns).sum(axis=1)
 
 
 def lip_overlap(frames, rest, lip_pairs, up=(0.0, 1.0, 0.0)) -> np.ndarray:

@@ -91,6 +91,9 @@ class MotionParams:
                                   "upper raised, the lower lowered): a smoothstep over this many degrees about the "
                                   "eye's axis, so a lid opens by up to two thirds of it without folding the skin (0: "
                                   "the eyes layer's weights)", units="deg", min=0.0, max=120.0)
+    lid_close: bool = param(True, "change the lids' weights for a lid closing from rest (a blink, downgaze) as "
+                            "little as keeps the skin at the canthi from folding over the lids' whole range (off: "
+                            "the eyes layer's weights)")
     contact: bool = param(True, "push lips that pass through each other back until they touch (off: the linear "
                           "deformation alone)")
     units: str = param("", "units of a CSV markers file that does not say (mm, cm, m)",
@@ -109,11 +112,12 @@ class MotionParams:
         self.range()
 
 
-def _read_lids(stage, face, source, open_width: float = 0.0):
+def _read_lids(stage, face, source, open_width: float = 0.0, close: bool = False):
     """The eyes layer's lid weights (``lidUpper``, ``lidLower``: name -> (V,)) on the rest ``face``, with the
     weights of the lids opening past rest widened by ``open_width`` degrees (:func:`usdface.motion.lids.
-    open_weights`; 0: the eyes layer's), and its eyes' poses (side -> :func:`usdface.usd.eyes.read_eyeball`)."""
-    from usdface.motion.lids import open_weights
+    open_weights`; 0: the eyes layer's), with ``close`` those of the lids closing from rest (:func:`usdface.
+    motion.lids.close_weights`), and its eyes' poses (side -> :func:`usdface.usd.eyes.read_eyeball`)."""
+    from usdface.motion.lids import close_weights, open_weights
     from usdface.usd import eyes as usdeyes
     from usdface.usd import stage as usdstage
 
@@ -121,6 +125,8 @@ def _read_lids(stage, face, source, open_width: float = 0.0):
     poses = {side: usdeyes.read_eyeball(stage, f"{usdstage.EYES}/{name}", source) for side, name in SIDES}
     if open_width > 0:
         weights.update(open_weights(face.points, weights, poses, open_width))
+    if close:
+        weights.update(close_weights(face.points, face.faces, weights, poses))
     return weights, poses
 
 
@@ -279,7 +285,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
     first = int(np.flatnonzero(keep)[0])
     times = times[keep]
     proxy = _proxy_of(face)
-    lid_weights, eyeballs = _read_lids(stage, face, _name(inputs["eyes"]), params.lid_open_width)
+    lid_weights, eyeballs = _read_lids(stage, face, _name(inputs["eyes"]), params.lid_open_width, params.lid_close)
     lids, p_lids = _lid_rigs(face, proxy, lid_weights, eyeballs)
     watch = Watch(points, faces, face.lip_pairs, lid_weights, eyeballs)
 
@@ -289,7 +295,7 @@ def _run_lids(inputs: dict, output: Output, params: MotionParams) -> StageResult
             sel = slice(first + start, first + start + f)
             frames = np.broadcast_to(points, (f,) + points.shape).copy()
             lids.turn(frames, points, angles, sel, params.gap)
-            watch.add(frames)
+            watch.add(frames, lids.turns())
             if proxy is None:
                 yield _with_normals(frames, faces)
                 continue
@@ -341,7 +347,8 @@ def _read_take(inputs: dict, markers, params: MotionParams, notes: list):
     return take, marker_map, times, keep, rest_frame, used, stab
 
 
-def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None, open_width: float = 0.0):
+def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None, open_width: float = 0.0,
+               close: bool = False):
     """With ``--gaze``: the gaze take's lid angles at the markers' times ``at`` (seconds, carried into the gaze
     take's time codes by its rate), and the lid steps of the skin and the proxy; else (None, None, None)."""
     from usdface.motion.lids import resample_angles
@@ -358,7 +365,7 @@ def _gaze_lids(inputs, rest_stage, rest, proxy, at, notes, lid_data=None, open_w
                      f"({g_first / gaze_fps:g}-{g_last / gaze_fps:g} s): the lids hold its first or last "
                      f"angles there")
     lid_rigs = _lid_rigs(rest, proxy, *(lid_data or _read_lids(rest_stage, rest, _name(inputs["face"]),
-                                                                open_width)))
+                                                                open_width, close)))
     return (resample_angles(angles, at), *lid_rigs)
 
 
@@ -467,12 +474,12 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     rig, p_rig = drive.build_rig(points, faces, rest.features, rest.lip_pairs, taper, reg.samples, params.radius,
                                  params.clamp, proxy, reach=params.reach, lips=lips, side_v=side_v)
     try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
-        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]), params.lid_open_width)
+        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]), params.lid_open_width, params.lid_close)
     except UsdFaceError:
         lid_data = None  # with --gaze, _gaze_lids reads them again and says what is missing
     # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
     angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes, lid_data,
-                                      params.lid_open_width)
+                                      params.lid_open_width, params.lid_close)
     inv = np.linalg.inv(heads)
     residuals = drive.Residuals()  # |surface - marker| over the observed markers
     # every kept frame's sample displacements at once ((F, S, 3) is small), their gaps filled along time
@@ -502,7 +509,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                 undone.append(depth.max(axis=1, initial=0.0))
             if lids is not None:
                 lids.turn(frames, frames.copy(), angles, sel, params.gap)
-            watch.add(frames)
+            watch.add(frames, None if lids is None else lids.turns())
             if proxy is None:
                 yield _with_normals(frames, faces)
                 continue
@@ -559,10 +566,12 @@ class Watch:
         self.flips, self.crossed, self.inside, self.jumps, self.depth = [], [], [], [], []
         self.last = None
 
-    def add(self, frames) -> None:
+    def add(self, frames, turns=None) -> None:
+        """One chunk of frames (f, V, 3); ``turns``: the lids' turns in it (:meth:`usdface.motion.lids.LidRig.turns`),
+        against which the lids' triangles are judged (:func:`usdface.motion.quality.folded`)."""
         from usdface.motion import quality
 
-        self.flips.append(quality.flipped_triangles(frames, self.rest, self.faces))
+        self.flips.append(quality.flipped_triangles(frames, self.rest, self.faces, turns=turns))
         overlap = quality.lip_overlap(frames, self.rest, self.pairs)
         self.crossed.append((overlap > 0.1).sum(axis=1))
         self.depth.append(overlap.max(axis=1, initial=0.0))
