@@ -145,3 +145,36 @@ def test_a_fold_is_judged_in_its_lids_turn():
     mirrored = pts * np.array([-1.0, 1.0, 1.0])  # x -> -x: every triangle reversed in place
     assert quality.flipped_triangles(mirrored[None], pts, faces, turns=[(np.eye(3), np.arange(n),
                                                                          np.zeros((1, n)))])[0] == len(faces)
+
+
+def test_a_turned_mirror_still_folds_and_the_rig_reports_its_turns(canthus):
+    """A fold is not hidden by the lid's frame: the mirrored patch turned by the lid is still counted in full; and
+    LidRig.turns() hands the stage's Watch the angles rotate_lids used (its count equals the one from them)."""
+    from usdface.motion.lids import CLOSE, OPEN, LidRig
+    from usdface.motion.stage import Watch
+
+    pts, faces, w, poses, c = canthus
+    n = len(pts)
+    theta = np.full((1, n), np.radians(40.0))
+    turned = rotate_lids(pts * np.array([-1.0, 1.0, 1.0]), np.ones(n), np.zeros(n), np.zeros(3), np.eye(3),
+                         np.array([40.0]), np.zeros(1), (1.0, 0.5, 0.0))
+    assert quality.flipped_triangles(turned, pts, faces, turns=[(np.eye(3), np.arange(n), theta)])[0] == len(faces)
+    weights = {**{k: w[k] for k in ("lidUpper", "lidLower")}, **{OPEN[k]: w[OPEN[k]] for k in OPEN},
+               **{CLOSE[k]: c[CLOSE[k]] for k in CLOSE}}
+    rig = LidRig(pts, weights, poses)
+    times = np.arange(3.0)
+    angles = {("left", "Upper"): (times, REST[0] + np.array([0.0, -30.0, 20.0])),
+              ("left", "Lower"): (times, REST[1] + np.zeros(3)),
+              ("right", "Upper"): (times, np.full(3, REST[0])), ("right", "Lower"): (times, np.full(3, REST[1]))}
+    frames = np.broadcast_to(pts, (3,) + pts.shape).copy()
+    rig.turn(frames, pts, angles, slice(0, 3), 0.2)
+    (R, idx, th), = [t for t in rig.turns() if len(t[1])]
+    want = lid_theta(w["lidUpper"][idx], w["lidLower"][idx], np.array([0.0, -30.0, 20.0]), np.zeros(3),
+                     (w["lidUpperOpen"][idx], w["lidLowerOpen"][idx]), (c["lidUpperClose"][idx], c["lidLowerClose"][idx]))
+    np.testing.assert_allclose(th, want)
+    watch = Watch(pts, faces, np.zeros((0, 2), np.int64), weights, poses)
+    watch.add(frames, rig.turns())
+    assert watch.metrics(times)["folded_triangles_max"] == 0
+    watch = Watch(pts, faces, np.zeros((0, 2), np.int64), weights, poses)
+    watch.add(frames)  # against the head's frame the 30 degree blink turns the margin's triangles by 30 only
+    assert watch.metrics(times)["folded_triangles_max"] == 0

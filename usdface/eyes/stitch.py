@@ -196,7 +196,8 @@ def _best_zip(outer_seq, inner_seq, points, normals, power: float = 16.0):
 
 
 def zip_loops(outer_seq, inner_seq, outer_param, inner_param, points=None, normals=None):
-    """Triangulate the band between two closed loops by an advancing front (a merge of their parameters).
+    """Triangulate the band between two closed loops by an advancing front: a merge of their parameters, or with
+    ``points`` and ``normals`` the order of events with the smallest largest angles.
 
     Both loops run the same way (increasing parameter, counter-clockwise seen from the front);
     ``outer_seq`` is the face's hole, ``inner_seq`` the orbit's outer boundary; their first vertices face
@@ -213,6 +214,8 @@ def zip_loops(outer_seq, inner_seq, outer_param, inner_param, points=None, norma
         Vertex indices in loop order.
     outer_param : (n,) float array, inner_param : (m,) float array
         Non-decreasing parameters in [0, 2 pi) from the loops' starts (the angle about the eye's axis).
+    points, normals : (V, 3) float arrays, optional (both or neither)
+        The vertices' positions and the meshes' vertex normals there (which way the band must face).
 
     Returns
     -------
@@ -229,6 +232,8 @@ def zip_loops(outer_seq, inner_seq, outer_param, inner_param, points=None, norma
     kind = np.concatenate([np.zeros(n, bool), np.ones(m, bool)])  # True: the inner loop advances
     order = np.lexsort((kind, keys))
     kind = kind[order]
+    if (points is None) != (normals is None):
+        raise ValueError("zip_loops: give points and normals together")
     if points is not None:
         best = _best_zip(np.asarray(outer_seq), np.asarray(inner_seq), np.asarray(points, np.float64),
                          np.asarray(normals, np.float64))

@@ -50,9 +50,10 @@ def rotate_lids(rest, w_upper, w_lower, center, rotation, d_upper_deg, d_lower_d
         The largest tear-film gap kept when a vertex is pushed out of the eyeball.
     opening : (w_upper_open, w_lower_open) (N,) each, optional
         The weights of a lid opening past its rest angle (the upper lid raised, the lower lowered:
-        :func:`open_weights`); ``w_upper``, ``w_lower`` turn a lid closing from it (a blink), unless
+        :func:`open_weights`); without it ``w_upper``, ``w_lower`` turn an opening lid too.
     closing : (w_upper_close, w_lower_close) (N,) each, optional
-        The weights of a lid closing from rest (:func:`close_weights`).
+        The weights of a lid closing from rest (a blink: :func:`close_weights`); without it ``w_upper``,
+        ``w_lower``.
 
     Returns
     -------
@@ -99,7 +100,8 @@ def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.
     eye-local atan2(y, z)) keeps its order along psi, so its triangles do not fold, while 1 + d dw/dpsi > 0.
     The eyes layer's weights fall from 1 to 0 within about 6 degrees of psi above the upper margin (the
     orbit's lid skin): a lid raised past rest by more than about 6 degrees (the gaze's 17 on the demo's take)
-    compresses the skin there past zero. A lid closing (a blink) stretches it instead, so its weights stay.
+    compresses the skin there past zero. A lid closing (a blink) stretches it there instead (its own weights,
+    :func:`close_weights`, mend the canthi).
     Opening, each lid's weight is a smooth function of (x, psi) reaching onto the face beyond its margin:
 
         g = m(x) (1 - smoothstep((psi - psi_m(x)) / width)) f,    w_open = w + (max(w, g) - w) b(psi),
@@ -170,8 +172,9 @@ def lid_turns(pose, params=None) -> np.ndarray:
 
     The reachable set is the margins' physical ranges (:class:`usdface.eyes.gaze.LidParams`: the upper margin
     from -45 to +40 degrees, the lower from -55 to +10) with the lower never above the upper, taken relative to
-    the eye's rest angles (``pose["lid_rest"]``). A condition linear in the two turns holds over a quadrant's part
-    of it when it holds at these points."""
+    the eye's rest angles (``pose["lid_rest"]``). The points left out are those where no lid closes (rest, and
+    one lid opening alone): a condition linear in the two turns that holds at these points and at those holds
+    over each quadrant's part of the set; :func:`close_weights` leaves the latter to the opening weights."""
     from usdface.eyes.gaze import LidParams
 
     params = params or LidParams()
@@ -220,15 +223,16 @@ def close_weights(points, faces, weights, poses, min_stretch: float = MIN_STRETC
 
     These weights are the eyes layer's changed as little as possible (the least L1 change weighted by vertex
     area, one linear programme per eye, HiGHS) so that on every triangle, at every turn of :func:`lid_turns`
-    (which bound all the lids can do),
+    (the corners, where a lid closes, of all the lids can do),
 
         1 + d_u dw_u/dpsi + d_l dw_l/dpsi >= s,    0 <= w <= 1,
 
     with a closing lid's weights the unknowns and an opening lid's the opening weights (``weights``'
     ``lidUpperOpen``/``lidLowerOpen`` where given, else the eyes layer's). ``s`` starts at ``min_stretch``; a
-    triangle that still turns by more than 90 degrees at one of these turns or half of it (:func:`rotate_lids`,
-    the count of :func:`usdface.motion.quality.folded`: the lid's own rotation of up to 57 degrees adds to the
-    compression's tilt) gets ``s`` halfway to 1, for up to ``rounds`` rounds. Triangles of rest area under
+    triangle that still folds at one of these turns or half of it (:func:`rotate_lids` and :func:`usdface.motion.
+    quality.folded` against its rest normal turned with the lid; the vertices' push out of the eyeball is not in
+    the criterion), unless the opening weights fold it with the closing lid held still, gets ``s`` halfway to 1,
+    for up to ``rounds`` rounds. Triangles of rest area under
     ``min_area`` mm^2 are left out (their gradients are ill-conditioned, and they are not counted as folds).
 
     ``points`` (N, 3), ``faces`` (T, 3), ``weights`` ``lidUpper``/``lidLower`` (and optionally the opening
@@ -255,7 +259,7 @@ def close_weights(points, faces, weights, poses, min_stretch: float = MIN_STRETC
                   & (local[:, 2] > 0) & (np.linalg.norm(local, axis=1) < reach_mm))
         # every triangle touching the region: its vertices there are the unknowns, the others keep their weights
         tris = np.flatnonzero((area > min_area) & region[faces].any(axis=1))
-        if not (region & ((w0["lidUpper"] > 0) | (w0["lidLower"] > 0))).any():
+        if not len(tris) or not (region & ((w0["lidUpper"] > 0) | (w0["lidLower"] > 0))).any():
             continue
         coef = _psi_gradient(local, faces[tris])
         verts = np.flatnonzero(region)
@@ -274,7 +278,7 @@ def close_weights(points, faces, weights, poses, min_stretch: float = MIN_STRETC
         stretch = np.full(t, float(min_stretch))
         # the count that matters: triangles turned by more than 90 degrees against their lid's turn, at the
         # turns or half of them (over the triangles' vertices, those outside the region with their own weights)
-        ring = np.unique(faces[tris])
+        ring = np.union1d(faces[tris].ravel(), verts)  # a region vertex in no counted triangle too
         ring_tris = np.searchsorted(ring, faces[tris])
         both = np.r_[turns, 0.5 * turns]
         ow = (opened["lidUpper"][ring], opened["lidLower"][ring])
@@ -292,7 +296,8 @@ def close_weights(points, faces, weights, poses, min_stretch: float = MIN_STRETC
 
         # a triangle the opening weights fold with the closing lid held still is not the closing weights' to mend
         theirs = folds(np.zeros(n), np.zeros(n))
-        for _ in range(rounds):
+        cu, cl = wu, wl
+        for _ in range(max(int(rounds), 1)):
             blocks, rhs = [], []
             for du, dl in np.radians(turns):
                 # 1 + d_u dw_u/dpsi + d_l dw_l/dpsi >= s with the closing lids' weights w0 + change:
@@ -374,6 +379,8 @@ class LidRig:
         the lids turn from: the rest points (N, 3) or the frames deformed by the markers (f, N, 3)."""
         for side in SIDES:
             idx = self.moving[side]
+            if not len(idx):  # no skin this eye turns
+                continue
             pose = self.poses[side]
             d_up = angles[(side, "Upper")][1][sel] - pose["lid_rest"][0]
             d_lo = angles[(side, "Lower")][1][sel] - pose["lid_rest"][1]
