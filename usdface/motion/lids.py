@@ -170,12 +170,12 @@ def lid_turns(pose, params=None) -> np.ndarray:
     positive raises), the vertices of the reachable set in each quadrant where a lid closes (the upper lowered or
     the lower raised).
 
-    The reachable set is the margins' physical ranges (:class:`usdface.eyes.gaze.LidParams`: the upper margin
+    The reachable set is the margins' physical ranges (:class:`usdface.geometry.eyelids.LidParams`: the upper margin
     from -45 to +40 degrees, the lower from -55 to +10) with the lower never above the upper, taken relative to
     the eye's rest angles (``pose["lid_rest"]``). The points left out are those where no lid closes (rest, and
     one lid opening alone): a condition linear in the two turns that holds at these points and at those holds
     over each quadrant's part of the set; :func:`close_weights` leaves the latter to the opening weights."""
-    from usdface.eyes.gaze import LidParams
+    from usdface.geometry.eyelids import LidParams
 
     params = params or LidParams()
     up, lo = (float(a) for a in pose["lid_rest"])

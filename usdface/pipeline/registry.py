@@ -24,6 +24,7 @@ REGISTRY: dict[str, str] = {
     "preview": "usdface.render.stage:PREVIEW",
     "eyes": "usdface.eyes.stage:EYES",
     "gaze": "usdface.eyes.stage:GAZE",
+    "mouth": "usdface.mouth.stage:STAGE",
     "motion": "usdface.motion.stage:STAGE",
     "capture-sample": "usdface.simulators.stage:CAPTURE_SAMPLE",
     "motion-sample": "usdface.simulators.stage:MOTION_SAMPLE",

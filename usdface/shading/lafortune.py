@@ -356,3 +356,18 @@ def energy_clamped(params: LafortuneParams, max_albedo=1.0, n_theta=91) -> Lafor
     room = np.maximum(max_albedo - params.rho_d, 0.0)
     scale = np.where(a > room, room / np.where(a > 0, a, 1.0), 1.0)
     return params.scaled_lobes(scale)
+
+
+def phong_lobe(rho_s, alpha: float) -> dict:
+    """One Lafortune lobe equal to a normalised Phong lobe about the mirror direction (Lafortune et al. 1997: a
+    lobe with Cx = Cy = -C, Cz = C is C^n cos^n of the angle to the mirror direction): its exponent from a
+    microfacet roughness, n = 2 / alpha^2 - 2 (the Beckmann-Phong correspondence, Walter et al. 2007), and
+    C^n = rho_s (n + 2) / (2 pi), so that the lobe reflects about ``rho_s`` at normal incidence. Returns
+    ``{"cxy", "cz", "n"}``, each (1, 3) (``rho_s`` a float or (3,) per channel), as
+    :func:`usdface.usd.material.write_skin_material` takes lobes."""
+    rho = np.broadcast_to(np.asarray(rho_s, np.float64), (3,))
+    if not 0.0 < alpha < 1.0:
+        raise UsdFaceError(f"a Phong lobe's roughness must lie in (0, 1), got {alpha}")
+    n = 2.0 / alpha ** 2 - 2.0
+    c = (rho * (n + 2.0) / (2.0 * np.pi)) ** (1.0 / n)
+    return {"cxy": -c[None, :], "cz": c[None, :], "n": np.full((1, 3), n)}

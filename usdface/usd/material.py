@@ -96,7 +96,8 @@ def set_specular_scale(stage, scale: float, material_path: str = SKIN_MATERIAL) 
 
 
 def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_texture=None, specular_texture=None,
-                        lobes=None, albedo=None, albedo_color_space: str = "auto", definition=None):
+                        lobes=None, albedo=None, albedo_color_space: str = "auto", definition=None,
+                        preview_ior: float = PREVIEW_IOR, preview_roughness: float = PREVIEW_ROUGHNESS):
     """Define the usdface skin material at ``material_path``.
 
     Parameters
@@ -115,6 +116,8 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
         ``UsdUVTexture.sourceColorSpace`` of the albedo map.
     definition : str, optional
         Asset path of the shader definition (default: the installed package's file).
+    preview_ior, preview_roughness : float
+        The viewers' preview surface's refractive index and roughness (default skin's: 1.4, 0.45).
 
     Returns
     -------
@@ -167,8 +170,8 @@ def write_skin_material(stage, material_path: str = SKIN_MATERIAL, albedo_textur
         diffuse.Set(rho)
     preview.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(0)
     preview.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-    preview.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(PREVIEW_IOR)
-    preview.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(PREVIEW_ROUGHNESS)
+    preview.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(preview_ior))
+    preview.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(preview_roughness))
     material.CreateSurfaceOutput().ConnectToSource(preview.CreateOutput("surface", Sdf.ValueTypeNames.Token))
 
     skin = UsdShade.Shader.Define(stage, mp.AppendChild("Lafortune"))
