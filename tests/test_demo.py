@@ -50,13 +50,13 @@ def test_demo(tmp_path):
 
     demo = shared.demo()
     out = demo["folder"]
-    assert "demo: 19 stages ran, 0 unchanged" in demo["stdout"], demo["stdout"][-2000:]
-    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
-                 "shot.usda", "frame.exr", "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply",
+    assert "demo: 20 stages ran, 0 unchanged" in demo["stdout"], demo["stdout"][-2000:]
+    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "mouth.usdc", "gaze.usdc", "motion.usdc", "material.usda",
+                 "face.usda", "shot.usda", "frame.exr", "shaders/mouth/LafortuneSkin.usda", "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply",
                  "textures/eyes_left_iris.exr", "textures/eyes_sclera.exr"):
         assert (out / name).is_file(), name
-    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "gaze.usdc", "motion.usdc", "material.usda", "face.usda",
-                 "shot.usda"):
+    for name in ("base.usda", "geometry.usdc", "eyes.usdc", "mouth.usdc", "gaze.usdc", "motion.usdc", "material.usda",
+                 "face.usda", "shot.usda"):
         assert [p for p in validate.check_file(out / name) if p.severity == validate.ERROR] == [], name
     stage = Usd.Stage.Open(str(out / "face.usda"))
     render = stage.GetPrimAtPath("/Face/Skin/Mesh")
@@ -71,6 +71,9 @@ def test_demo(tmp_path):
     head = UsdGeom.Xformable(stage.GetPrimAtPath("/Face"))  # the hat video's head motion moves the face
     assert head.GetTimeSamples() or any(op.GetNumTimeSamples() for op in head.GetOrderedXformOps())
     assert stage.GetPrimAtPath("/Face/Eyes/Left/Cornea") and stage.GetPrimAtPath("/Face/Eyes/Right/Iris")
+    # the mouth behind the lips, its jaw turned by the take
+    assert stage.GetPrimAtPath("/Face/Mouth/Cavity") and stage.GetPrimAtPath("/Face/Mouth/Jaw/Teeth")
+    assert stage.GetPrimAtPath("/Face/Mouth/Jaw").GetAttribute("xformOp:orient:jaw").GetNumTimeSamples() == 240
     assert UsdGeom.Imageable(stage.GetPrimAtPath("/Face/Skin/Control")).GetPurposeAttr().Get() == UsdGeom.Tokens.guide
     material, _ = UsdShade.MaterialBindingAPI(render).ComputeBoundMaterial()
     assert material and material.GetPath() == "/Face/Looks/Skin"
@@ -112,7 +115,8 @@ def _blender_import(out, stage, work):
     got = json.loads(result.read_text())
     renderable = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)
                   and UsdGeom.Imageable(p).ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)]
-    assert len(got["meshes"]) == len(renderable) >= 9  # the skin and each eye's sclera, iris, pupil, cornea
+    # the skin, each eye's sclera, iris, pupil and cornea, the mouth's teeth, gums, tongue and cavity
+    assert len(got["meshes"]) == len(renderable) >= 15
     for name, rec in got["meshes"].items():
         assert rec["uv"] == ["st"] and len(rec["materials"]) == 1, (name, rec)
     assert {k: v for k, v in got["lights"].items()} == {"Key": "AREA", "Fill": "AREA", "Rim": "AREA"}

@@ -44,7 +44,7 @@ SCALE = int(os.environ.get("USDFACE_FUZZ_SCALE") or (20 if os.environ.get("HYPOT
 EXAMPLES = {"basemesh": 40, "subject": 8, "fit": 30, "material": 200, "compose": 200, "shot": 100, "render": 100,
             "preview": 20, "eyes": 12, "gaze": 60, "motion": 20, "hat": 20, "track": 30, "board": 30, "calibrate": 8,
             "camera": 60, "capture-sample": 3, "motion-sample": 3, "albedo-sample": 3,
-            "albedo": 8, "edit": 40}
+            "albedo": 8, "edit": 40, "mouth": 30}
 #: Options that set a run's cost: their valid values are drawn from the cheapest ones.
 CHEAP = {"fit": {"level": (1, 1), "project_level": (1, 1), "iterations": (1, 2)},
          "render": {"spp": (1, 2), "resolution": (1, 8), "max_depth": (1, 2)},
@@ -146,6 +146,7 @@ def _stage_args(name: str, d: pathlib.Path) -> list[str]:
             "preview": [str(d / "shot.usda")],
             "eyes": [str(d / "geometry.usda")],
             "gaze": [str(d / "eyes.usda")],
+            "mouth": [str(d / "eyes.usda")],
             "motion": ["--eyes", str(d / "eyes.usda"), "--gaze", str(d / "gaze.usdc")],
             "hat": [],
             "track": [str(d / "frame0.png"), str(d / "frame1.png"), "--camera", str(d / "camera.json"), "--hat",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import os
 import re
 import sys
 import typing
@@ -367,6 +368,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("usdface: interrupted; the outputs are as they were", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed by its reader (`usdface ... | head -1`): the work is done, say nothing
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at the exit's flush
+        return 141
     finally:
         interrupted.clear()  # an in-process caller's next run starts with none
 

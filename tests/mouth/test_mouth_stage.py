@@ -17,9 +17,20 @@ from usdface.usd import validate
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     d = tmp_path_factory.mktemp("mouth")
-    # its own run (1-2 s): no recipe builds the mouth yet, and these tests look into what it writes
+    # its own run on the demo's eyes layer (1-2 s): the stage's result (metrics, products) is what these tests read
     res = run_stage("mouth", {"face": shared.demo()["eyes"]}, d / "mouth.usdc")
     return {"dir": d, "res": res, "eyes": shared.demo()["eyes"]}
+
+
+def test_the_demo_builds_the_same_mouth(built):
+    """The demo's recipe runs the stage on the same eyes layer: the same layer, byte for byte (but its provenance's
+    paths)."""
+    from pxr import Usd
+
+    ours, demo = (Usd.Stage.Open(str(p)) for p in (built["res"].path, shared.demo()["mouth"]))
+    for path in ("/Face/Mouth/Cavity", "/Face/Mouth/Jaw/Teeth", "/Face/Mouth/Upper/Gums"):
+        a, b = (np.array(UsdGeom.Mesh(s.GetPrimAtPath(path)).GetPointsAttr().Get()) for s in (ours, demo))
+        np.testing.assert_array_equal(a, b)
 
 
 def test_the_layer_has_the_upper_arch_the_jaw_and_the_cavity(built):
@@ -34,7 +45,7 @@ def test_the_layer_has_the_upper_arch_the_jaw_and_the_cavity(built):
     assert types[usdmouth.JAW] == "Xform" and types[usdmouth.UPPER] == "Xform"
     jaw = UsdGeom.Xform(stage.GetPrimAtPath(usdmouth.JAW))
     ops = [op.GetOpName() for op in jaw.GetOrderedXformOps()]
-    assert ops == ["xformOp:translate:pivot", usdmouth.JAW_OP, usdmouth.SLIDE_OP, "!invert!xformOp:translate:pivot"]
+    assert ops == ["xformOp:translate:pivot", usdmouth.SLIDE_OP, usdmouth.JAW_OP, "!invert!xformOp:translate:pivot"]
     # identity at rest: the lower teeth's points are the head frame's
     assert Gf.IsClose(jaw.ComputeLocalToWorldTransform(Usd.TimeCode.Default()), Gf.Matrix4d(1.0), 1e-9)
     condyles = np.array(jaw.GetPrim().GetAttribute(usdmouth.CONDYLES).Get())

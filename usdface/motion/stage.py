@@ -455,6 +455,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     from usdface.errors import UsdFaceError
     from usdface.motion import deform, drive
     from usdface.motion.contact import LipContact
+    from usdface.usd import stage as usdstage
 
     notes: list[str] = []
     take, marker_map, times, keep, rest_frame, used, stab = _read_take(inputs, markers, params, notes)
@@ -497,6 +498,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     watch = Watch(points, faces, rest.lip_pairs, lid_weights, eyeballs)
     contact = LipContact(points, rest.lip_pairs, side_v[0]) if params.contact else None
     undone = []  # per frame, the deepest the lips had passed through before the contact step
+    jaw = _jaw_rig(rest_stage, rest, _name(inputs["face"]))
 
     def chunks():
         for done in range(0, len(filled), CHUNK):
@@ -510,17 +512,26 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
             if lids is not None:
                 lids.turn(frames, frames.copy(), angles, sel, params.gap)
             watch.add(frames, None if lids is None else lids.turns())
-            if proxy is None:
-                yield _with_normals(frames, faces)
-                continue
-            p_frames = proxy["points"][None] + p_rig.displace(disp)
-            if depth is not None:
-                contact.apply(p_frames, depth, proxy["nearest"])
-            if lids is not None:
-                p_lids.turn(p_frames, p_frames.copy(), angles, sel, params.gap)
-            yield _with_normals(frames, faces), _with_normals(p_frames, proxy["faces"])
+            meshes = [_with_normals(frames, faces)]
+            if proxy is not None:
+                p_frames = proxy["points"][None] + p_rig.displace(disp)
+                if depth is not None:
+                    contact.apply(p_frames, depth, proxy["nearest"])
+                if lids is not None:
+                    p_lids.turn(p_frames, p_frames.copy(), angles, sel, params.gap)
+                meshes.append(_with_normals(p_frames, proxy["faces"]))
+            if jaw is not None:
+                meshes.append(_with_normals(jaw.follow(frames), jaw.faces))
+            yield meshes[0] if len(meshes) == 1 else tuple(meshes)
 
-    layer, n_clips = _write(output, times[keep], take.rate, chunks(), params, _meshes(proxy))
+    animated = _meshes(proxy) or (usdstage.RENDER,)
+    if jaw is not None:
+        from usdface.usd import mouth as usdmouth
+
+        animated = (*animated, usdmouth.CAVITY)
+    layer, n_clips = _write(output, times[keep], take.rate, chunks(), params, animated if len(animated) > 1 else None)
+    if jaw is not None:
+        usdmouth.write_jaw_samples(layer, times[keep], *jaw.samples())
     _write_head(output, times[keep], drive.head_in_face_frame(heads, *to_face), rms, n_used, take.rate)
     metrics = {"frames": int(keep.sum()), "fps": float(take.rate), "skin_vertices": int(len(points)),
                "markers": len(used), "stabilisers": len(stab), "clips": n_clips, "scale": float(to_face[0]),
@@ -534,6 +545,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                "proxy_vertices": 0 if proxy is None else int(len(proxy["points"]))}
     if lids is not None:
         metrics["lowest_lid_clearance_mm"] = float(min(lids.lowest.values()))
+    if jaw is not None:
+        metrics.update(jaw.metrics())
+        notes += jaw.notes()
     if contact is not None:
         deepest = np.concatenate(undone) if undone else np.zeros(0)
         metrics.update(lip_contact_frames=int((deepest > 0.1).sum()),
@@ -550,6 +564,108 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                f"{metrics['stabilise_rms_max_mm']:.2f} mm, markers reproduced to "
                f"{metrics['marker_residual_rms_mm']:.3f} mm RMS (M = {params.clamp:g})")
     return StageResult(layer=layer, metrics=metrics, notes=notes)
+
+
+def _jaw_rig(rest_stage, rest, source):
+    """With a mouth layer in the rest face: the jaw and the cavity's rig (:class:`JawRig`); else None."""
+    from usdface.errors import UsdFaceError
+    from usdface.usd import mouth as usdmouth
+
+    mouth = usdmouth.read_mouth(rest_stage, source)
+    if mouth is None:
+        return None
+    rim = mouth["rim"]
+    if rim.max() >= len(rest.points) or not np.allclose(mouth["cavity"][0][:len(rim)], rest.points[rim], atol=1e-3):
+        raise UsdFaceError("the mouth layer's cavity does not sit on this face's mouth boundary (it was built on "
+                           "another face: run the mouth stage on this eyes layer)", source)
+    if "pogonion" not in rest.features:
+        raise UsdFaceError(f"{usdmouth.MOUTH}: the rest face lacks the pogonion the jaw is tracked by", source)
+    return JawRig(rest.points, rest.faces, rest.features, mouth)
+
+
+class JawRig:
+    """The jaw and the oral cavity over a take (:mod:`usdface.motion.jaw`): the chin pad whose deformed skin the
+    jaw is solved from (skin vertices within :data:`CHIN_PAD_MM` of the pogonion, farther than
+    :data:`CHIN_LIP_MM` from the mouth's rim), the cavity's weights, and per chunk the jaw's samples and the
+    lips' clearance from the teeth."""
+
+    def __init__(self, points, faces, features, mouth):
+        from scipy.spatial import cKDTree
+
+        from usdface.motion import jaw
+
+        self.mouth = mouth
+        self.rest = np.asarray(points, np.float64)
+        rim_pts = self.rest[mouth["rim"]]
+        d_pog = np.linalg.norm(self.rest - self.rest[features["pogonion"]], axis=1)
+        d_rim = cKDTree(rim_pts).query(self.rest)[0]
+        self.pad = np.flatnonzero((d_pog < CHIN_PAD_MM) & (d_rim > CHIN_LIP_MM))
+        if len(self.pad) < 6:
+            from usdface.errors import UsdFaceError
+
+            raise UsdFaceError(f"the chin has {len(self.pad)} skin vertices to track the jaw by (need 6)")
+        self.lips = np.flatnonzero(d_rim < LIP_BAND_MM)  # the lips' vertices, whose clearance from the teeth counts
+        c = mouth["condyles"]
+        self.pivot, self.axis, self.glide = mouth["pivot"], c[0] - c[1], mouth["glide"]
+        self.cav_rest, self.faces = mouth["cavity"]
+        self.near, self.f, self.j = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["frame"][1][:, 1])
+        self.upper = cKDTree(mouth["upper_teeth"]) if len(mouth["upper_teeth"]) else None
+        self.lower = cKDTree(mouth["lower_teeth"]) if len(mouth["lower_teeth"]) else None
+        self.theta, self.slide_s, self.rms, self.quats, self.slides, self.clearance = [], [], [], [], [], []
+
+    def follow(self, frames):
+        """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3), recording the jaw's samples."""
+        from usdface.motion import jaw
+
+        frames = np.asarray(frames, np.float64)
+        theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad], self.pivot, self.axis, self.glide)
+        R, t, quat, slide = jaw.jaw_motion(theta, s, self.pivot, self.axis, self.glide)
+        self.theta.append(theta)
+        self.slide_s.append(s)
+        self.rms.append(rms)
+        self.quats.append(quat)
+        self.slides.append(slide)
+        lips = frames[:, self.lips]
+        gap = np.full(len(frames), np.inf)
+        if self.upper is not None:
+            gap = np.minimum(gap, self.upper.query(lips.reshape(-1, 3))[0].reshape(lips.shape[:2]).min(axis=1))
+        if self.lower is not None:  # the lower teeth move with the jaw: the lips into the jaw's frame instead
+            local = np.einsum("fji,fnj->fni", R, lips - t[:, None])
+            gap = np.minimum(gap, self.lower.query(local.reshape(-1, 3))[0].reshape(lips.shape[:2]).min(axis=1))
+        self.clearance.append(gap)
+        rim = self.mouth["rim"]
+        return jaw.move_cavity(self.cav_rest, self.rest[rim], frames[:, rim], self.near, self.f, self.j, R, t)
+
+    def samples(self):
+        """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""
+        return np.concatenate(self.quats), np.concatenate(self.slides)
+
+    def metrics(self) -> dict:
+        theta, s, rms, gap = (np.concatenate(x) for x in (self.theta, self.slide_s, self.rms, self.clearance))
+        return {"jaw_open_max_deg": float(np.degrees(theta.max(initial=0.0))),
+                "jaw_open_frame": int(np.argmax(theta)) if len(theta) else None,
+                "jaw_glide_max_mm": float(s.max(initial=0.0)), "jaw_fit_rms_max_mm": float(rms.max(initial=0.0)),
+                "lips_teeth_clearance_min_mm": float(gap.min(initial=np.inf)),
+                "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad))}
+
+    def notes(self) -> list:
+        from usdface.motion.jaw import MAX_OPEN_DEG
+
+        theta = np.degrees(np.concatenate(self.theta))
+        out = []
+        if (theta >= MAX_OPEN_DEG - 1e-6).any():
+            n = int((theta >= MAX_OPEN_DEG - 1e-6).sum())
+            out.append(f"the jaw reached its range's end ({MAX_OPEN_DEG:g} degrees) in {n} frames: the chin asked "
+                       "for more")
+        return out
+
+
+#: The chin pad the jaw is solved from: skin within this distance of the pogonion (mm), but this far from the
+#: mouth's rim (the lower lip moves on its own).
+CHIN_PAD_MM = 15.0
+CHIN_LIP_MM = 8.0
+#: The lips whose clearance from the teeth is reported: skin within this distance of the rim (mm).
+LIP_BAND_MM = 6.0
 
 
 class Watch:

@@ -449,9 +449,9 @@ def rim_sides(rim_local, upper_lower):
 
 def cavity(rim_local, upper_lower, shape: CavityShape, rings: int = 24):
     """The oral cavity's wall in the mouth frame: ring 0 the rim's points themselves (``rim_local`` (R, 3), in the
-    loop's order), then ``rings - 1`` rings on the boundary of K along rays from its origin that turn from the
-    rim's own directions (blended over the first quarter) to the meridians of the rim's angles
-    (:func:`rim_sides`) running back to the back of the mouth, where they close in one vertex. Returns (points
+    loop's order), then ``rings - 1`` rings on the boundary of K along rays from its origin on the meridians of
+    the rim's angles (:func:`rim_sides`), from each rim vertex's own angle off the z axis back to the back of
+    the mouth, where they close in one vertex. Returns (points
     (R * rings + 1, 3), faces (F, 3)) facing into the cavity (it is seen from inside, through the lips)."""
     R = len(rim_local)
     phi = rim_sides(rim_local, upper_lower)
@@ -461,11 +461,10 @@ def cavity(rim_local, upper_lower, shape: CavityShape, rings: int = 24):
     polar0 = np.arccos(np.clip(d0[:, 2], -1.0, 1.0))
     s = np.arange(1, rings) / rings  # (rings - 1,)
     theta = polar0[None, :] + (np.pi - polar0[None, :]) * s[:, None]
-    can = np.stack([np.sin(theta) * np.cos(phi)[None], np.sin(theta) * np.sin(phi)[None], np.cos(theta)], axis=-1)
-    blend = np.clip(s / 0.25, 0.0, 1.0)[:, None, None]
-    blend = blend * blend * (3 - 2 * blend)
-    dirs = (1.0 - blend) * d0[None] + blend * can
-    dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    # the meridians of the rim's angles from the first ring on: the upper lip's rays go up at once, the lower's
+    # down (a blend with the rim's own directions, which meet in the closed mouth's slit, would hang a curtain of
+    # the two lips' first rings across the opening, in front of the teeth)
+    dirs = np.stack([np.sin(theta) * np.cos(phi)[None], np.sin(theta) * np.sin(phi)[None], np.cos(theta)], axis=-1)
     wall = shape.boundary(dirs.reshape(-1, 3)).reshape(rings - 1, R, 3)
     back = shape.boundary(np.array([[0.0, 0.0, -1.0]]))
     pts = np.concatenate([rim_local, wall.reshape(-1, 3), back])

@@ -3,10 +3,11 @@
 - ``/Face/Mouth`` (``Scope``)
 
   - ``Upper`` (``Xform``, rigid with the head): ``Teeth``, ``Gums``;
-  - ``Jaw`` (``Xform``): ``xformOpOrder = [xformOp:translate:pivot, xformOp:orient:jaw, xformOp:translate:slide,
-    !invert!xformOp:translate:pivot]``: the jaw turns by ``orient:jaw`` about the temporomandibular axis's
-    midpoint (``translate:pivot``, the two condyles in ``usdface:jaw:condyles``) and slides by
-    ``translate:slide`` (head frame); identity at rest, time-sampled by the motion stage. It carries ``Teeth``,
+  - ``Jaw`` (``Xform``): ``xformOpOrder = [xformOp:translate:pivot, xformOp:translate:slide, xformOp:orient:jaw,
+    !invert!xformOp:translate:pivot]``, p' = c + slide + R (p - c): the jaw turns by ``orient:jaw`` about the
+    temporomandibular axis (through ``translate:pivot`` c, the two condyles in ``usdface:jaw:condyles``) and
+    glides by ``translate:slide`` (head frame; along ``usdface:jaw:glide``); identity at rest, time-sampled by
+    the motion stage. It carries ``Teeth``,
     ``Gums`` and ``Tongue``, whose points are in the head's frame (the ops cancel at rest);
   - ``Cavity`` (``Mesh``): the oral cavity's wall, seen from inside (its normals face the cavity); its first
     ``usdface:mouth:rimCount`` points are the skin's mouth boundary (``primvars:fromSkin`` names each one's skin
@@ -17,7 +18,8 @@
   (:func:`usdface.usd.material.write_skin_material`): the Lafortune shader for the renderer, with one Phong-like
   lobe per tissue (:func:`usdface.shading.lafortune.phong_lobe`), and a ``UsdPreviewSurface`` for viewers.
 
-Every mesh has default purpose (the same in the render and the proxy view) and vertex normals.
+Every mesh has default purpose (the same in the render and the proxy view), vertex normals and a cylindrical
+``primvars:st`` about the mouth's up axis (for DCC tools; no texture reads it).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ CAVITY = "/Face/Mouth/Cavity"
 JAW_OP = "xformOp:orient:jaw"
 SLIDE_OP = "xformOp:translate:slide"
 CONDYLES = "usdface:jaw:condyles"
+GLIDE = "usdface:jaw:glide"
+FRAME = "usdface:mouth:frame"
 RIM_COUNT = "usdface:mouth:rimCount"
 
 #: Per tissue: diffuse albedo (linear RGB), the lobe's normal-incidence reflectance and roughness, the
@@ -73,13 +77,22 @@ def _materials(stage, definition, enamel=None):
     return out
 
 
-def _mesh(stage, path, points, faces, material, primvars=None):
+def _uv(points, frame):
+    """(N, 2) per-vertex ``st`` for DCC tools (no texture reads them): a cylindrical projection about the mouth
+    frame's up axis, u the angle round it from behind, v the height over 60 mm."""
+    local = (np.asarray(points, np.float64) - frame.origin) @ frame.axes
+    u = 0.5 + np.arctan2(local[:, 0], local[:, 2]) / (2 * np.pi)
+    v = 0.5 + local[:, 1] / 60.0
+    return np.c_[u, v]
+
+
+def _mesh(stage, path, points, faces, material, frame, primvars=None):
     from usdface.geometry.query import vertex_normals
     from usdface.usd import material as usdmaterial
     from usdface.usd import mesh as usdmesh
 
-    mesh = usdmesh.write_render_mesh(stage, path, points, faces, normals=vertex_normals(points, faces),
-                                     primvars=primvars)
+    mesh = usdmesh.write_render_mesh(stage, path, points, faces, uv=_uv(points, frame),
+                                     normals=vertex_normals(points, faces), primvars=primvars)
     usdmaterial.bind_material(mesh, material)
     return mesh
 
@@ -98,25 +111,35 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     UsdGeom.Scope.Define(stage, usdstage.LOOKS)
     mats = _materials(stage, definition, enamel)
     UsdGeom.Xform.Define(stage, UPPER)
-    _mesh(stage, f"{UPPER}/Teeth", *mouth["upper_teeth"], mats["Enamel"])
-    _mesh(stage, f"{UPPER}/Gums", *mouth["upper_gums"], mats["Gums"])
+    frame = mouth["frame"]
+    _mesh(stage, f"{UPPER}/Teeth", *mouth["upper_teeth"], mats["Enamel"], frame)
+    _mesh(stage, f"{UPPER}/Gums", *mouth["upper_gums"], mats["Gums"], frame)
 
     jaw = UsdGeom.Xform.Define(stage, JAW)
     left, right = (np.asarray(c, np.float64) for c in mouth["hinge"])
     pivot = 0.5 * (left + right)
+    # p' = c + slide + R (p - c): the condyles glide by the slide, the jaw turns about them
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "pivot").Set(Gf.Vec3d(*map(float, pivot)))
-    jaw.AddOrientOp(UsdGeom.XformOp.PrecisionFloat, "jaw").Set(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "slide").Set(Gf.Vec3d(0.0, 0.0, 0.0))
+    jaw.AddOrientOp(UsdGeom.XformOp.PrecisionFloat, "jaw").Set(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "pivot", isInverseOp=True)
     jaw.GetPrim().CreateAttribute(CONDYLES, Sdf.ValueTypeNames.Point3dArray, custom=True).Set(
         Vt.Vec3dArray.FromNumpy(np.stack([left, right])))
-    _mesh(stage, f"{JAW}/Teeth", *mouth["lower_teeth"], mats["Enamel"])
-    _mesh(stage, f"{JAW}/Gums", *mouth["lower_gums"], mats["Gums"])
-    _mesh(stage, f"{JAW}/Tongue", *mouth["tongue"], mats["Tongue"])
+    # the jaw's glide along the articular eminence as it opens wide: forward and down at 35 degrees to the
+    # occlusal plane (the eminence's inclination, about 30-40 degrees: Katsavrias 2002, Angle Orthod 72:258)
+    glide = frame.axes @ np.array([0.0, -np.sin(np.radians(35.0)), np.cos(np.radians(35.0))])
+    jaw.GetPrim().CreateAttribute(GLIDE, Sdf.ValueTypeNames.Vector3d, custom=True).Set(Gf.Vec3d(*map(float, glide)))
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = frame.axes, frame.origin
+    stage.GetPrimAtPath(MOUTH).CreateAttribute(FRAME, Sdf.ValueTypeNames.Matrix4d, custom=True).Set(
+        Gf.Matrix4d(*m.T.ravel().tolist()))  # USD's row vectors: the transpose
+    _mesh(stage, f"{JAW}/Teeth", *mouth["lower_teeth"], mats["Enamel"], frame)
+    _mesh(stage, f"{JAW}/Gums", *mouth["lower_gums"], mats["Gums"], frame)
+    _mesh(stage, f"{JAW}/Tongue", *mouth["tongue"], mats["Tongue"], frame)
 
     points, faces = mouth["cavity"]
     shade = np.asarray(mouth["cavity_shade"], np.float64)[:, None] * np.asarray(TISSUES["Cavity"]["albedo"])
-    cavity = _mesh(stage, CAVITY, points, faces, mats["Cavity"])
+    cavity = _mesh(stage, CAVITY, points, faces, mats["Cavity"], frame)
     colour = cavity.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
     colour.Set(Vt.Vec3fArray.FromNumpy(shade.astype(np.float32)))
     rim = np.asarray(rim_vertices, np.int64)
@@ -126,3 +149,60 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     pv.Set(Vt.IntArray.FromNumpy(from_skin))
     cavity.GetPrim().CreateAttribute(RIM_COUNT, Sdf.ValueTypeNames.Int, custom=True).Set(int(len(rim)))
     return stage
+
+
+def read_mouth(stage, source=None):
+    """The rest asset's mouth (``/Face/Mouth``), or None without one: a dict of ``cavity`` (points (C, 3), faces
+    (T, 3)), ``rim`` (R,) the skin vertex under each of the cavity's first R points, ``condyles`` (2, 3),
+    ``pivot`` (3,), ``glide`` (3,) unit, ``frame`` (origin (3,), axes (3, 3): the mouth frame's columns),
+    ``lower_teeth``, ``upper_teeth``, ``tongue`` (points (N, 3) in the head frame at rest)."""
+    from pxr import UsdGeom
+
+    from usdface.errors import UsdFaceError
+    from usdface.usd import mesh as usdmesh
+
+    if not stage.GetPrimAtPath(MOUTH):
+        return None
+    cav = stage.GetPrimAtPath(CAVITY)
+    jaw = stage.GetPrimAtPath(JAW)
+    if not cav or not cav.IsA(UsdGeom.Mesh) or not jaw:
+        raise UsdFaceError(f"{MOUTH} has no Cavity mesh or no Jaw: give the mouth stage's layer", source)
+    points, faces = usdmesh.read_mesh_arrays(UsdGeom.Mesh(cav), source=source)[:2]
+    n = cav.GetAttribute(RIM_COUNT).Get()
+    pv = UsdGeom.PrimvarsAPI(cav).GetPrimvar("fromSkin")
+    from_skin = np.asarray(pv.Get()) if pv else None
+    condyles = jaw.GetAttribute(CONDYLES).Get()
+    glide = jaw.GetAttribute(GLIDE).Get()
+    frame = stage.GetPrimAtPath(MOUTH).GetAttribute(FRAME).Get()
+    if n is None or from_skin is None or len(from_skin) != len(points) or condyles is None or len(condyles) != 2 \
+            or glide is None or frame is None or not 8 <= n <= len(points) or (from_skin[:n] < 0).any():
+        raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin), its condyles, glide or frame: "
+                           "give the mouth stage's layer", source)
+    m = np.asarray(frame, np.float64).T
+    parts = {}
+    for key, path in (("lower_teeth", f"{JAW}/Teeth"), ("upper_teeth", f"{UPPER}/Teeth"), ("tongue", f"{JAW}/Tongue")):
+        prim = stage.GetPrimAtPath(path)
+        parts[key] = (np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64) if prim and prim.IsA(UsdGeom.Mesh)
+                      else np.zeros((0, 3)))
+    c = np.asarray(condyles, np.float64)
+    return {"cavity": (np.asarray(points, np.float64), np.asarray(faces, np.int64)),
+            "rim": np.asarray(from_skin[:n], np.int64), "condyles": c, "pivot": c.mean(axis=0),
+            "glide": np.asarray(glide, np.float64) / np.linalg.norm(glide), "frame": (m[:3, 3], m[:3, :3]),
+            **parts}
+
+
+def write_jaw_samples(layer, times, quats, slides) -> None:
+    """The jaw's animation in a motion layer (an ``Sdf.Layer``): time samples of ``orient:jaw`` (``quats`` (F, 4)
+    as x, y, z, w) and ``translate:slide`` (``slides`` (F, 3), mm, head frame) on ``/Face/Mouth/Jaw``."""
+    from pxr import Gf, Sdf
+
+    spec = Sdf.CreatePrimInLayer(layer, JAW)
+    for s in (spec, spec.nameParent, spec.nameParent.nameParent):
+        s.specifier = Sdf.SpecifierOver
+    orient = Sdf.AttributeSpec(spec, JAW_OP, Sdf.ValueTypeNames.Quatf)
+    slide = Sdf.AttributeSpec(spec, SLIDE_OP, Sdf.ValueTypeNames.Double3)
+    q = np.asarray(quats, np.float64)
+    d = np.asarray(slides, np.float64)
+    for k, t in enumerate(np.asarray(times, np.float64).tolist()):  # Sdf has no bulk time-sample setter
+        layer.SetTimeSample(orient.path, t, Gf.Quatf(float(q[k, 3]), float(q[k, 0]), float(q[k, 1]), float(q[k, 2])))
+        layer.SetTimeSample(slide.path, t, Gf.Vec3d(*map(float, d[k])))

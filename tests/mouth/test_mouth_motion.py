@@ -1,0 +1,122 @@
+"""The mouth under the capture: the demo's take (150 markers, its gaze) through ``usdface motion`` on the demo's face
+with the mouth layer composed (``--face mouth.usdc eyes.usdc``): the cavity's rim is the lips' rim at every frame,
+the jaw turns within its range about a fixed axis, the teeth stay inside the cavity and behind the lips, and rays
+through the lips' opening all end in the mouth (none escapes to the backdrop), some on the teeth."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+import shared
+from usdface.usd import mouth as usdmouth
+from usdface.usd import validate
+
+PARTS = ("Upper/Teeth", "Upper/Gums", "Jaw/Teeth", "Jaw/Gums", "Jaw/Tongue")
+
+
+@pytest.fixture(scope="module")
+def played():
+    """The demo's own motion layer (its recipe gives the motion stage the mouth and eyes layers) in the demo's
+    root layer."""
+    from usdface.usd import stage as usdstage
+
+    demo = shared.demo()
+    res = SimpleNamespace(path=demo["motion"], metrics=usdstage.read_provenance(demo["motion"])["metrics"])
+    stage = Usd.Stage.Open(str(demo["compose"]))
+    skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+    cavity = UsdGeom.Mesh(stage.GetPrimAtPath(usdmouth.CAVITY))
+    times = np.array(skin.GetPointsAttr().GetTimeSamples())
+    n = cavity.GetPrim().GetAttribute(usdmouth.RIM_COUNT).Get()
+    rim = np.array(UsdGeom.PrimvarsAPI(cavity).GetPrimvar("fromSkin").Get())[:n]
+    return {"res": res, "stage": stage, "skin": skin, "cavity": cavity, "times": times, "rim": rim,
+            "faces": {"skin": np.array(skin.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3),
+                      "cavity": np.array(cavity.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)}}
+
+
+def _part(played, path, t):
+    """A mouth part's points at time code t in /Face's frame (its Xform's transform applied), and its faces."""
+    mesh = UsdGeom.Mesh(played["stage"].GetPrimAtPath(f"{usdmouth.MOUTH}/{path}"))
+    pts = np.array(mesh.GetPointsAttr().Get(t), np.float64)
+    M = np.array(UsdGeom.Xformable(mesh).ComputeLocalToWorldTransform(t)).T
+    F = np.array(UsdGeom.Xformable(played["stage"].GetPrimAtPath("/Face")).ComputeLocalToWorldTransform(t)).T
+    rel = np.linalg.inv(F) @ M
+    return pts @ rel[:3, :3].T + rel[:3, 3], np.array(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+
+
+def test_the_layer_is_valid_and_reports_the_jaw(played):
+    m = played["res"].metrics
+    assert not [p for p in validate.check_file(played["res"].path) if p.severity == validate.ERROR]
+    print({k: round(v, 3) if isinstance(v, float) else v for k, v in m.items() if "jaw" in k or "teeth" in k})
+    assert 0.0 < m["jaw_open_max_deg"] <= 35.0 and m["jaw_fit_rms_max_mm"] < 2.0
+    assert m["lips_teeth_clearance_min_mm"] > 0.5  # the lips never pass through the teeth
+
+
+def test_the_cavitys_rim_is_the_lips_rim_at_every_frame(played):
+    for t in played["times"][::8]:
+        skin = np.array(played["skin"].GetPointsAttr().Get(t))
+        cav = np.array(played["cavity"].GetPointsAttr().Get(t))
+        np.testing.assert_array_equal(cav[:len(played["rim"])], skin[played["rim"]])
+
+
+def test_the_jaw_turns_about_a_fixed_axis_within_its_range(played):
+    from scipy.spatial.transform import Rotation
+
+    jaw = played["stage"].GetPrimAtPath(usdmouth.JAW)
+    condyles = np.array(jaw.GetAttribute(usdmouth.CONDYLES).Get())
+    axis = (condyles[0] - condyles[1]) / np.linalg.norm(condyles[0] - condyles[1])
+    quat = jaw.GetAttribute(usdmouth.JAW_OP)
+    angles = []
+    for t in played["times"]:
+        q = quat.Get(t)
+        rv = Rotation.from_quat([*q.GetImaginary(), q.GetReal()]).as_rotvec()
+        angle = np.linalg.norm(rv)
+        angles.append(np.degrees(angle))
+        if angle > 1e-6:
+            np.testing.assert_allclose(rv / angle, axis, atol=1e-6)  # always about the condyles' axis
+    angles = np.array(angles)
+    assert angles.min() >= 0.0 and angles.max() <= 35.0 + 1e-6 and angles.max() > 2.0
+
+
+def test_the_teeth_stay_inside_the_cavity_and_rays_through_the_lips_end_in_the_mouth(played):
+    import igl
+
+    from usdface.geometry.query import RayCaster
+
+    jaw = played["stage"].GetPrimAtPath(usdmouth.JAW).GetAttribute(usdmouth.JAW_OP)
+    angle = np.array([2 * np.degrees(np.arccos(min(1.0, abs(jaw.Get(t).GetReal())))) for t in played["times"]])
+    rim = played["rim"]
+    hit_teeth = 0
+    for t in played["times"][[0, int(np.argmax(angle)), len(angle) // 2]]:
+        skin = np.array(played["skin"].GetPointsAttr().Get(t), np.float64)
+        cav = np.array(played["cavity"].GetPointsAttr().Get(t), np.float64)
+        # the cavity closed over the lips' opening holds every part
+        n = len(rim)
+        V = np.r_[cav, cav[:n].mean(axis=0, keepdims=True)]
+        cap = np.c_[np.arange(n), np.roll(np.arange(n), -1), np.full(n, len(cav))]
+        closed = np.r_[played["faces"]["cavity"], cap]
+        parts = [_part(played, p, t) for p in PARTS]
+        inside = igl.winding_number(V, closed, np.concatenate([p for p, _ in parts]))
+        assert np.abs(inside).min() > 0.99, t
+        # rays from 300 mm in front of the mouth through points of the lips' opening
+        centre = skin[rim].mean(axis=0)
+        eye = centre + np.array([0.0, 0.0, 300.0])
+        w = np.random.default_rng(0).dirichlet(np.ones(3), size=400)
+        tri = cap[np.random.default_rng(1).integers(0, n, 400)]
+        through = (w[:, :, None] * V[tri]).sum(axis=1)
+        dirs = through - eye
+        scene = [(skin, played["faces"]["skin"]), (cav, played["faces"]["cavity"]), *parts]
+        offset = np.cumsum([0] + [len(p) for p, _ in scene])
+        allp = np.concatenate([p for p, _ in scene])
+        allf = np.concatenate([f + o for (_, f), o in zip(scene, offset[:-1])])
+        tri_off = np.cumsum([0] + [len(f) for _, f in scene])
+        hit_t, hit_f, _ = RayCaster(allp, allf).intersect(np.broadcast_to(eye, dirs.shape), dirs)
+        assert np.isfinite(hit_t).all(), f"a ray through the lips at time {t} escaped"
+        which = np.searchsorted(tri_off, hit_f, side="right") - 1  # 0 skin, 1 cavity, 2.. the parts
+        hit_teeth += int(np.isin(which, [2, 4]).sum())
+        print(f"t {t:g}: jaw {angle[list(played['times']).index(t)]:.1f} deg; rays through the lips end on the skin "
+              f"{(which == 0).mean():.2f}, cavity {(which == 1).mean():.2f}, teeth {np.isin(which, [2, 4]).mean():.2f}")
+    assert hit_teeth > 0  # the teeth show between the parted lips
