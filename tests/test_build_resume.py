@@ -75,9 +75,9 @@ def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp
 
     done = pipeline.build(f"{REPO}/pipelines/sample.toml", out, shared.SMALL_SETS, only=["motion"],
                           log=lambda m: None)
-    assert not done.ran and len(done.results) == 7
+    assert not done.ran and len(done.results) == 8  # basemesh, subject, fit, eyes, mouth, gaze, mocap, motion
     names = {str(p.relative_to(out)) for r in done.results.values() for p in r.products.values()}
-    assert {"subject/scan.ply", "geometry.usdc", "eyes.usdc", "mocap/markers.c3d", "motion.usdc"} <= names
+    assert {"subject/scan.ply", "geometry.usdc", "eyes.usdc", "mouth.usdc", "mocap/markers.c3d", "motion.usdc"} <= names
     assert names <= set(got) and set(got) <= set(want)
     assert [k for k in got if got[k] != want[k]] == []
     assert not [p for p in out.rglob(f"*{files.TEMP_MARK}*")]  # the resumed run cleaned the killed ones' temps

@@ -273,7 +273,7 @@ def test_scan_recipe_names_missing_inputs_and_set_overrides(tmp_path):
     assert all(s.id == s.stage.name for s in sample.steps if s.stage.name in ("compose", "motion", "fit", "eyes"))
     motion = next(s for s in sample.steps if s.id == "motion")
     assert set(motion.inputs) == {"markers", "face", "map", "gaze"}
-    assert motion.inputs["markers"] == "@mocap" and motion.inputs["face"] == "@eyes"
+    assert motion.inputs["markers"] == "@mocap" and motion.inputs["face"] == ["@mouth", "@eyes"]
     assert set(next(s for s in r.steps if s.id == "motion").inputs) == {"eyes", "gaze"}
 
 
@@ -343,7 +343,7 @@ def test_the_old_step_id_root_still_names_compose_with_a_warning(tmp_path):
     from usdface.pipeline.recipe import closure
 
     with pytest.warns(UsdFaceDeprecation, match="--only root: the step 'root' is now 'compose'"):
-        assert closure(r.steps, ["root"], recipe) == {"compose", "material", "motion", "gaze", "eyes", "fit"}
+        assert closure(r.steps, ["root"], recipe) == {"compose", "material", "motion", "gaze", "mouth", "eyes", "fit"}
     both = _including(tmp_path, "[stages.root]\nparams = { fps = 30.0 }\n[stages.compose]\nparams = { fps = 24.0 }\n")
     with pytest.raises(UsdFaceError, match=r"\[stages.root\] and \[stages.compose\] are one step"):
         with pytest.warns(UsdFaceDeprecation):

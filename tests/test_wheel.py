@@ -142,7 +142,7 @@ def test_installed_build_of_the_sample_recipe(installed, outside):
     from usdface.pipeline import load_recipe
 
     n = len(load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
-    assert n == 19 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 19 stages of pipelines/sample.toml
+    assert n == 20 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 20 stages of pipelines/sample.toml
     for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usdc", "face.payload.usda",
                  "shaders/LafortuneSkin.usda"):
         assert (outside / "b" / name).is_file(), name

@@ -43,14 +43,30 @@ def test_a_hinge_rotation_and_glide_are_recovered_from_the_chin():
 
 
 def test_the_range_is_kept_when_the_chin_asks_for_more():
+    """A chin that asks for a closing past rest, an opening past the range or a backward glide: the solve keeps the
+    range and is the bounded least-squares optimum there (scipy's trust-region reflective solver as the
+    independent reference)."""
+    from scipy.optimize import least_squares
+
     rng = np.random.default_rng(5)
     rest = _chin(rng)
-    theta = np.radians(np.array([-6.0, 50.0]))  # a closing past rest, an opening past the range
-    R, t, _, _ = jaw.jaw_motion(theta, np.zeros(2), PIVOT, AXIS, GLIDE)
-    frames = np.einsum("fij,nj->fni", R, rest) + t[:, None]
-    got_t, got_s, _ = jaw.solve_jaw(rest, frames, PIVOT, AXIS, GLIDE)
+    theta = np.radians(np.array([-6.0, 50.0, 40.0, 10.0]))
+    s = np.array([3.0, 0.0, 5.0, -2.0])
+    a, e1, _ = jaw._sagittal(AXIS, GLIDE)
+    Rm, t, _, _ = jaw.jaw_motion(theta, np.zeros(4), PIVOT, AXIS, GLIDE)
+    frames = np.einsum("fij,nj->fni", Rm, rest) + t[:, None] + s[:, None, None] * e1
+    got_t, got_s, rms = jaw.solve_jaw(rest, frames, PIVOT, AXIS, GLIDE)
     assert got_t[0] == 0.0 and got_t[1] == pytest.approx(np.radians(jaw.MAX_OPEN_DEG))
-    assert (got_s >= 0).all() and (got_s <= jaw.MAX_GLIDE_MM).all()
+    assert (got_s >= 0).all() and (got_s <= jaw.MAX_GLIDE_MM).all() and got_s[3] == 0.0
+    lim = np.radians(jaw.MAX_OPEN_DEG)
+    for k in range(4):
+        def residual(x, k=k):
+            Rk, tk, _, _ = jaw.jaw_motion(x[:1], x[1:], PIVOT, AXIS, GLIDE)
+            return (rest @ Rk[0].T + tk[0] - frames[k]).ravel()
+
+        ref = least_squares(residual, [0.1, 1.0], bounds=([0.0, 0.0], [lim, jaw.MAX_GLIDE_MM]), xtol=1e-12,
+                            ftol=1e-12).x
+        assert abs(got_t[k] - ref[0]) < 2e-4 and abs(got_s[k] - ref[1]) < 2e-3, (k, got_t[k], got_s[k], ref)
 
 
 def test_the_cavity_follows_its_rim_and_the_jaw():
@@ -59,7 +75,7 @@ def test_the_cavity_follows_its_rim_and_the_jaw():
     rim = np.c_[np.linspace(-20, 20, R_n), np.zeros(R_n), np.zeros(R_n)] + [0.0, -63.0, 31.0]
     deep = rng.uniform([-25, -90, -10], [25, -40, 20], size=(200, 3))
     cav = np.r_[rim, deep]
-    near, f, j = jaw.cavity_weights(cav, R_n, np.array([0.0, 1.0, 0.0]))
+    near, f, j = jaw.cavity_weights(cav, R_n, np.full(len(cav), -1), np.array([0.0, 1.0, 0.0]))
     assert (f[:R_n] == 1).all() and (near[:R_n] == np.arange(R_n)).all()
     far = np.linalg.norm(deep[:, None] - rim[None], axis=2).min(axis=1) > jaw.LIP_BAND_MM
     assert (f[R_n:][far] == 0).all()
@@ -75,3 +91,23 @@ def test_the_cavity_follows_its_rim_and_the_jaw():
     np.testing.assert_allclose(out[0, floor], cav[floor] @ Rm[0].T + t[0], atol=1e-9)  # the floor rides the jaw
     palate = np.flatnonzero(far & above) + R_n
     np.testing.assert_allclose(out[0, palate], cav[palate], atol=1e-12)  # the palate stays with the head
+
+
+def test_behind_a_closed_mouth_each_lip_keeps_its_own_wall():
+    """In a closed mouth the two lips' rim vertices coincide: a wall vertex behind the lower lip follows the lower
+    lip (its meridian, rimOf), not whichever rim vertex is nearest."""
+    x = np.linspace(-20, 20, 11)
+    upper = np.c_[x, np.zeros(11), np.zeros(11)]
+    rim = np.r_[upper, upper[::-1][1:-1]]  # the loop: the upper lip, then the lower back along the same points
+    R_n = len(rim)
+    lower = np.arange(11, R_n)
+    wall = rim[lower] + [0.0, -3.0, -2.0]  # a ring behind the lower lip, 3.6 mm from it
+    cav = np.r_[rim, wall]
+    rim_of = np.r_[np.arange(R_n), lower]
+    near, f, j = jaw.cavity_weights(cav, R_n, rim_of, np.array([0.0, 1.0, 0.0]))
+    np.testing.assert_array_equal(near[R_n:], lower)
+    moved = rim.copy()
+    moved[lower] += [0.0, -8.0, 0.0]  # the lower lip drops 8 mm, the upper stays
+    Rm, t, _, _ = jaw.jaw_motion(np.zeros(1), np.zeros(1), PIVOT, AXIS, GLIDE)
+    out = jaw.move_cavity(cav, rim, moved[None], near, f, j, Rm, t)[0]
+    assert (out[R_n:, 1] - wall[:, 1] < -0.5 * 8.0).all()  # the wall behind the lower lip went down with it

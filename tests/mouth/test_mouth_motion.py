@@ -120,3 +120,27 @@ def test_the_teeth_stay_inside_the_cavity_and_rays_through_the_lips_end_in_the_m
         print(f"t {t:g}: jaw {angle[list(played['times']).index(t)]:.1f} deg; rays through the lips end on the skin "
               f"{(which == 0).mean():.2f}, cavity {(which == 1).mean():.2f}, teeth {np.isin(which, [2, 4]).mean():.2f}")
     assert hit_teeth > 0  # the teeth show between the parted lips
+
+
+def test_a_take_written_as_value_clips_animates_the_cavity_too(tmp_path):
+    """Past --max-frames the motion layer is value clips: the cavity's points are in them as the skin's are (the
+    clips' manifest covers every animated mesh, /Face/Skin's and /Face/Mouth's)."""
+    from conftest import run_stage
+
+    demo = shared.demo()
+    res = run_stage("motion", {"markers": demo["mocap"], "face": [demo["mouth"], demo["eyes"]],
+                               "map": demo["folder"] / "mocap" / "map.json"}, tmp_path / "motion.usdc",
+                    max_frames=80, frames="100:200")
+    assert res.metrics["clips"] == 2 and 100 <= res.metrics["jaw_open_frame"] <= 200
+    stage = Usd.Stage.Open(str(tmp_path / "motion.usdc"))
+    stage.GetRootLayer().subLayerPaths.append(str(demo["mouth"]))
+    stage.GetRootLayer().subLayerPaths.append(str(demo["eyes"]))
+    skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
+    cavity = UsdGeom.Mesh(stage.GetPrimAtPath(usdmouth.CAVITY))
+    n = cavity.GetPrim().GetAttribute(usdmouth.RIM_COUNT).Get()
+    rim = np.array(UsdGeom.PrimvarsAPI(cavity).GetPrimvar("fromSkin").Get())[:n]
+    rest = np.array(cavity.GetPointsAttr().Get(Usd.TimeCode.Default()))
+    t = res.metrics["jaw_open_frame"]
+    cav, pts = np.array(cavity.GetPointsAttr().Get(t)), np.array(skin.GetPointsAttr().Get(t))
+    np.testing.assert_array_equal(cav[:n], pts[rim])
+    assert np.abs(cav - rest).max() > 1.0  # it moved

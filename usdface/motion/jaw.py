@@ -47,8 +47,9 @@ def solve_jaw(rest, frames, pivot, axis, glide, max_open_deg: float = MAX_OPEN_D
 
     ``rest`` (N, 3) the chin pad's rest points, ``frames`` (F, N, 3) the same points deformed (head frame),
     ``pivot`` (3,) a point of the axis, ``axis`` (3,) its direction (right condyle -> left), ``glide`` (3,) the
-    condyles' glide direction. Gauss-Newton on (theta, s) for every frame at once, each step projected onto
-    [0, max_open] x [0, max_glide]."""
+    condyles' glide direction. Gauss-Newton on (theta, s) for every frame at once within [0, max_open] x
+    [0, max_glide] (a coordinate whose step would leave its bound stays at it and the other takes its own
+    step)."""
     a, e1, e2 = _sagittal(axis, glide)
     p = (np.asarray(rest, np.float64) - pivot)
     q = (np.asarray(frames, np.float64) - pivot)
@@ -69,8 +70,16 @@ def solve_jaw(rest, frames, pivot, axis, glide, max_open_deg: float = MAX_OPEN_D
                       np.stack([(j_s * j_t).sum((1, 2)), (j_s * j_s).sum((1, 2))], -1)], -2)
         b = -np.stack([(j_t * r).sum((1, 2)), (j_s * r).sum((1, 2))], -1)
         step = np.linalg.solve(A + 1e-9 * np.eye(2), b[..., None])[..., 0]
-        theta = np.clip(theta + step[:, 0], 0.0, lim)
-        s = np.clip(s + step[:, 1], 0.0, max_glide)
+        # an active set: a coordinate held at its bound (the step pushing it out), the other's 1-D step alone
+        t_new, s_new = theta + step[:, 0], s + step[:, 1]
+        t_out = ((t_new < 0) & (theta <= 0)) | ((t_new > lim) & (theta >= lim))
+        s_out = ((s_new < 0) & (s <= 0)) | ((s_new > max_glide) & (s >= max_glide))
+        only_s = b[:, 1] / np.maximum(A[:, 1, 1], 1e-12)
+        only_t = b[:, 0] / np.maximum(A[:, 0, 0], 1e-12)
+        t_new = np.where(t_out & ~s_out, theta, np.where(s_out & ~t_out, theta + only_t, t_new))
+        s_new = np.where(t_out & ~s_out, s + only_s, np.where(s_out & ~t_out, s, s_new))
+        theta = np.clip(np.where(t_out & s_out, theta, t_new), 0.0, lim)
+        s = np.clip(np.where(t_out & s_out, s, s_new), 0.0, max_glide)
     c, sn = np.cos(theta)[:, None], np.sin(theta)[:, None]
     RP = np.stack([c * P[:, 0] - sn * P[:, 1], sn * P[:, 0] + c * P[:, 1]], axis=-1)
     out_of_plane = ((q - p) @ a)  # the axial part no rotation about a explains
@@ -92,20 +101,26 @@ def jaw_motion(theta, s, pivot, axis, glide):
     return R, t, rot.as_quat(), slide
 
 
-def cavity_weights(cavity_points, rim_count: int, frame_up, scale: float = 1.0):
-    """How the cavity's wall (``cavity_points`` (C, 3), its first ``rim_count`` the rim) follows: the nearest rim
-    vertex of each (C,), f (C,) the share of that rim vertex's displacement it takes (1 on the rim, a smoothstep to
-    0 at :data:`LIP_BAND_MM` from it) and j (C,) the share of the jaw's motion in the rest (a smoothstep from 0 at
-    the mouth line, the rim's mean height along ``frame_up``, to 1 :data:`FLOOR_BAND_MM` below it)."""
+def cavity_weights(cavity_points, rim_count: int, rim_of, frame_up, scale: float = 1.0):
+    """How the cavity's wall (``cavity_points`` (C, 3), its first ``rim_count`` the rim) follows: each vertex's rim
+    vertex (C,) (``rim_of``: its meridian's, the rim vertex whose lip it lies behind; the nearest for -1), f (C,)
+    the share of that rim vertex's displacement it takes (1 on the rim, a smoothstep to 0 at :data:`LIP_BAND_MM`
+    from it, times ``scale``) and j (C,) the share of the jaw's motion in the rest (a smoothstep from 0 at the
+    mouth line, the rim's mean height along ``frame_up``, to 1 :data:`FLOOR_BAND_MM` below it). The meridian,
+    not the nearest rim vertex: in a closed mouth the two lips' rim vertices coincide, and a wall vertex behind
+    the lower lip must not take the upper lip's motion."""
     from scipy.spatial import cKDTree
 
     from usdface.motion.deform import smoothstep
 
     pts = np.asarray(cavity_points, np.float64)
     rim = pts[:rim_count]
-    d, near = cKDTree(rim).query(pts)
+    near = np.asarray(rim_of, np.int64).copy()
     near[:rim_count] = np.arange(rim_count)
-    d[:rim_count] = 0.0
+    lost = near < 0
+    if lost.any():
+        near[lost] = cKDTree(rim).query(pts[lost])[1]
+    d = np.linalg.norm(pts - rim[near], axis=1)
     f = 1.0 - smoothstep(d / (LIP_BAND_MM * scale))
     up = np.asarray(frame_up, np.float64)
     height = (pts - rim.mean(axis=0)) @ up

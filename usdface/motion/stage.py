@@ -546,7 +546,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     if lids is not None:
         metrics["lowest_lid_clearance_mm"] = float(min(lids.lowest.values()))
     if jaw is not None:
-        metrics.update(jaw.metrics())
+        metrics.update(jaw.metrics(times[keep]))
         notes += jaw.notes()
     if contact is not None:
         deepest = np.concatenate(undone) if undone else np.zeros(0)
@@ -597,20 +597,21 @@ class JawRig:
         self.mouth = mouth
         self.rest = np.asarray(points, np.float64)
         rim_pts = self.rest[mouth["rim"]]
+        k = self.scale = mouth["scale"]  # the mouth's size against an adult's: the bands and limits scale with it
         d_pog = np.linalg.norm(self.rest - self.rest[features["pogonion"]], axis=1)
         d_rim = cKDTree(rim_pts).query(self.rest)[0]
-        self.pad = np.flatnonzero((d_pog < CHIN_PAD_MM) & (d_rim > CHIN_LIP_MM))
+        self.pad = np.flatnonzero((d_pog < CHIN_PAD_MM * k) & (d_rim > CHIN_LIP_MM * k))
         if len(self.pad) < 6:
             from usdface.errors import UsdFaceError
 
             raise UsdFaceError(f"the chin has {len(self.pad)} skin vertices to track the jaw by (need 6)")
-        self.lips = np.flatnonzero(d_rim < LIP_BAND_MM)  # the lips' vertices, whose clearance from the teeth counts
+        self.lips = np.flatnonzero(d_rim < LIP_BAND_MM * k)  # the lips' vertices, whose clearance from the teeth counts
         c = mouth["condyles"]
         self.pivot, self.axis, self.glide = mouth["pivot"], c[0] - c[1], mouth["glide"]
         self.cav_rest, self.faces = mouth["cavity"]
-        self.near, self.f, self.j = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["frame"][1][:, 1])
-        self.upper = cKDTree(mouth["upper_teeth"]) if len(mouth["upper_teeth"]) else None
-        self.lower = cKDTree(mouth["lower_teeth"]) if len(mouth["lower_teeth"]) else None
+        self.near, self.f, self.j = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["rim_of"],
+                                                       mouth["frame"][1][:, 1], k)
+        self.teeth = {key: mouth[key] for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
         self.theta, self.slide_s, self.rms, self.quats, self.slides, self.clearance = [], [], [], [], [], []
 
     def follow(self, frames):
@@ -618,7 +619,8 @@ class JawRig:
         from usdface.motion import jaw
 
         frames = np.asarray(frames, np.float64)
-        theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad], self.pivot, self.axis, self.glide)
+        theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad], self.pivot, self.axis, self.glide,
+                                      max_glide=jaw.MAX_GLIDE_MM * self.scale)
         R, t, quat, slide = jaw.jaw_motion(theta, s, self.pivot, self.axis, self.glide)
         self.theta.append(theta)
         self.slide_s.append(s)
@@ -627,11 +629,10 @@ class JawRig:
         self.slides.append(slide)
         lips = frames[:, self.lips]
         gap = np.full(len(frames), np.inf)
-        if self.upper is not None:
-            gap = np.minimum(gap, self.upper.query(lips.reshape(-1, 3))[0].reshape(lips.shape[:2]).min(axis=1))
-        if self.lower is not None:  # the lower teeth move with the jaw: the lips into the jaw's frame instead
-            local = np.einsum("fji,fnj->fni", R, lips - t[:, None])
-            gap = np.minimum(gap, self.lower.query(local.reshape(-1, 3))[0].reshape(lips.shape[:2]).min(axis=1))
+        for key, (pts, tri) in self.teeth.items():
+            # the lower teeth move with the jaw: the lips into the jaw's frame instead
+            q = lips if key == "upper_teeth" else np.einsum("fji,fnj->fni", R, lips - t[:, None])
+            gap = np.minimum(gap, _signed_gap(q.reshape(-1, 3), pts, tri).reshape(lips.shape[:2]).min(axis=1))
         self.clearance.append(gap)
         rim = self.mouth["rim"]
         return jaw.move_cavity(self.cav_rest, self.rest[rim], frames[:, rim], self.near, self.f, self.j, R, t)
@@ -640,10 +641,11 @@ class JawRig:
         """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""
         return np.concatenate(self.quats), np.concatenate(self.slides)
 
-    def metrics(self) -> dict:
+    def metrics(self, times) -> dict:
+        """The take's figures; ``times`` (F,) its time codes."""
         theta, s, rms, gap = (np.concatenate(x) for x in (self.theta, self.slide_s, self.rms, self.clearance))
         return {"jaw_open_max_deg": float(np.degrees(theta.max(initial=0.0))),
-                "jaw_open_frame": int(np.argmax(theta)) if len(theta) else None,
+                "jaw_open_frame": float(times[int(np.argmax(theta))]) if len(theta) else None,
                 "jaw_glide_max_mm": float(s.max(initial=0.0)), "jaw_fit_rms_max_mm": float(rms.max(initial=0.0)),
                 "lips_teeth_clearance_min_mm": float(gap.min(initial=np.inf)),
                 "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad))}
@@ -660,11 +662,23 @@ class JawRig:
         return out
 
 
-#: The chin pad the jaw is solved from: skin within this distance of the pogonion (mm), but this far from the
-#: mouth's rim (the lower lip moves on its own).
+def _signed_gap(points, vertices, faces):
+    """(N,) mm: each point's distance from the closed surface (``vertices``, ``faces``: the teeth), negative inside
+    it (the closest triangle's outward normal faces away from the point)."""
+    from usdface.geometry.query import closest_points
+
+    _, tri, _, near = closest_points(points, vertices, faces)
+    p = vertices[faces[tri]]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    d = np.linalg.norm(points - near, axis=1)
+    return np.where(((points - near) * n).sum(axis=1) < 0, -d, d)
+
+
+#: The chin pad the jaw is solved from: skin within this distance of the pogonion (mm, times the mouth's scale),
+#: but this far from the mouth's rim (the lower lip moves on its own).
 CHIN_PAD_MM = 15.0
 CHIN_LIP_MM = 8.0
-#: The lips whose clearance from the teeth is reported: skin within this distance of the rim (mm).
+#: The lips whose clearance from the teeth is reported: skin within this distance of the rim (mm, times the scale).
 LIP_BAND_MM = 6.0
 
 

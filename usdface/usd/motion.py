@@ -236,12 +236,22 @@ def _stitch(written, meshes, finals, place) -> None:
     topology.Save()
     man_where = pathlib.Path(place("manifest", finals["manifest"]))
     manifest = Sdf.Layer.CreateNew(os.fspath(man_where))
-    # one manifest for every animated mesh: stitched at their common parent when there are several
-    clip_root = meshes[0] if len(meshes) == 1 else usdstage.SKIN
+    # one manifest for every animated mesh: stitched at their common ancestor when there are several (the skin's
+    # two meshes: /Face/Skin; with the mouth's cavity: /Face)
+    clip_root = meshes[0] if len(meshes) == 1 else _common_ancestor(meshes)
     if not UsdUtils.StitchClipsManifest(manifest, topology, written, Sdf.Path(clip_root)):
         raise OSError(f"UsdUtils could not write the clips' manifest {man_where}")
     manifest.Save()
     del topology, manifest
+
+
+def _common_ancestor(paths) -> str:
+    """The deepest prim path above every one of ``paths``."""
+    from pxr import Sdf
+
+    parts = [Sdf.Path(p).GetPrefixes() for p in paths]
+    common = [a for a, *rest in zip(*parts) if all(a == b for b in rest)]
+    return str(common[-1].GetParentPath() if len(common) == min(map(len, parts)) else common[-1])
 
 
 def _clip_sets(layer, path, times, meshes, clip_frames: int, clip_names, finals) -> None:

@@ -11,7 +11,8 @@
     ``Gums`` and ``Tongue``, whose points are in the head's frame (the ops cancel at rest);
   - ``Cavity`` (``Mesh``): the oral cavity's wall, seen from inside (its normals face the cavity); its first
     ``usdface:mouth:rimCount`` points are the skin's mouth boundary (``primvars:fromSkin`` names each one's skin
-    vertex, -1 elsewhere), so nothing shows through the seam; ``primvars:displayColor`` its albedo darkened
+    vertex, -1 elsewhere), so nothing shows through the seam; ``primvars:rimOf`` names each vertex's meridian
+    (the rim vertex whose lip it lies behind); ``primvars:displayColor`` its albedo darkened
     with depth, which the viewers' preview surface reads.
 
 - ``/Face/Looks/MouthEnamel``, ``MouthGums``, ``MouthTongue``, ``MouthCavity``: the skin material's network
@@ -37,6 +38,7 @@ CONDYLES = "usdface:jaw:condyles"
 GLIDE = "usdface:jaw:glide"
 FRAME = "usdface:mouth:frame"
 RIM_COUNT = "usdface:mouth:rimCount"
+SCALE = "usdface:mouth:scale"
 
 #: Per tissue: diffuse albedo (linear RGB), the lobe's normal-incidence reflectance and roughness, the
 #: preview's refractive index. The albedos are approximate CIELAB colours of dental colourimetry converted to
@@ -121,7 +123,7 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     # p' = c + slide + R (p - c): the condyles glide by the slide, the jaw turns about them
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "pivot").Set(Gf.Vec3d(*map(float, pivot)))
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "slide").Set(Gf.Vec3d(0.0, 0.0, 0.0))
-    jaw.AddOrientOp(UsdGeom.XformOp.PrecisionFloat, "jaw").Set(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+    jaw.AddOrientOp(UsdGeom.XformOp.PrecisionDouble, "jaw").Set(Gf.Quatd(1.0, 0.0, 0.0, 0.0))  # small turns too
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "pivot", isInverseOp=True)
     jaw.GetPrim().CreateAttribute(CONDYLES, Sdf.ValueTypeNames.Point3dArray, custom=True).Set(
         Vt.Vec3dArray.FromNumpy(np.stack([left, right])))
@@ -145,17 +147,24 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     rim = np.asarray(rim_vertices, np.int64)
     from_skin = np.full(len(points), -1, np.int32)
     from_skin[:len(rim)] = rim
-    pv = UsdGeom.PrimvarsAPI(cavity).CreatePrimvar("fromSkin", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex)
-    pv.Set(Vt.IntArray.FromNumpy(from_skin))
+    api = UsdGeom.PrimvarsAPI(cavity)
+    api.CreatePrimvar("fromSkin", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex).Set(
+        Vt.IntArray.FromNumpy(from_skin))
+    # each wall vertex's meridian: the rim vertex whose lip it lies behind (-1 at the back's apex)
+    rim_of = np.full(len(points), -1, np.int32)
+    rim_of[:len(points) - 1] = np.tile(np.arange(len(rim), dtype=np.int32), (len(points) - 1) // len(rim))
+    api.CreatePrimvar("rimOf", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex).Set(Vt.IntArray.FromNumpy(rim_of))
+    stage.GetPrimAtPath(MOUTH).CreateAttribute(SCALE, Sdf.ValueTypeNames.Double, custom=True).Set(float(frame.scale))
     cavity.GetPrim().CreateAttribute(RIM_COUNT, Sdf.ValueTypeNames.Int, custom=True).Set(int(len(rim)))
     return stage
 
 
 def read_mouth(stage, source=None):
     """The rest asset's mouth (``/Face/Mouth``), or None without one: a dict of ``cavity`` (points (C, 3), faces
-    (T, 3)), ``rim`` (R,) the skin vertex under each of the cavity's first R points, ``condyles`` (2, 3),
+    (T, 3)), ``rim`` (R,) the skin vertex under each of the cavity's first R points, ``rim_of`` (C,) each wall
+    vertex's rim vertex (its meridian; -1 at the apex), ``scale`` the mouth's, ``condyles`` (2, 3),
     ``pivot`` (3,), ``glide`` (3,) unit, ``frame`` (origin (3,), axes (3, 3): the mouth frame's columns),
-    ``lower_teeth``, ``upper_teeth``, ``tongue`` (points (N, 3) in the head frame at rest)."""
+    ``lower_teeth``, ``upper_teeth``, ``tongue`` (points (N, 3) in the head frame at rest, faces (T, 3))."""
     from pxr import UsdGeom
 
     from usdface.errors import UsdFaceError
@@ -169,24 +178,31 @@ def read_mouth(stage, source=None):
         raise UsdFaceError(f"{MOUTH} has no Cavity mesh or no Jaw: give the mouth stage's layer", source)
     points, faces = usdmesh.read_mesh_arrays(UsdGeom.Mesh(cav), source=source)[:2]
     n = cav.GetAttribute(RIM_COUNT).Get()
-    pv = UsdGeom.PrimvarsAPI(cav).GetPrimvar("fromSkin")
+    pv, ro = (UsdGeom.PrimvarsAPI(cav).GetPrimvar(k) for k in ("fromSkin", "rimOf"))
     from_skin = np.asarray(pv.Get()) if pv else None
+    rim_of = np.asarray(ro.Get()) if ro else None
+    scale = stage.GetPrimAtPath(MOUTH).GetAttribute(SCALE).Get()
     condyles = jaw.GetAttribute(CONDYLES).Get()
     glide = jaw.GetAttribute(GLIDE).Get()
     frame = stage.GetPrimAtPath(MOUTH).GetAttribute(FRAME).Get()
     if n is None or from_skin is None or len(from_skin) != len(points) or condyles is None or len(condyles) != 2 \
-            or glide is None or frame is None or not 8 <= n <= len(points) or (from_skin[:n] < 0).any():
-        raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin), its condyles, glide or frame: "
-                           "give the mouth stage's layer", source)
+            or glide is None or frame is None or not 8 <= n <= len(points) or (from_skin[:n] < 0).any() \
+            or rim_of is None or len(rim_of) != len(points) or rim_of.max(initial=-1) >= n or not scale or scale <= 0:
+        raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin, rimOf), its condyles, glide, frame "
+                           "or scale: give the mouth stage's layer", source)
+    c = np.asarray(condyles, np.float64)
+    axis, g = c[0] - c[1], np.asarray(glide, np.float64)
+    if np.linalg.norm(axis) < 1.0 or np.linalg.norm(np.cross(axis, g)) < 0.1 * np.linalg.norm(axis) * np.linalg.norm(g):
+        raise UsdFaceError(f"{JAW}: its condyles coincide or its glide runs along their axis", source)
     m = np.asarray(frame, np.float64).T
     parts = {}
     for key, path in (("lower_teeth", f"{JAW}/Teeth"), ("upper_teeth", f"{UPPER}/Teeth"), ("tongue", f"{JAW}/Tongue")):
         prim = stage.GetPrimAtPath(path)
-        parts[key] = (np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64) if prim and prim.IsA(UsdGeom.Mesh)
-                      else np.zeros((0, 3)))
-    c = np.asarray(condyles, np.float64)
+        parts[key] = (usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=source)[:2] if prim and prim.IsA(UsdGeom.Mesh)
+                      else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
     return {"cavity": (np.asarray(points, np.float64), np.asarray(faces, np.int64)),
-            "rim": np.asarray(from_skin[:n], np.int64), "condyles": c, "pivot": c.mean(axis=0),
+            "rim": np.asarray(from_skin[:n], np.int64), "rim_of": rim_of.astype(np.int64), "scale": float(scale),
+            "condyles": c, "pivot": c.mean(axis=0),
             "glide": np.asarray(glide, np.float64) / np.linalg.norm(glide), "frame": (m[:3, 3], m[:3, :3]),
             **parts}
 
@@ -199,10 +215,10 @@ def write_jaw_samples(layer, times, quats, slides) -> None:
     spec = Sdf.CreatePrimInLayer(layer, JAW)
     for s in (spec, spec.nameParent, spec.nameParent.nameParent):
         s.specifier = Sdf.SpecifierOver
-    orient = Sdf.AttributeSpec(spec, JAW_OP, Sdf.ValueTypeNames.Quatf)
+    orient = Sdf.AttributeSpec(spec, JAW_OP, Sdf.ValueTypeNames.Quatd)
     slide = Sdf.AttributeSpec(spec, SLIDE_OP, Sdf.ValueTypeNames.Double3)
     q = np.asarray(quats, np.float64)
     d = np.asarray(slides, np.float64)
     for k, t in enumerate(np.asarray(times, np.float64).tolist()):  # Sdf has no bulk time-sample setter
-        layer.SetTimeSample(orient.path, t, Gf.Quatf(float(q[k, 3]), float(q[k, 0]), float(q[k, 1]), float(q[k, 2])))
+        layer.SetTimeSample(orient.path, t, Gf.Quatd(float(q[k, 3]), float(q[k, 0]), float(q[k, 1]), float(q[k, 2])))
         layer.SetTimeSample(slide.path, t, Gf.Vec3d(*map(float, d[k])))
