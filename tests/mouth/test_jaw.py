@@ -70,27 +70,34 @@ def test_the_range_is_kept_when_the_chin_asks_for_more():
 
 
 def test_the_cavity_follows_its_rim_and_the_jaw():
+    """The rim is the skin's rim exactly; far from the lips the floor (jaw share 1) rides the jaw rigidly and the
+    palate (share 0) stays with the head; a lower lip riding on the jaw carries its band with it rigidly."""
     rng = np.random.default_rng(6)
     R_n = 20
     rim = np.c_[np.linspace(-20, 20, R_n), np.zeros(R_n), np.zeros(R_n)] + [0.0, -63.0, 31.0]
     deep = rng.uniform([-25, -90, -10], [25, -40, 20], size=(200, 3))
     cav = np.r_[rim, deep]
-    near, f, j = jaw.cavity_weights(cav, R_n, np.full(len(cav), -1), np.array([0.0, 1.0, 0.0]))
+    near, f = jaw.cavity_weights(cav, R_n, np.full(len(cav), -1), np.arange(R_n), rim, np.zeros(R_n))
     assert (f[:R_n] == 1).all() and (near[:R_n] == np.arange(R_n)).all()
     far = np.linalg.norm(deep[:, None] - rim[None], axis=2).min(axis=1) > jaw.LIP_BAND_MM
-    assert (f[R_n:][far] == 0).all()
-    below = deep[:, 1] < -63.0 - jaw.FLOOR_BAND_MM
-    above = deep[:, 1] > -63.0
-    assert (j[R_n:][below] == 1).all() and (j[R_n:][above] == 0).all()
+    assert (f[R_n:][far] == 0).all() and (f[R_n:][~far] > 0).all()
+    j = np.r_[np.zeros(R_n), (deep[:, 1] < -63.0).astype(float)]  # the floor rides the jaw, the palate does not
     theta, s = np.radians([10.0]), np.array([1.0])
     Rm, t, _, _ = jaw.jaw_motion(theta, s, PIVOT, AXIS, GLIDE)
     moved_rim = rim[None] + np.array([0.0, -3.0, 0.5])
-    out = jaw.move_cavity(cav, rim, moved_rim, near, f, j, Rm, t)
+    out = jaw.move_cavity(cav, rim, moved_rim, np.arange(R_n), near, f, j, Rm, t)
     np.testing.assert_array_equal(out[0, :R_n], moved_rim[0])  # the rim is the skin's rim, exactly
-    floor = np.flatnonzero(far & below) + R_n
+    floor = np.flatnonzero(far & (j[R_n:] == 1)) + R_n
     np.testing.assert_allclose(out[0, floor], cav[floor] @ Rm[0].T + t[0], atol=1e-9)  # the floor rides the jaw
-    palate = np.flatnonzero(far & above) + R_n
+    palate = np.flatnonzero(far & (j[R_n:] == 0)) + R_n
     np.testing.assert_allclose(out[0, palate], cav[palate], atol=1e-12)  # the palate stays with the head
+    # a lip that rides the jaw: its band (share 1) moves rigidly with it, however far the jaw opens
+    band = np.flatnonzero(~far & (j[R_n:] == 1)) + R_n
+    theta = np.radians([30.0])
+    Rm, t, _, _ = jaw.jaw_motion(theta, np.zeros(1), PIVOT, AXIS, GLIDE)
+    riding = (rim @ Rm[0].T + t[0])[None]
+    out = jaw.move_cavity(cav, rim, riding, np.arange(R_n), near, f, np.where(np.arange(len(cav)) < R_n, 1.0, j), Rm, t)
+    np.testing.assert_allclose(out[0, band], cav[band] @ Rm[0].T + t[0], atol=1e-9)
 
 
 def test_behind_a_closed_mouth_each_lip_keeps_its_own_wall():
@@ -104,10 +111,12 @@ def test_behind_a_closed_mouth_each_lip_keeps_its_own_wall():
     wall = rim[lower] + [0.0, -3.0, -2.0]  # a ring behind the lower lip, 3.6 mm from it
     cav = np.r_[rim, wall]
     rim_of = np.r_[np.arange(R_n), lower]
-    near, f, j = jaw.cavity_weights(cav, R_n, rim_of, np.array([0.0, 1.0, 0.0]))
-    np.testing.assert_array_equal(near[R_n:], lower)
+    side = np.r_[np.ones(11), -np.ones(R_n - 11)]  # the loop's first arc is the upper lip, the rest the lower
+    near, f = jaw.cavity_weights(cav, R_n, rim_of, np.arange(R_n), rim, side)
+    np.testing.assert_array_equal(side[near[R_n:]], -1)  # each wall vertex follows the lower lip's skin
+    j = np.zeros(len(cav))
     moved = rim.copy()
     moved[lower] += [0.0, -8.0, 0.0]  # the lower lip drops 8 mm, the upper stays
     Rm, t, _, _ = jaw.jaw_motion(np.zeros(1), np.zeros(1), PIVOT, AXIS, GLIDE)
-    out = jaw.move_cavity(cav, rim, moved[None], near, f, j, Rm, t)[0]
+    out = jaw.move_cavity(cav, rim, moved[None], np.arange(R_n), near, f, j, Rm, t)[0]
     assert (out[R_n:, 1] - wall[:, 1] < -0.5 * 8.0).all()  # the wall behind the lower lip went down with it

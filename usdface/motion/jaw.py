@@ -13,10 +13,10 @@ lie in it), projected onto the physiological range (theta in [0, 35] degrees: th
 rotation is 30-35 degrees, Travers et al. 2000, J Oral Maxillofac Surg; s in [0, 12] mm times the face's scale,
 the condyle's forward glide at maximal opening, about 10-15 mm).
 
-The cavity's wall (:func:`cavity_weights`): each vertex follows its nearest rim vertex's displacement by f (1 on
-the rim, so the rim is the skin's rim at every frame, falling to 0 over the lips' band), and the rest of its
-motion is the jaw's by j (1 below the mouth line, where the floor of the mouth rides on the jaw; 0 above, the
-palate rigid with the head).
+The cavity's wall (:func:`cavity_weights`, :func:`move_cavity`): each vertex takes the jaw's rigid motion by
+the mouth layer's share j (1 on the floor of the mouth, 0 on the palate) and, by f, its own lip's motion beyond
+that of the nearest skin on its own lip's side (1 on the rim, so the rim is the skin's rim at every frame,
+falling to 0 over a band behind the lips and cheeks).
 """
 
 from __future__ import annotations
@@ -26,10 +26,8 @@ import numpy as np
 #: The jaw's largest rotation and glide (degrees; mm before the face's scale).
 MAX_OPEN_DEG = 35.0
 MAX_GLIDE_MM = 12.0
-#: The cavity's band that follows the lips' rim (mm from it) and how the floor's share of the jaw rises below the
-#: mouth line (mm).
+#: The cavity's band that follows the lips' rim (mm from it).
 LIP_BAND_MM = 10.0
-FLOOR_BAND_MM = 8.0
 
 
 def _sagittal(axis, glide):
@@ -101,40 +99,54 @@ def jaw_motion(theta, s, pivot, axis, glide):
     return R, t, rot.as_quat(), slide
 
 
-def cavity_weights(cavity_points, rim_count: int, rim_of, frame_up, scale: float = 1.0):
-    """How the cavity's wall (``cavity_points`` (C, 3), its first ``rim_count`` the rim) follows: each vertex's rim
-    vertex (C,) (``rim_of``: its meridian's, the rim vertex whose lip it lies behind; the nearest for -1), f (C,)
-    the share of that rim vertex's displacement it takes (1 on the rim, a smoothstep to 0 at :data:`LIP_BAND_MM`
-    from it, times ``scale``) and j (C,) the share of the jaw's motion in the rest (a smoothstep from 0 at the
-    mouth line, the rim's mean height along ``frame_up``, to 1 :data:`FLOOR_BAND_MM` below it). The meridian,
-    not the nearest rim vertex: in a closed mouth the two lips' rim vertices coincide, and a wall vertex behind
-    the lower lip must not take the upper lip's motion."""
+def cavity_weights(cavity_points, rim_count: int, rim_of, rim_skin, skin_points, skin_side, scale: float = 1.0):
+    """How the cavity's wall (``cavity_points`` (C, 3), its first ``rim_count`` the rim over the skin vertices
+    ``rim_skin`` (R,)) follows the skin (``skin_points`` (V, 3), its mouth side codes ``skin_side`` (V,): > 0 above
+    the mouth, < 0 below): each vertex's skin vertex (C,), the nearest on its own lip's side (its meridian's rim
+    vertex's, ``rim_of``; either side at the corners and the apex), and f (C,) the share of that skin vertex's own
+    motion it takes (1 on the rim, a smoothstep to 0 at :data:`LIP_BAND_MM` from the skin, times ``scale``). The
+    wall behind the lips and cheeks moves with them; the lips' own side, because in a closed mouth the two lips'
+    rim vertices coincide and a wall vertex behind the lower lip must not take the upper lip's motion."""
     from scipy.spatial import cKDTree
 
     from usdface.motion.deform import smoothstep
 
     pts = np.asarray(cavity_points, np.float64)
-    rim = pts[:rim_count]
-    near = np.asarray(rim_of, np.int64).copy()
-    near[:rim_count] = np.arange(rim_count)
-    lost = near < 0
-    if lost.any():
-        near[lost] = cKDTree(rim).query(pts[lost])[1]
-    d = np.linalg.norm(pts - rim[near], axis=1)
-    f = 1.0 - smoothstep(d / (LIP_BAND_MM * scale))
-    up = np.asarray(frame_up, np.float64)
-    height = (pts - rim.mean(axis=0)) @ up
-    j = smoothstep(-height / (FLOOR_BAND_MM * scale))
-    return near, f, j
+    skin = np.asarray(skin_points, np.float64)
+    side = np.sign(np.asarray(skin_side))
+    rim_skin = np.asarray(rim_skin, np.int64)
+    rim_of = np.asarray(rim_of, np.int64)
+    own = np.where(rim_of >= 0, side[rim_skin[np.maximum(rim_of, 0)]], 0)  # each wall vertex's lip: +1, -1, 0
+    near = np.zeros(len(pts), np.int64)
+    d = np.zeros(len(pts))
+    for s in (1, -1, 0):  # three searches: above-the-mouth skin, below it, all of it
+        sel = np.flatnonzero(own == s)
+        if not len(sel):
+            continue
+        cand = np.flatnonzero(side != -s) if s else np.arange(len(skin))
+        d[sel], k = cKDTree(skin[cand]).query(pts[sel])
+        near[sel] = cand[k]
+    near[:rim_count], d[:rim_count] = rim_skin, 0.0
+    return near, 1.0 - smoothstep(d / (LIP_BAND_MM * scale))
 
 
-def move_cavity(rest_cavity, rest_skin_rim, frames_rim, near, f, j, R, t):
-    """The cavity's wall at each frame (F, C, 3): its rest points plus f times its rim vertex's displacement
-    (``frames_rim`` (F, R, 3) against ``rest_skin_rim`` (R, 3)) plus (1 - f) j times the jaw's (R (F, 3, 3),
-    t (F, 3)); the rim itself exactly the skin's rim."""
+def move_cavity(rest_cavity, rest_skin, frames_skin, rim_skin, near, f, j, R, t):
+    """The cavity's wall at each frame (F, C, 3): each vertex takes the jaw's rigid motion by its share j (C,) (the
+    mouth layer's ``jawShare``: 1 on the floor, 0 on the palate) and, by f, its skin vertex's motion beyond the
+    share of the jaw's that vertex takes (``near`` (C,) into ``frames_skin`` (F, V, 3) against ``rest_skin``
+    (V, 3); R (F, 3, 3), t (F, 3) the jaw's transforms):
+
+        p(t) = p + j (J_t p - p) + f (d_skin(t) - j (J_t q - q)),
+
+    so a lower lip riding on the jaw carries its wall rigidly, the wall behind the lips and cheeks moves as they
+    do, and the rim (its first R points, over ``rim_skin`` (R,)) is the skin's rim exactly."""
     rest = np.asarray(rest_cavity, np.float64)
-    lip = np.asarray(frames_rim, np.float64)[:, near] - np.asarray(rest_skin_rim, np.float64)[near]
-    jawed = np.einsum("fij,cj->fci", R, rest) + t[:, None] - rest
-    out = rest + f[:, None] * lip + ((1.0 - f) * j)[:, None] * jawed
-    out[:, :len(rest_skin_rim)] = frames_rim
+    q = np.asarray(rest_skin, np.float64)[near]
+    R_ = np.asarray(R, np.float64)
+    jawed = np.einsum("fij,cj->fci", R_, rest) + t[:, None] - rest  # (F, C, 3): the jaw's motion at each point
+    q_jawed = np.einsum("fij,cj->fci", R_, q) + t[:, None] - q
+    moved = np.asarray(frames_skin, np.float64)[:, near] - q
+    out = rest + j[None, :, None] * jawed + f[None, :, None] * (moved - j[None, :, None] * q_jawed)
+    rim_skin = np.asarray(rim_skin, np.int64)
+    out[:, :len(rim_skin)] = np.asarray(frames_skin)[:, rim_skin]
     return out

@@ -498,7 +498,7 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     watch = Watch(points, faces, rest.lip_pairs, lid_weights, eyeballs)
     contact = LipContact(points, rest.lip_pairs, side_v[0]) if params.contact else None
     undone = []  # per frame, the deepest the lips had passed through before the contact step
-    jaw = _jaw_rig(rest_stage, rest, _name(inputs["face"]))
+    jaw = _jaw_rig(rest_stage, rest, _name(inputs["face"]), side_v[0])
 
     def chunks():
         for done in range(0, len(filled), CHUNK):
@@ -566,8 +566,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     return StageResult(layer=layer, metrics=metrics, notes=notes)
 
 
-def _jaw_rig(rest_stage, rest, source):
-    """With a mouth layer in the rest face: the jaw and the cavity's rig (:class:`JawRig`); else None."""
+def _jaw_rig(rest_stage, rest, source, skin_side):
+    """With a mouth layer in the rest face: the jaw and the cavity's rig (:class:`JawRig`; ``skin_side`` (V,) the
+    skin's mouth side codes, :func:`usdface.motion.deform.side_tags`); else None."""
     from usdface.errors import UsdFaceError
     from usdface.usd import mouth as usdmouth
 
@@ -580,7 +581,10 @@ def _jaw_rig(rest_stage, rest, source):
                            "another face: run the mouth stage on this eyes layer)", source)
     if "pogonion" not in rest.features:
         raise UsdFaceError(f"{usdmouth.MOUTH}: the rest face lacks the pogonion the jaw is tracked by", source)
-    return JawRig(rest.points, rest.faces, rest.features, mouth)
+    from usdface.motion.deform import MOUTH
+
+    codes = np.asarray(skin_side)
+    return JawRig(rest.points, rest.faces, rest.features, mouth, np.where(np.abs(codes) == MOUTH, np.sign(codes), 0))
 
 
 class JawRig:
@@ -589,7 +593,7 @@ class JawRig:
     :data:`CHIN_LIP_MM` from the mouth's rim), the cavity's weights, and per chunk the jaw's samples and the
     lips' clearance from the teeth."""
 
-    def __init__(self, points, faces, features, mouth):
+    def __init__(self, points, faces, features, mouth, skin_side):
         from scipy.spatial import cKDTree
 
         from usdface.motion import jaw
@@ -609,8 +613,9 @@ class JawRig:
         c = mouth["condyles"]
         self.pivot, self.axis, self.glide = mouth["pivot"], c[0] - c[1], mouth["glide"]
         self.cav_rest, self.faces = mouth["cavity"]
-        self.near, self.f, self.j = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["rim_of"],
-                                                       mouth["frame"][1][:, 1], k)
+        self.near, self.f = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["rim_of"], mouth["rim"],
+                                               self.rest, skin_side, k)
+        self.j = mouth["jaw_share"]
         self.teeth = {key: mouth[key] for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
         self.theta, self.slide_s, self.rms, self.quats, self.slides, self.clearance = [], [], [], [], [], []
 
@@ -634,8 +639,7 @@ class JawRig:
             q = lips if key == "upper_teeth" else np.einsum("fji,fnj->fni", R, lips - t[:, None])
             gap = np.minimum(gap, _signed_gap(q.reshape(-1, 3), pts, tri).reshape(lips.shape[:2]).min(axis=1))
         self.clearance.append(gap)
-        rim = self.mouth["rim"]
-        return jaw.move_cavity(self.cav_rest, self.rest[rim], frames[:, rim], self.near, self.f, self.j, R, t)
+        return jaw.move_cavity(self.cav_rest, self.rest, frames, self.mouth["rim"], self.near, self.f, self.j, R, t)
 
     def samples(self):
         """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""

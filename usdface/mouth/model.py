@@ -481,6 +481,20 @@ def cavity(rim_local, upper_lower, shape: CavityShape, rings: int = 24):
     return pts, faces if inward else faces[:, [0, 2, 1]]
 
 
+#: The cavity's share of the jaw's motion rises from 0 to 1 as its meridian turns this far below the mouth's
+#: corners (as sin of its angle): the lower half rides on the jaw, the upper (the palate) stays with the head.
+JAW_SHARE_BAND = 0.35
+
+
+def jaw_share(phi, rings: int):
+    """(R * rings + 1,) in [0, 1]: how much of the jaw's rigid motion each cavity vertex takes, by its meridian
+    (``phi`` (R,) the rim's angles, :func:`rim_sides`): a smoothstep of -sin(phi) over :data:`JAW_SHARE_BAND`,
+    1 on the lower lip's meridians (the floor of the mouth), 0 on the upper's, 0.5 at the back's apex."""
+    t = np.clip(-np.sin(np.asarray(phi, np.float64)) / JAW_SHARE_BAND, 0.0, 1.0)
+    per_meridian = t * t * (3 - 2 * t)
+    return np.r_[np.tile(per_meridian, rings), 0.5]
+
+
 def depth_shade(points_local, shape: CavityShape):
     """(N,) in (0, 1]: how much of the cavity's albedo a viewer's preview shows at each wall point, falling with
     depth behind the lips (1 at the lips, 0.25 at the back): viewers' preview surfaces have no light transport,
@@ -518,7 +532,8 @@ def build_mouth(features: dict, rim_points, upper_lower, skin_points=None, rings
     0 at the corners, ``skin_points`` (V, 3) the skin (the cavity stays behind it), ``rings`` the cavity's
     (:func:`cavity`). Returns a dict of meshes in the head frame, each (points, faces): ``upper_teeth``,
     ``upper_gums``, ``lower_teeth``, ``lower_gums``, ``tongue``, ``cavity`` (its first R points the rim's), and
-    ``frame``, ``shape`` (the cavity's region, mouth frame), ``hinge`` (two condyles), ``layout``."""
+    ``frame``, ``shape`` (the cavity's region, mouth frame), ``hinge`` (two condyles), ``layout``,
+    ``cavity_shade`` (the preview's depth shading) and ``cavity_jaw`` (:func:`jaw_share`)."""
     frame = mouth_frame(features)
     lay = layout(frame, features)
     parts = {"upper_teeth": teeth(lay, "upper"), "upper_gums": gums(lay, "upper"),
@@ -532,5 +547,6 @@ def build_mouth(features: dict, rim_points, upper_lower, skin_points=None, rings
     wall_head[:len(rim_points)] = rim_points  # exactly the skin's points, not their round trip
     out["cavity"] = (wall_head, wall_faces)
     out["cavity_shade"] = depth_shade(wall, shape)
+    out["cavity_jaw"] = jaw_share(rim_sides(rim_local, np.asarray(upper_lower)), rings)
     out.update(frame=frame, shape=shape, hinge=hinge(frame, features), layout=lay)
     return out

@@ -12,7 +12,8 @@
   - ``Cavity`` (``Mesh``): the oral cavity's wall, seen from inside (its normals face the cavity); its first
     ``usdface:mouth:rimCount`` points are the skin's mouth boundary (``primvars:fromSkin`` names each one's skin
     vertex, -1 elsewhere), so nothing shows through the seam; ``primvars:rimOf`` names each vertex's meridian
-    (the rim vertex whose lip it lies behind); ``primvars:displayColor`` its albedo darkened
+    (the rim vertex whose lip it lies behind) and ``primvars:jawShare`` how much of the jaw's motion it takes (1
+    on the floor, 0 on the palate); ``primvars:displayColor`` its albedo darkened
     with depth, which the viewers' preview surface reads.
 
 - ``/Face/Looks/MouthEnamel``, ``MouthGums``, ``MouthTongue``, ``MouthCavity``: the skin material's network
@@ -154,6 +155,8 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     rim_of = np.full(len(points), -1, np.int32)
     rim_of[:len(points) - 1] = np.tile(np.arange(len(rim), dtype=np.int32), (len(points) - 1) // len(rim))
     api.CreatePrimvar("rimOf", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex).Set(Vt.IntArray.FromNumpy(rim_of))
+    api.CreatePrimvar("jawShare", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex).Set(
+        Vt.FloatArray.FromNumpy(np.asarray(mouth["cavity_jaw"], np.float32)))
     stage.GetPrimAtPath(MOUTH).CreateAttribute(SCALE, Sdf.ValueTypeNames.Double, custom=True).Set(float(frame.scale))
     cavity.GetPrim().CreateAttribute(RIM_COUNT, Sdf.ValueTypeNames.Int, custom=True).Set(int(len(rim)))
     return stage
@@ -162,7 +165,8 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
 def read_mouth(stage, source=None):
     """The rest asset's mouth (``/Face/Mouth``), or None without one: a dict of ``cavity`` (points (C, 3), faces
     (T, 3)), ``rim`` (R,) the skin vertex under each of the cavity's first R points, ``rim_of`` (C,) each wall
-    vertex's rim vertex (its meridian; -1 at the apex), ``scale`` the mouth's, ``condyles`` (2, 3),
+    vertex's rim vertex (its meridian; -1 at the apex), ``jaw_share`` (C,) the share of the jaw's motion each takes,
+    ``scale`` the mouth's, ``condyles`` (2, 3),
     ``pivot`` (3,), ``glide`` (3,) unit, ``frame`` (origin (3,), axes (3, 3): the mouth frame's columns),
     ``lower_teeth``, ``upper_teeth``, ``tongue`` (points (N, 3) in the head frame at rest, faces (T, 3))."""
     from pxr import UsdGeom
@@ -178,18 +182,20 @@ def read_mouth(stage, source=None):
         raise UsdFaceError(f"{MOUTH} has no Cavity mesh or no Jaw: give the mouth stage's layer", source)
     points, faces = usdmesh.read_mesh_arrays(UsdGeom.Mesh(cav), source=source)[:2]
     n = cav.GetAttribute(RIM_COUNT).Get()
-    pv, ro = (UsdGeom.PrimvarsAPI(cav).GetPrimvar(k) for k in ("fromSkin", "rimOf"))
+    pv, ro, js = (UsdGeom.PrimvarsAPI(cav).GetPrimvar(k) for k in ("fromSkin", "rimOf", "jawShare"))
     from_skin = np.asarray(pv.Get()) if pv else None
     rim_of = np.asarray(ro.Get()) if ro else None
+    jaw_share = np.asarray(js.Get(), np.float64) if js else None
     scale = stage.GetPrimAtPath(MOUTH).GetAttribute(SCALE).Get()
     condyles = jaw.GetAttribute(CONDYLES).Get()
     glide = jaw.GetAttribute(GLIDE).Get()
     frame = stage.GetPrimAtPath(MOUTH).GetAttribute(FRAME).Get()
     if n is None or from_skin is None or len(from_skin) != len(points) or condyles is None or len(condyles) != 2 \
             or glide is None or frame is None or not 8 <= n <= len(points) or (from_skin[:n] < 0).any() \
-            or rim_of is None or len(rim_of) != len(points) or rim_of.max(initial=-1) >= n or not scale or scale <= 0:
-        raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin, rimOf), its condyles, glide, frame "
-                           "or scale: give the mouth stage's layer", source)
+            or rim_of is None or len(rim_of) != len(points) or rim_of.max(initial=-1) >= n or not scale or scale <= 0 \
+            or jaw_share is None or len(jaw_share) != len(points) or not np.isfinite(jaw_share).all():
+        raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin, rimOf, jawShare), its condyles, "
+                           "glide, frame or scale: give the mouth stage's layer", source)
     c = np.asarray(condyles, np.float64)
     axis, g = c[0] - c[1], np.asarray(glide, np.float64)
     if np.linalg.norm(axis) < 1.0 or np.linalg.norm(np.cross(axis, g)) < 0.1 * np.linalg.norm(axis) * np.linalg.norm(g):
@@ -202,6 +208,7 @@ def read_mouth(stage, source=None):
                       else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
     return {"cavity": (np.asarray(points, np.float64), np.asarray(faces, np.int64)),
             "rim": np.asarray(from_skin[:n], np.int64), "rim_of": rim_of.astype(np.int64), "scale": float(scale),
+            "jaw_share": np.clip(jaw_share, 0.0, 1.0),
             "condyles": c, "pivot": c.mean(axis=0),
             "glide": np.asarray(glide, np.float64) / np.linalg.norm(glide), "frame": (m[:3, 3], m[:3, :3]),
             **parts}
