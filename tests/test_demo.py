@@ -39,6 +39,14 @@ BLENDER_DEMO = textwrap.dedent("""
         sc.frame_set(f)
         ev = skin.evaluated_get(bpy.context.evaluated_depsgraph_get())
         res["skin"][str(f)] = {"n": len(ev.data.vertices), "probe": list(ev.data.vertices[probe].co)}
+    # the jaw's animation: the lower teeth's first vertex in the frame of the skin's parent (the Skin scope's own
+    # frame is /Face's, whatever the importer's unit and axis conversion above it)
+    teeth = [o for o in bpy.data.objects if o.type == 'MESH' and o.parent and o.parent.name == 'Jaw']
+    res["jaw"] = {}
+    for f in frames:
+        sc.frame_set(f)
+        t = [o for o in teeth if o.name.startswith('Teeth')][0]
+        res["jaw"][str(f)] = list(skin.parent.matrix_world.inverted() @ t.matrix_world @ t.data.vertices[0].co)
     json.dump(res, open(out, "w"))
 """)
 
@@ -52,7 +60,8 @@ def test_demo(tmp_path):
     out = demo["folder"]
     assert "demo: 20 stages ran, 0 unchanged" in demo["stdout"], demo["stdout"][-2000:]
     for name in ("base.usda", "geometry.usdc", "eyes.usdc", "mouth.usdc", "gaze.usdc", "motion.usdc", "material.usda",
-                 "face.usda", "shot.usda", "frame.exr", "shaders/mouth/LafortuneSkin.usda", "frame.png", "preview.png", "geometry.convergence.png", "subject/scan.ply",
+                 "face.usda", "shot.usda", "frame.exr", "shaders/mouth/LafortuneSkin.usda", "frame.png", "preview.png",
+                 "geometry.convergence.png", "subject/scan.ply",
                  "textures/eyes_left_iris.exr", "textures/eyes_sclera.exr"):
         assert (out / name).is_file(), name
     for name in ("base.usda", "geometry.usdc", "eyes.usdc", "mouth.usdc", "gaze.usdc", "motion.usdc", "material.usda",
@@ -126,3 +135,13 @@ def _blender_import(out, stage, work):
     for f, p in zip(frames, pts):
         assert got["skin"][str(f)]["n"] == len(p)
         np.testing.assert_allclose(got["skin"][str(f)]["probe"], p[probe], atol=1e-3 * max(1.0, moved))
+    # the jaw turns in Blender as in USD: the lower teeth's first vertex in /Face's frame at both frames
+    teeth = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Mouth/Jaw/Teeth"))
+    v0 = np.array(teeth.GetPointsAttr().Get()[0], np.float64)
+    scope = UsdGeom.Xformable(stage.GetPrimAtPath("/Face/Skin"))
+    jaw_moved = [np.array(teeth.ComputeLocalToWorldTransform(f)).T @ np.r_[v0, 1.0] for f in frames]
+    assert np.linalg.norm(jaw_moved[1] - jaw_moved[0]) > 0.5  # the jaw turns between the two frames
+    for f in frames:
+        to_scope = np.linalg.inv(np.array(scope.ComputeLocalToWorldTransform(f)).T)
+        want = (to_scope @ np.array(teeth.ComputeLocalToWorldTransform(f)).T @ np.r_[v0, 1.0])[:3]
+        np.testing.assert_allclose(got["jaw"][str(f)], want, atol=1e-2)
