@@ -114,12 +114,17 @@ def _blender_import(out, stage, work):
     skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin/Mesh"))
     frames = (int(stage.GetStartTimeCode()), int(stage.GetStartTimeCode()) + 120)
     pts = [np.asarray(skin.GetPointsAttr().Get(f)) for f in frames]
+    # and the jaw's widest frame (the motion stage's figure), where the jaw has turned most
+    from usdface.usd import stage as usdstage
+
+    jaw_open = int(usdstage.read_provenance(out / "motion.usdc")["metrics"]["jaw_open_frame"])
     probe = int(np.argmax(np.linalg.norm(pts[1] - pts[0], axis=1)))  # the vertex the take moves most
     script = work / "blender_demo.py"
     script.write_text(BLENDER_DEMO)
     result = work / "blender_demo.json"
     proc = subprocess.run([sys.executable, str(script), str(out / "shot.usda"), str(result),
-                           ",".join(map(str, frames)), str(probe)], capture_output=True, text=True, timeout=300)
+                           ",".join(map(str, (*frames, jaw_open))), str(probe)], capture_output=True, text=True,
+                          timeout=300)
     assert proc.returncode == 0 and result.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
     got = json.loads(result.read_text())
     renderable = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)
@@ -139,9 +144,9 @@ def _blender_import(out, stage, work):
     teeth = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Mouth/Jaw/Teeth"))
     v0 = np.array(teeth.GetPointsAttr().Get()[0], np.float64)
     scope = UsdGeom.Xformable(stage.GetPrimAtPath("/Face/Skin"))
-    jaw_moved = [np.array(teeth.ComputeLocalToWorldTransform(f)).T @ np.r_[v0, 1.0] for f in frames]
-    assert np.linalg.norm(jaw_moved[1] - jaw_moved[0]) > 0.5  # the jaw turns between the two frames
-    for f in frames:
-        to_scope = np.linalg.inv(np.array(scope.ComputeLocalToWorldTransform(f)).T)
-        want = (to_scope @ np.array(teeth.ComputeLocalToWorldTransform(f)).T @ np.r_[v0, 1.0])[:3]
-        np.testing.assert_allclose(got["jaw"][str(f)], want, atol=1e-2)
+    want = {f: (np.linalg.inv(np.array(scope.ComputeLocalToWorldTransform(f)).T)
+                @ np.array(teeth.ComputeLocalToWorldTransform(f)).T @ np.r_[v0, 1.0])[:3]
+            for f in (frames[0], jaw_open)}
+    assert np.linalg.norm(want[jaw_open] - want[frames[0]]) > 5.0  # the jaw has turned: the teeth moved millimetres
+    for f, w in want.items():
+        np.testing.assert_allclose(got["jaw"][str(f)], w, atol=1e-2)
