@@ -93,6 +93,17 @@ SIDES = ("left", "right")
 OPEN = {"lidUpper": "lidUpperOpen", "lidLower": "lidLowerOpen"}
 
 
+def _eye_region(points, poses, side, reach_mm):
+    """One eye's pose, the ``points`` (N, 3) in its frame, and which of them its lids' weights may reach: nearer
+    its centre than the other eye's, in front of it and within ``reach_mm``."""
+    pose = poses[side]
+    other = poses["right" if side == "left" else "left"]["center"]
+    local = (points - pose["center"]) @ pose["rotation"]
+    near = ((np.linalg.norm(points - pose["center"], axis=1) < np.linalg.norm(points - other, axis=1))
+            & (local[:, 2] > 0) & (np.linalg.norm(local, axis=1) < reach_mm))
+    return pose, local, near
+
+
 def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.0) -> dict:
     """The lid weights of a lid opening past its rest angle: ``lidUpperOpen``, ``lidLowerOpen`` -> (N,).
 
@@ -120,11 +131,7 @@ def open_weights(points, weights, poses, width_deg: float, reach_mm: float = 30.
         return out
     width = np.radians(width_deg)
     for side in SIDES:
-        pose = poses[side]
-        other = poses["right" if side == "left" else "left"]["center"]
-        local = (points - pose["center"]) @ pose["rotation"]
-        mine = ((np.linalg.norm(points - pose["center"], axis=1) < np.linalg.norm(points - other, axis=1))
-                & (local[:, 2] > 0) & (np.linalg.norm(local, axis=1) < reach_mm))
+        pose, local, mine = _eye_region(points, poses, side, reach_mm)
         x, psi = local[:, 0], np.arctan2(local[:, 1], local[:, 2])
         for key, sign in (("lidUpper", 1.0), ("lidLower", -1.0)):  # the upper lid opens towards +psi
             w = np.asarray(weights[key], np.float64)
@@ -252,11 +259,7 @@ def close_weights(points, faces, weights, poses, min_stretch: float = MIN_STRETC
     area = 0.5 * np.linalg.norm(np.cross(e0, e1), axis=1)
     mass = np.bincount(faces.ravel(), np.repeat(area / 3.0, 3), minlength=len(points))  # lumped vertex areas
     for side in SIDES:
-        pose = poses[side]
-        other = poses["right" if side == "left" else "left"]["center"]
-        local = (points - pose["center"]) @ pose["rotation"]
-        region = ((np.linalg.norm(points - pose["center"], axis=1) < np.linalg.norm(points - other, axis=1))
-                  & (local[:, 2] > 0) & (np.linalg.norm(local, axis=1) < reach_mm))
+        pose, local, region = _eye_region(points, poses, side, reach_mm)
         # every triangle touching the region: its vertices there are the unknowns, the others keep their weights
         tris = np.flatnonzero((area > min_area) & region[faces].any(axis=1))
         if not len(tris) or not (region & ((w0["lidUpper"] > 0) | (w0["lidLower"] > 0))).any():
