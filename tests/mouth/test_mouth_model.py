@@ -86,7 +86,11 @@ def test_the_arches_have_wheelers_teeth_along_braun_s_arch(face, mouth):
     assert overbite == pytest.approx(edges, abs=1e-6)
     assert model._edge_y(lower, 0.0) - model._edge_y(arch, 0.0) == pytest.approx(model.OVERBITE_MM * s)
     assert 0.7 * model.OVERBITE_MM * s < overbite < model.OVERBITE_MM * s
-    assert 1.5 * s < overjet < 3.5 * s
+    # the overjet: 2.5 mm x s between the incisors' labial faces at the midline, the meshes' foremost points
+    # within 0.1 mm of it (the two arches curve back over incisors of other widths)
+    midline = (arch["z0"] + 0.5 * arch["teeth"][0, 2]) - (lower["z0"] + 0.5 * lower["teeth"][0, 2])
+    assert midline == pytest.approx(model.OVERJET_MM * s)
+    assert abs(overjet - model.OVERJET_MM * s) < 0.1
     # the upper incisors' labial faces 12 mm behind the labiale superius at the midline (the arch curves back
     # over the incisor's width: its foremost point 0.3 mm further)
     ls = frame.to_local(face["features"]["labiale_superius"])

@@ -474,13 +474,15 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
     proxy = _proxy_of(rest)
     rig, p_rig = drive.build_rig(points, faces, rest.features, rest.lip_pairs, taper, reg.samples, params.radius,
                                  params.clamp, proxy, reach=params.reach, lips=lips, side_v=side_v)
+    # the closing weights (a linear programme per eye) only where a gaze take turns the lids
+    close = params.lid_close and inputs.get("gaze") is not None
     try:  # the lid vertices are watched for entering the eyeballs where the rest face says which they are
-        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]), params.lid_open_width, params.lid_close)
+        lid_data = _read_lids(rest_stage, rest, _name(inputs["face"]), params.lid_open_width, close)
     except UsdFaceError:
         lid_data = None  # with --gaze, _gaze_lids reads them again and says what is missing
     # the gaze take's lids at the markers' times (seconds: the two takes' rates may differ)
     angles, lids, p_lids = _gaze_lids(inputs, rest_stage, rest, proxy, times[kept] / take.rate, notes, lid_data,
-                                      params.lid_open_width, params.lid_close)
+                                      params.lid_open_width, close)
     inv = np.linalg.inv(heads)
     residuals = drive.Residuals()  # |surface - marker| over the observed markers
     # every kept frame's sample displacements at once ((F, S, 3) is small), their gaps filled along time
@@ -617,7 +619,7 @@ class JawRig:
                                                self.rest, skin_side, k)
         self.j = mouth["jaw_share"]
         self.teeth = {key: mouth[key] for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
-        self.theta, self.slide_s, self.rms, self.quats, self.slides, self.clearance = [], [], [], [], [], []
+        self.theta, self.slide_s, self.rms, self.clearance = [], [], [], []
 
     def follow(self, frames):
         """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3), recording the jaw's samples."""
@@ -626,12 +628,10 @@ class JawRig:
         frames = np.asarray(frames, np.float64)
         theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad], self.pivot, self.axis, self.glide,
                                       max_glide=jaw.MAX_GLIDE_MM * self.scale)
-        R, t, quat, slide = jaw.jaw_motion(theta, s, self.pivot, self.axis, self.glide)
+        R, t, _, _ = jaw.jaw_motion(theta, s, self.pivot, self.axis, self.glide)
         self.theta.append(theta)
         self.slide_s.append(s)
         self.rms.append(rms)
-        self.quats.append(quat)
-        self.slides.append(slide)
         lips = frames[:, self.lips]
         gap = np.full(len(frames), np.inf)
         for key, (pts, tri) in self.teeth.items():
@@ -643,7 +643,11 @@ class JawRig:
 
     def samples(self):
         """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""
-        return np.concatenate(self.quats), np.concatenate(self.slides)
+        from usdface.motion import jaw
+
+        _, _, quats, slides = jaw.jaw_motion(np.concatenate(self.theta), np.concatenate(self.slide_s), self.pivot,
+                                             self.axis, self.glide)
+        return quats, slides
 
     def metrics(self, times) -> dict:
         """The take's figures; ``times`` (F,) its time codes."""
