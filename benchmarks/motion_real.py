@@ -13,9 +13,13 @@ upper lip's vertex below its lower partner by more than 0.1 mm along the face's 
 vertex jump between consecutive frames (outside blinks: frames within 0.1 s of one excluded), and the vertex
 error against the target's truth (RMS and p95 over the face region's vertices, as tests/motion/
 test_motion_stage.py measures it), the chin's (pogonion's) drop at the jaw-open frame against the truth's.
+With the mouth layer among --face, the jaw the stage solved against the simulator's true jaw (the target's own
+hinge: usdface.simulators.jaw): the opening angle's error per frame (degrees) and the mandible's pogonion moved by
+the solved jaw against the recorded one (mm).
 
     usdface demo -o /tmp/demo   # or: usdface build sample -o /tmp/demo --only eyes
     PYTHONPATH=. python benchmarks/motion_real.py --face /tmp/demo/eyes.usdc --target 0 --performer 11
+    PYTHONPATH=. python benchmarks/motion_real.py --face /tmp/demo/mouth.usdc /tmp/demo/eyes.usdc --performer 0
 """
 
 from __future__ import annotations
@@ -52,6 +56,44 @@ def read_motion(path):
     return np.array([np.asarray(attr.Get(t)) for t in times], np.float32), np.asarray(times)
 
 
+def read_jaw(path, times):
+    """The motion layer's jaw at ``times``: angles (F,) radians and the jaw's transforms, rotations (F, 3, 3) and
+    translations (F, 3) (p' = R p + t, the face's frame); None where the layer has no jaw."""
+    from pxr import Usd
+    from scipy.spatial.transform import Rotation
+
+    from usdface.usd import mouth as usdmouth
+
+    stage = Usd.Stage.Open(str(path))  # held: a prim of a released stage is expired
+    prim = stage.GetPrimAtPath(usdmouth.JAW)
+    if not prim or not prim.GetAttribute(usdmouth.JAW_OP).GetNumTimeSamples():
+        return None
+    qs = [prim.GetAttribute(usdmouth.JAW_OP).Get(float(t)) for t in times]
+    rot = Rotation.from_quat([[*q.GetImaginary(), q.GetReal()] for q in qs])
+    slide = np.array([prim.GetAttribute(usdmouth.SLIDE_OP).Get(float(t)) for t in times], np.float64)
+    return rot.magnitude(), rot.as_matrix(), slide
+
+
+def jaw_errors(jaw, face, mouth_pivot, R, t, truth_jaw, idx) -> dict:
+    """The solved jaw against the simulator's true one: the angle's error (degrees) and the mandible's pogonion's
+    displacement error (mm), per frame; ``jaw`` :func:`read_jaw`'s, ``mouth_pivot`` (3,) the Jaw's pivot (face
+    frame), ``R, t`` the face's registration to the truth's frame, ``truth_jaw`` the truth take's record, ``idx``
+    the truth frame of each layer frame."""
+    theta, Rj, slide = jaw
+    pog = face.points[face.features["pogonion"]]
+    ours = mouth_pivot + slide + np.einsum("fij,j->fi", Rj, pog - mouth_pivot) - pog
+    true = truth_jaw["chin"][idx] - truth_jaw["chin"][0]
+    d_deg = np.degrees(theta - truth_jaw["theta"][idx])
+    d_chin = np.linalg.norm(ours @ R.T - true, axis=1)
+    k = int(np.argmax(truth_jaw["theta"][idx]))
+    return {"jaw_true_max_deg": float(np.degrees(truth_jaw["theta"].max())),
+            "jaw_ours_max_deg": float(np.degrees(theta.max())), "jaw_error_max_deg": float(np.abs(d_deg).max()),
+            "jaw_error_rms_deg": float(np.sqrt((d_deg ** 2).mean())), "jaw_error_at_widest_deg": float(d_deg[k]),
+            "jaw_chin_true_max_mm": float(np.linalg.norm(true, axis=1).max()),
+            "jaw_chin_error_max_mm": float(d_chin.max()), "jaw_chin_error_rms_mm": float(np.sqrt((d_chin ** 2).mean())),
+            "jaw_chin_error_at_widest_mm": float(d_chin[k])}
+
+
 def rest_face(path):
     """The stitched rest skin (features, lip pairs), its eyeballs' poses and its lid weight (V,)."""
     from usdface.usd import eyes as usdeyes
@@ -66,8 +108,10 @@ def rest_face(path):
     return face, balls, np.asarray(lid)
 
 
-def evaluate(frames, face, balls, lid, times, sim_target, rate, blinks):
-    """The figures of the module's docstring; ``sim_target`` the target's truth take."""
+def evaluate(frames, face, balls, lid, times, sim_target, rate, blinks, jaw_layer=None, mouth_pivot=None):
+    """The figures of the module's docstring; ``sim_target`` the target's truth take; ``jaw_layer``
+    (:func:`read_jaw`) and the Jaw's pivot ``mouth_pivot`` (3,) add the jaw's errors against the truth's
+    (:func:`jaw_errors`)."""
     from usdface.geometry.query import closest_points
 
     from usdface.motion import quality
@@ -109,7 +153,10 @@ def evaluate(frames, face, balls, lid, times, sim_target, rate, blinks):
     _, ptri, pbary, pnear = closest_points((pts[pog] @ R.T + t)[None], T[0], tris)
     true_pog = np.einsum("k,kj->j", pbary[0], T[idx[jaw]][tris[ptri[0]]]) - pnear[0]
     ours_pog = (frames[jaw, pog] - pts[pog]) @ R.T
-    return {"frames": int(len(frames)), "flipped_max": int(fl.max()), "frames_with_flips": int((fl > 0).sum()),
+    out = {}
+    if jaw_layer is not None and sim_target.get("jaw") is not None:
+        out = jaw_errors(jaw_layer, face, mouth_pivot, R, t, sim_target["jaw"], idx)
+    return out | {"frames": int(len(frames)), "flipped_max": int(fl.max()), "frames_with_flips": int((fl > 0).sum()),
             "lid_vertices_inside_max": int(inside.max()), "lip_pairs_crossed_max": int(np.max(crossed)),
             "jump_max_mm_outside_blinks": jump_out, "truth_jump_max_mm": true_jump,
             "rms_median_mm": float(np.median(rms)),
@@ -156,11 +203,18 @@ def main(argv=None):
                                  params, log=lambda m: None)
         elapsed = time.perf_counter() - t0
         frames, times = read_motion(tmp / "motion.usdc")
+        jaw = read_jaw(tmp / "motion.usdc", times)
         if args.keep:
             np.savez(tmp / "frames.npz", frames=frames, times=times, truth=target["truth_points"],
                      tris=target["face_triangles"], in_region=target["in_region"])
     blinks = sim["events"]["blinks"]
-    out = evaluate(frames, face, balls, lid, times, target, 60.0, blinks)
+    pivot = None
+    if jaw is not None:
+        from usdface.usd import mouth as usdmouth
+        from usdface.usd import stage as usdstage
+
+        pivot = usdmouth.read_mouth(usdstage.open_stage(face_in), usdstage.source_name(face_in))["pivot"]
+    out = evaluate(frames, face, balls, lid, times, target, 60.0, blinks, jaw, pivot)
     out["stage_s"] = round(elapsed, 2)
     out["notes"] = res.notes
     print(json.dumps(out, indent=1))

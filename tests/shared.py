@@ -137,7 +137,9 @@ def demo_products(out: pathlib.Path) -> dict[str, pathlib.Path]:
     result = pipeline.build(pipeline.find_recipe("sample"), out, demo_sets(spp=DEMO_SPP), log=lambda m: None)
     if result.ran:
         raise RuntimeError(f"the demo's build was not current: {result.ran} ran again")
-    return {k: r.path for k, r in result.results.items()}
+    # and the companions, as ``step.product`` (``mocap.truth``: the take's truth.npz)
+    return {k: r.path for k, r in result.results.items()} | {
+        f"{k}.{name}": p for k, r in result.results.items() for name, p in r.products.items() if name != "main"}
 
 
 #: The sample recipe at small settings, so that a whole build takes one and a half to three minutes on 2

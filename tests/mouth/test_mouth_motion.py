@@ -81,6 +81,43 @@ def test_the_jaw_turns_about_a_fixed_axis_within_its_range(played):
     assert angles.min() >= 0.0 and angles.max() <= 35.0 + 1e-6 and angles.max() > 2.0
 
 
+def test_the_jaw_against_the_simulators_true_hinge(played):
+    """The demo's take is its subject's own, with the simulator's true jaw (usdface.simulators.jaw: a hinge about the
+    subject's own condyles, placed by another rule than the mouth stage's, and a glide along its own eminence): the
+    solved opening against the recorded angle at every frame, and the mandible's pogonion moved by the solved jaw
+    against the recorded one (the fitted face is in the subject's frame). The chin is solved from the skin of the
+    chin pad, which in the simulator also moves over the bone (MakeHuman's lip targets move the pogonion's skin by
+    up to 2.3 mm): that, not the angle, is most of the chin's error. The mouth stage's earlier hinge (the gonion
+    raised along the mouth's up, 27 mm in front of this subject's condyles) gave 0.51 degrees RMS, 1.47 at worst."""
+    from scipy.spatial.transform import Rotation
+
+    from usdface.usd import restface
+    from usdface.usd import stage as usdstage
+
+    demo = shared.demo()
+    truth = np.load(demo["mocap.truth"])
+    jaw = played["stage"].GetPrimAtPath(usdmouth.JAW)
+    times = played["times"]
+    q = [jaw.GetAttribute(usdmouth.JAW_OP).Get(t) for t in times]
+    rot = Rotation.from_quat([[*x.GetImaginary(), x.GetReal()] for x in q])
+    slide = np.array([jaw.GetAttribute(usdmouth.SLIDE_OP).Get(t) for t in times])
+    pivot = np.array(jaw.GetAttribute("xformOp:translate:pivot").Get())
+    idx = np.rint(times - times[0]).astype(int)
+    true = truth["jaw_theta_deg"][idx]
+    err = np.degrees(rot.magnitude()) - true
+    face = restface.read_rest_face(usdstage.open_stage(demo["eyes"]), str(demo["eyes"]), stitched=True)
+    pog = face.points[face.features["pogonion"]]
+    ours = pivot + slide + rot.apply(pog - pivot) - pog
+    chin = np.linalg.norm(ours - (truth["jaw_chin"][idx] - truth["jaw_chin"][0]), axis=1)
+    print(f"jaw: truth up to {true.max():.2f} deg, ours {np.degrees(rot.magnitude()).max():.2f}; error RMS "
+          f"{np.sqrt((err ** 2).mean()):.3f}, max {np.abs(err).max():.3f} deg; the chin's error RMS "
+          f"{np.sqrt((chin ** 2).mean()):.3f}, max {chin.max():.3f} mm")
+    assert true.max() > 5.0  # the take opens the jaw
+    assert np.sqrt((err ** 2).mean()) < 0.5 and np.abs(err).max() < 1.0
+    chin_true = np.linalg.norm(truth["jaw_chin"][idx] - truth["jaw_chin"][0], axis=1).max()
+    assert chin.max() < 0.2 * chin_true
+
+
 def test_the_teeth_stay_inside_the_cavity_and_rays_through_the_lips_end_in_the_mouth(played):
     import igl
 
@@ -129,7 +166,7 @@ def test_a_take_written_as_value_clips_animates_the_cavity_too(tmp_path):
 
     demo = shared.demo()
     res = run_stage("motion", {"markers": demo["mocap"], "face": [demo["mouth"], demo["eyes"]],
-                               "map": demo["folder"] / "mocap" / "map.json"}, tmp_path / "motion.usdc",
+                               "map": demo["mocap.map"]}, tmp_path / "motion.usdc",
                     max_frames=80, frames="100:200")
     assert res.metrics["clips"] == 2 and 100 <= res.metrics["jaw_open_frame"] <= 200
     stage = Usd.Stage.Open(str(tmp_path / "motion.usdc"))
@@ -144,3 +181,40 @@ def test_a_take_written_as_value_clips_animates_the_cavity_too(tmp_path):
     cav, pts = np.array(cavity.GetPointsAttr().Get(t)), np.array(skin.GetPointsAttr().Get(t))
     np.testing.assert_array_equal(cav[:n], pts[rim])
     assert np.abs(cav - rest).max() > 1.0  # it moved
+
+
+def test_lips_pressed_into_the_teeth_are_pushed_out_smoothly():
+    """The teeth's contact (JawRig.clear) on the demo's face: the upper lip's middle moved onto the upper teeth and
+    1.5 mm into them (as a broad smile on another person's face asks) comes out to the clearance kept, every lip
+    vertex at least that far from the enamel; the lip around it follows without folding, and nothing beyond the
+    pushes' reach moves. The mesh's other lip, which never touched, stays where it was."""
+    from usdface.motion import deform, quality
+    from usdface.motion import stage as mstage
+    from usdface.usd import restface
+    from usdface.usd import stage as usdstage
+
+    demo = shared.demo()
+    layers = [demo["mouth"], demo["eyes"]]
+    stage = usdstage.open_stage(layers)
+    rest = restface.read_rest_face(stage, usdstage.source_name(layers), stitched=True, structure=True)
+    P, F = rest.points, np.asarray(rest.faces).reshape(-1, 3)
+    side = deform.side_tags(P, rest.features, rest.lip_pairs, faces=F, strength=True)[0]
+    rig = mstage._jaw_rig(stage, rest, "demo", side)
+    frames = np.repeat(P[None].astype(np.float32), 2, axis=0)
+    upper = rig.lips[(side[rig.lips] > 0) & (np.abs(P[rig.lips, 0]) < 12.0)]
+    near = rig.teeth["upper_teeth"].closest_points(P[upper])[3]
+    into = near - P[upper]
+    frames[1, upper] += (into * (1.0 + 1.5 / np.linalg.norm(into, axis=1, keepdims=True))).astype(np.float32)
+    R, t = np.repeat(np.eye(3)[None], 2, axis=0), np.zeros((2, 3))
+    before = rig._gaps(frames[:, rig.lips].astype(np.float64), R, t)[0].min(axis=1)
+    moved = frames.copy()
+    rig.clear(moved, R, t)
+    after = rig._gaps(moved[:, rig.lips].astype(np.float64), R, t)[0].min(axis=1)
+    print(f"lips-teeth gap before {before.round(2)}, after {after.round(3)} mm")
+    assert before[1] < -1.0 and after[1] >= mstage.TEETH_CLEARANCE_MM - 1e-3
+    np.testing.assert_array_equal(moved[0], frames[0])  # a frame clear of the teeth is left as it is
+    assert quality.flipped_triangles(moved[1:], P, F)[0] <= quality.flipped_triangles(frames[1:], P, F)[0]
+    still = np.setdiff1d(np.arange(len(P)), rig.lips)
+    np.testing.assert_array_equal(moved[1, still], frames[1, still])
+    lower = rig.lips[side[rig.lips] < 0]
+    np.testing.assert_array_equal(moved[1, lower], frames[1, lower])

@@ -511,6 +511,9 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
             depth = None if contact is None else contact.apply(frames)
             if depth is not None:
                 undone.append(depth.max(axis=1, initial=0.0))
+            if jaw is not None:  # the jaw from the chin, then the lips kept out of the teeth
+                R, t = jaw.solve(frames)
+                pushed = jaw.clear(frames, R, t)
             if lids is not None:
                 lids.turn(frames, frames.copy(), angles, sel, params.gap)
             watch.add(frames, None if lids is None else lids.turns())
@@ -519,11 +522,13 @@ def _run_markers(inputs: dict, markers, output: Output, params: MotionParams) ->
                 p_frames = proxy["points"][None] + p_rig.displace(disp)
                 if depth is not None:
                     contact.apply(p_frames, depth, proxy["nearest"])
+                if jaw is not None:
+                    jaw.carry(p_frames, pushed, proxy["nearest"])
                 if lids is not None:
                     p_lids.turn(p_frames, p_frames.copy(), angles, sel, params.gap)
                 meshes.append(_with_normals(p_frames, proxy["faces"]))
             if jaw is not None:
-                meshes.append(_with_normals(jaw.follow(frames), jaw.faces))
+                meshes.append(_with_normals(jaw.follow(frames, R, t), jaw.faces))
             yield meshes[0] if len(meshes) == 1 else tuple(meshes)
 
     animated = _meshes(proxy) or (usdstage.RENDER,)
@@ -598,6 +603,7 @@ class JawRig:
     def __init__(self, points, faces, features, mouth, skin_side):
         from scipy.spatial import cKDTree
 
+        from usdface.geometry.query import MeshIndex
         from usdface.motion import jaw
 
         self.mouth = mouth
@@ -618,28 +624,100 @@ class JawRig:
         self.near, self.f = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["rim_of"], mouth["rim"],
                                                self.rest, skin_side, k)
         self.j = mouth["jaw_share"]
-        self.teeth = {key: mouth[key] for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
-        self.theta, self.slide_s, self.rms, self.clearance = [], [], [], []
+        self.teeth = {key: MeshIndex(*mouth[key]) for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
+        # the lips' kernel for the teeth's contact (C, C): a Gaussian of the rest distance, cut at 3 sigma
+        d = np.linalg.norm(self.rest[self.lips][:, None] - self.rest[self.lips][None], axis=2)
+        sigma = TEETH_SPREAD_MM * k
+        # (each lip its own: in a closed mouth the two lips' rim vertices coincide, and one lip's push is not the
+        # other's)
+        own = np.sign(np.asarray(skin_side))[self.lips]
+        self.kernel = np.where((d < TEETH_REACH_MM * k) & (own[:, None] * own[None] >= 0),
+                               np.exp(-0.5 * (d / sigma) ** 2), 0.0)
+        self.theta, self.slide_s, self.rms, self.clearance, self.clearance_before = [], [], [], [], []
 
-    def follow(self, frames):
-        """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3), recording the jaw's samples."""
+    def solve(self, frames):
+        """The jaw's transforms (R (f, 3, 3), t (f, 3)) for the skin's frames (f, V, 3), recording its samples."""
         from usdface.motion import jaw
 
-        frames = np.asarray(frames, np.float64)
-        theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad], self.pivot, self.axis, self.glide,
-                                      max_glide=jaw.MAX_GLIDE_MM * self.scale)
+        frames = np.asarray(frames)
+        theta, s, rms = jaw.solve_jaw(self.rest[self.pad], frames[:, self.pad].astype(np.float64), self.pivot,
+                                      self.axis, self.glide, max_glide=jaw.MAX_GLIDE_MM * self.scale)
         R, t, _, _ = jaw.jaw_motion(theta, s, self.pivot, self.axis, self.glide)
         self.theta.append(theta)
         self.slide_s.append(s)
         self.rms.append(rms)
-        lips = frames[:, self.lips]
-        gap = np.full(len(frames), np.inf)
-        for key, (pts, tri) in self.teeth.items():
+        return R, t
+
+    def _gaps(self, lips, R, t):
+        """The lips' points ``lips`` (f, C, 3) against the teeth: the least signed gap (f, C) and, per point, the
+        outward normal (f, C, 3, head frame) of the nearest tooth surface."""
+        gap = np.full(lips.shape[:2], np.inf)
+        normal = np.zeros(lips.shape)
+        for key, index in self.teeth.items():
             # the lower teeth move with the jaw: the lips into the jaw's frame instead
             q = lips if key == "upper_teeth" else np.einsum("fji,fnj->fni", R, lips - t[:, None])
-            gap = np.minimum(gap, _signed_gap(q.reshape(-1, 3), pts, tri).reshape(lips.shape[:2]).min(axis=1))
-        self.clearance.append(gap)
-        return jaw.move_cavity(self.cav_rest, self.rest, frames, self.mouth["rim"], self.near, self.f, self.j, R, t)
+            _, tri, _, near = index.closest_points(q.reshape(-1, 3))
+            p = index.vertices[index.faces[tri]]
+            n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            d = q.reshape(-1, 3) - near
+            g = np.where((d * n).sum(axis=1) < 0, -1.0, 1.0) * np.linalg.norm(d, axis=1)
+            g, n = g.reshape(gap.shape), n.reshape(lips.shape)
+            if key != "upper_teeth":
+                n = np.einsum("fij,fnj->fni", R, n)
+            closer = g < gap
+            gap = np.where(closer, g, gap)
+            normal = np.where(closer[..., None], n, normal)
+        return gap, normal
+
+    def clear(self, frames, R, t):
+        """Push the lips of ``frames`` (f, V, 3), in place, out of the teeth to :data:`TEETH_CLEARANCE_MM`; returns
+        the push (f, C, 3) of the lips' vertices ``self.lips`` (for the proxy) and records the clearance before
+        and after.
+
+        A lip vertex inside the teeth (or nearer than the clearance) is pushed along the nearest tooth surface's
+        outward normal by its depth; its neighbours on the lip take the Gaussian-weighted mean of the pushes near
+        them (sigma :data:`TEETH_SPREAD_MM`), fading with the distance to the nearest pushed vertex over
+        :data:`TEETH_REACH_MM`, so that the lip slides over the teeth as one surface. Three rounds (the
+        neighbours' pushes move a vertex too)."""
+        lips = np.asarray(frames[:, self.lips], np.float64)
+        gap, normal = self._gaps(lips, R, t)
+        self.clearance_before.append(gap.min(axis=1, initial=np.inf))
+        total = np.zeros(lips.shape)
+        for _ in range(3):
+            depth = np.maximum(TEETH_CLEARANCE_MM - gap, 0.0)  # (f, C)
+            if not depth.any():
+                break
+            active = (depth > 0).astype(np.float64)
+            push = depth[..., None] * normal
+            w = active @ self.kernel.T  # (f, C): the kernel's weight of the pushed vertices near each
+            mean = np.einsum("ic,fck->fik", self.kernel, push) / np.maximum(w, 1e-12)[..., None]
+            reach = (active[:, None, :] * self.kernel[None]).max(axis=2)  # the nearest pushed vertex's kernel
+            step = mean * reach[..., None]
+            step = np.where(active[..., None] > 0, np.maximum((step * normal).sum(-1), depth)[..., None] * normal
+                            + (step - (step * normal).sum(-1, keepdims=True) * normal), step)
+            lips += step
+            total += step
+            gap, normal = self._gaps(lips, R, t)
+        frames[:, self.lips] = lips.astype(frames.dtype)
+        self.clearance.append(gap.min(axis=1, initial=np.inf))
+        return total
+
+    def follow(self, frames, R, t):
+        """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3) and the jaw's transforms."""
+        from usdface.motion import jaw
+
+        return jaw.move_cavity(self.cav_rest, self.rest, np.asarray(frames, np.float64), self.mouth["rim"],
+                               self.near, self.f, self.j, R, t)
+
+    def carry(self, frames, pushed, nearest):
+        """The teeth's pushes ``pushed`` (f, C, 3) (:meth:`clear`'s) on another mesh's ``frames`` (f, V', 3), in
+        place: each vertex whose ``nearest`` (V',) skin vertex is one of the lips' takes that vertex's push."""
+        slot = np.full(len(self.rest), -1, np.int64)
+        slot[self.lips] = np.arange(len(self.lips))
+        rows = slot[np.asarray(nearest, np.int64)]
+        where = np.flatnonzero(rows >= 0)
+        frames[:, where] += pushed[:, rows[where]].astype(frames.dtype)
 
     def samples(self):
         """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""
@@ -651,11 +729,14 @@ class JawRig:
 
     def metrics(self, times) -> dict:
         """The take's figures; ``times`` (F,) its time codes."""
-        theta, s, rms, gap = (np.concatenate(x) for x in (self.theta, self.slide_s, self.rms, self.clearance))
+        theta, s, rms, gap, before = (np.concatenate(x) for x in (self.theta, self.slide_s, self.rms, self.clearance,
+                                                                   self.clearance_before))
         return {"jaw_open_max_deg": float(np.degrees(theta.max(initial=0.0))),
                 "jaw_open_frame": float(times[int(np.argmax(theta))]) if len(theta) else None,
                 "jaw_glide_max_mm": float(s.max(initial=0.0)), "jaw_fit_rms_max_mm": float(rms.max(initial=0.0)),
                 "lips_teeth_clearance_min_mm": float(gap.min(initial=np.inf)),
+                "lips_teeth_clearance_before_contact_min_mm": float(before.min(initial=np.inf)),
+                "lips_teeth_contact_frames": int((before < TEETH_CLEARANCE_MM).sum()),
                 "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad))}
 
     def notes(self) -> list:
@@ -686,8 +767,15 @@ def _signed_gap(points, vertices, faces):
 #: but this far from the mouth's rim (the lower lip moves on its own).
 CHIN_PAD_MM = 15.0
 CHIN_LIP_MM = 8.0
-#: The lips whose clearance from the teeth is reported: skin within this distance of the rim (mm, times the scale).
+#: The lips whose clearance from the teeth is reported and kept: skin within this distance of the rim (mm, times
+#: the scale).
 LIP_BAND_MM = 6.0
+#: The teeth's contact (JawRig.clear): the least distance kept between lips and teeth (mm; the lips' mucosa
+#: rests on the enamel with a film of saliva), the pushes' spread along the lip (the Gaussian's sigma) and their
+#: reach (mm, times the scale).
+TEETH_CLEARANCE_MM = 0.2
+TEETH_SPREAD_MM = 2.0
+TEETH_REACH_MM = 6.0
 
 
 class Watch:

@@ -512,15 +512,26 @@ def depth_shade(points_local, shape: CavityShape):
 #: 57 of 66 mm in adults (Jarabak's ramus height, 44-50 mm from articulare; the condyle's top some 8 mm
 #: higher; lower face height ~66 mm: Farkas 1994).
 RAMUS_SHARE = 0.85
+#: The gonial angle (degrees): between the ramus's posterior border and the mandibular plane, 122 +- 5 in
+#: adults (Jarabak & Fizzell 1972; Bjork's sum of angles). The ramus rises from the gonion at this angle to the
+#: mandibular plane (gonion to menton), so it leans back where the mandibular plane is steep.
+GONIAL_ANGLE_DEG = 122.0
 
 
 def hinge(frame: MouthFrame, features: dict):
     """The temporomandibular axis in the head frame: (left condyle (3,), right condyle (3,)), each the gonion
-    raised by the ramus height (:data:`RAMUS_SHARE` of subnasale to menton) along the mouth's up axis."""
+    raised by the ramus height (:data:`RAMUS_SHARE` of subnasale to menton) along the ramus: the direction of the
+    mandibular plane (gonion to menton, in the sagittal plane of the mouth's x axis) turned up and back by the
+    gonial angle (:data:`GONIAL_ANGLE_DEG`)."""
     f = {k: np.asarray(v, np.float64) for k, v in features.items()}
     ramus = RAMUS_SHARE * float(np.linalg.norm(f["subnasale"] - f["menton"]))
-    up = frame.axes[:, 1]
-    return f["gonion_l"] + ramus * up, f["gonion_r"] + ramus * up
+    _, up, fwd = frame.axes.T
+    out = []
+    for side in ("l", "r"):
+        mp = f["menton"] - f[f"gonion_{side}"]
+        phi = np.arctan2(mp @ up, mp @ fwd) + np.radians(GONIAL_ANGLE_DEG)
+        out.append(f[f"gonion_{side}"] + ramus * (np.cos(phi) * fwd + np.sin(phi) * up))
+    return out[0], out[1]
 
 
 # --------------------------------------------------------------------------- everything

@@ -11,8 +11,11 @@
 * the true surface: the subject's control points plus the weighted target deltas,
   refined to the truth skin by the subject's own linear operator
   (:attr:`usdface.simulators.subject.Subject.truth_operator`), so every frame's truth is
-  exact; then the rigid head motion (:func:`head_motion`: a few degrees, a few mm,
-  0.1-2 Hz, :func:`usdface.simulators.capture.band_limited`) and a fixed seeded placement
+  exact; the ``jawOpen`` weight turns the true jaw (:mod:`usdface.simulators.jaw`: the mandible about the
+  subject's own condyles, gliding, the skin following by its share; recorded per frame) in place of
+  MakeHuman's straight-line delta (``jaw="target"`` keeps that); then the rigid head motion
+  (:func:`head_motion`: a few degrees, a few mm, 0.1-2 Hz, :func:`usdface.simulators.capture.band_limited`)
+  and a fixed seeded placement
   in the capture volume (Y up, millimetres);
 * markers (:func:`place_markers`): one exactly at each of :data:`FEATURE_MARKERS`'
   features, the rest spread over the face region by a density-weighted farthest-point
@@ -334,7 +337,8 @@ def occlusion_gaps(seed: int, n_frames: int, n_markers: int, rate: float, per_s:
 
 def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n_markers: int = 150,
                     noise_mm: float = 0.2, gaps_per_s: float = 0.03, subject_seed: int | None = None,
-                    truth_stride: int = 1, layout: str = "dense", take: str = "speech", styled: bool = False):
+                    truth_stride: int = 1, layout: str = "dense", take: str = "speech", styled: bool = False,
+                    jaw: str = "hinge"):
     """A simulated facial motion capture with its ground truth.
 
     Parameters
@@ -360,6 +364,10 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     styled : bool
         The subject performs the targets its own way (:func:`usdface.simulators.hardtake.identity_style`:
         per-identity gains, blends and a smooth spatial modulation); False: MakeHuman's deltas as they are.
+    jaw : ``"hinge"`` or ``"target"``
+        The true jaw (:mod:`usdface.simulators.jaw`: the ``jawOpen`` weight turns the mandible about the
+        subject's own condyles and glides them, the skin following by its share; recorded per frame) or
+        MakeHuman's ``jawOpen`` vertex delta (no hinge, no jaw truth).
 
     Returns
     -------
@@ -371,7 +379,9 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     of the markers' triangles, ``in_region`` (N,) bool (False: only a marker's triangle's),
     ``face_triangles`` (T, 3) triangles among them, ``truth_frames`` (G,) frame indices and
     ``truth_points`` (G, N, 3) float32 true surface in the head frame, ``map`` (the map.json
-    dict), ``subject``, ``rate``.
+    dict), ``subject``, ``rate``, and with the true jaw ``jaw``: ``theta`` (F,) radians, ``glide`` (F,) mm,
+    ``chin`` (F, 3) the mandible's pogonion (head frame), ``condyles`` (2, 3), ``axis``, ``glide_dir``, ``pivot``
+    (3,), ``theta_1`` (the angle at ``jawOpen`` 1).
     """
     # over 80 lines, kept whole: the take's steps in order over the same frame arrays
     import scipy.sparse as sp
@@ -380,18 +390,25 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
 
     from usdface.simulators import hardtake
 
-    if layout not in ("dense", "facial") or take not in ("speech", "strong"):
-        raise ValueError(f"simulate_motion: layout {layout!r} / take {take!r}")
+    if layout not in ("dense", "facial") or take not in ("speech", "strong") or jaw not in ("hinge", "target"):
+        raise ValueError(f"simulate_motion: layout {layout!r} / take {take!r} / jaw {jaw!r}")
     subj = subject_head(int(seed if subject_seed is None else subject_seed))
     head = makehuman.load_head()
     n_skin = subj.truth_operator.shape[1]
     W, events = (expression_sequence if take == "speech" else hardtake.strong_sequence)(seed, n_frames, rate)
-    used = np.flatnonzero(W.any(0))
     basis = head.expression_basis()[:, :n_skin]                  # (52, n_skin, 3)
     ctrl = np.asarray(subj.control_points[:n_skin], float)
+    L = subj.truth_operator
+    true_jaw = None
+    if jaw == "hinge":
+        basis, W_lin, true_jaw = _hinge_jaw(subj, basis, ctrl, W)
+    else:
+        W_lin = W
     if styled:
         basis = hardtake.identity_style(subj.seed, basis, ctrl)
-    L = subj.truth_operator
+    if true_jaw is not None:                                     # the mandible's three fields after the style's
+        basis = np.concatenate([basis, true_jaw.pop("fields")])
+    used = np.flatnonzero(W_lin.any(0))
     # markers: barycentric rows on the truth mesh -> one operator from the control points
     if layout == "dense":
         lay = place_markers(subj, seed, n_markers)
@@ -408,7 +425,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     Bu = basis[used].transpose(1, 0, 2).reshape(n_skin, -1)      # (n_skin, U*3)
     mk_rest = K @ ctrl
     mk_basis = (K @ Bu).reshape(M, len(used), 3)
-    head_pos = mk_rest[None] + (W[:, used].astype(float) @ mk_basis.transpose(1, 0, 2).reshape(len(used), M * 3)
+    head_pos = mk_rest[None] + (W_lin[:, used].astype(float) @ mk_basis.transpose(1, 0, 2).reshape(len(used), M * 3)
                                 ).reshape(len(W), M, 3)
     stab = np.broadcast_to(lay["stabiliser_rest"], (len(W),) + lay["stabiliser_rest"].shape)
     head_all = np.concatenate([head_pos, stab], axis=1)
@@ -436,7 +453,7 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
     truth = np.empty((len(frames), len(face), 3), np.float32)
     for i in range(0, len(frames), 64):                          # chunks of frames
         fr = frames[i:i + 64]
-        truth[i:i + 64] = (rest_f + W[fr][:, used] @ basis_f).reshape(len(fr), len(face), 3)
+        truth[i:i + 64] = (rest_f + W_lin[fr][:, used].astype(np.float32) @ basis_f).reshape(len(fr), len(face), 3)
     remap = np.full(len(subj.points), -1)
     remap[face] = np.arange(len(face))
     tris = remap[subj.faces]
@@ -449,7 +466,35 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
                 weight_names=makehuman.EXPRESSION_NAMES, events=events, face_index=face, face_triangles=tris,
                 in_region=subj.face_region[face] > 0,
                 truth_frames=frames, truth_points=truth, map=mapping, subject=subj, rate=float(rate),
-                layout=lay, noise_mm=float(noise_mm))
+                layout=lay, noise_mm=float(noise_mm), jaw=true_jaw)
+
+
+def _hinge_jaw(subj, basis, ctrl, W):
+    """The true jaw in the linear model: ``basis`` (52, n, 3) with ``jawOpen``'s delta zeroed (the style, if any,
+    still blends the other targets into its row), the weights (F, 55) with the mandible's three
+    (:func:`usdface.simulators.jaw.hinge_weights`) after the 52, and the jaw's record (its ``fields`` (3, n, 3)
+    for the caller to append after the style)."""
+    from usdface.simulators import jaw as simjaw
+
+    j = makehuman.EXPRESSION_NAMES.index("jawOpen")
+    hinge = simjaw.true_hinge(subj.features, subj.seed)
+    delta = basis[j].copy()
+    pog = np.asarray(subj.features["pogonion"], float)
+    row = int(np.argmin(np.linalg.norm(np.asarray(subj.points) - pog, axis=1)))
+    reach = float(np.linalg.norm(subj.truth_operator[row] @ delta))
+    theta_1 = simjaw.opening_angle(pog, reach, hinge)
+    share = simjaw.jaw_share(ctrl, delta, theta_1, hinge)
+    # the chin's soft tissue rides on the bone: the share relative to the pogonion's (MakeHuman's straight
+    # delta is a chord of another arc, so its projection there falls a little short of 1)
+    share = np.minimum(1.0, share / max(float((subj.truth_operator[row] @ share)[0]), 0.5))
+    basis = basis.copy()
+    basis[j] = 0.0
+    theta = theta_1 * W[:, j].astype(np.float64)
+    glide = simjaw.glide_of(theta, theta_1, hinge)
+    W_lin = np.concatenate([W.astype(np.float64), simjaw.hinge_weights(theta, glide)], axis=1)
+    rec = dict(hinge, theta=theta, glide=glide, chin=simjaw.rigid(pog[None], theta, glide, hinge)[:, 0],
+               theta_1=float(theta_1), reach_mm=reach, fields=simjaw.hinge_fields(ctrl, share, hinge), share=share)
+    return basis, W_lin, rec
 
 
 # --------------------------------------------------------------------------- writers
@@ -463,7 +508,8 @@ def write_truth(path, sim: dict) -> pathlib.Path:
     ``markers_true`` (F, M, 3) float32 world (noise-free), ``markers_head`` (F, M, 3) float32,
     ``marker_names`` (M,), ``head_to_world`` (F, 4, 4) float64, ``weights`` (F, 52) float32,
     ``weight_names`` (52,), ``gaps`` (F, M) bool, ``rate``, ``subject_seed``, ``noise_mm``, ``meta`` (JSON:
-    units, frames, the events).
+    units, frames, the events), and with the true jaw ``jaw_theta_deg`` (F,), ``jaw_glide_mm`` (F,), ``jaw_chin``
+    (F, 3) the mandible's pogonion (head frame), ``jaw_condyles`` (2, 3) left then right, ``jaw_glide_dir`` (3,).
     """
     path = pathlib.Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
@@ -477,9 +523,16 @@ def write_truth(path, sim: dict) -> pathlib.Path:
                  marker_names=np.asarray(sim["names"]), head_to_world=sim["head_to_world"], weights=sim["weights"],
                  weight_names=np.asarray(sim["weight_names"]), gaps=sim["gaps"], rate=np.float64(sim["rate"]),
                  subject_seed=np.int64(sim["subject"].seed), noise_mm=np.float64(sim["noise_mm"]),
-                 meta=np.asarray(json.dumps(meta)))
+                 meta=np.asarray(json.dumps(meta)), **_jaw_arrays(sim.get("jaw")))
     os.replace(tmp, path)
     return path
+
+
+def _jaw_arrays(jaw) -> dict:
+    if jaw is None:
+        return {}
+    return {"jaw_theta_deg": np.degrees(jaw["theta"]), "jaw_glide_mm": jaw["glide"], "jaw_chin": jaw["chin"],
+            "jaw_condyles": jaw["condyles"], "jaw_glide_dir": jaw["glide_dir"]}
 
 
 def write_map(path, sim: dict) -> pathlib.Path:

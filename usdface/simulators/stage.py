@@ -245,6 +245,9 @@ class MotionSampleParams:
                       "surprise)", choices=("speech", "strong"))
     styled: bool = param(False, "the subject performs the expressions its own way (per-identity gains, blends "
                          "and a smooth spatial modulation of the targets)")
+    jaw: str = param("hinge", "the jaw: hinge (the jawOpen weight turns the mandible about the subject's own "
+                     "condyles and glides them, recorded per frame in truth.npz) or target (MakeHuman's jawOpen "
+                     "vertex delta, no hinge)", choices=("hinge", "target"))
     units: str = param("mm", "units the C3D file is written in", choices=("mm", "cm", "m"))
 
 
@@ -257,7 +260,7 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
                                  noise_mm=params.noise, gaps_per_s=params.gaps,
                                  subject_seed=None if params.subject < 0 else params.subject,
                                  truth_stride=params.truth_stride, layout=params.layout, take=params.take,
-                                 styled=params.styled)
+                                 styled=params.styled, jaw=params.jaw)
     from usdface.io.markers import write_c3d
 
     write_c3d(output.temp(), sim["names"], sim["markers"], params.rate, units=params.units)
@@ -278,6 +281,11 @@ def _run_motion_sample(inputs: dict, output: Output, params: MotionSampleParams)
                "head_rotation_max_deg": float(np.degrees(np.arccos(np.clip(
                    (np.einsum("fii->f", sim["head_to_world"][:, :3, :3] @ sim["head_to_world"][0, :3, :3].T) - 1)
                    / 2, -1, 1))).max())}
+    if sim["jaw"] is not None:
+        jaw = sim["jaw"]
+        metrics.update(jaw_open_max_deg=float(np.degrees(jaw["theta"].max())),
+                       jaw_glide_max_mm=float(jaw["glide"].max()),
+                       chin_drop_max_mm=float(np.linalg.norm(jaw["chin"] - jaw["chin"][0], axis=1).max()))
     what = (f"{metrics['syllables']} syllables, {metrics['blinks']} blinks, {metrics['smiles']} smiles, "
             f"{metrics['brow_raises']} brow raises" if params.take == "speech" else
             f"{', '.join(metrics['expressions']) or 'no expression'}, {metrics['blinks']} blinks")

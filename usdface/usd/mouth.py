@@ -128,8 +128,10 @@ def write_mouth_layer(mouth: dict, rim_vertices, *, definition: str, enamel=None
     jaw.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "pivot", isInverseOp=True)
     jaw.GetPrim().CreateAttribute(CONDYLES, Sdf.ValueTypeNames.Point3dArray, custom=True).Set(
         Vt.Vec3dArray.FromNumpy(np.stack([left, right])))
-    # the jaw's glide along the articular eminence as it opens wide: forward and down at 35 degrees to the
-    # occlusal plane (the eminence's inclination, about 30-40 degrees: Katsavrias 2002, Angle Orthod 72:258)
+    # the jaw's glide along the articular eminence as it opens wide: forward and down at 35 degrees to the mouth
+    # frame's forward (the eminence's inclination to the Frankfort plane, about 30-40 degrees: Katsavrias 2002,
+    # Angle Orthod 72:258; the mouth frame's forward, square to subnasale-pogonion, lies some degrees below the
+    # Frankfort plane's, 17 on the demo's face, so this glide is that much steeper than the eminence)
     glide = frame.axes @ np.array([0.0, -np.sin(np.radians(35.0)), np.cos(np.radians(35.0))])
     jaw.GetPrim().CreateAttribute(GLIDE, Sdf.ValueTypeNames.Vector3d, custom=True).Set(Gf.Vec3d(*map(float, glide)))
     m = np.eye(4)
