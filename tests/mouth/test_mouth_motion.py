@@ -187,7 +187,7 @@ def test_lips_pressed_into_the_teeth_are_pushed_out_smoothly():
     """The teeth's contact (JawRig.clear) on the demo's face: the upper lip's middle moved onto the upper teeth and
     1.5 mm into them (as a broad smile on another person's face asks) comes out to the clearance kept, every lip
     vertex at least that far from the enamel; the lip around it follows without folding, and nothing beyond the
-    pushes' reach moves. The mesh's other lip, which never touched, stays where it was."""
+    pushes' reach of the lip that was moved moves. The mesh's other lip, which never touched, stays where it was."""
     from usdface.motion import deform, quality
     from usdface.motion import stage as mstage
     from usdface.usd import restface
@@ -214,7 +214,10 @@ def test_lips_pressed_into_the_teeth_are_pushed_out_smoothly():
     assert before[1] < -1.0 and after[1] >= mstage.TEETH_CLEARANCE_MM - 1e-3
     np.testing.assert_array_equal(moved[0], frames[0])  # a frame clear of the teeth is left as it is
     assert quality.flipped_triangles(moved[1:], P, F)[0] <= quality.flipped_triangles(frames[1:], P, F)[0]
-    still = np.setdiff1d(np.arange(len(P)), rig.lips)
-    np.testing.assert_array_equal(moved[1, still], frames[1, still])
+    # the lip band's vertices beyond the pushes' reach of every vertex that was pushed stay where they were
+    pushed = rig.lips[np.linalg.norm(moved[1, rig.lips] - frames[1, rig.lips], axis=1) > 0]
+    far = np.linalg.norm(P[rig.lips][:, None] - P[upper][None], axis=2).min(axis=1) > mstage.TEETH_REACH_MM * rig.scale
+    assert far.sum() > 100 and len(pushed) >= len(upper) // 2
+    np.testing.assert_array_equal(moved[1, rig.lips[far]], frames[1, rig.lips[far]])
     lower = rig.lips[side[rig.lips] < 0]
     np.testing.assert_array_equal(moved[1, lower], frames[1, lower])

@@ -676,10 +676,11 @@ class JawRig:
         and after.
 
         A lip vertex inside the teeth (or nearer than the clearance) is pushed along the nearest tooth surface's
-        outward normal by its depth; its neighbours on the lip take the Gaussian-weighted mean of the pushes near
-        them (sigma :data:`TEETH_SPREAD_MM`), fading with the distance to the nearest pushed vertex over
-        :data:`TEETH_REACH_MM`, so that the lip slides over the teeth as one surface. Three rounds (the
-        neighbours' pushes move a vertex too)."""
+        outward normal by its depth; its neighbours on its own lip take the Gaussian-weighted mean of the pushes
+        near them, times the Gaussian of the distance to the nearest pushed vertex (sigma
+        :data:`TEETH_SPREAD_MM`, cut at :data:`TEETH_REACH_MM`), so that the lip slides over the teeth as one
+        surface. Three rounds (the neighbours' pushes move a vertex too). A vertex deeper than half a tooth's
+        thickness would be pushed out behind it: the lips' motion between frames is far smaller."""
         lips = np.asarray(frames[:, self.lips], np.float64)
         gap, normal = self._gaps(lips, R, t)
         self.clearance_before.append(gap.min(axis=1, initial=np.inf))
@@ -692,7 +693,9 @@ class JawRig:
             push = depth[..., None] * normal
             w = active @ self.kernel.T  # (f, C): the kernel's weight of the pushed vertices near each
             mean = np.einsum("ic,fck->fik", self.kernel, push) / np.maximum(w, 1e-12)[..., None]
-            reach = (active[:, None, :] * self.kernel[None]).max(axis=2)  # the nearest pushed vertex's kernel
+            reach = np.zeros(depth.shape)  # the kernel's weight of the nearest pushed vertex, frame by frame
+            for fr in np.flatnonzero(active.any(axis=1)):  # (f, C, C) at once would be hundreds of MB
+                reach[fr] = self.kernel[:, active[fr] > 0].max(axis=1)
             step = mean * reach[..., None]
             step = np.where(active[..., None] > 0, np.maximum((step * normal).sum(-1), depth)[..., None] * normal
                             + (step - (step * normal).sum(-1, keepdims=True) * normal), step)
@@ -735,8 +738,8 @@ class JawRig:
                 "jaw_open_frame": float(times[int(np.argmax(theta))]) if len(theta) else None,
                 "jaw_glide_max_mm": float(s.max(initial=0.0)), "jaw_fit_rms_max_mm": float(rms.max(initial=0.0)),
                 "lips_teeth_clearance_min_mm": float(gap.min(initial=np.inf)),
-                "lips_teeth_clearance_before_contact_min_mm": float(before.min(initial=np.inf)),
-                "lips_teeth_contact_frames": int((before < TEETH_CLEARANCE_MM).sum()),
+                "lips_teeth_clearance_before_push_min_mm": float(before.min(initial=np.inf)),
+                "lips_teeth_push_frames": int((before < TEETH_CLEARANCE_MM).sum()),
                 "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad))}
 
     def notes(self) -> list:
@@ -749,18 +752,6 @@ class JawRig:
             out.append(f"the jaw reached its range's end ({MAX_OPEN_DEG:g} degrees) in {n} frames: the chin asked "
                        "for more")
         return out
-
-
-def _signed_gap(points, vertices, faces):
-    """(N,) mm: each point's distance from the closed surface (``vertices``, ``faces``: the teeth), negative inside
-    it (the closest triangle's outward normal faces away from the point)."""
-    from usdface.geometry.query import closest_points
-
-    _, tri, _, near = closest_points(points, vertices, faces)
-    p = vertices[faces[tri]]
-    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    d = np.linalg.norm(points - near, axis=1)
-    return np.where(((points - near) * n).sum(axis=1) < 0, -d, d)
 
 
 #: The chin pad the jaw is solved from: skin within this distance of the pogonion (mm, times the mouth's scale),

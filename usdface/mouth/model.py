@@ -521,17 +521,17 @@ GONIAL_ANGLE_DEG = 122.0
 def hinge(frame: MouthFrame, features: dict):
     """The temporomandibular axis in the head frame: (left condyle (3,), right condyle (3,)), each the gonion
     raised by the ramus height (:data:`RAMUS_SHARE` of subnasale to menton) along the ramus: the direction of the
-    mandibular plane (gonion to menton, in the sagittal plane of the mouth's x axis) turned up and back by the
-    gonial angle (:data:`GONIAL_ANGLE_DEG`)."""
+    mandibular plane (from the gonia's midpoint to menton, in the sagittal plane of the mouth's x axis) turned up
+    and back by the gonial angle (:data:`GONIAL_ANGLE_DEG`). One direction for both sides: each side's own
+    gonion-to-menton line reaches 50 mm across the face, and a mouth axis a few degrees off the gonia's line would
+    tilt the two planes apart and turn the hinge's axis."""
     f = {k: np.asarray(v, np.float64) for k, v in features.items()}
     ramus = RAMUS_SHARE * float(np.linalg.norm(f["subnasale"] - f["menton"]))
     _, up, fwd = frame.axes.T
-    out = []
-    for side in ("l", "r"):
-        mp = f["menton"] - f[f"gonion_{side}"]
-        phi = np.arctan2(mp @ up, mp @ fwd) + np.radians(GONIAL_ANGLE_DEG)
-        out.append(f[f"gonion_{side}"] + ramus * (np.cos(phi) * fwd + np.sin(phi) * up))
-    return out[0], out[1]
+    mp = f["menton"] - 0.5 * (f["gonion_l"] + f["gonion_r"])
+    phi = np.arctan2(mp @ up, mp @ fwd) + np.radians(GONIAL_ANGLE_DEG)
+    rise = ramus * (np.cos(phi) * fwd + np.sin(phi) * up)
+    return f["gonion_l"] + rise, f["gonion_r"] + rise
 
 
 # --------------------------------------------------------------------------- everything

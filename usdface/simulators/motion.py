@@ -471,7 +471,9 @@ def simulate_motion(seed: int = 0, n_frames: int = 600, rate: float = 60.0, *, n
 
 def _hinge_jaw(subj, basis, ctrl, W):
     """The true jaw in the linear model: ``basis`` (52, n, 3) with ``jawOpen``'s delta zeroed (the style, if any,
-    still blends the other targets into its row), the weights (F, 55) with the mandible's three
+    still blends the other targets into its row; its gain and spatial modulation of the jaw's own delta, and the
+    jaw's share blended into ``mouthLowerDown``, no longer apply: the identity's jaw is its own hinge, opening
+    and share instead), the weights (F, 55) with the mandible's three
     (:func:`usdface.simulators.jaw.hinge_weights`) after the 52, and the jaw's record (its ``fields`` (3, n, 3)
     for the caller to append after the style)."""
     from usdface.simulators import jaw as simjaw
