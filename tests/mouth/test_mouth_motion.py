@@ -62,6 +62,18 @@ def test_the_cavitys_rim_is_the_lips_rim_at_every_frame(played):
         np.testing.assert_array_equal(cav[:len(played["rim"])], skin[played["rim"]])
 
 
+def test_the_cavity_never_folds_in_the_demos_take(played):
+    """Over every frame of the demo's take, no triangle of the cavity's wall turns over against its rest (the hard
+    take's broad smile and wide jaw still fold its first rings: benchmarks/RESULTS.md)."""
+    from usdface.motion import quality
+
+    cav = played["cavity"]
+    rest = np.array(cav.GetPointsAttr().Get(Usd.TimeCode.Default()), np.float64)
+    frames = np.array([cav.GetPointsAttr().Get(t) for t in played["times"]], np.float64)
+    assert np.abs(frames - rest).max() > 1.0  # it moves
+    assert quality.flipped_triangles(frames, rest, played["faces"]["cavity"]).max() == 0
+
+
 def test_the_jaw_turns_about_a_fixed_axis_within_its_range(played):
     from scipy.spatial.transform import Rotation
 
