@@ -1,5 +1,6 @@
 """The jaw under the capture (usdface.motion.jaw): its hinge rotation and glide recovered from a moved chin, the
-physiological range kept, and the cavity following the lips' rim exactly and the jaw below the mouth line."""
+physiological range kept, and the cavity's wall (CavityWall) following the lips' rim exactly and the jaw below
+the mouth line, without folding and without passing into what it holds."""
 
 from __future__ import annotations
 
@@ -69,54 +70,106 @@ def test_the_range_is_kept_when_the_chin_asks_for_more():
         assert abs(got_t[k] - ref[0]) < 2e-4 and abs(got_s[k] - ref[1]) < 2e-3, (k, got_t[k], got_s[k], ref)
 
 
-def test_the_cavity_follows_its_rim_and_the_jaw():
-    """The rim is the skin's rim exactly; far from the lips the floor (jaw share 1) rides the jaw rigidly and the
-    palate (share 0) stays with the head; a lower lip riding on the jaw carries its band with it rigidly."""
-    rng = np.random.default_rng(6)
-    R_n = 20
-    rim = np.c_[np.linspace(-20, 20, R_n), np.zeros(R_n), np.zeros(R_n)] + [0.0, -63.0, 31.0]
-    deep = rng.uniform([-25, -90, -10], [25, -40, 20], size=(200, 3))
-    cav = np.r_[rim, deep]
-    near, f = jaw.cavity_weights(cav, R_n, np.full(len(cav), -1), np.arange(R_n), rim, np.zeros(R_n))
-    assert (f[:R_n] == 1).all() and (near[:R_n] == np.arange(R_n)).all()
-    far = np.linalg.norm(deep[:, None] - rim[None], axis=2).min(axis=1) > jaw.LIP_BAND_MM
-    assert (f[R_n:][far] == 0).all() and (f[R_n:][~far] > 0).all()
-    j = np.r_[np.zeros(R_n), (deep[:, 1] < -63.0).astype(float)]  # the floor rides the jaw, the palate does not
-    theta, s = np.radians([10.0]), np.array([1.0])
-    Rm, t, _, _ = jaw.jaw_motion(theta, s, PIVOT, AXIS, GLIDE)
-    moved_rim = rim[None] + np.array([0.0, -3.0, 0.5])
-    out = jaw.move_cavity(cav, rim, moved_rim, np.arange(R_n), near, f, j, Rm, t)
-    np.testing.assert_array_equal(out[0, :R_n], moved_rim[0])  # the rim is the skin's rim, exactly
-    floor = np.flatnonzero(far & (j[R_n:] == 1)) + R_n
-    np.testing.assert_allclose(out[0, floor], cav[floor] @ Rm[0].T + t[0], atol=1e-9)  # the floor rides the jaw
-    palate = np.flatnonzero(far & (j[R_n:] == 0)) + R_n
-    np.testing.assert_allclose(out[0, palate], cav[palate], atol=1e-12)  # the palate stays with the head
-    # a lip that rides the jaw: its band (share 1) moves rigidly with it, however far the jaw opens
-    band = np.flatnonzero(~far & (j[R_n:] == 1)) + R_n
-    theta = np.radians([30.0])
-    Rm, t, _, _ = jaw.jaw_motion(theta, np.zeros(1), PIVOT, AXIS, GLIDE)
-    riding = (rim @ Rm[0].T + t[0])[None]
-    out = jaw.move_cavity(cav, rim, riding, np.arange(R_n), near, f, np.where(np.arange(len(cav)) < R_n, 1.0, j), Rm, t)
-    np.testing.assert_allclose(out[0, band], cav[band] @ Rm[0].T + t[0], atol=1e-9)
+def _bag(rings=16, R=48):
+    """A cavity in model.cavity's layout: a rim loop (the upper lip's arc above z's axis, the lower's below, meeting
+    at the corners) and rings on a box-like region behind it, closing at an apex; head frame, the mouth 60 mm below
+    the eyes. Returns (points, faces, rim count, jaw share, phi)."""
+    from usdface.mouth import model
+
+    a = np.linspace(0.0, 2 * np.pi, R, endpoint=False)
+    rim = np.c_[22.0 * np.cos(a), 4.0 * np.sin(a), 2.0 - 0.01 * (22.0 * np.cos(a)) ** 2]
+    ul = np.sign(np.round(np.sin(a), 9))
+    shape = model.CavityShape(np.array([0.0, -4.0, -20.0]), np.array([30.0, 22.0, 26.0]),
+                              (-1.0, -0.01, 0.0, 22.0, -0.02, -0.02), np.array([0.0, -4.0, -12.0]))
+    pts, faces = model.cavity(rim, ul, shape, rings)
+    phi = model.rim_sides(rim, ul)
+    share = model.jaw_share(phi, rings)
+    return pts + [0.0, -60.0, 20.0], faces, R, share
+
+
+def _folds(frames, rest, faces):
+    from usdface.motion import quality
+
+    return quality.flipped_triangles(np.asarray(frames), rest, faces)
+
+
+def test_the_wall_follows_its_rim_harmonically_and_the_jaw():
+    """At rest the wall is the rest; the rim is the skin's rim exactly; beyond WALL_DEPTH_MM of the rim the floor
+    rides the jaw rigidly and the palate stays; the cheeks between turn without folding as the jaw opens 20
+    degrees; a lip's rim rising 14 mm (a broad smile), which folded the nearest-skin band the stage had before,
+    folds nothing."""
+    pts, faces, R_n, j = _bag()
+    wall = jaw.CavityWall(pts, faces, R_n, j, np.zeros((0, 3)), np.zeros((0, 3)))
+    eye = np.eye(3)[None]
+    np.testing.assert_array_equal(wall.at(pts[None, :R_n], eye, np.zeros((1, 3)))[0], pts)
+    # the jaw opens 20 degrees; the lower lip's rim rides on it (by the share of its middle: the corners stretch),
+    # the upper stays
+    Rm, t, _, _ = jaw.jaw_motion(np.radians([20.0]), np.array([2.0]), PIVOT + [0.0, 0.0, -30.0], AXIS, GLIDE)
+    ride = np.clip(-(pts[:R_n, 1] + 60.0) / 4.0, 0.0, 1.0)[:, None]
+    rim = (pts[:R_n] + ride * (pts[:R_n] @ Rm[0].T + t[0] - pts[:R_n]))[None]
+    out = wall.at(rim, Rm, t)[0]
+    np.testing.assert_array_equal(out[:R_n], rim[0])
+    far = wall.fixed.copy()
+    far[:R_n] = False
+    assert far.sum() > 50
+    np.testing.assert_allclose(out[far], pts[far] + j[far, None] * (pts[far] @ Rm[0].T + t[0] - pts[far]),
+                               atol=1e-9)
+    assert _folds(out[None], pts, faces)[0] == 0
+    # the upper lip's middle rises 14 mm (and comes 4 mm forward): the rings behind it make way, none folds
+    smile = pts[None, :R_n].copy()
+    mid = (pts[:R_n, 1] > -60.0) & (np.abs(pts[:R_n, 0]) < 12.0)
+    smile[0, mid] += [0.0, 14.0, 4.0] * np.cos(pts[:R_n][mid, 0] / 12.0 * np.pi / 2)[:, None] ** 2
+    out = wall.at(smile, eye, np.zeros((1, 3)))[0]
+    np.testing.assert_array_equal(out[:R_n], smile[0])
+    assert _folds(out[None], pts, faces)[0] == 0
+    assert np.abs(out[R_n:] - pts[R_n:]).max() > 5.0  # the rings behind the lip went with it
 
 
 def test_behind_a_closed_mouth_each_lip_keeps_its_own_wall():
-    """In a closed mouth the two lips' rim vertices coincide: a wall vertex behind the lower lip follows the lower
-    lip (its meridian, rimOf), not whichever rim vertex is nearest."""
-    x = np.linspace(-20, 20, 11)
-    upper = np.c_[x, np.zeros(11), np.zeros(11)]
-    rim = np.r_[upper, upper[::-1][1:-1]]  # the loop: the upper lip, then the lower back along the same points
-    R_n = len(rim)
-    lower = np.arange(11, R_n)
-    wall = rim[lower] + [0.0, -3.0, -2.0]  # a ring behind the lower lip, 3.6 mm from it
-    cav = np.r_[rim, wall]
-    rim_of = np.r_[np.arange(R_n), lower]
-    side = np.r_[np.ones(11), -np.ones(R_n - 11)]  # the loop's first arc is the upper lip, the rest the lower
-    near, f = jaw.cavity_weights(cav, R_n, rim_of, np.arange(R_n), rim, side)
-    np.testing.assert_array_equal(side[near[R_n:]], -1)  # each wall vertex follows the lower lip's skin
-    j = np.zeros(len(cav))
-    moved = rim.copy()
-    moved[lower] += [0.0, -8.0, 0.0]  # the lower lip drops 8 mm, the upper stays
-    Rm, t, _, _ = jaw.jaw_motion(np.zeros(1), np.zeros(1), PIVOT, AXIS, GLIDE)
-    out = jaw.move_cavity(cav, rim, moved[None], np.arange(R_n), near, f, j, Rm, t)[0]
-    assert (out[R_n:, 1] - wall[:, 1] < -0.5 * 8.0).all()  # the wall behind the lower lip went down with it
+    """In a closed mouth the two lips' rim vertices coincide: the wall behind the lower lip follows the lower lip
+    (the mesh's own connectivity, not whichever rim vertex is nearest), and the upper lip's wall stays."""
+    pts, faces, R_n, j = _bag()
+    closed = pts.copy()
+    closed[:R_n, 1] = -60.0  # the two lips' rims on one line
+    wall = jaw.CavityWall(closed, faces, R_n, np.zeros(len(closed)), np.zeros((0, 3)), np.zeros((0, 3)))
+    lower = np.flatnonzero(pts[:R_n, 1] < -60.0 - 1e-9)
+    rim = closed[None, :R_n].copy()
+    rim[0, lower, 1] -= 8.0  # the lower lip drops 8 mm
+    out = wall.at(rim, np.eye(3)[None], np.zeros((1, 3)))[0]
+    ring1 = np.arange(R_n, 2 * R_n)
+    behind_lower = ring1[np.isin(np.arange(R_n), lower)]
+    behind_upper = ring1[(pts[:R_n, 1] > -60.0 + 1e-9) & (np.abs(pts[:R_n, 0]) < 12.0)]  # the upper lip's middle
+    drop = out[behind_lower, 1] - closed[behind_lower, 1]
+    print("ring 1 behind the lower lip moved", drop.round(2), "behind the upper",
+          (out[behind_upper, 1] - closed[behind_upper, 1]).round(2))
+    assert (drop < -0.35 * 8.0).all() and np.median(drop) < -0.5 * 8.0
+    assert (np.abs(out[behind_upper, 1] - closed[behind_upper, 1]) < 0.1 * 8.0).all()
+
+
+def test_the_wall_keeps_out_of_what_it_holds():
+    """The jaw glides 3 mm forward with the lips closed: its front teeth come up behind the lower lip, and the wall
+    there, which the harmonic field holds to the still rim, comes nearer them than the mouth's clearance. Kept: every
+    wall vertex past the rim has its room from their hull, and nothing folds; the rest is never pushed."""
+    from scipy.spatial import ConvexHull
+
+    from usdface.mouth.model import CLEARANCE_MM
+
+    pts, faces, R_n, j = _bag()
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(400, 3))
+    teeth = d / np.linalg.norm(d, axis=1, keepdims=True) * [14.0, 3.0, 3.0] + [0.0, -66.0, 12.0]  # behind the lip
+    E = ConvexHull(teeth).equations
+    eye, t = np.eye(3)[None], np.array([[0.0, 0.0, 3.0]])
+
+    def depth(p, shift):
+        return ((p[R_n:] - shift) @ E[:, :3].T + E[:, 3]).max(axis=1)
+
+    depth0 = depth(pts, 0.0)
+    assert depth0.min() > CLEARANCE_MM  # the wall holds them with room at rest
+    wall = jaw.CavityWall(pts, faces, R_n, j, np.zeros((0, 3)), teeth)
+    assert np.array_equal(wall.at(pts[None, :R_n], eye, np.zeros((1, 3)))[0], pts) and wall.pushed == 0
+    free = jaw.CavityWall(pts, faces, R_n, j, np.zeros((0, 3)), np.zeros((0, 3))).at(pts[None, :R_n], eye, t)[0]
+    assert depth(free, t[0]).min() < CLEARANCE_MM - 0.5  # unkept, the wall comes up against them
+    out = wall.at(pts[None, :R_n], eye, t)[0]
+    assert wall.pushed > 0 and depth(out, t[0]).min() >= CLEARANCE_MM - 1e-6
+    assert _folds(out[None], pts, faces)[0] == 0

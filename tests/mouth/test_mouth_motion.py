@@ -64,7 +64,7 @@ def test_the_cavitys_rim_is_the_lips_rim_at_every_frame(played):
 
 def test_the_cavity_never_folds_in_the_demos_take(played):
     """Over every frame of the demo's take, no triangle of the cavity's wall turns over against its rest (the hard
-    take's broad smile and wide jaw still fold its first rings: benchmarks/RESULTS.md)."""
+    takes' broad smile and wide jaw still fold a few, 4-6 of its 6,016: benchmarks/RESULTS.md)."""
     from usdface.motion import quality
 
     cav = played["cavity"]

@@ -13,10 +13,11 @@ lie in it), projected onto the physiological range (theta in [0, 35] degrees: th
 rotation is 30-35 degrees, Travers et al. 2000, J Oral Maxillofac Surg; s in [0, 12] mm times the face's scale,
 the condyle's forward glide at maximal opening, about 10-15 mm).
 
-The cavity's wall (:func:`cavity_weights`, :func:`move_cavity`): each vertex takes the jaw's rigid motion by
-the mouth layer's share j (1 on the floor of the mouth, 0 on the palate) and, by f, its own lip's motion beyond
-that of the nearest skin on its own lip's side (1 on the rim, so the rim is the skin's rim at every frame,
-falling to 0 over a band behind the lips and cheeks).
+The cavity's wall (:class:`CavityWall`): a harmonic displacement field (the cotangent Laplacian's) between the rim,
+which is the skin's rim at every frame, and, far from it, the floor riding the jaw rigidly and the palate staying
+with the head, so the rings behind the lips never overtake them and the cheeks' wall turns smoothly from the
+palate to the floor; the wall is then kept out of the teeth, gums and tongue (their convex hulls), pushed
+vertices held while the field is solved again.
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ import numpy as np
 #: The jaw's largest rotation and glide (degrees; mm before the face's scale).
 MAX_OPEN_DEG = 35.0
 MAX_GLIDE_MM = 12.0
-#: The cavity's band that follows the lips' rim (mm from it).
-LIP_BAND_MM = 10.0
+#: How far from the rim the cavity's wall follows the lips (mm, times the mouth's scale): a lip's rim rises 14 mm
+#: in a broad smile, and a field that fades faster than the rise folds the rings behind it.
+WALL_DEPTH_MM = 45.0
 
 
 def _sagittal(axis, glide):
@@ -99,54 +101,128 @@ def jaw_motion(theta, s, pivot, axis, glide):
     return R, t, rot.as_quat(), slide
 
 
-def cavity_weights(cavity_points, rim_count: int, rim_of, rim_skin, skin_points, skin_side, scale: float = 1.0):
-    """How the cavity's wall (``cavity_points`` (C, 3), its first ``rim_count`` the rim over the skin vertices
-    ``rim_skin`` (R,)) follows the skin (``skin_points`` (V, 3), its mouth side codes ``skin_side`` (V,): > 0 above
-    the mouth, < 0 below): each vertex's skin vertex (C,), the nearest on its own lip's side (its meridian's rim
-    vertex's, ``rim_of``; either side at the corners and the apex), and f (C,) the share of that skin vertex's own
-    motion it takes (1 on the rim, a smoothstep to 0 at :data:`LIP_BAND_MM` from the skin, times ``scale``). The
-    wall behind the lips and cheeks moves with them; the lips' own side, because in a closed mouth the two lips'
-    rim vertices coincide and a wall vertex behind the lower lip must not take the upper lip's motion."""
-    from scipy.spatial import cKDTree
+class CavityWall:
+    """The oral cavity's wall under the capture.
 
-    from usdface.motion.deform import smoothstep
+    Parameters
+    ----------
+    rest : (C, 3) the wall at rest (head frame), its first R points the rim; faces : (T, 3)
+    rim_count : R; jaw_share : (C,) j, the share of the jaw's rigid motion each vertex takes
+    upper, lower : (N, 3) points of what the wall holds, rigid with the head (the upper teeth and gums) and with
+        the jaw (the lower teeth, gums and tongue); scale : the mouth's scale
 
-    pts = np.asarray(cavity_points, np.float64)
-    skin = np.asarray(skin_points, np.float64)
-    side = np.sign(np.asarray(skin_side))
-    rim_skin = np.asarray(rim_skin, np.int64)
-    rim_of = np.asarray(rim_of, np.int64)
-    own = np.where(rim_of >= 0, side[rim_skin[np.maximum(rim_of, 0)]], 0)  # each wall vertex's lip: +1, -1, 0
-    near = np.zeros(len(pts), np.int64)
-    d = np.zeros(len(pts))
-    for s in (1, -1, 0):  # three searches: above-the-mouth skin, below it, all of it
-        sel = np.flatnonzero(own == s)
-        if not len(sel):
-            continue
-        cand = np.flatnonzero(side != -s) if s else np.arange(len(skin))
-        d[sel], k = cKDTree(skin[cand]).query(pts[sel])
-        near[sel] = cand[k]
-    near[:rim_count], d[:rim_count] = rim_skin, 0.0
-    return near, 1.0 - smoothstep(d / (LIP_BAND_MM * scale))
+    At each frame, with the jaw's transform J (p -> R p + t),
 
+        p(t) = p + u,
 
-def move_cavity(rest_cavity, rest_skin, frames_skin, rim_skin, near, f, j, R, t):
-    """The cavity's wall at each frame (F, C, 3): each vertex takes the jaw's rigid motion by its share j (C,) (the
-    mouth layer's ``jawShare``: 1 on the floor, 0 on the palate) and, by f, its skin vertex's motion beyond the
-    share of the jaw's that vertex takes (``near`` (C,) into ``frames_skin`` (F, V, 3) against ``rest_skin``
-    (V, 3); R (F, 3, 3), t (F, 3) the jaw's transforms):
+    u the harmonic field (cotangent Laplacian of the rest wall, L u = 0 on the free vertices) equal on the rim to
+    the skin's rim's motion (so the rim is the skin's rim exactly) and, beyond :data:`WALL_DEPTH_MM` of the rim, to
+    the jaw's rigid motion J p - p on the floor (share j = 1) and to none on the palate (j = 0); the cheeks'
+    meridians between (0 < j < 1) and everything nearer the rim are solved. Then the wall's vertices past the rim
+    nearer than their room (the mouth stage's CLEARANCE_MM, or the rest's own distance where that is less) to the
+    convex hull of the upper or the lower contents (its planes' largest signed distance) are pushed out along the
+    wall's outward normal until they have it, and held while u is solved again over the others (three rounds):
+    the wall stays smooth and holds the teeth and tongue however far the lips move."""
 
-        p(t) = p + j (J_t p - p) + f (d_skin(t) - j (J_t q - q)),
+    def __init__(self, rest, faces, rim_count: int, jaw_share, upper, lower, scale: float = 1.0):
+        import igl
+        from scipy.spatial import ConvexHull, cKDTree
 
-    so a lower lip riding on the jaw carries its wall rigidly, the wall behind the lips and cheeks moves as they
-    do, and the rim (its first R points, over ``rim_skin`` (R,)) is the skin's rim exactly."""
-    rest = np.asarray(rest_cavity, np.float64)
-    q = np.asarray(rest_skin, np.float64)[near]
-    R_ = np.asarray(R, np.float64)
-    jawed = np.einsum("fij,cj->fci", R_, rest) + t[:, None] - rest  # (F, C, 3): the jaw's motion at each point
-    q_jawed = np.einsum("fij,cj->fci", R_, q) + t[:, None] - q
-    moved = np.asarray(frames_skin, np.float64)[:, near] - q
-    out = rest + j[None, :, None] * jawed + f[None, :, None] * (moved - j[None, :, None] * q_jawed)
-    rim_skin = np.asarray(rim_skin, np.int64)
-    out[:, :len(rim_skin)] = np.asarray(frames_skin)[:, rim_skin]
-    return out
+        from usdface.mouth.model import CLEARANCE_MM
+
+        self.rest = np.asarray(rest, np.float64)
+        self.faces = np.asarray(faces, np.int64)
+        self.n = int(rim_count)
+        self.j = np.asarray(jaw_share, np.float64)
+        self.L = (-igl.cotmatrix(self.rest, self.faces)).tocsr()
+        d = cKDTree(self.rest[:self.n]).query(self.rest)[0]
+        # held: the rim, and far from it the palate (share 0) and the floor (share 1); the cheeks' meridians
+        # between them, where the share turns from 0 to 1, are solved too (a share blended by meridian folds the
+        # cheeks' wall when the jaw opens wide)
+        self.fixed = (d > WALL_DEPTH_MM * scale) & ((self.j <= 0.0) | (self.j >= 1.0))
+        self.fixed[:self.n] = True
+        self._factors = self._factor(self.fixed)
+        self.hulls = [ConvexHull(np.asarray(p, np.float64)).equations if len(p) >= 4 else np.zeros((0, 4))
+                      for p in (upper, lower)]
+        # the room each vertex keeps from each hull: the mouth stage's clearance, or less where the rest has less
+        # (so that the rest is never pushed)
+        self.rest_depth = [(self.rest @ E[:, :3].T + E[:, 3]).max(axis=1) if len(E) else np.full(len(self.rest), np.inf)
+                           for E in self.hulls]
+        self.room = [np.minimum(CLEARANCE_MM * scale, d) for d in self.rest_depth]
+        self.pushed = 0
+
+    def _factor(self, fixed):
+        from scipy.sparse.linalg import splu
+
+        free, held = np.flatnonzero(~fixed), np.flatnonzero(fixed)
+        return splu(self.L[free][:, free].tocsc()), self.L[free][:, held].tocsr()
+
+    def _harmonic(self, u, fixed, factors=None):
+        """u (C, 3) with its ``fixed`` rows kept and the others solved (L u = 0 there)."""
+        lu, lib = factors or self._factor(fixed)
+        free, held = np.flatnonzero(~fixed), np.flatnonzero(fixed)
+        u = u.copy()
+        u[free] = lu.solve(-(lib @ u[held]))
+        return u
+
+    def _room(self, p, R, t):
+        """The push (C, 3) that gives each wall point its room from the hulls, and which points need one: along the
+        wall's own outward normal (the faces face into the cavity), as far as the first of the offset hull's planes
+        it must cross (neighbours move alike, where the nearest planes' normals would scatter them). Only points
+        that may lack room are measured: a hull's signed distance changes by no more than a point moves against
+        it (its planes' normals are unit), so a point whose rest distance less that motion exceeds its room has it."""
+        from usdface.geometry.query import vertex_normals
+
+        push, hit = np.zeros_like(p), np.zeros(len(p), bool)
+        normals = None
+        for E, room, rest_depth, with_jaw in zip(self.hulls, self.room, self.rest_depth, (False, True)):
+            if not len(E):
+                continue
+            q = (p - t) @ R if with_jaw else p             # the lower parts' rest frame: R^T (p - t)
+            maybe = np.flatnonzero(rest_depth - np.linalg.norm(q - self.rest, axis=1) < room)
+            maybe = maybe[maybe >= self.n]                 # the rim is the skin's
+            if not len(maybe):
+                continue
+            dist = q[maybe] @ E[:, :3].T + E[:, 3]         # (M, K): outside a face's plane > 0
+            need = dist.max(axis=1) < room[maybe] - 1e-9
+            if not need.any():
+                continue
+            if normals is None:
+                normals = -vertex_normals(p, self.faces)
+            idx = maybe[need]
+            d = normals[idx] @ R if with_jaw else normals[idx]
+            nd = d @ E[:, :3].T                            # (N, K): how fast each plane is approached
+            gap = room[idx][:, None] - dist[need]
+            step = np.where(nd > 1e-6, gap / np.maximum(nd, 1e-6), np.inf).min(axis=1)
+            step = np.where(np.isfinite(step), np.maximum(step, 0.0), 0.0)
+            push[idx] += step[:, None] * normals[idx]
+            hit[idx] = True
+        return push, hit
+
+    def at(self, rim_frames, R, t):
+        """The wall (f, C, 3) for the rim's points ``rim_frames`` (f, R, 3) (the skin's mouth boundary) and the
+        jaw's transforms R (f, 3, 3), t (f, 3)."""
+        rim_frames = np.asarray(rim_frames, np.float64)
+        R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+        f = len(rim_frames)
+        # the field for every frame at once: one solve with 3 f right-hand sides
+        U = self.j[None, :, None] * (np.einsum("fij,cj->fci", R, self.rest) + t[:, None] - self.rest)
+        U[:, :self.n] = rim_frames - self.rest[:self.n]
+        free, held = np.flatnonzero(~self.fixed), np.flatnonzero(self.fixed)
+        lu, lib = self._factors
+        rhs = -(lib @ U[:, held].transpose(1, 0, 2).reshape(len(held), -1))
+        U[:, free] = lu.solve(rhs).reshape(len(free), f, 3).transpose(1, 0, 2)
+        out = self.rest + U
+        for k in range(f):  # the teeth's room, frame by frame where the wall comes near them (rare)
+            u, held_k = U[k], self.fixed.copy()
+            for _ in range(3):
+                push, hit = self._room(self.rest + u, R[k], t[k])
+                if not hit.any():
+                    break
+                self.pushed += int(hit.sum())
+                u = u + push
+                held_k |= hit
+                u = self._harmonic(u, held_k)
+            out[k] = self.rest + u
+        out[:, :self.n] = rim_frames
+        return out

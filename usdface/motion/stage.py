@@ -597,8 +597,8 @@ def _jaw_rig(rest_stage, rest, source, skin_side):
 class JawRig:
     """The jaw and the oral cavity over a take (:mod:`usdface.motion.jaw`): the chin pad whose deformed skin the
     jaw is solved from (skin vertices within :data:`CHIN_PAD_MM` of the pogonion, farther than
-    :data:`CHIN_LIP_MM` from the mouth's rim), the cavity's weights, and per chunk the jaw's samples and the
-    lips' clearance from the teeth."""
+    :data:`CHIN_LIP_MM` from the mouth's rim), the cavity's wall (:class:`usdface.motion.jaw.CavityWall`), and
+    per chunk the jaw's samples and the lips' clearance from the teeth."""
 
     def __init__(self, points, faces, features, mouth, skin_side):
         from scipy.spatial import cKDTree
@@ -621,9 +621,14 @@ class JawRig:
         c = mouth["condyles"]
         self.pivot, self.axis, self.glide = mouth["pivot"], c[0] - c[1], mouth["glide"]
         self.cav_rest, self.faces = mouth["cavity"]
-        self.near, self.f = jaw.cavity_weights(self.cav_rest, len(mouth["rim"]), mouth["rim_of"], mouth["rim"],
-                                               self.rest, skin_side, k)
         self.j = mouth["jaw_share"]
+
+        def parts(keys):
+            return np.concatenate([mouth[key][0] for key in keys if len(mouth[key][0])] or [np.zeros((0, 3))])
+
+        self.wall = jaw.CavityWall(self.cav_rest, self.faces, len(mouth["rim"]), self.j,
+                                   parts(("upper_teeth", "upper_gums")), parts(("lower_teeth", "lower_gums", "tongue")),
+                                   k)
         self.teeth = {key: MeshIndex(*mouth[key]) for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
         # the lips' kernel for the teeth's contact (C, C): a Gaussian of the rest distance, cut at 3 sigma
         d = np.linalg.norm(self.rest[self.lips][:, None] - self.rest[self.lips][None], axis=2)
@@ -707,11 +712,9 @@ class JawRig:
         return total
 
     def follow(self, frames, R, t):
-        """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3) and the jaw's transforms."""
-        from usdface.motion import jaw
-
-        return jaw.move_cavity(self.cav_rest, self.rest, np.asarray(frames, np.float64), self.mouth["rim"],
-                               self.near, self.f, self.j, R, t)
+        """The cavity's wall (f, C, 3) for the skin's frames (f, V, 3) and the jaw's transforms
+        (:class:`usdface.motion.jaw.CavityWall`)."""
+        return self.wall.at(np.asarray(frames)[:, self.mouth["rim"]], R, t)
 
     def carry(self, frames, pushed, nearest):
         """The teeth's pushes ``pushed`` (f, C, 3) (:meth:`clear`'s) on another mesh's ``frames`` (f, V', 3), in
@@ -740,7 +743,8 @@ class JawRig:
                 "lips_teeth_clearance_min_mm": float(gap.min(initial=np.inf)),
                 "lips_teeth_clearance_before_push_min_mm": float(before.min(initial=np.inf)),
                 "lips_teeth_push_frames": int((before < TEETH_CLEARANCE_MM).sum()),
-                "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad))}
+                "cavity_vertices": int(len(self.cav_rest)), "chin_pad_vertices": int(len(self.pad)),
+                "cavity_wall_pushes": int(self.wall.pushed)}
 
     def notes(self) -> list:
         from usdface.motion.jaw import MAX_OPEN_DEG

@@ -170,7 +170,8 @@ def read_mouth(stage, source=None):
     vertex's rim vertex (its meridian; -1 at the apex), ``jaw_share`` (C,) the share of the jaw's motion each takes,
     ``scale`` the mouth's, ``condyles`` (2, 3),
     ``pivot`` (3,), ``glide`` (3,) unit, ``frame`` (origin (3,), axes (3, 3): the mouth frame's columns),
-    ``lower_teeth``, ``upper_teeth``, ``tongue`` (points (N, 3) in the head frame at rest, faces (T, 3))."""
+    ``lower_teeth``, ``upper_teeth``, ``tongue``, ``lower_gums``, ``upper_gums`` (points (N, 3) in the head frame at
+    rest, faces (T, 3))."""
     from pxr import UsdGeom
 
     from usdface.errors import UsdFaceError
@@ -204,7 +205,8 @@ def read_mouth(stage, source=None):
         raise UsdFaceError(f"{JAW}: its condyles coincide or its glide runs along their axis", source)
     m = np.asarray(frame, np.float64).T
     parts = {}
-    for key, path in (("lower_teeth", f"{JAW}/Teeth"), ("upper_teeth", f"{UPPER}/Teeth"), ("tongue", f"{JAW}/Tongue")):
+    for key, path in (("lower_teeth", f"{JAW}/Teeth"), ("upper_teeth", f"{UPPER}/Teeth"), ("tongue", f"{JAW}/Tongue"),
+                      ("lower_gums", f"{JAW}/Gums"), ("upper_gums", f"{UPPER}/Gums")):
         prim = stage.GetPrimAtPath(path)
         parts[key] = (usdmesh.read_mesh_arrays(UsdGeom.Mesh(prim), source=source)[:2] if prim and prim.IsA(UsdGeom.Mesh)
                       else (np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
