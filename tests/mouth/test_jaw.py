@@ -73,7 +73,7 @@ def test_the_range_is_kept_when_the_chin_asks_for_more():
 def _bag(rings=16, R=48):
     """A cavity in model.cavity's layout: a rim loop (the upper lip's arc above z's axis, the lower's below, meeting
     at the corners) and rings on a box-like region behind it, closing at an apex; head frame, the mouth 60 mm below
-    the eyes. Returns (points, faces, rim count, jaw share, phi)."""
+    the eyes. Returns (points, faces, rim count, jaw share)."""
     from usdface.mouth import model
 
     a = np.linspace(0.0, 2 * np.pi, R, endpoint=False)
@@ -115,6 +115,11 @@ def test_the_wall_follows_its_rim_harmonically_and_the_jaw():
     np.testing.assert_allclose(out[far], pts[far] + j[far, None] * (pts[far] @ Rm[0].T + t[0] - pts[far]),
                                atol=1e-9)
     assert _folds(out[None], pts, faces)[0] == 0
+    # a wall that all rides the jaw, its rim too, moves rigidly with it (a rotation is not harmonic on a curved
+    # wall: the field must not carry it)
+    whole = jaw.CavityWall(pts, faces, R_n, np.ones(len(pts)), np.zeros((0, 3)), np.zeros((0, 3)))
+    rigid = pts @ Rm[0].T + t[0]
+    np.testing.assert_allclose(whole.at(rigid[None, :R_n], Rm, t)[0], rigid, atol=1e-6)
     # the upper lip's middle rises 14 mm (and comes 4 mm forward): the rings behind it make way, none folds
     smile = pts[None, :R_n].copy()
     mid = (pts[:R_n, 1] > -60.0) & (np.abs(pts[:R_n, 0]) < 12.0)
@@ -154,6 +159,7 @@ def test_the_wall_keeps_out_of_what_it_holds():
 
     from usdface.mouth.model import CLEARANCE_MM
 
+    assert jaw.WALL_ROOM_MM == CLEARANCE_MM  # the motion stage keeps the mouth stage's room
     pts, faces, R_n, j = _bag()
     rng = np.random.default_rng(3)
     d = rng.normal(size=(400, 3))

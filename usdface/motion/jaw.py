@@ -27,6 +27,10 @@ import numpy as np
 #: The jaw's largest rotation and glide (degrees; mm before the face's scale).
 MAX_OPEN_DEG = 35.0
 MAX_GLIDE_MM = 12.0
+#: The room kept between the wall and the convex hulls of what it holds (mm, times the mouth's scale): the mouth
+#: stage's own clearance (usdface.mouth.model.CLEARANCE_MM; the stages do not import each other, a test keeps the
+#: two equal).
+WALL_ROOM_MM = 1.5
 #: How far from the rim the cavity's wall follows the lips (mm, times the mouth's scale): a lip's rim rises 14 mm
 #: in a broad smile, and a field that fades faster than the rise folds the rings behind it.
 WALL_DEPTH_MM = 45.0
@@ -113,28 +117,36 @@ class CavityWall:
 
     At each frame, with the jaw's transform J (p -> R p + t),
 
-        p(t) = p + u,
+        p(t) = p + w (J p - p) + h,
 
-    u the harmonic field (cotangent Laplacian of the rest wall, L u = 0 on the free vertices) equal on the rim to
-    the skin's rim's motion (so the rim is the skin's rim exactly) and, beyond :data:`WALL_DEPTH_MM` of the rim, to
-    the jaw's rigid motion J p - p on the floor (share j = 1) and to none on the palate (j = 0); the cheeks'
-    meridians between (0 < j < 1) and everything nearer the rim are solved. Then the wall's vertices past the rim
-    nearer than their room (the mouth stage's CLEARANCE_MM, or the rest's own distance where that is less) to the
+    w the jaw's share as a field (the layer's share j on the held rows, harmonic between: L w = 0), h the harmonic
+    field (L h = 0 on the free rows; L the intrinsic Delaunay cotangent Laplacian of the rest wall) equal on the rim
+    to what the skin's rim does beyond w (J p - p) (so the rim is the skin's rim exactly) and zero on the held rows
+    far from it. Held: the rim, and beyond :data:`WALL_DEPTH_MM` of it the floor (j = 1, riding the jaw rigidly)
+    and the palate (j = 0); the cheeks' meridians between (0 < j < 1) and everything nearer the rim are free. A
+    jaw's rigid motion is carried rigidly where w = 1 (it is not harmonic on a curved wall, so it is not left to
+    h). Then the wall's vertices past the rim
+    nearer than their room (:data:`WALL_ROOM_MM`, or the rest's own distance where that is less) to the
     convex hull of the upper or the lower contents (its planes' largest signed distance) are pushed out along the
-    wall's outward normal until they have it, and held while u is solved again over the others (three rounds):
-    the wall stays smooth and holds the teeth and tongue however far the lips move."""
+    wall's outward normal until they have it, and held while h is solved again over the others (three rounds,
+    not checked after the last): the wall stays smooth and keeps its room from the teeth and tongue in the takes
+    measured (benchmarks/RESULTS.md)."""
 
     def __init__(self, rest, faces, rim_count: int, jaw_share, upper, lower, scale: float = 1.0):
         import igl
         from scipy.spatial import ConvexHull, cKDTree
 
-        from usdface.mouth.model import CLEARANCE_MM
-
         self.rest = np.asarray(rest, np.float64)
         self.faces = np.asarray(faces, np.int64)
         self.n = int(rim_count)
         self.j = np.asarray(jaw_share, np.float64)
-        self.L = (-igl.cotmatrix(self.rest, self.faces)).tocsr()
+        # the intrinsic Delaunay cotangent Laplacian: the wall's first rings have angles up to 172 degrees, whose
+        # plain cotangent weights go negative (and let the field overshoot beside the rim)
+        self.L = (-igl.intrinsic_delaunay_cotmatrix(self.rest, self.faces)[0]).tocsr()
+        if not np.isfinite(self.L.data).all():
+            from usdface.errors import UsdFaceError
+
+            raise UsdFaceError("the mouth layer's cavity has degenerate triangles (its Laplacian is not finite)")
         d = cKDTree(self.rest[:self.n]).query(self.rest)[0]
         # held: the rim, and far from it the palate (share 0) and the floor (share 1); the cheeks' meridians
         # between them, where the share turns from 0 to 1, are solved too (a share blended by meridian folds the
@@ -142,13 +154,16 @@ class CavityWall:
         self.fixed = (d > WALL_DEPTH_MM * scale) & ((self.j <= 0.0) | (self.j >= 1.0))
         self.fixed[:self.n] = True
         self._factors = self._factor(self.fixed)
+        # the jaw's share as a field: the layer's on the held rows, harmonic between (a share blended by meridian
+        # folds the cheeks when the jaw opens wide)
+        self.w = self._harmonic(self.j[:, None], self.fixed, self._factors)[:, 0]
         self.hulls = [ConvexHull(np.asarray(p, np.float64)).equations if len(p) >= 4 else np.zeros((0, 4))
                       for p in (upper, lower)]
         # the room each vertex keeps from each hull: the mouth stage's clearance, or less where the rest has less
         # (so that the rest is never pushed)
         self.rest_depth = [(self.rest @ E[:, :3].T + E[:, 3]).max(axis=1) if len(E) else np.full(len(self.rest), np.inf)
                            for E in self.hulls]
-        self.room = [np.minimum(CLEARANCE_MM * scale, d) for d in self.rest_depth]
+        self.room = [np.minimum(WALL_ROOM_MM * scale, d) for d in self.rest_depth]
         self.pushed = 0
 
     def _factor(self, fixed):
@@ -205,24 +220,28 @@ class CavityWall:
         rim_frames = np.asarray(rim_frames, np.float64)
         R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
         f = len(rim_frames)
-        # the field for every frame at once: one solve with 3 f right-hand sides
-        U = self.j[None, :, None] * (np.einsum("fij,cj->fci", R, self.rest) + t[:, None] - self.rest)
-        U[:, :self.n] = rim_frames - self.rest[:self.n]
+        # the jaw's share of its rigid motion, then the harmonic field of what the rim does beyond it (a rigid
+        # motion is not harmonic on a curved wall: the field carries only the lips' own motion), for every frame
+        # at once: one solve with 3 f right-hand sides
+        prior = self.w[None, :, None] * (np.einsum("fij,cj->fci", R, self.rest) + t[:, None] - self.rest)
+        H = np.zeros_like(prior)
+        H[:, :self.n] = rim_frames - self.rest[:self.n] - prior[:, :self.n]
         free, held = np.flatnonzero(~self.fixed), np.flatnonzero(self.fixed)
         lu, lib = self._factors
-        rhs = -(lib @ U[:, held].transpose(1, 0, 2).reshape(len(held), -1))
-        U[:, free] = lu.solve(rhs).reshape(len(free), f, 3).transpose(1, 0, 2)
+        rhs = -(lib @ H[:, held].transpose(1, 0, 2).reshape(len(held), -1))
+        H[:, free] = lu.solve(rhs).reshape(len(free), f, 3).transpose(1, 0, 2)
+        U = prior + H
         out = self.rest + U
-        for k in range(f):  # the teeth's room, frame by frame where the wall comes near them (rare)
-            u, held_k = U[k], self.fixed.copy()
+        for k in range(f):  # the room from the parts, frame by frame where the wall comes near them
+            h, held_k = H[k], self.fixed.copy()
             for _ in range(3):
-                push, hit = self._room(self.rest + u, R[k], t[k])
+                push, hit = self._room(self.rest + prior[k] + h, R[k], t[k])
                 if not hit.any():
                     break
                 self.pushed += int(hit.sum())
-                u = u + push
+                h = h + push
                 held_k |= hit
-                u = self._harmonic(u, held_k)
-            out[k] = self.rest + u
+                h = self._harmonic(h, held_k)
+            out[k] = self.rest + prior[k] + h
         out[:, :self.n] = rim_frames
         return out
