@@ -125,12 +125,11 @@ class CavityWall:
     far from it. Held: the rim, and beyond :data:`WALL_DEPTH_MM` of it the floor (j = 1, riding the jaw rigidly)
     and the palate (j = 0); the cheeks' meridians between (0 < j < 1) and everything nearer the rim are free. A
     jaw's rigid motion is carried rigidly where w = 1 (it is not harmonic on a curved wall, so it is not left to
-    h). Then the wall's vertices past the rim
-    nearer than their room (:data:`WALL_ROOM_MM`, or the rest's own distance where that is less) to the
-    convex hull of the upper or the lower contents (its planes' largest signed distance) are pushed out along the
-    wall's outward normal until they have it, and held while h is solved again over the others (three rounds,
-    not checked after the last): the wall stays smooth and keeps its room from the teeth and tongue in the takes
-    measured (benchmarks/RESULTS.md)."""
+    h). Then the wall's vertices past the rim nearer than their room (:data:`WALL_ROOM_MM`, or the rest's own
+    distance where that is less) to the convex hull of the upper or the lower contents (its planes' largest signed
+    distance) are pushed out along the wall's outward normal until they have it, and held while h is solved again
+    over the others (three rounds, not checked after the last): the wall stays smooth and keeps its room from the
+    teeth and tongue in the takes measured (benchmarks/RESULTS.md)."""
 
     def __init__(self, rest, faces, rim_count: int, jaw_share, upper, lower, scale: float = 1.0):
         import igl
@@ -159,8 +158,8 @@ class CavityWall:
         self.w = self._harmonic(self.j[:, None], self.fixed, self._factors)[:, 0]
         self.hulls = [ConvexHull(np.asarray(p, np.float64)).equations if len(p) >= 4 else np.zeros((0, 4))
                       for p in (upper, lower)]
-        # the room each vertex keeps from each hull: the mouth stage's clearance, or less where the rest has less
-        # (so that the rest is never pushed)
+        # the room each vertex keeps from each hull: WALL_ROOM_MM, or less where the rest has less (so that the rest
+        # is never pushed)
         self.rest_depth = [(self.rest @ E[:, :3].T + E[:, 3]).max(axis=1) if len(E) else np.full(len(self.rest), np.inf)
                            for E in self.hulls]
         self.room = [np.minimum(WALL_ROOM_MM * scale, d) for d in self.rest_depth]
