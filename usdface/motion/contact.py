@@ -27,6 +27,17 @@ import numpy as np
 import scipy.sparse as sp
 
 
+def nearest_rows(vertices, n: int, nearest):
+    """Where another mesh takes a correction of some of this mesh's vertices: ``vertices`` (R,) the corrected
+    vertices among this mesh's ``n``, ``nearest`` (V',) each other vertex's nearest vertex here. Returns the other
+    vertices whose nearest is corrected (W,) and the row of ``vertices`` each takes (W,)."""
+    slot = np.full(int(n), -1, np.int64)
+    slot[np.asarray(vertices, np.int64)] = np.arange(len(vertices))
+    rows = slot[np.asarray(nearest, np.int64)]
+    where = np.flatnonzero(rows >= 0)
+    return where, rows[where]
+
+
 class LipContact:
     """The lips' contact step for one mesh.
 
@@ -93,11 +104,7 @@ class LipContact:
         if nearest is None:
             where, rows = self.vertices, np.arange(len(self.vertices))
         else:
-            slot = np.full(len(self.rest), -1, np.int64)
-            slot[self.vertices] = np.arange(len(self.vertices))
-            rows = slot[np.asarray(nearest, np.int64)]
-            where = np.flatnonzero(rows >= 0)
-            rows = rows[where]
+            where, rows = nearest_rows(self.vertices, len(self.rest), nearest)
         amount = 0.5 * depth @ self.G[rows].T  # (F, R)
         frames[:, where] += (amount[..., None] * self.up).astype(frames.dtype)
         return depth

@@ -172,11 +172,12 @@ class CavityWall:
         return splu(self.L[free][:, free].tocsc()), self.L[free][:, held].tocsr()
 
     def _harmonic(self, u, fixed, factors=None):
-        """u (C, 3) with its ``fixed`` rows kept and the others solved (L u = 0 there)."""
+        """u (C, ...) with its ``fixed`` rows kept and the others solved (L u = 0 there), every column at once."""
         lu, lib = factors or self._factor(fixed)
         free, held = np.flatnonzero(~fixed), np.flatnonzero(fixed)
-        u = u.copy()
-        u[free] = lu.solve(-(lib @ u[held]))
+        u = np.array(u, np.float64)
+        flat = u.reshape(len(u), -1)
+        flat[free] = lu.solve(-(lib @ flat[held]))
         return u
 
     def _room(self, p, R, t):
@@ -223,14 +224,10 @@ class CavityWall:
         # motion is not harmonic on a curved wall: the field carries only the lips' own motion), for every frame
         # at once: one solve with 3 f right-hand sides
         prior = self.w[None, :, None] * (np.einsum("fij,cj->fci", R, self.rest) + t[:, None] - self.rest)
-        H = np.zeros_like(prior)
-        H[:, :self.n] = rim_frames - self.rest[:self.n] - prior[:, :self.n]
-        free, held = np.flatnonzero(~self.fixed), np.flatnonzero(self.fixed)
-        lu, lib = self._factors
-        rhs = -(lib @ H[:, held].transpose(1, 0, 2).reshape(len(held), -1))
-        H[:, free] = lu.solve(rhs).reshape(len(free), f, 3).transpose(1, 0, 2)
-        U = prior + H
-        out = self.rest + U
+        H = np.zeros((len(self.rest), f, 3))
+        H[:self.n] = (rim_frames - self.rest[:self.n] - prior[:, :self.n]).transpose(1, 0, 2)
+        H = self._harmonic(H, self.fixed, self._factors).transpose(1, 0, 2)
+        out = self.rest + prior + H
         for k in range(f):  # the room from the parts, frame by frame where the wall comes near them
             h, held_k = H[k], self.fixed.copy()
             for _ in range(3):

@@ -603,7 +603,7 @@ class JawRig:
     def __init__(self, points, faces, features, mouth, skin_side):
         from scipy.spatial import cKDTree
 
-        from usdface.geometry.query import MeshIndex
+        from usdface.geometry.query import MeshIndex, face_normals
         from usdface.motion import jaw
 
         self.mouth = mouth
@@ -629,7 +629,9 @@ class JawRig:
         self.wall = jaw.CavityWall(self.cav_rest, self.faces, len(mouth["rim"]), self.j,
                                    parts(("upper_teeth", "upper_gums")), parts(("lower_teeth", "lower_gums", "tongue")),
                                    k)
+        # each tooth mesh's search tree, and its unit face normals (rigid: computed once)
         self.teeth = {key: MeshIndex(*mouth[key]) for key in ("upper_teeth", "lower_teeth") if len(mouth[key][0])}
+        self.teeth_normals = {key: face_normals(*mouth[key]) for key in self.teeth}
         # the lips' kernel for the teeth's contact (C, C): a Gaussian of the rest distance, cut at 3 sigma
         d = np.linalg.norm(self.rest[self.lips][:, None] - self.rest[self.lips][None], axis=2)
         sigma = TEETH_SPREAD_MM * k
@@ -662,9 +664,7 @@ class JawRig:
             # the lower teeth move with the jaw: the lips into the jaw's frame instead
             q = lips if key == "upper_teeth" else np.einsum("fji,fnj->fni", R, lips - t[:, None])
             _, tri, _, near = index.closest_points(q.reshape(-1, 3))
-            p = index.vertices[index.faces[tri]]
-            n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            n = self.teeth_normals[key][tri]
             d = q.reshape(-1, 3) - near
             g = np.where((d * n).sum(axis=1) < 0, -1.0, 1.0) * np.linalg.norm(d, axis=1)
             g, n = g.reshape(gap.shape), n.reshape(lips.shape)
@@ -719,11 +719,10 @@ class JawRig:
     def carry(self, frames, pushed, nearest):
         """The teeth's pushes ``pushed`` (f, C, 3) (:meth:`clear`'s) on another mesh's ``frames`` (f, V', 3), in
         place: each vertex whose ``nearest`` (V',) skin vertex is one of the lips' takes that vertex's push."""
-        slot = np.full(len(self.rest), -1, np.int64)
-        slot[self.lips] = np.arange(len(self.lips))
-        rows = slot[np.asarray(nearest, np.int64)]
-        where = np.flatnonzero(rows >= 0)
-        frames[:, where] += pushed[:, rows[where]].astype(frames.dtype)
+        from usdface.motion.contact import nearest_rows
+
+        where, rows = nearest_rows(self.lips, len(self.rest), nearest)
+        frames[:, where] += pushed[:, rows].astype(frames.dtype)
 
     def samples(self):
         """The jaw's ``orient:jaw`` quaternions (F, 4) and ``translate:slide`` (F, 3) over the take."""
