@@ -430,37 +430,15 @@ _KERNEL = None
 
 
 def _numba_kernel():
-    """The parallel CSR x dense kernel (compiled once), or None without numba."""
+    """The parallel CSR x dense kernel (:mod:`usdface.motion._spmm`, compiled once per installation), or None
+    without numba."""
     global _KERNEL
     if _KERNEL is None:
         try:
-            import numba
+            from usdface.motion._spmm import spmm_fv3
         except ImportError:  # optional: scipy's product is the fallback
             _KERNEL = False
             return None
-
-        @numba.njit(parallel=True, fastmath=True, cache=False)
-        def spmm_fv3(indptr, indices, data, rows, Q, out, block):
-            # Q: (S, F*3) float32; out: (F, V, 3). A fresh per-row accumulator (no aliasing: it
-            # vectorises), written straight into the frame-major layout; blocks of rows per thread.
-            nrows = rows.shape[0]
-            ncol = Q.shape[1]
-            nblocks = (nrows + block - 1) // block
-            for b in numba.prange(nblocks):
-                r1 = min(nrows, b * block + block)
-                for k in range(b * block, r1):
-                    i = rows[k]
-                    a = np.zeros(ncol, np.float32)
-                    for p in range(indptr[i], indptr[i + 1]):
-                        w = data[p]
-                        j = indices[p]
-                        for c in range(ncol):
-                            a[c] += w * Q[j, c]
-                    for f in range(ncol // 3):
-                        out[f, i, 0] = a[3 * f]
-                        out[f, i, 1] = a[3 * f + 1]
-                        out[f, i, 2] = a[3 * f + 2]
-
         _KERNEL = spmm_fv3
     return _KERNEL or None
 
