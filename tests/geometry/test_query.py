@@ -57,3 +57,71 @@ def test_closest_points_against_brute_force_over_dense_samples():
     np.testing.assert_allclose(np.einsum("nk,nkd->nd", bary, (V @ M[:3, :3].T + M[:3, 3])[F[face]]), closest,
                                atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(closest - (query @ M[:3, :3].T + M[:3, 3]), axis=1), dist, atol=1e-9)
+
+
+def _take(seed=3, frames=5):
+    """A wavy grid's triangles and a take of it: every vertex moved at random, a few triangles turned over."""
+    rng = np.random.default_rng(seed)
+    v, f = _wavy_grid(30)
+    take = v[None] + rng.normal(0.0, 0.02, (frames, len(v), 3))
+    take[2, f[100]] = take[2, f[100]][[1, 0, 2]]  # swap two corners' positions: that triangle folds over
+    return v, f, take
+
+
+def test_vertex_normals_against_trimesh_and_per_frame():
+    """The area-weighted vertex normals (numpy) equal trimesh's angle-free area weighting computed its own way
+    (a sparse face-vertex incidence times the face normals scaled by their areas), and the compiled per-frame
+    kernel equals the numpy function on every frame, in float64 and float32."""
+    import trimesh
+
+    from usdface.geometry.query import vertex_normals, vertex_normals_frames
+
+    v, f, take = _take()
+    tm = trimesh.Trimesh(v, f, process=False)
+    ref = tm.faces_sparse.dot(tm.face_normals * tm.area_faces[:, None])
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    np.testing.assert_allclose(vertex_normals(v, f), ref, atol=1e-12)
+    want = np.array([vertex_normals(p, f) for p in take])
+    np.testing.assert_allclose(vertex_normals_frames(take, f, np.float64), want, atol=1e-12)
+    got32 = vertex_normals_frames(take.astype(np.float32), f)
+    assert got32.dtype == np.float32 and np.abs(got32 - want).max() < 1e-5
+    # a vertex of no triangle gets a zero normal, as numpy's does
+    extra = np.concatenate([take, np.ones((len(take), 1, 3))], axis=1)
+    assert (vertex_normals_frames(extra, f)[:, -1] == 0).all()
+    assert vertex_normals_frames(np.zeros((0, len(v), 3)), f).shape == (0, len(v), 3)
+
+
+def test_folds_against_a_plain_cross_product():
+    """motion.quality.folded's compiled pass equals numpy's cross products dotted with the rest normals, with
+    and without a lid's turn, and finds the triangle the take turned over."""
+    from usdface.motion import quality
+
+    v, f, take = _take()
+    n0 = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.cross(take[:, f[:, 1]] - take[:, f[:, 0]], take[:, f[:, 2]] - take[:, f[:, 0]])
+    big = 0.5 * np.linalg.norm(n0, axis=1) > quality.MIN_AREA_MM2
+    want = ((n * n0).sum(axis=2) <= 0) & big
+    got = quality.folded(take, v, f)
+    np.testing.assert_array_equal(got, want)
+    assert got[2, 100] and got.sum() >= 1
+    # a "lid": a few vertices turned by theta about the frame's X axis; their triangles judged against the rest
+    # normal turned by their vertices' mean theta
+    idx = np.unique(f[100:140])
+    # up to 143 degrees: some verdicts turn
+    theta = np.linspace(0.0, 1.0, len(take))[:, None] * np.linspace(1.0, 2.5, len(idx))[None]
+    R = np.eye(3)
+    slot = np.full(len(v), -1)
+    slot[idx] = np.arange(len(idx))
+    s = slot[f]
+    tri = np.flatnonzero((s >= 0).any(axis=1))
+    th = np.where(s[tri][None] >= 0, theta[:, np.maximum(s[tri], 0)], 0.0).mean(axis=2)
+    c, sn = np.cos(th), np.sin(th)
+    loc = n0[tri]
+    turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
+                       -sn * loc[:, 1] + c * loc[:, 2]], axis=-1)
+    ref = np.broadcast_to(n0, n.shape).copy()
+    ref[:, tri] = turned
+    want_lid = ((n * ref).sum(axis=2) <= 0) & big
+    got_lid = quality.folded(take, v, f, turns=[(R, idx, theta)])
+    np.testing.assert_array_equal(got_lid, want_lid)
+    assert (want_lid != want).any()  # the turn changes the verdict somewhere: the case is not vacuous

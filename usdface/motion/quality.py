@@ -35,21 +35,26 @@ def folded(frames, rest, faces, min_area: float = MIN_AREA_MM2, turns=None) -> n
         tri = np.flatnonzero((s >= 0).any(axis=1))
         if len(tri):
             lids.append((np.asarray(R, np.float64), tri, s[tri], np.asarray(theta, np.float64)))
+    from usdface.geometry._frames import normal_dots
+
     out = np.zeros((len(frames), len(faces)), bool)
-    for i in range(0, len(frames), 32):  # chunks of frames bound the (f, T, 3) temporaries
-        f = frames[i:i + 32]
-        n = np.cross(f[:, faces[:, 1]] - f[:, faces[:, 0]], f[:, faces[:, 2]] - f[:, faces[:, 0]])
-        ref = np.broadcast_to(n0, n.shape)
-        if lids:
-            ref = ref.copy()
-            for R, tri, s, theta in lids:
-                th = np.where(s[None] >= 0, theta[i:i + 32][:, np.maximum(s, 0)], 0.0).mean(axis=2)  # (f, k)
-                loc = n0[tri] @ R  # eye-local rest normals, turned about X like the vertices (lids.rotate_lids)
-                c, sn = np.cos(th), np.sin(th)
-                turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
-                                   -sn * loc[:, 1] + c * loc[:, 2]], axis=-1)
-                ref[:, tri] = turned @ R.T
-        out[i:i + 32] = ((n * ref).sum(axis=2) <= 0) & big
+    if frames.dtype not in (np.float32, np.float64):
+        frames = frames.astype(np.float64)
+    dots = np.empty((min(len(frames), 256), len(faces)))
+    for i in range(0, len(frames), 256):  # chunks of frames bound the (f, T) temporaries
+        f = np.ascontiguousarray(frames[i:i + 256])
+        d = dots[:len(f)]
+        normal_dots(f, faces, n0, d)  # the whole face against its rest normals (a compiled pass per frame)
+        for R, tri, s, theta in lids:  # the lids' triangles against their rest normals turned with the lid
+            th = np.where(s[None] >= 0, theta[i:i + 256][:, np.maximum(s, 0)], 0.0).mean(axis=2)  # (f, k)
+            loc = n0[tri] @ R  # eye-local rest normals, turned about X like the vertices (lids.rotate_lids)
+            c, sn = np.cos(th), np.sin(th)
+            turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
+                               -sn * loc[:, 1] + c * loc[:, 2]], axis=-1) @ R.T  # (f, k, 3)
+            ft = faces[tri]
+            n = np.cross(f[:, ft[:, 1]] - f[:, ft[:, 0]], f[:, ft[:, 2]] - f[:, ft[:, 0]])
+            d[:, tri] = (n * turned).sum(axis=2)
+        out[i:i + 256] = (d <= 0) & big
     return out
 
 

@@ -173,12 +173,10 @@ def _lid_rigs(face, proxy, weights, poses):
 
 def _with_normals(frames, faces):
     """``(frames, normals)`` float32 (f, V, 3): the area-weighted vertex normals recomputed on every frame (the
-    rest normals must not shade a deformed face), as one bincount over the chunk's frames."""
-    from usdface.geometry.query import vertex_normals
+    rest normals must not shade a deformed face)."""
+    from usdface.geometry.query import vertex_normals_frames
 
-    T, V = frames.shape[:2]
-    normals = vertex_normals(frames.reshape(-1, 3), (faces[None] + (np.arange(T) * V)[:, None, None]).reshape(-1, 3))
-    return frames.astype(np.float32), normals.reshape(T, V, 3).astype(np.float32)
+    return frames.astype(np.float32), vertex_normals_frames(frames, faces)
 
 
 def _write(output: Output, times, fps, chunks, params: MotionParams, meshes=None):
