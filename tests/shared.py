@@ -176,16 +176,96 @@ def run_build(out, *extra, check: bool = True, timeout: float = 600) -> subproce
 
 
 def small_build() -> pathlib.Path:
-    """The sample recipe (the repository's pipelines/sample.toml) at :data:`SMALL_SETS`, built once per session
-    in a fresh process; returns its folder."""
+    """The sample recipe at :data:`SMALL_SETS`, built once per session by the installed wheel
+    (:func:`installed_wheel`: the shipped recipe by name, from a folder outside the repository, without
+    PYTHONPATH), as a user who installed usdface runs it; returns its folder. One build serves both as the wheel's
+    own (tests/test_wheel.py) and as the reference of tests/test_build.py and tests/test_build_resume.py, whose
+    rebuilds and kill-and-resume runs are the source tree's (``python -m usdface.cli``, the repository's
+    pipelines/sample.toml by path): a resumed build equal to the reference byte for byte is also the source
+    tree equal to the wheel, stage by stage."""
 
     def build(d: pathlib.Path) -> dict:
-        r = run_build(d / "build", check=False, timeout=1200)
+        usdface = [str(installed_wheel() / "usdface")]
+        env = {k: v for k, v in build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+        r = subprocess.run(build_args("sample", "build", command=usdface), cwd=d, env=env, capture_output=True,
+                           text=True, timeout=1200)
         if r.returncode != 0:
             raise RuntimeError(f"the small sample build failed ({r.returncode}):\n{r.stderr[-3000:]}")
         return {"folder": str(d / "build"), "stdout": r.stdout}
 
     return pathlib.Path(shared("small-build", build)["folder"])
+
+
+def small_build_stdout() -> str:
+    """What the shared small build (:func:`small_build`) printed."""
+    small_build()
+    return json.loads((folder_of("small-build") / DONE).read_text())["stdout"]
+
+
+# --------------------------------------------------------------------------- the wheel
+
+def _has_setuptools_77() -> bool:
+    try:
+        import setuptools
+    except ImportError:
+        return False
+    return int(setuptools.__version__.split(".")[0]) >= 77
+
+
+def build_wheel(folder: pathlib.Path) -> pathlib.Path:
+    """Build usdface's wheel from this checkout into ``folder``; returns the ``.whl``.
+
+    The sources are copied first (setuptools builds in the source folder, and a stale ``build/`` there would
+    put deleted modules into the wheel). Without build isolation when this environment has setuptools >= 77
+    (offline); otherwise pip's isolated build, which fetches setuptools from the package index (or pip's cache).
+    """
+    src = folder / "src"
+    shutil.copytree(REPO / "usdface", src / "usdface", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(REPO / name, src / name)
+    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(folder), str(src)]
+    if _has_setuptools_77():
+        cmd.insert(4, "--no-build-isolation")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=folder)
+    if proc.returncode != 0:
+        raise RuntimeError(f"pip wheel failed:\n{proc.stdout[-3000:]}{proc.stderr[-3000:]}")
+    wheels = sorted(folder.glob("usdface-*.whl"))
+    if len(wheels) != 1:
+        raise RuntimeError(f"pip wheel wrote {wheels}, not one wheel")
+    return wheels[0]
+
+
+def fresh_venv(folder: pathlib.Path, wheel: pathlib.Path) -> pathlib.Path:
+    """A new virtual environment in ``folder`` with ``wheel`` installed and this environment's site-packages (the
+    dependencies, without their usdface) appended to its path; returns its bin folder."""
+    import site
+    import sysconfig
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True, timeout=120)
+    py = folder / "bin" / "python"
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    # A plain path line: the folder is appended to sys.path, but its own .pth files (the editable usdface's
+    # finder among them) are not run, and the venv's own site-packages comes first.
+    deps = [p for p in {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
+            if os.path.isdir(p)]
+    pathlib.Path(purelib, "test-environment.pth").write_text("\n".join(sorted(deps)) + "\n")
+    proc = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--quiet", "--no-deps",
+                           "--ignore-installed", "--no-compile", str(wheel)], capture_output=True, text=True,
+                          timeout=300)
+    if proc.returncode != 0:
+        raise RuntimeError(f"pip install of the wheel failed:\n{proc.stdout[-3000:]}{proc.stderr[-3000:]}")
+    return folder / "bin"
+
+
+def installed_wheel() -> pathlib.Path:
+    """The bin folder of a fresh virtual environment with usdface's wheel, built from this checkout, installed
+    (once per session: tests/test_wheel.py checks it, :func:`small_build` builds with it)."""
+
+    def build(d: pathlib.Path) -> dict:
+        return {"bin": str(fresh_venv(d / "venv", build_wheel(d)))}
+
+    return pathlib.Path(shared("wheel", build)["bin"])
 
 
 def products(folder: pathlib.Path, skip=()) -> dict[str, bytes]:

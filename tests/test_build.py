@@ -27,7 +27,7 @@ def _mtimes(folder: pathlib.Path) -> dict[str, int]:
 
 @pytest.fixture(scope="module")
 def reference():
-    """The small sample build, shared with tests/test_wheel.py (read only: tests that rebuild copy it)."""
+    """The small sample build, the installed wheel's (tests/shared.py; read only: tests that rebuild copy it)."""
     return shared.small_build()
 
 

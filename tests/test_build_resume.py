@@ -31,8 +31,9 @@ def test_build_killed_at_random_moments_resumes_to_the_same_bytes(reference, tmp
     textures, C3D, value clips); each run resumes the last, and after the first the kill falls at a random
     moment after the run's first stage that ran, so that the kills spread over the stages instead of all
     landing in the first (a fixed 0.5-5 s delay never got past the 10 s subject stage). The finished build is
-    byte-identical to the session's uninterrupted build of the same stages. (The stages after motion are
-    compared with an uninterrupted build by tests/test_wheel.py.)"""
+    byte-identical to the session's uninterrupted build of the same stages, the installed wheel's
+    (tests/shared.py): so these stages of the source tree are also the wheel's, byte for byte (the stages after
+    motion: tests/test_wheel.py)."""
     out = tmp_path / "build"
     rng = np.random.default_rng(7)
     args = shared.build_args(f"{REPO}/pipelines/sample.toml", out) + ["--only", "motion"]

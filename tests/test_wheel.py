@@ -1,9 +1,10 @@
 """A built wheel works without the source tree: its data ships as package data.
 
-The wheel is built from this checkout and installed into a fresh virtual
-environment that sees the test environment's dependencies (numpy, usd-core, ...)
-through a ``.pth`` file but not its (editable) usdface; ``usdface`` then runs
-from a folder outside the repository.
+The wheel is built from this checkout and installed into a fresh virtual environment that sees the test
+environment's dependencies (numpy, usd-core, ...) through a ``.pth`` file but not its (editable) usdface
+(tests/shared.py, once per session); ``usdface`` then runs from a folder outside the repository. The session's
+small sample build is the wheel's (tests/shared.py ``small_build``): the source tree's runs of the same stages
+are compared with it here (the stages after motion) and in tests/test_build_resume.py (the stages up to motion).
 """
 
 from __future__ import annotations
@@ -11,68 +12,15 @@ from __future__ import annotations
 import os
 import pathlib
 import shutil
-import site
 import subprocess
-import sys
-import sysconfig
 
 import numpy as np
 import pytest
 
+import shared
 from conftest import REPO
 
 pytestmark = pytest.mark.wheel
-
-
-def _has_setuptools_77() -> bool:
-    try:
-        import setuptools
-    except ImportError:
-        return False
-    return int(setuptools.__version__.split(".")[0]) >= 77
-
-
-def build_wheel(folder: pathlib.Path) -> pathlib.Path:
-    """Build usdface's wheel from this checkout into ``folder``; returns the ``.whl``.
-
-    The sources are copied first (setuptools builds in the source folder, and a
-    stale ``build/`` there would put deleted modules into the wheel). Without
-    build isolation when this environment has setuptools >= 77 (offline);
-    otherwise pip's isolated build, which fetches setuptools from the package
-    index (or pip's cache).
-    """
-    src = folder / "src"
-    shutil.copytree(pathlib.Path(REPO) / "usdface", src / "usdface",
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    for name in ("pyproject.toml", "README.md"):
-        shutil.copy2(pathlib.Path(REPO) / name, src / name)
-    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(folder), str(src)]
-    if _has_setuptools_77():
-        cmd.insert(4, "--no-build-isolation")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=folder)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    wheels = sorted(folder.glob("usdface-*.whl"))
-    assert len(wheels) == 1, wheels
-    return wheels[0]
-
-
-def fresh_venv(folder: pathlib.Path, wheel: pathlib.Path) -> pathlib.Path:
-    """A new virtual environment in ``folder`` with ``wheel`` installed and this environment's
-    site-packages (the dependencies, without their usdface) appended to its path; returns its bin folder."""
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True, timeout=120)
-    py = folder / "bin" / "python"
-    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             capture_output=True, text=True, check=True).stdout.strip()
-    # A plain path line: the folder is appended to sys.path, but its own .pth files (the editable
-    # usdface's finder among them) are not run, and the venv's own site-packages comes first.
-    deps = [p for p in {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
-            if os.path.isdir(p)]
-    pathlib.Path(purelib, "test-environment.pth").write_text("\n".join(sorted(deps)) + "\n")
-    proc = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--quiet", "--no-deps",
-                           "--ignore-installed", "--no-compile", str(wheel)], capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return folder / "bin"
 
 
 def run_installed(bin_dir: pathlib.Path, *args, cwd: pathlib.Path) -> subprocess.CompletedProcess:
@@ -83,11 +31,9 @@ def run_installed(bin_dir: pathlib.Path, *args, cwd: pathlib.Path) -> subprocess
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory) -> pathlib.Path:
-    """The bin folder of a fresh virtual environment with the built wheel installed (built once per module)."""
-    root = tmp_path_factory.mktemp("wheel")
-    wheel = build_wheel(root)
-    return fresh_venv(root / "venv", wheel)
+def installed() -> pathlib.Path:
+    """The bin folder of the session's fresh virtual environment with the built wheel installed."""
+    return shared.installed_wheel()
 
 
 @pytest.fixture
@@ -127,36 +73,76 @@ def test_installed_basemesh_command(installed, outside):
     np.testing.assert_array_equal(got, want)
 
 
-def test_installed_build_of_the_sample_recipe(installed, outside):
-    """The README's pipeline from the installed wheel alone, its shipped recipe by name: every layer and
-    texture (the rendered pictures aside) byte-identical to the session's build of the repository's
-    pipelines/sample.toml from the source tree (tests/shared.py, the same settings), so the wheel's recipe and
-    data are the repository's; and the repository's recipe given by its path, up to the fit."""
-    import shared
+def _installed_package(installed: pathlib.Path) -> pathlib.Path:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([str(installed / "python"), "-c", "import usdface; print(usdface.__file__)"],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=installed)
+    assert proc.returncode == 0, proc.stderr
+    return pathlib.Path(proc.stdout.strip()).parent
 
-    usdface = [str(installed / "usdface")]
-    env = {k: v for k, v in shared.build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    r = subprocess.run(shared.build_args("sample", "b", command=usdface), cwd=outside, env=env,
-                       capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr
-    from usdface.pipeline import load_recipe
 
-    n = len(load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
-    assert n == 20 and f"{n} ran, 0 unchanged" in r.stdout, r.stdout  # the 20 stages of pipelines/sample.toml
+def test_the_wheel_holds_the_repository_package_file_for_file(installed):
+    """Every file git tracks under usdface/ (modules, the base mesh, recipes, shaders, schemas, the simulators'
+    data and their licence notes) is in the installed package with the same bytes, and the package holds no
+    module the checkout lacks (a stale build/ folder's)."""
+    listed = subprocess.run(["git", "ls-files", "-z", "usdface"], cwd=REPO, capture_output=True, check=True)
+    tracked = [n for n in listed.stdout.decode().split("\0") if n]
+    assert len(tracked) > 100 and "usdface/resources/pipelines/sample.toml" in tracked
+    package = _installed_package(installed)
+    missing = [n for n in tracked if not (package.parent / n).is_file()]
+    assert missing == []
+    differ = [n for n in tracked if (package.parent / n).read_bytes() != (pathlib.Path(REPO) / n).read_bytes()]
+    assert differ == []
+    modules = {str(p.relative_to(package.parent)) for p in package.rglob("*.py")}
+    assert modules <= {str(p.relative_to(pathlib.Path(REPO))) for p in (pathlib.Path(REPO) / "usdface").rglob("*.py")}
+    # the recipes users name by path are the shipped ones
+    for name in ("sample.toml", "scan.toml"):
+        assert (pathlib.Path(REPO) / "pipelines" / name).read_bytes() == (package / "resources" / "pipelines"
+                                                                          / name).read_bytes()
+
+
+def test_installed_build_of_the_sample_recipe(installed, tmp_path):
+    """The README's pipeline from the installed wheel alone, its shipped recipe by name (the session's small
+    build, tests/shared.py): all 20 stages ran and wrote their products. The source tree's stages after motion,
+    run again over a copy of it with the repository's pipelines/sample.toml by path, write the same bytes (the
+    rendered pictures aside): the wheel's recipe, code and data are the repository's (the stages up to motion:
+    tests/test_build_resume.py). And the repository's recipe given by its path, from the wheel: the same stages."""
+    from usdface import pipeline
+
+    wheel_build = shared.small_build()
+    n = len(pipeline.load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
+    stdout = shared.small_build_stdout()
+    assert n == 20 and f"{n} ran, 0 unchanged" in stdout, stdout  # the 20 stages of pipelines/sample.toml
     for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usdc", "face.payload.usda",
                  "shaders/LafortuneSkin.usda"):
-        assert (outside / "b" / name).is_file(), name
-    # the pictures aside: Mitsuba's parallel accumulation changes their last bits from run to run
-    pictures = ("frame.exr", "frame.png")
-    got, want = shared.products(outside / "b", pictures), shared.products(shared.small_build(), pictures)
+        assert (wheel_build / name).is_file(), name
+    # the source tree over a copy: the stages after motion made again (their products removed), the stages up
+    # to motion found current (the wheel's skip keys are the source tree's)
+    out = tmp_path / "build"
+    shutil.copytree(wheel_build, out)
+    done = pipeline.build(pathlib.Path(REPO) / "pipelines" / "sample.toml", out, shared.SMALL_SETS,
+                          log=lambda m: None)
+    assert not done.ran and len(done.results) == n
+    early = set(pipeline.build(pathlib.Path(REPO) / "pipelines" / "sample.toml", out, shared.SMALL_SETS,
+                               only=["motion"], log=lambda m: None).results)
+    late = [k for k in done.results if k not in early]
+    assert len(late) == 12 and "albedo" in late and "render" in late, late
+    for k in late:
+        for p in done.results[k].products.values():
+            p.unlink()
+    r = shared.run_build(out)
+    assert f"{len(late)} ran, {len(early)} unchanged" in r.stdout, r.stdout
+    pictures = ("frame.exr", "frame.png")  # Mitsuba's parallel accumulation changes their last bits
+    got, want = shared.products(out, pictures), shared.products(wheel_build, pictures)
     assert sorted(got) == sorted(want)
     assert [k for k in want if got[k] != want[k]] == []
-    # the repository's recipe by its path, from the wheel too (README's `usdface build pipelines/...`): the
-    # stages up to the fit, the same bytes as the shipped recipe's
-    r = subprocess.run(shared.build_args(pathlib.Path(REPO) / "pipelines" / "sample.toml", "a", command=usdface)
-                       + ["--only", "fit"], cwd=outside, env=env, capture_output=True, text=True, timeout=900)
+    # the repository's recipe by its path, from the wheel too (README's `usdface build pipelines/...`): over the
+    # copy, every stage current (its 20 skip keys, each stage's parameters, inputs and version, are the shipped
+    # recipe's), and nothing written
+    usdface = [str(installed / "usdface")]
+    env = {k: v for k, v in shared.build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    r = subprocess.run(shared.build_args(pathlib.Path(REPO) / "pipelines" / "sample.toml", out, command=usdface),
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
-    assert "3 ran, 0 unchanged" in r.stdout, r.stdout  # subject, basemesh, fit
-    by_path = shared.products(outside / "a")
-    assert {"geometry.usdc", "base.usda", "subject/scan.ply"} <= set(by_path)
-    assert by_path == {k: got[k] for k in by_path}
+    assert f"0 ran, {n} unchanged" in r.stdout, r.stdout
+    assert shared.products(out, pictures) == got
