@@ -185,21 +185,30 @@ def small_build() -> pathlib.Path:
     tree equal to the wheel, stage by stage."""
 
     def build(d: pathlib.Path) -> dict:
-        usdface = [str(installed_wheel() / "usdface")]
-        env = {k: v for k, v in build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-        r = subprocess.run(build_args("sample", "build", command=usdface), cwd=d, env=env, capture_output=True,
-                           text=True, timeout=1200)
+        try:
+            usdface = [str(installed_wheel() / "usdface")]
+        except RuntimeError as exc:
+            # no wheel (tests/test_wheel.py fails, saying why): the source tree builds the reference instead, so
+            # that the build tests still test the build
+            r = run_build(d / "build", check=False, timeout=1200)
+            by = f"the source tree (the wheel failed: {exc})"
+        else:
+            env = {k: v for k, v in build_env().items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+            r = subprocess.run(build_args("sample", "build", command=usdface), cwd=d, env=env,
+                               capture_output=True, text=True, timeout=1200)
+            by = "wheel"
         if r.returncode != 0:
             raise RuntimeError(f"the small sample build failed ({r.returncode}):\n{r.stderr[-3000:]}")
-        return {"folder": str(d / "build"), "stdout": r.stdout}
+        return {"folder": str(d / "build"), "stdout": r.stdout, "by": by}
 
     return pathlib.Path(shared("small-build", build)["folder"])
 
 
-def small_build_stdout() -> str:
-    """What the shared small build (:func:`small_build`) printed."""
+def small_build_record() -> dict:
+    """What the shared small build (:func:`small_build`) printed (``stdout``) and who built it (``by``: ``wheel``, or
+    the source tree when the wheel could not be built)."""
     small_build()
-    return json.loads((folder_of("small-build") / DONE).read_text())["stdout"]
+    return json.loads((folder_of("small-build") / DONE).read_text())
 
 
 # --------------------------------------------------------------------------- the wheel

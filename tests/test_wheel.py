@@ -85,8 +85,12 @@ def test_the_wheel_holds_the_repository_package_file_for_file(installed):
     """Every file git tracks under usdface/ (modules, the base mesh, recipes, shaders, schemas, the simulators'
     data and their licence notes) is in the installed package with the same bytes, and the package holds no
     module the checkout lacks (a stale build/ folder's)."""
-    listed = subprocess.run(["git", "ls-files", "-z", "usdface"], cwd=REPO, capture_output=True, check=True)
-    tracked = [n for n in listed.stdout.decode().split("\0") if n]
+    if (pathlib.Path(REPO) / ".git").exists():
+        listed = subprocess.run(["git", "ls-files", "-z", "usdface"], cwd=REPO, capture_output=True, check=True)
+        tracked = [n for n in listed.stdout.decode().split("\0") if n]
+    else:  # a source tree without git (an sdist): every file but the compiled caches
+        tracked = [str(p.relative_to(REPO)) for p in sorted((pathlib.Path(REPO) / "usdface").rglob("*"))
+                   if p.is_file() and "__pycache__" not in p.parts]
     assert len(tracked) > 100 and "usdface/resources/pipelines/sample.toml" in tracked
     package = _installed_package(installed)
     missing = [n for n in tracked if not (package.parent / n).is_file()]
@@ -111,8 +115,9 @@ def test_installed_build_of_the_sample_recipe(installed, tmp_path):
 
     wheel_build = shared.small_build()
     n = len(pipeline.load_recipe(pathlib.Path(REPO) / "pipelines" / "sample.toml").steps)
-    stdout = shared.small_build_stdout()
-    assert n == 20 and f"{n} ran, 0 unchanged" in stdout, stdout  # the 20 stages of pipelines/sample.toml
+    record = shared.small_build_record()
+    assert record["by"] == "wheel", record["by"]
+    assert n == 20 and f"{n} ran, 0 unchanged" in record["stdout"], record["stdout"]  # pipelines/sample.toml's 20
     for name in ("face.usda", "shot.usda", "frame.exr", "frame.png", "geometry.usdc", "face.payload.usda",
                  "shaders/LafortuneSkin.usda"):
         assert (wheel_build / name).is_file(), name

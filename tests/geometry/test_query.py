@@ -91,37 +91,76 @@ def test_vertex_normals_against_trimesh_and_per_frame():
     assert vertex_normals_frames(np.zeros((0, len(v), 3)), f).shape == (0, len(v), 3)
 
 
-def test_folds_against_a_plain_cross_product():
-    """motion.quality.folded's compiled pass equals numpy's cross products dotted with the rest normals, with
-    and without a lid's turn, and finds the triangle the take turned over."""
+def _reference_folds(take, v, f, turns=()):
+    """numpy's folds (float64): cross products dotted with the rest normals, a lid's triangles against their rest
+    normals turned about the eye's X axis by their vertices' mean theta (motion.quality.folded's definition)."""
+    from scipy.spatial.transform import Rotation
+
     from usdface.motion import quality
 
-    v, f, take = _take()
+    t = np.asarray(take, np.float64)
     n0 = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.cross(take[:, f[:, 1]] - take[:, f[:, 0]], take[:, f[:, 2]] - take[:, f[:, 0]])
+    n = np.cross(t[:, f[:, 1]] - t[:, f[:, 0]], t[:, f[:, 2]] - t[:, f[:, 0]])
     big = 0.5 * np.linalg.norm(n0, axis=1) > quality.MIN_AREA_MM2
-    want = ((n * n0).sum(axis=2) <= 0) & big
+    ref = np.broadcast_to(n0, n.shape).copy()
+    for R, idx, theta in turns:
+        slot = np.full(len(v), -1)
+        slot[idx] = np.arange(len(idx))
+        s = slot[f]
+        tri = np.flatnonzero((s >= 0).any(axis=1))
+        th = np.where(s[tri][None] >= 0, theta[:, np.maximum(s[tri], 0)], 0.0).mean(axis=2)  # (F, k)
+        for i in range(len(t)):  # a loop over the frames: each turn by scipy's rotation about the eye's X
+            turn = Rotation.from_rotvec(-th[i][:, None] * np.array([1.0, 0.0, 0.0])).as_matrix()  # (k, 3, 3)
+            ref[i, tri] = np.einsum("ab,kbc,kc->ka", R, turn, n0[tri] @ R)
+    return ((n * ref).sum(axis=2) <= 0) & big
+
+
+def test_folds_against_a_plain_cross_product():
+    """motion.quality.folded's compiled pass equals numpy's cross products dotted with the rest normals, with and
+    without a lid's turn (a rotated eye frame, a turn checked with scipy's rotation), over more frames than one
+    chunk (256), in float64 and in float32 (the motion stage's), and finds the triangle the take turned over."""
+    from scipy.spatial.transform import Rotation
+
+    from usdface.motion import quality
+
+    v, f, take = _take(frames=300)
+    want = _reference_folds(take, v, f)
     got = quality.folded(take, v, f)
     np.testing.assert_array_equal(got, want)
     assert got[2, 100] and got.sum() >= 1
-    # a "lid": a few vertices turned by theta about the frame's X axis; their triangles judged against the rest
-    # normal turned by their vertices' mean theta
+    # a "lid": a few vertices turned by theta (up to 143 degrees: some verdicts turn) about the eye frame's X axis
     idx = np.unique(f[100:140])
-    # up to 143 degrees: some verdicts turn
     theta = np.linspace(0.0, 1.0, len(take))[:, None] * np.linspace(1.0, 2.5, len(idx))[None]
-    R = np.eye(3)
-    slot = np.full(len(v), -1)
-    slot[idx] = np.arange(len(idx))
-    s = slot[f]
-    tri = np.flatnonzero((s >= 0).any(axis=1))
-    th = np.where(s[tri][None] >= 0, theta[:, np.maximum(s[tri], 0)], 0.0).mean(axis=2)
-    c, sn = np.cos(th), np.sin(th)
-    loc = n0[tri]
-    turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
-                       -sn * loc[:, 1] + c * loc[:, 2]], axis=-1)
-    ref = np.broadcast_to(n0, n.shape).copy()
-    ref[:, tri] = turned
-    want_lid = ((n * ref).sum(axis=2) <= 0) & big
-    got_lid = quality.folded(take, v, f, turns=[(R, idx, theta)])
-    np.testing.assert_array_equal(got_lid, want_lid)
+    R = Rotation.from_euler("xyz", [20.0, -35.0, 10.0], degrees=True).as_matrix()
+    want_lid = _reference_folds(take, v, f, [(R, idx, theta)])
+    np.testing.assert_array_equal(quality.folded(take, v, f, turns=[(R, idx, theta)]), want_lid)
     assert (want_lid != want).any()  # the turn changes the verdict somewhere: the case is not vacuous
+    take32 = take.astype(np.float32)  # float32 frames: the same verdicts as numpy on the same values
+    np.testing.assert_array_equal(quality.folded(take32, v, f, turns=[(R, idx, theta)]),
+                                  _reference_folds(take32, v, f, [(R, idx, theta)]))
+
+
+def test_the_kernels_compile_without_a_writable_cache():
+    """Where numba finds no folder to write its cache to (a read-only installation, an unwritable HOME, no
+    NUMBA_CACHE_DIR: here, no cache locator at all), the compiled kernels still load, uncached, and compute the
+    same normals (numba raises "no locator available" for cache=True; the kernels fall back)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        import numpy as np
+        from numba.core import caching
+        caching.CacheImpl._locator_classes = []  # as where nothing is writable
+        from usdface.geometry.query import vertex_normals, vertex_normals_frames
+        from usdface.motion import deform
+        v = np.random.default_rng(0).normal(size=(40, 3)); f = np.array([[0, 1, 2], [1, 3, 2], [4, 5, 6]])
+        assert np.allclose(vertex_normals_frames(v[None], f, np.float64)[0], vertex_normals(v, f), atol=1e-12)
+        assert deform._numba_kernel() is not None
+        W = np.eye(3, dtype=np.float32)
+        d = deform.Deformer(W, np.eye(3)).displace(np.arange(9, dtype=np.float32).reshape(1, 3, 3))
+        assert np.allclose(d[0], np.arange(9).reshape(3, 3))
+        print("ok")
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-3000:]

@@ -10,7 +10,16 @@ import numba
 import numpy as np
 
 
-@numba.njit(parallel=True, fastmath=False, cache=True)
+def compiled(fn, **options):
+    """``numba.njit(fn, cache=True, **options)``, or the same uncached where numba finds no folder it can write its
+    cache to (a read-only installation run by a user whose HOME is not writable, without ``NUMBA_CACHE_DIR``):
+    then each process compiles the kernel once, as it would without a cache."""
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return numba.njit(cache=False, **options)(fn)
+
+
 def vertex_normals_frames(frames, faces, out):
     """out[t] = the area-weighted unit vertex normals of ``frames[t]``: for each vertex the sum over its triangles
     (a, b, c) of (b - a) x (c - a), normalised (zero where the sum is zero). frames (F, V, 3), faces (T, 3) int64,
@@ -37,7 +46,6 @@ def vertex_normals_frames(frames, faces, out):
                 out[t, i, 0], out[t, i, 1], out[t, i, 2] = 0.0, 0.0, 0.0
 
 
-@numba.njit(parallel=True, fastmath=False, cache=True)
 def normal_dots(frames, faces, ref, out):
     """out[t, k] = ((b - a) x (c - a)) . ref[k] for triangle k = (a, b, c) of ``frames[t]``: the sign says whether
     the triangle still faces the way ``ref`` does. frames (F, V, 3), faces (T, 3) int64, ref (T, 3) float64,
@@ -51,3 +59,7 @@ def normal_dots(frames, faces, ref, out):
             vx, vy, vz = p[c, 0] - ax, p[c, 1] - ay, p[c, 2] - az
             out[t, k] = ((uy * vz - uz * vy) * ref[k, 0] + (uz * vx - ux * vz) * ref[k, 1]
                          + (ux * vy - uy * vx) * ref[k, 2])
+
+
+vertex_normals_frames = compiled(vertex_normals_frames, parallel=True)
+normal_dots = compiled(normal_dots, parallel=True)

@@ -90,9 +90,9 @@ def vertex_normals(vertices, faces):
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     a = v[f[:, 0]]
     n = _cross(v[f[:, 1]] - a, v[f[:, 2]] - a)
-    corners = f.T.ravel()  # the corners of every triangle's first vertex, then its second's, then its third's
-    out = np.stack([np.bincount(corners, np.tile(n[:, c], 3), minlength=len(v)) for c in range(3)], axis=1)
-    length = np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+    corners = f.ravel()  # each vertex's triangles summed in the triangles' order
+    out = np.stack([np.bincount(corners, np.repeat(n[:, c], 3), minlength=len(v)) for c in range(3)], axis=1)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
 

@@ -2,15 +2,16 @@
 
 Its own module so that numba can cache the compiled kernel (``cache=True`` needs a module-level function):
 compiling it costs about 2.6 s, paid once per installation instead of once per process. The cache lives in
-this package's ``__pycache__`` (numba's own fallback, ``NUMBA_CACHE_DIR`` or the user's cache folder,
-where that is not writable).
+``NUMBA_CACHE_DIR`` when that is set, else in this package's ``__pycache__``, else in the user's cache folder;
+with none writable the kernel is compiled in each process (:func:`usdface.geometry._frames.compiled`).
 """
 
 import numba
 import numpy as np
 
+from usdface.geometry._frames import compiled
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+
 def spmm_fv3(indptr, indices, data, rows, Q, out, block):
     """out[f, i] = sum_j W[i, j] Q[j, 3 f : 3 f + 3] for the listed rows i of the CSR W (its arrays);
     Q (S, F*3) float32, out (F, V, 3) float32; ``block`` rows per thread's task."""
@@ -32,3 +33,6 @@ def spmm_fv3(indptr, indices, data, rows, Q, out, block):
                 out[f, i, 0] = a[3 * f]
                 out[f, i, 1] = a[3 * f + 1]
                 out[f, i, 2] = a[3 * f + 2]
+
+
+spmm_fv3 = compiled(spmm_fv3, parallel=True, fastmath=True)

@@ -51,8 +51,8 @@ def folded(frames, rest, faces, min_area: float = MIN_AREA_MM2, turns=None) -> n
             c, sn = np.cos(th), np.sin(th)
             turned = np.stack([np.broadcast_to(loc[:, 0], th.shape), c * loc[:, 1] + sn * loc[:, 2],
                                -sn * loc[:, 1] + c * loc[:, 2]], axis=-1) @ R.T  # (f, k, 3)
-            ft = faces[tri]
-            n = np.cross(f[:, ft[:, 1]] - f[:, ft[:, 0]], f[:, ft[:, 2]] - f[:, ft[:, 0]])
+            g = f[:, faces[tri]].astype(np.float64)  # (f, k, 3, 3), in float64 as the compiled pass
+            n = np.cross(g[:, :, 1] - g[:, :, 0], g[:, :, 2] - g[:, :, 0])
             d[:, tri] = (n * turned).sum(axis=2)
         out[i:i + 256] = (d <= 0) & big
     return out
