@@ -690,3 +690,78 @@ def test_an_empty_output_is_named_as_such(capsys, argv):
     demo's folder names: test_the_folders_build_and_demo_create_are_checked_first)."""
     status, err = _main(capsys, *argv)
     assert status == 1 and err == [f"usdface: error: {argv[0]}: -o: the value is empty (name the output)"], err
+
+
+@pytest.mark.parametrize("damage", ["[1]", '"a string"', "[" * 100_000 + "]" * 100_000, "{not json"])
+def test_a_damaged_state_file_counts_as_no_record(tmp_path, capsys, damage):
+    """A build's state file that is not a JSON object (a list, a string, 100,000-deep nesting, garbage): the
+    stage it records runs again and writes a new one; before, every later build of the folder (dry runs and
+    --force too) and every stage run by hand there ended in a traceback."""
+    out = tmp_path / "b"
+    assert _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "material")[0] == 0
+    states = sorted((out / ".usdface" / "state").glob("material.usda-*.json"))
+    assert len(states) == 1
+    states[0].write_text(damage)
+    status, err = _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "material",
+                        "--dry-run")
+    assert status == 0 and not err
+    status, err = _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "material")
+    assert status == 0 and not err
+    assert json.loads(states[0].read_text())["key"]  # a state again
+    assert _main(capsys, "material", "-o", out / "other.usda")[0] == 0  # a stage by hand in the folder
+
+
+def _spoil_mouth(src, dst, path, name, value):
+    from pxr import Sdf, Usd
+
+    layer = Sdf.Layer.CreateAnonymous("spoiled.usda")
+    layer.TransferContent(Sdf.Layer.FindOrOpen(str(src)))
+    stage = Usd.Stage.Open(layer)  # held: a prim of a stage already released is expired
+    stage.GetPrimAtPath(path).GetAttribute(name).Set(value)
+    layer.Export(str(dst))
+
+
+NAN = float("nan")
+MOUTH_SPOILS = {  # (prim, attribute, value, what check says)
+    "NaN condyles": ("/Face/Mouth/Jaw", "usdface:jaw:condyles", [(NAN, NAN, NAN), (-50.0, -18.0, -75.0)],
+                     "not finite numbers"),
+    "a NaN glide": ("/Face/Mouth/Jaw", "usdface:jaw:glide", (NAN, NAN, NAN), "not finite numbers"),
+    "no glide": ("/Face/Mouth/Jaw", "usdface:jaw:glide", (0.0, 0.0, 0.0), "glide runs along their axis"),
+    "a NaN frame": ("/Face/Mouth", "usdface:mouth:frame", None, "not finite numbers"),
+    "a NaN scale": ("/Face/Mouth", "usdface:mouth:scale", NAN, "or scale"),
+    "a zero rotation": ("/Face/Mouth/Jaw", "xformOp:orient:jaw", (0.0, 0.0, 0.0, 0.0), "not a unit quaternion"),
+    "a NaN rotation": ("/Face/Mouth/Jaw", "xformOp:orient:jaw", (NAN, NAN, NAN, NAN), "not a unit quaternion"),
+    "an infinite pivot": ("/Face/Mouth/Jaw", "xformOp:translate:pivot", (np.inf, 0.0, 0.0), "is not finite"),
+}
+
+
+@pytest.mark.parametrize("spoil", list(MOUTH_SPOILS))
+def test_a_mouth_whose_jaw_is_no_jaw_is_refused(tmp_path, capsys, spoil):
+    """A mouth layer whose jaw cannot turn (NaN or coincident condyles, no glide, a NaN frame or scale, a rotation
+    that is none, an infinite pivot): ``check`` reports it, and ``motion`` over it is one line (NaN condyles
+    were an IndexError deep in the jaw's contact; the rotations composed silently into a NaN jaw)."""
+    import shared
+    from pxr import Gf
+
+    demo = shared.demo()
+    path, name, value, message = MOUTH_SPOILS[spoil]
+    if value is None:
+        value = Gf.Matrix4d(*([NAN] * 16))
+    elif name.startswith("xformOp:orient"):
+        value = Gf.Quatd(*value)
+    elif name == "usdface:jaw:condyles":
+        value = [Gf.Vec3d(*v) for v in value]
+    elif isinstance(value, tuple):
+        value = Gf.Vec3d(*value)
+    spoiled = tmp_path / "mouth.usdc"
+    _spoil_mouth(demo["mouth"], spoiled, path, name, value)
+    capsys.readouterr()
+    status = cli.main(["check", str(spoiled)])
+    found = capsys.readouterr()
+    assert status != 0 and message in found.out + found.err, found
+    if name.startswith("xformOp:"):  # the motion stage writes the jaw's ops itself, over the rest's
+        return
+    status, err = _main(capsys, "motion", demo["mocap"], "--face", spoiled, demo["eyes"], "--map", demo["mocap.map"],
+                        "-o", tmp_path / "motion.usdc")
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "motion.usdc").exists()

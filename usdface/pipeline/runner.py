@@ -414,7 +414,7 @@ def other_outputs(workspace: Workspace, output: pathlib.Path) -> Others:
             continue
         try:
             other = json.loads(state_file.read_text())
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
             continue
         if not isinstance(other, dict):
             continue

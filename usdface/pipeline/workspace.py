@@ -106,7 +106,7 @@ class Workspace:
                 doc = json.loads(journal.read_text())
                 pairs = [(str(t), str(f)) for t, f in doc["renames"]]
                 removes = [str(r) for r in doc.get("removes", [])]
-            except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
                 journal.unlink(missing_ok=True)  # a journal is written atomically: unreadable means foreign
                 continue
             # only names inside this workspace (a journal is ours, but never trust a path blindly)
@@ -166,10 +166,13 @@ class Workspace:
         return self.state_dir / "state" / f"{_slug(os.path.relpath(output, self.folder))}.json"
 
     def read_state(self, output: pathlib.Path) -> dict | None:
+        """The state the last run recorded for ``output``, or None where there is none or it is not a state (not
+        a JSON object: a damaged file counts as no record, so the stage runs again and writes a new one)."""
         try:
-            return json.loads(self.state_path(output).read_text())
-        except (OSError, ValueError):
+            state = json.loads(self.state_path(output).read_text())
+        except (OSError, ValueError, RecursionError):
             return None
+        return state if isinstance(state, dict) else None
 
 
 def _inside(rel: str) -> bool:

@@ -195,13 +195,18 @@ def read_mouth(stage, source=None):
     frame = stage.GetPrimAtPath(MOUTH).GetAttribute(FRAME).Get()
     if n is None or from_skin is None or len(from_skin) != len(points) or condyles is None or len(condyles) != 2 \
             or glide is None or frame is None or not 8 <= n <= len(points) or (from_skin[:n] < 0).any() \
-            or rim_of is None or len(rim_of) != len(points) or rim_of.max(initial=-1) >= n or not scale or scale <= 0 \
+            or rim_of is None or len(rim_of) != len(points) or rim_of.max(initial=-1) >= n \
+            or not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0) \
             or jaw_share is None or len(jaw_share) != len(points) or not np.isfinite(jaw_share).all():
         raise UsdFaceError(f"{MOUTH} lacks its rim (rimCount, primvars:fromSkin, rimOf, jawShare), its condyles, "
                            "glide, frame or scale: give the mouth stage's layer", source)
     c = np.asarray(condyles, np.float64)
     axis, g = c[0] - c[1], np.asarray(glide, np.float64)
-    if np.linalg.norm(axis) < 1.0 or np.linalg.norm(np.cross(axis, g)) < 0.1 * np.linalg.norm(axis) * np.linalg.norm(g):
+    if not (np.isfinite(c).all() and np.isfinite(g).all() and np.isfinite(np.asarray(frame, np.float64)).all()):
+        raise UsdFaceError(f"{JAW}: its condyles, glide or the mouth's frame are not finite numbers", source)
+    # written as "not (... >= ...)" so that NaN fails too
+    if not (np.linalg.norm(axis) >= 1.0 and np.linalg.norm(np.cross(axis, g)) >= 0.1 * np.linalg.norm(axis)
+            * np.linalg.norm(g) > 0):
         raise UsdFaceError(f"{JAW}: its condyles coincide or its glide runs along their axis", source)
     m = np.asarray(frame, np.float64).T
     parts = {}

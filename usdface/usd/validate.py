@@ -105,7 +105,73 @@ def usdface_checks(stage) -> list[Problem]:
                          for w in caught]
     problems += face_problems(stage)
     problems += eye_problems(stage)
+    problems += mouth_problems(stage)
     problems += placement_problems(stage)
+    return problems
+
+
+def _rim_problems(stage, m) -> list[Problem]:
+    """Where the stage holds the skin too: the cavity's rim vertices are skin vertices and lie on them (at the
+    default time, within 0.01 mm), so nothing can be seen through the seam."""
+    from pxr import UsdGeom
+
+    from usdface.usd import mouth as usdmouth
+    from usdface.usd import stage as usdstage
+
+    skin = stage.GetPrimAtPath(usdstage.RENDER)
+    points = UsdGeom.Mesh(skin).GetPointsAttr().Get() if skin and skin.IsA(UsdGeom.Mesh) else None
+    if not points:
+        return []
+    skin_points, rim = np.asarray(points, np.float64), m["rim"]
+    if rim.max(initial=-1) >= len(skin_points):
+        return [Problem(ERROR, usdmouth.CAVITY, f"its rim names skin vertex {int(rim.max())}; the skin has "
+                                                 f"{len(skin_points)}: a mouth made for another face")]
+    gap = np.linalg.norm(m["cavity"][0][:len(rim)] - skin_points[rim], axis=1)
+    if not gap.max(initial=0.0) <= 0.01:
+        return [Problem(ERROR, usdmouth.CAVITY, f"its rim lies up to {np.nanmax(gap):.3g} mm off the lips' inner rim "
+                                                 "(the skin's vertices it names): a mouth made for another face")]
+    return []
+
+
+def mouth_problems(stage) -> list[Problem]:
+    """Errors of a mouth: where a layer defines /Face/Mouth (the mouth stage's), what the motion stage reads
+    from it (:func:`usdface.usd.mouth.read_mouth`: the cavity's rim, the jaw's condyles and glide, the frame and
+    scale); wherever /Face/Mouth/Jaw has transform ops (the mouth layer's rest, the motion layer's samples),
+    finite values at every time sample and rotations that are rotations (a unit quaternion)."""
+    from pxr import Gf
+
+    from usdface.usd import mouth as usdmouth
+
+    problems = []
+    mouth = stage.GetPrimAtPath(usdmouth.MOUTH)
+    if mouth and mouth.IsDefined():
+        try:
+            m = usdmouth.read_mouth(stage)
+        except UsdFaceError as exc:
+            problems.append(Problem(ERROR, usdmouth.MOUTH, exc.message))
+        else:
+            problems += _rim_problems(stage, m)
+    jaw = stage.GetPrimAtPath(usdmouth.JAW)
+    for attr in (jaw.GetAttributes() if jaw else ()):  # a loop over the jaw's few ops
+        if not attr.GetName().startswith("xformOp:"):
+            continue
+        times = [None, *attr.GetTimeSamples()]
+        for t in times:  # a loop over the op's samples: values, not vertices
+            value = attr.Get() if t is None else attr.Get(t)
+            if value is None:
+                continue
+            rotation = isinstance(value, (Gf.Quatf, Gf.Quatd, Gf.Quath))
+            if rotation:
+                v = np.array([value.GetReal(), *value.GetImaginary()], np.float64)
+                bad = not np.isfinite(v).all() or not abs(np.linalg.norm(v) - 1.0) < 1e-3
+            else:
+                v = np.asarray(value, np.float64)
+                bad = not np.isfinite(v).all()
+            if bad:
+                when = "its default" if t is None else f"time {t:g}"
+                what = "a unit quaternion" if rotation else "finite"
+                problems.append(Problem(ERROR, str(attr.GetPath()), f"is not {what} at {when}"))
+                break
     return problems
 
 
