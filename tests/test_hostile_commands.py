@@ -765,3 +765,27 @@ def test_a_mouth_whose_jaw_is_no_jaw_is_refused(tmp_path, capsys, spoil):
                         "-o", tmp_path / "motion.usdc")
     assert status == 1 and len(err) == 1 and message in err[0], err
     assert not (tmp_path / "motion.usdc").exists()
+
+
+@pytest.mark.parametrize("command", ["mouth", "motion"])
+@pytest.mark.parametrize("key, value, message", [("metersPerUnit", 1.0, "metersPerUnit is 1, not 0.001"),
+                                                 ("metersPerUnit", 0.01, "metersPerUnit is 0.01, not 0.001"),
+                                                 ("upAxis", "Z", "upAxis is Z, not Y")])
+def test_a_rest_face_in_another_frame_is_refused(tmp_path, capsys, command, key, value, message):
+    """The rest face's readers (the mouth stage, the motion stage) refuse a face that says it is in metres,
+    centimetres or Z up, naming the file (the mouth called a face in metres 0.0 mm wide, without the file)."""
+    import shared
+    from pxr import Sdf, Usd, UsdGeom
+
+    demo = shared.demo()
+    face = tmp_path / "eyes.usdc"
+    layer = Sdf.Layer.CreateAnonymous("face.usda")
+    layer.TransferContent(Sdf.Layer.FindOrOpen(str(demo["eyes"])))
+    stage = Usd.Stage.Open(layer)
+    (UsdGeom.SetStageMetersPerUnit if key == "metersPerUnit" else UsdGeom.SetStageUpAxis)(stage, value)
+    layer.Export(str(face))
+    argv = (["mouth", face, "-o", tmp_path / "mouth.usdc"] if command == "mouth" else
+            ["motion", "--eyes", face, "--gaze", demo["gaze"], "-o", tmp_path / "motion.usdc"])
+    status, err = _main(capsys, *argv)
+    assert status == 1 and len(err) == 1 and message in err[0] and "eyes.usdc" in err[0], err
+    assert not list(tmp_path.glob(f"{command}*"))

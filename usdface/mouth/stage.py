@@ -52,7 +52,10 @@ def mouth_rim(points, faces, features, source=None):
     from usdface.mouth.model import mouth_frame
 
     feats = {k: points[v] for k, v in features.items()}
-    frame = mouth_frame(feats)
+    try:
+        frame = mouth_frame(feats)
+    except UsdFaceError as exc:
+        raise UsdFaceError(exc.message, source) from None
     loops = boundary_loops(faces, len(points))
     if not loops:
         raise UsdFaceError("the skin has no mouth: it has no boundary at all", source)

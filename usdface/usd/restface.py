@@ -90,6 +90,7 @@ def read_rest_face(stage, source, *, stitched: bool | None = None, structure: bo
     from usdface.usd import mesh as usdmesh
     from usdface.usd import stage as usdstage
 
+    usdstage.check_frame(stage, source)  # the points are read as millimetres, Y up
     prim = stage.GetPrimAtPath(usdstage.RENDER)
     is_stitched = bool(prim and prim.HasAttribute(STITCHED) and prim.GetAttribute(STITCHED).Get())
     if not prim or not prim.IsA(UsdGeom.Mesh) or (stitched and not is_stitched):
