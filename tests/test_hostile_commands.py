@@ -789,3 +789,28 @@ def test_a_rest_face_in_another_frame_is_refused(tmp_path, capsys, command, key,
     status, err = _main(capsys, *argv)
     assert status == 1 and len(err) == 1 and message in err[0] and "eyes.usdc" in err[0], err
     assert not list(tmp_path.glob(f"{command}*"))
+
+
+@pytest.mark.parametrize("command", ["subdivide", "package"])
+def test_a_killed_runs_temporaries_are_removed_by_the_next_run(tmp_path, capsys, command):
+    """SIGKILL leaves a hand-written command's temporary (``.NAME.usdface~PID-RANDOM.SUFFIX``, tens of MB for a
+    subdivision or a package) beside its output; the next run of the command removes those of dead processes,
+    as the stages' runner does, and keeps a live process's."""
+    import os
+    import subprocess
+
+    from usdface.files import TEMP_MARK
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    out = tmp_path / ("o.usda" if command == "subdivide" else "o.usdz")
+    left = tmp_path / f".o{TEMP_MARK}{dead.pid}-deadbeef{out.suffix}"
+    usd_tmp = tmp_path / f".o{TEMP_MARK}{dead.pid}-deadbeef.Ld8pTZ"  # USD's own temporary of that one
+    live = tmp_path / f".o{TEMP_MARK}{os.getppid()}-cafef00d{out.suffix}"
+    for f in (left, usd_tmp, live):
+        f.write_bytes(b"half a file")
+    src = resource_path("base.usda")
+    argv = ["subdivide", src, "-o", out, "--level", "1"] if command == "subdivide" else ["package", src, "-o", out]
+    status, err = _main(capsys, *argv)
+    assert status == 0 and not err and out.is_file()
+    assert not left.exists() and not usd_tmp.exists() and live.exists()

@@ -207,9 +207,22 @@ def _cmd_env(args) -> int:
     return 0
 
 
+def _clean_stale_temps(output) -> None:
+    """Remove the temporary files that killed runs left beside ``output`` (usdface's marked names whose writing
+    process is gone, :func:`usdface.files.stale_temps`), as the stages' runner does for its outputs."""
+    import pathlib
+
+    from usdface import files
+
+    for tmp in files.stale_temps(pathlib.Path(output).parent):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
 def _cmd_subdivide(args) -> int:
     from usdface.usd import subdivide
 
+    _clean_stale_temps(args.output)
     for s in subdivide.subdivide_file(args.input, args.output, args.level, args.limit, args.max_triangles):
         print(f"{s['prim']}: {s['vertices'][0]} -> {s['vertices'][1]} vertices, "
               f"{s['faces'][0]} -> {s['faces'][1]} triangles"
@@ -221,6 +234,7 @@ def _cmd_subdivide(args) -> int:
 def _cmd_package(args) -> int:
     from usdface.usd import package
 
+    _clean_stale_temps(args.output)
     result = package.package(args.input, args.output, arkit=args.arkit, log=lambda m: print(f"note: {m}"))
     print(f"wrote {args.output}: {len(result['entries'])} files, {result['bytes']} bytes"
           + (" (ARKit profile)" if args.arkit else ""))
