@@ -814,3 +814,47 @@ def test_a_killed_runs_temporaries_are_removed_by_the_next_run(tmp_path, capsys,
     status, err = _main(capsys, *argv)
     assert status == 0 and not err and out.is_file()
     assert not left.exists() and not usd_tmp.exists() and live.exists()
+
+
+@pytest.mark.parametrize("command", ["compose", "shot", "subdivide", "package", "basemesh"])
+@pytest.mark.parametrize("kind", ["a symbolic link loop", "a FIFO"])
+def test_an_output_that_is_no_file_is_refused(tmp_path, capsys, command, kind):
+    """``-o`` naming a symbolic link that loops (was a RuntimeError traceback) or a FIFO (was replaced by a file
+    without a word): one line, and the name is left as it was."""
+    import os
+
+    suffix = ".usdz" if command == "package" else ".usda"
+    out = tmp_path / f"o{suffix}"
+    if kind == "a FIFO":
+        os.mkfifo(out)
+    else:
+        os.symlink(tmp_path / f"p{suffix}", out)
+        os.symlink(out, tmp_path / f"p{suffix}")
+    base = resource_path("base.usda")
+    argv = {"compose": ["compose", base], "shot": ["shot", base], "subdivide": ["subdivide", base, "--level", "1"],
+            "package": ["package", base], "basemesh": ["basemesh"]}[command]
+    status, err = _main(capsys, *argv, "-o", out)
+    message = "link that loops" if kind != "a FIFO" else "is a FIFO"
+    assert status == 1 and len(err) == 1 and message in err[0], err
+    assert (os.path.islink(out) if kind != "a FIFO" else out.is_fifo())
+
+
+def test_a_shot_is_a_layer_not_a_package(tmp_path, capsys):
+    """``shot -o shot.usdz`` (its help offered .usdz; USD cannot write a package as a layer: a Tf traceback) is
+    refused as a suffix; ``package`` makes the .usdz."""
+    status, err = _main(capsys, "shot", resource_path("base.usda"), "-o", tmp_path / "shot.usdz")
+    assert status in (1, 2) and len(err) == 1 and ".usda/.usdc/.usd" in err[0], err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("output, message", [("a/" * 600 + "x.usda", "output is too long (1206 bytes"),
+                                             ("b" * 300 + ".usda", "a name of 305")])
+def test_a_recipe_output_too_long_for_the_file_system_is_refused_before_anything_runs(tmp_path, capsys, output,
+                                                                                      message):
+    """A recipe's output too long for the file system (a path of 600 folders: an OSError traceback after the
+    earlier stages had run; a 305-byte name: refused only then) is the recipe's error, before any stage runs."""
+    out = tmp_path / "b"
+    status, err = _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "material",
+                        "--set", f"material.output={output}")
+    assert status == 1 and len(err) == 1 and message in err[0] and "stages.material" in err[0], err
+    assert not out.exists()

@@ -8,6 +8,7 @@ one way to write a file without ever leaving half of it behind.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import importlib.resources
 import os
@@ -104,11 +105,19 @@ def check_output_file(path: str | os.PathLike, suffixes: Iterable[str] | None = 
         raise UsdFaceError(f"the file name is too long ({len(os.fsencode(path.name))} bytes; at most "
                            f"{limit - len(TEMP_MARK) - 40} leave room for the temporary files written beside it)", path)
     try:
-        is_dir = path.is_dir()
+        st = os.stat(path)  # through links: what a write would replace
+    except FileNotFoundError:
+        st = None  # a new file (or a link to one)
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise UsdFaceError("is a symbolic link that loops: choose another output name", path) from None
         raise UsdFaceError(f"cannot use this output name ({exc.strerror})", path) from None
-    if is_dir:
+    if st is not None and stat.S_ISDIR(st.st_mode):
         raise UsdFaceError("the output is a folder, not a file name", path)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
+        raise UsdFaceError(f"the output is {kind}, not a regular file: usdface writes files (choose another "
+                           "output name)", path)
     if create_folder and str(path.parent):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

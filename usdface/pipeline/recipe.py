@@ -18,6 +18,12 @@ from usdface.files import check_input_file
 from usdface.pipeline.registry import RESOURCE_PREFIX, get_stage
 from usdface.pipeline.workspace import STATE_DIR
 
+#: A recipe's output, and each name in it, at most this long (bytes): the file systems' 255 a name less the room
+#: for the temporaries written beside it (usdface.files.check_output_file), and Linux's 4,096 a path less the room
+#: for the build folder's own path.
+MAX_NAME_BYTES = 200
+MAX_OUTPUT_BYTES = 1024
+
 
 @dataclass
 class Step:
@@ -113,6 +119,12 @@ def load_recipe(path: os.PathLike, overrides: Sequence[str] | Mapping | None = N
         if pathlib.PurePosixPath(output).parts[:1] == (STATE_DIR,):
             raise UsdFaceError(f"{where}output {contract.shown(output)!r} is inside {STATE_DIR}/, the build's own "
                                "state: choose another folder")
+        # the file system's limits, with room for the temporaries and the build folder's own path
+        parts = pathlib.PurePosixPath(output).parts
+        longest = max(len(os.fsencode(p)) for p in parts)
+        if longest > MAX_NAME_BYTES or len(os.fsencode(output)) > MAX_OUTPUT_BYTES:
+            raise UsdFaceError(f"{where}output is too long ({len(os.fsencode(output))} bytes, a name of {longest}; at "
+                               f"most {MAX_OUTPUT_BYTES}, each name at most {MAX_NAME_BYTES})")
         params = step.get("params", {})
         if not isinstance(params, dict):
             raise UsdFaceError(f"{where}params must be a table")

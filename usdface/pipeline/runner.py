@@ -293,12 +293,12 @@ def run_stage(stage: Stage | str, inputs: Mapping | None, output: os.PathLike, p
         stage = get_stage(stage)
     folder = pathlib.Path(output).parent
     made = []  # the output's folders made here (a build's): removed again when the run fails
-    if create_folder and str(folder) and not folder.is_dir() and not folder.exists():
-        made = [d for d in [folder, *folder.parents] if str(d) not in ("", ".") and not d.exists()]
-        try:
+    try:
+        if create_folder and str(folder) and not folder.is_dir() and not folder.exists():
+            made = [d for d in [folder, *folder.parents] if str(d) not in ("", ".") and not d.exists()]
             folder.mkdir(parents=True)
-        except OSError as exc:
-            raise UsdFaceError(f"cannot create the folder ({exc.strerror})", folder) from None
+    except OSError as exc:  # a name too long (is_dir raises it too), a file on the way, no permission
+        raise UsdFaceError(f"cannot create the folder ({exc.strerror})", folder) from None
     try:
         return _run_stage_locked(stage, inputs, output, params, log, workspace, skip_current, where, create_folder)
     except BaseException:

@@ -16,7 +16,7 @@ import pathlib
 from dataclasses import dataclass
 
 from usdface.contract import Input, Output, Stage, StageResult, param
-from usdface.files import USD_READ_SUFFIXES
+from usdface.files import USD_READ_SUFFIXES, USD_SUFFIXES
 
 #: Size limits against typing mistakes (--spp 1000000000) that would run for days or fail deep inside
 #: Mitsuba; USDFACE_ALLOW_LARGE=1 lifts them (usdface.contract.param's soft_max). The image's memory is
@@ -52,7 +52,8 @@ SHOT = Stage(
     name="shot", help="a shot layer: the asset + a framing camera + portrait lighting",
     params=ShotParams,
     inputs={"asset": Input("the asset to frame (e.g. face.usda)", USD_READ_SUFFIXES, positional=True)},
-    output="shot.usda", suffixes=USD_READ_SUFFIXES, run=_run_shot)
+    # a shot is a layer over the asset (a .usdz holds one: `usdface package shot.usda -o shot.usdz` makes it)
+    output="shot.usda", suffixes=USD_SUFFIXES, run=_run_shot)
 
 
 @dataclass
