@@ -858,3 +858,31 @@ def test_a_recipe_output_too_long_for_the_file_system_is_refused_before_anything
                         "--set", f"material.output={output}")
     assert status == 1 and len(err) == 1 and message in err[0] and "stages.material" in err[0], err
     assert not out.exists()
+
+
+def test_an_interrupt_inside_a_librarys_callback_is_an_interrupt(tmp_path, capsys, monkeypatch):
+    """SIGINT while Mitsuba renders lands in usdface's BSDF callback; Dr.Jit re-raises it as its own RuntimeError
+    ("error while performing a custom differentiable operation", the KeyboardInterrupt its cause): the command
+    says it was interrupted and exits 130 (was a traceback and 1). Any other error still escapes."""
+    from usdface.render import stage as render_stage
+
+    def render_op(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("drjit.custom(<mitsuba.python.util._RenderOp>): error while performing a custom "
+                               "differentiable operation. (see above).") from exc
+
+    monkeypatch.setattr(render_stage, "render_frame", render_op)
+    shot = tmp_path / "shot.usda"
+    assert cli.main(["shot", str(resource_path("base.usda")), "-o", str(shot)]) == 0
+    capsys.readouterr()
+    assert cli.main(["render", str(shot), "-o", str(tmp_path / "f.exr"), "--spp", "1", "--resolution", "8", "8"]) == 130
+    assert "interrupted" in capsys.readouterr().err and not (tmp_path / "f.exr").exists()
+
+    def plain_error(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(render_stage, "render_frame", plain_error)
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["render", str(shot), "-o", str(tmp_path / "f.exr"), "--spp", "1", "--resolution", "8", "8"])

@@ -339,6 +339,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among ``exc``'s causes and contexts."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def main(argv=None) -> int:
     """Entry point of the ``usdface`` console script."""
     import signal
@@ -386,6 +397,13 @@ def main(argv=None) -> int:
         with contextlib.suppress(OSError):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at the exit's flush
         return 141
+    except Exception as exc:
+        # an interrupt raised inside a library's callback comes back as that library's error (Dr.Jit's
+        # "error while performing a custom differentiable operation", its cause our KeyboardInterrupt)
+        if interrupted or _caused_by_interrupt(exc):
+            print("usdface: interrupted; the outputs are as they were", file=sys.stderr)
+            return 130
+        raise
     finally:
         interrupted.clear()  # an in-process caller's next run starts with none
 
