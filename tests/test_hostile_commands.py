@@ -886,3 +886,29 @@ def test_an_interrupt_inside_a_librarys_callback_is_an_interrupt(tmp_path, capsy
     monkeypatch.setattr(render_stage, "render_frame", plain_error)
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["render", str(shot), "-o", str(tmp_path / "f.exr"), "--spp", "1", "--resolution", "8", "8"])
+
+
+@pytest.mark.parametrize("link, output", [("outside", "link/base.usda"), ("state", "st/state/x.usda")])
+def test_a_recipe_output_through_a_link_out_of_the_build_is_refused(tmp_path, capsys, link, output):
+    """A folder link inside the build folder that leads out of it, or into its .usdface/ state: an output
+    through it is refused before anything runs (the build wrote there with exit 0)."""
+    import os
+
+    out = tmp_path / "b"
+    assert _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "basemesh")[0] == 0
+    away = tmp_path / "away"
+    away.mkdir()
+    os.symlink(away if link == "outside" else out / ".usdface", out / output.split("/")[0])
+    status, err = _main(capsys, "build", resource_path("pipelines", "sample.toml"), "-o", out, "--only", "basemesh",
+                        "--set", f"basemesh.output={output}")
+    assert status == 1 and len(err) == 1 and "leads through a symbolic link" in err[0], err
+    assert not list(away.iterdir()) and not (out / ".usdface" / "state" / "x.usda").exists()
+
+
+@pytest.mark.parametrize("key, message", [("bogus = 1", "unknown key 'bogus'"),
+                                          ("description = 5", "description must be a string")])
+def test_a_recipe_table_with_unknown_or_wrong_keys_is_refused(tmp_path, capsys, key, message):
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(f'[recipe]\n{key}\n\n[stages.basemesh]\noutput = "base.usda"\n')
+    status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
+    assert status == 1 and len(err) == 1 and message in err[0] and "r.toml" in err[0], err

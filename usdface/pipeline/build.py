@@ -17,7 +17,7 @@ from usdface.pipeline.recipe import Recipe, Step, closure, load_recipe, referenc
 from usdface.pipeline.registry import RESOURCE_PREFIX, resource_path
 from usdface.pipeline.runner import (input_record, key_changes, product_changes, resolve_inputs, run_key, run_stage,
                                      same_key)
-from usdface.pipeline.workspace import Workspace, remove_empty_folders
+from usdface.pipeline.workspace import STATE_DIR, Workspace, remove_empty_folders
 from usdface.usd import depends
 
 
@@ -81,6 +81,13 @@ def _checked(recipe, out_dir, overrides, only, what: str = "the build folder"):
         wanted = closure(steps, only, recipe.path)
         steps = [s for s in steps if s.id in wanted]
     outputs = {s.id: out / s.output for s in recipe.steps}
+    root = os.path.realpath(out)
+    for s in recipe.steps:
+        # through the links already in the build folder: an output stays inside it and outside its state
+        rel = os.path.relpath(os.path.realpath(outputs[s.id]), root)
+        if rel == ".." or rel.startswith("../") or pathlib.PurePath(rel).parts[:1] == (STATE_DIR,):
+            raise UsdFaceError(f"{recipe.path.name}: stages.{s.id}: output {contract.shown(s.output)!r} leads "
+                               f"through a symbolic link outside the build folder or into its {STATE_DIR}/")
     _preflight(recipe, steps, outputs)
     return out, recipe, steps, outputs
 

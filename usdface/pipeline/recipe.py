@@ -175,6 +175,11 @@ def _read_toml(path: pathlib.Path, seen: set) -> dict:
         raise UsdFaceError(f"unknown table [{bad[0]}] (use [recipe] and [stages.NAME])", path)
     if not isinstance(doc.get("recipe", {}), dict) or not isinstance(doc.get("stages", {}), dict):
         raise UsdFaceError("[recipe] and [stages] must be tables", path)
+    unknown = sorted(set(doc.get("recipe", {})) - {"description", "include"})
+    if unknown:
+        raise UsdFaceError(f"[recipe]: unknown key {contract.shown(unknown[0])!r} (use description, include)", path)
+    if not isinstance(doc.get("recipe", {}).get("description", ""), str):
+        raise UsdFaceError("[recipe]: description must be a string", path)
     for sid, step in doc.get("stages", {}).items():
         if not isinstance(step, dict):
             raise UsdFaceError(f"stages.{sid} must be a table", path)
