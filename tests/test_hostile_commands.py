@@ -428,6 +428,7 @@ def test_a_build_that_commits_nothing_leaves_no_folder(tmp_path, capsys, monkeyp
     with pytest.raises((UsdFaceError, KeyboardInterrupt)):
         pipeline.build(recipe, out, ["material.output=m/material.usda"], only=["camera"], log=lambda m: None)
     assert not (tmp_path / "new").exists()
+    bad.write_text('{"usdface": "camera"}')  # JSON (the build's checks pass it), but no camera: its stage fails
     with pytest.raises((UsdFaceError, KeyboardInterrupt)):
         pipeline.build(recipe, out, log=lambda m: None)  # material commits first, then camera fails
     assert (out / "m" / "material.usda").is_file() and not (out / "c").exists()
@@ -912,3 +913,48 @@ def test_a_recipe_table_with_unknown_or_wrong_keys_is_refused(tmp_path, capsys, 
     recipe.write_text(f'[recipe]\n{key}\n\n[stages.basemesh]\noutput = "base.usda"\n')
     status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
     assert status == 1 and len(err) == 1 and message in err[0] and "r.toml" in err[0], err
+
+
+PREFLIGHT = {  # (the recipe's stages, the file to make and its content, what the error says)
+    "an empty scan": ('[stages.fit]\noutput = "g.usdc"\ninputs = { scan = "scan.ply", landmarks = "l.json" }\n',
+                      {"scan.ply": "", "l.json": "{}"}, "scan: "),
+    "a scan that is no PLY": ('[stages.fit]\noutput = "g.usdc"\ninputs = { scan = "scan.ply", landmarks = "l.json" }\n',
+                              {"scan.ply": "garbage\n", "l.json": "{}"}, "not a PLY file"),
+    "landmarks that are no JSON": ('[stages.fit]\noutput = "g.usdc"\ninputs = { scan = "scan.ply", '
+                                   'landmarks = "l.json" }\n', {"scan.ply": "ply\n", "l.json": "{ no"},
+                                   "not valid JSON"),
+    "a layer whose sublayer is missing": ('[stages.eyes]\noutput = "e.usdc"\ninputs = { geometry = "g.usda" }\n',
+                                          {"g.usda": '#usda 1.0\n(\n    subLayers = [@./nothere.usda@]\n)\n'},
+                                          "nothere.usda, which does not exist"),
+    "a picture given as a layer": ('[stages.shot]\noutput = "s.usda"\ninputs = { asset = "@render" }\n'
+                                   '[stages.render]\noutput = "f.exr"\ninputs = { shot = "x.usda" }\n',
+                                   {"x.usda": "#usda 1.0\n"}, "@render is f.exr"),
+}
+
+
+@pytest.mark.parametrize("case", list(PREFLIGHT))
+def test_a_recipe_input_a_stage_would_refuse_is_refused_before_anything_runs(tmp_path, capsys, case):
+    """What a stage would find only when it runs, after the stages before it (an empty or garbled scan, landmarks
+    that are no JSON, an input layer composing a layer that exists nowhere, a product of the wrong kind given by
+    reference), the build finds before its first stage: one line, no folder made, a dry run says the same."""
+    stages, made, message = PREFLIGHT[case]
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[stages.basemesh]\noutput = "base.usda"\n' + stages)
+    for name, text in made.items():
+        (tmp_path / name).write_text(text)
+    for extra in (["--dry-run"], []):
+        status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b", *extra)
+        assert status == 1 and len(err) == 1 and message in err[0], err
+        assert not (tmp_path / "b").exists()
+
+
+def test_two_stages_writing_one_file_are_refused_before_anything_runs(tmp_path, capsys):
+    """A stage's companion on another stage's output (render -o f.exr writes f.png, the preview's output here)."""
+    recipe = tmp_path / "r.toml"
+    (tmp_path / "x.usda").write_text("#usda 1.0\n")
+    recipe.write_text('[stages.basemesh]\noutput = "base.usda"\n\n[stages.render]\noutput = "f.exr"\n'
+                      'inputs = { shot = "x.usda" }\n\n[stages.preview]\noutput = "f.png"\n'
+                      'inputs = { asset = "x.usda" }\n')
+    status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
+    assert status == 1 and len(err) == 1 and "would both write f.png" in err[0], err
+    assert not (tmp_path / "b").exists()

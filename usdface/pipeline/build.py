@@ -116,10 +116,16 @@ def _build_steps(recipe: Recipe, steps: list[Step], out: pathlib.Path, outputs: 
 
 
 def _preflight(recipe: Recipe, steps: list[Step], outputs: Mapping[str, pathlib.Path]) -> None:
-    """Every check of a build that needs no stage to have run, before the first one runs: each ``@stage``
-    reference names a product, each file input exists with a suffix its stage reads, and no product of any
-    step would be written over a file the recipe reads (an input, a layer or texture it pulls in, the
-    recipe itself)."""
+    """Every check of a build that needs no stage to have run, before the first one runs: each output's suffix,
+    each ``@stage`` reference names a product of a kind its stage reads, each file input exists with a suffix
+    its stage reads and passes :func:`_check_content`, no two stages write one file, every layer an input
+    composes exists or is built here, and no product of any step would be written over a file the recipe reads
+    (an input, a layer or texture it pulls in, the recipe itself)."""
+    for step in recipe.steps:  # the outputs' own suffixes first: a reference to a wrong one is their error
+        suffixes = step.stage.suffixes
+        if suffixes and outputs[step.id].suffix.lower() not in suffixes:
+            raise UsdFaceError(f"{recipe.path.name}: stages.{step.id}: output {step.output!r} must end in one of "
+                               f"{', '.join(suffixes)}")
     reads: list[pathlib.Path] = [recipe.path]
     for step in steps:
         where = f"{recipe.path.name}: stages.{step.id}: "
@@ -131,22 +137,55 @@ def _preflight(recipe: Recipe, steps: list[Step], outputs: Mapping[str, pathlib.
             spec = step.stage.inputs[role]
             for v in value if isinstance(value, list) else [value]:
                 if v.startswith("@"):
-                    resolve_refs(v, outputs, recipe.steps)  # a missing product is an error now
+                    for ref in resolve_refs(v, outputs, recipe.steps):  # a missing product is an error now
+                        if spec.suffixes and pathlib.Path(ref).suffix.lower() not in spec.suffixes:
+                            raise UsdFaceError(f"{where}input {role}: {v} is {pathlib.Path(ref).name}, and stage "
+                                               f"{step.stage.name} reads {'/'.join(spec.suffixes)} files there")
                     continue
                 p = resource_path(v[len(RESOURCE_PREFIX):]) if v.startswith(RESOURCE_PREFIX) else pathlib.Path(v)
                 try:
                     check_input_file(p, suffixes=spec.suffixes)
+                    _check_content(p)
                 except UsdFaceError as exc:
                     raise UsdFaceError(f"{where}input {role}: {exc}") from None
                 reads.append(p)
-    reads = depends.read_files(reads)
+    products = {s.id: s.stage.product_paths(outputs[s.id], contract.make_params(s.stage.params, s.params))
+                for s in recipe.steps}
+    owner: dict[str, str] = {}
+    for sid, paths in products.items():  # no two stages write one file (a companion on another's output)
+        for p in paths.values():
+            other = owner.setdefault(os.path.realpath(p), sid)
+            if other != sid:
+                name = contract.shown(os.path.relpath(p, outputs[sid].parent))
+                raise UsdFaceError(f"{recipe.path.name}: stages {other} and {sid} would both write {name}: give one "
+                                   "another output")
+    reads, named = depends.reads_and_names(reads)
+    missing = [p for p in named if p.suffix.lower() in files.USD_READ_SUFFIXES and str(p) not in owner]
+    if missing:  # a layer an input composes that neither exists nor is built here
+        raise UsdFaceError(f"{recipe.path.name}: an input layer composes {contract.shown(missing[0].name)}, which "
+                           f"does not exist (in {contract.shown(str(missing[0].parent))}) and no stage of the recipe "
+                           "writes")
     for step in recipe.steps:
-        suffixes = step.stage.suffixes
-        if suffixes and outputs[step.id].suffix.lower() not in suffixes:
-            raise UsdFaceError(f"{recipe.path.name}: stages.{step.id}: output {step.output!r} must end in one of "
-                               f"{', '.join(suffixes)}")
-        products = step.stage.product_paths(outputs[step.id], contract.make_params(step.stage.params, step.params))
-        files.check_not_an_input(products.values(), reads)
+        files.check_not_an_input(products[step.id].values(), reads)
+
+
+def _check_content(path: pathlib.Path) -> None:
+    """The cheap checks of an input's content a stage would otherwise make only when it runs: not empty, a JSON
+    file that parses, a PLY file with its magic line (the readers make the full checks)."""
+    import json
+
+    if path.stat().st_size == 0:
+        raise UsdFaceError("the file is empty", path)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        try:
+            json.loads(files.read_bytes(path, 64 << 20))
+        except (ValueError, RecursionError) as exc:
+            raise UsdFaceError(f"not valid JSON ({str(exc)[:80]})", path) from None
+    elif suffix == ".ply":
+        with open(path, "rb") as f:
+            if f.read(4).rstrip(b"\r\n") != b"ply":
+                raise UsdFaceError("not a PLY file (it does not begin with 'ply')", path)
 
 
 def _summary(result: StageResult) -> str:
