@@ -5,6 +5,8 @@ wherever they are (no fixed coordinate)."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -188,3 +190,29 @@ def test_the_tissues_lobes_reflect_what_they_are_given():
         assert directional_albedo(full, wi).max() <= 1.0, name
     with pytest.raises(UsdFaceError, match="roughness"):
         phong_lobe(0.02, 1.5)
+
+
+def _swap(f, a, b):
+    return {**f, a: f[b], b: f[a]}
+
+
+ANATOMY = {  # a spoiled face's features -> what the mouth stage says
+    "the gonia swapped": (lambda f: _swap(f, "gonion_l", "gonion_r"), "wrong sides of the mouth"),
+    "the gonia at one point": (lambda f: {**f, "gonion_r": f["gonion_l"]}, "wrong sides of the mouth"),
+    "the lips' labialia swapped": (lambda f: _swap(f, "labiale_superius", "labiale_inferius"), "a face's order"),
+    "the menton on the forehead": (lambda f: {**f, "menton": f["menton"] + [0.0, 115.0, 0.0]}, "a face's order"),
+    "a face ten times too large": (lambda f: {k: 10.0 * v for k, v in f.items()}, "436 mm wide"),
+    "a face in centimetres": (lambda f: {k: 0.1 * v for k, v in f.items()}, "mm wide (cheilion to cheilion)"),
+}
+
+
+@pytest.mark.parametrize("case", list(ANATOMY))
+def test_features_no_face_has_are_refused(face, case):
+    """Features arranged as no face is (they placed a mouth whose jaw could not open: swapped gonia turned the
+    hinge's axis over and the motion stage kept the jaw at 0 degrees; a menton above the lips put the condyles
+    below them) are refused with what is wrong; the demo's own features pass."""
+    model.mouth_frame(face["features"])
+    spoil, message = ANATOMY[case]
+    features = spoil({k: np.asarray(v, np.float64) for k, v in face["features"].items()})
+    with pytest.raises(UsdFaceError, match=re.escape(message)):
+        model.mouth_frame(features)

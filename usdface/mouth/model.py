@@ -81,6 +81,11 @@ REQUIRED = ("stomion", "cheilion_l", "cheilion_r", "labiale_superius", "labiale_
             "pogonion", "menton", "gonion_l", "gonion_r")
 
 
+#: The mouth widths (cheilion to cheilion, mm) of people: adults about 45-55 (Farkas), a child's 30-40; a width
+#: outside these bounds is a face in other units or features misplaced, not a mouth.
+MOUTH_WIDTH_RANGE_MM = (20.0, 100.0)
+
+
 def mouth_frame(features: dict) -> MouthFrame:
     """The mouth frame from the feature points (name -> (3,) head-frame point; :data:`REQUIRED`)."""
     missing = [k for k in REQUIRED if k not in features]
@@ -90,7 +95,11 @@ def mouth_frame(features: dict) -> MouthFrame:
     x = f["cheilion_l"] - f["cheilion_r"]
     width = float(np.linalg.norm(x))
     up = f["subnasale"] - f["pogonion"]
-    if width < 10.0 or np.linalg.norm(up) < 10.0:
+    lo, hi = MOUTH_WIDTH_RANGE_MM
+    if not lo <= width <= hi:
+        raise UsdFaceError(f"the mouth is {width:.0f} mm wide (cheilion to cheilion): a face's is {lo:.0f}-{hi:.0f} mm "
+                           "(a face in other units, or misplaced features?)")
+    if np.linalg.norm(up) < 10.0:
         raise UsdFaceError(f"the mouth's features are degenerate (mouth width {width:.1f} mm, subnasale to "
                            f"pogonion {np.linalg.norm(up):.1f} mm)")
     x /= width
@@ -100,7 +109,28 @@ def mouth_frame(features: dict) -> MouthFrame:
     back = 0.5 * (f["gonion_l"] + f["gonion_r"])
     if (f["stomion"] - back) @ z <= 0:
         raise UsdFaceError("the mouth's features are mirrored: cheilion_l and cheilion_r (or the gonia) are swapped")
+    _check_anatomy(f, width, np.stack([x, y, z], axis=1))
     return MouthFrame(f["stomion"], np.stack([x, y, z], axis=1), width / MOUTH_WIDTH_MM, width)
+
+
+def _check_anatomy(f: dict, width: float, axes: np.ndarray) -> None:
+    """Refuse features no face has, which would place a mouth that cannot move (gonia swapped turn the hinge's
+    axis over: the jaw stays shut; a menton above the lips puts the condyles below them): in the mouth frame
+    (``axes`` columns: X from cheilion_r to cheilion_l, Y up, Z forward, the origin the stomion; the width is
+    checked against :data:`MOUTH_WIDTH_RANGE_MM` before), gonion_l on the left and gonion_r on the right at least a mouth's width apart,
+    labiale superius and subnasale above the stomion, labiale inferius, pogonion and menton below it, in that
+    order down the chin."""
+    local = {k: (v - f["stomion"]) @ axes for k, v in f.items()}
+    if not (local["gonion_l"][0] > 0 > local["gonion_r"][0]):
+        raise UsdFaceError("gonion_l and gonion_r are on the wrong sides of the mouth (swapped?)")
+    if local["gonion_l"][0] - local["gonion_r"][0] < width:
+        raise UsdFaceError(f"the gonia are {local['gonion_l'][0] - local['gonion_r'][0]:.0f} mm apart across the "
+                           f"face, less than the mouth's width ({width:.0f} mm): not a jaw's angles")
+    order = ("subnasale", "labiale_superius", "stomion", "labiale_inferius", "pogonion", "menton")
+    heights = [local[k][1] for k in order]
+    if not all(a > b for a, b in zip(heights, heights[1:])):
+        raise UsdFaceError("the features are not in a face's order down from the nose (height above the stomion: "
+                           + ", ".join(f"{k} {h:+.0f}" for k, h in zip(order, heights) if k != "stomion") + " mm)")
 
 
 # --------------------------------------------------------------------------- the arches
