@@ -958,3 +958,12 @@ def test_two_stages_writing_one_file_are_refused_before_anything_runs(tmp_path, 
     status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
     assert status == 1 and len(err) == 1 and "would both write f.png" in err[0], err
     assert not (tmp_path / "b").exists()
+
+
+def test_a_step_name_that_is_no_word_is_refused(tmp_path, capsys):
+    """A recipe step named by 100,000 characters (echoed whole in every error of that step: 100,317 characters
+    on one line) is refused as a name, in a line under 300 characters."""
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(f'[stages.{"s" * 100_000}]\noutput = "x.usda"\n')
+    status, err = _main(capsys, "build", recipe, "-o", tmp_path / "b")
+    assert status == 1 and len(err) == 1 and "a step's name is a word" in err[0] and len(err[0]) < 300, err

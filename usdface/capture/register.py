@@ -75,7 +75,7 @@ def head_to_hat_from_clicks(observations, features_head: dict, camera: Camera, *
         missing = [n for n in names if n not in features_head]
         if missing:
             raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face (known: "
-                               f"{', '.join(sorted(features_head)[:12])}...)", source)
+                               f"{', '.join(sorted(features_head)[:6])}...)", source)
         P = np.array([features_head[n] for n in names], np.float64).reshape(-1, 3)
         obs.append((np.asarray(hat_to_cam, np.float64), P, np.asarray(uv, np.float64).reshape(-1, 2)))
     n_points = sum(len(o[1]) for o in obs)

@@ -495,7 +495,7 @@ def _run_track(inputs: dict, output: Output, params: TrackParams) -> StageResult
         if missing:
             raise UsdFaceError(f"clicked landmark {missing[0]!r} is not a feature of the face "
                                f"{_face_name(inputs['face'])} "
-                               f"(known: {', '.join(sorted(feature_points)[:12])}...)",
+                               f"(known: {', '.join(sorted(feature_points)[:6])}...)",
                                inputs["clicks"])
     src = video.open_frames(inputs["footage"], params.fps)
     stills = not src.is_video and params.fps == 0

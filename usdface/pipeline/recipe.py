@@ -7,6 +7,7 @@ from __future__ import annotations
 import fnmatch
 import os
 import pathlib
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -17,6 +18,9 @@ from usdface.errors import UsdFaceError
 from usdface.files import check_input_file
 from usdface.pipeline.registry import RESOURCE_PREFIX, get_stage
 from usdface.pipeline.workspace import STATE_DIR
+
+#: A recipe step's name (``[stages.NAME]``, ``--set NAME.key``, ``@NAME``): a word.
+STEP_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 
 #: A recipe's output, and each name in it, at most this long (bytes): the file systems' 255 a name less the room
 #: for the temporaries written beside it (usdface.files.check_output_file), and Linux's 4,096 a path less the room
@@ -181,6 +185,9 @@ def _read_toml(path: pathlib.Path, seen: set) -> dict:
     if not isinstance(doc.get("recipe", {}).get("description", ""), str):
         raise UsdFaceError("[recipe]: description must be a string", path)
     for sid, step in doc.get("stages", {}).items():
+        if not STEP_NAME.fullmatch(sid):
+            raise UsdFaceError(f"stages.{contract.shown(sid)!r}: a step's name is a word of letters, digits, - and _ "
+                               "(at most 64, a letter or _ first)", path)
         if not isinstance(step, dict):
             raise UsdFaceError(f"stages.{sid} must be a table", path)
         if "stage" in step and not isinstance(step["stage"], str):
