@@ -187,7 +187,7 @@ def small_build() -> pathlib.Path:
     def build(d: pathlib.Path) -> dict:
         try:
             usdface = [str(installed_wheel() / "usdface")]
-        except RuntimeError as exc:
+        except Exception as exc:  # pip's error, its timeout, a missing setuptools: recorded, raised again later
             # no wheel (tests/test_wheel.py fails, saying why): the source tree builds the reference instead, so
             # that the build tests still test the build
             r = run_build(d / "build", check=False, timeout=1200)
