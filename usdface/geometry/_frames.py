@@ -20,6 +20,14 @@ def compiled(fn, **options):
         return numba.njit(cache=False, **options)(fn)
 
 
+def _normal(p, a, b, c):
+    """(b - a) x (c - a) of the points ``p[a]``, ``p[b]``, ``p[c]`` (float64 whatever ``p``'s type)."""
+    ax, ay, az = np.float64(p[a, 0]), np.float64(p[a, 1]), np.float64(p[a, 2])
+    ux, uy, uz = p[b, 0] - ax, p[b, 1] - ay, p[b, 2] - az
+    vx, vy, vz = p[c, 0] - ax, p[c, 1] - ay, p[c, 2] - az
+    return uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
 def vertex_normals_frames(frames, faces, out):
     """out[t] = the area-weighted unit vertex normals of ``frames[t]``: for each vertex the sum over its triangles
     (a, b, c) of (b - a) x (c - a), normalised (zero where the sum is zero). frames (F, V, 3), faces (T, 3) int64,
@@ -30,10 +38,7 @@ def vertex_normals_frames(frames, faces, out):
         p = frames[t]
         for k in range(faces.shape[0]):
             a, b, c = faces[k, 0], faces[k, 1], faces[k, 2]
-            ax, ay, az = np.float64(p[a, 0]), np.float64(p[a, 1]), np.float64(p[a, 2])
-            ux, uy, uz = p[b, 0] - ax, p[b, 1] - ay, p[b, 2] - az
-            vx, vy, vz = p[c, 0] - ax, p[c, 1] - ay, p[c, 2] - az
-            nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+            nx, ny, nz = _normal(p, a, b, c)
             for i in (a, b, c):
                 acc[i, 0] += nx
                 acc[i, 1] += ny
@@ -53,13 +58,10 @@ def normal_dots(frames, faces, ref, out):
     for t in numba.prange(frames.shape[0]):
         p = frames[t]
         for k in range(faces.shape[0]):
-            a, b, c = faces[k, 0], faces[k, 1], faces[k, 2]
-            ax, ay, az = np.float64(p[a, 0]), np.float64(p[a, 1]), np.float64(p[a, 2])
-            ux, uy, uz = p[b, 0] - ax, p[b, 1] - ay, p[b, 2] - az
-            vx, vy, vz = p[c, 0] - ax, p[c, 1] - ay, p[c, 2] - az
-            out[t, k] = ((uy * vz - uz * vy) * ref[k, 0] + (uz * vx - ux * vz) * ref[k, 1]
-                         + (ux * vy - uy * vx) * ref[k, 2])
+            nx, ny, nz = _normal(p, faces[k, 0], faces[k, 1], faces[k, 2])
+            out[t, k] = nx * ref[k, 0] + ny * ref[k, 1] + nz * ref[k, 2]
 
 
+_normal = compiled(_normal, inline="always")
 vertex_normals_frames = compiled(vertex_normals_frames, parallel=True)
 normal_dots = compiled(normal_dots, parallel=True)
