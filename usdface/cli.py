@@ -208,15 +208,12 @@ def _cmd_env(args) -> int:
 
 
 def _clean_stale_temps(output) -> None:
-    """Remove the temporary files that killed runs left beside ``output`` (usdface's marked names whose writing
-    process is gone, :func:`usdface.files.stale_temps`), as the stages' runner does for its outputs."""
+    """Remove the temporary files that killed runs left beside ``output``, as the stages' runner does."""
     import pathlib
 
     from usdface import files
 
-    for tmp in files.stale_temps(pathlib.Path(output).parent):
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+    files.remove_stale_temps([pathlib.Path(output).parent])
 
 
 def _cmd_subdivide(args) -> int:

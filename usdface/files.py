@@ -311,6 +311,17 @@ def stale_temps(folder: str | os.PathLike) -> list[pathlib.Path]:
     return out
 
 
+def remove_stale_temps(folders) -> list[pathlib.Path]:
+    """Remove :func:`stale_temps` (temporary files of dead runs) from each of ``folders``; returns what went."""
+    removed = []
+    for folder in {pathlib.Path(f) for f in folders}:
+        for tmp in stale_temps(folder):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

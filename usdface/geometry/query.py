@@ -87,11 +87,10 @@ def vertex_normals(vertices, faces):
     """Area-weighted unit vertex normals (V, 3) of a triangle mesh: each vertex's sum over its triangles
     (a, b, c) of (b - a) x (c - a), normalised (zero where the sum is zero)."""
     v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    a = v[f[:, 0]]
-    n = _cross(v[f[:, 1]] - a, v[f[:, 2]] - a)
-    corners = f.ravel()  # each vertex's triangles summed in the triangles' order
-    out = np.stack([np.bincount(corners, np.repeat(n[:, c], 3), minlength=len(v)) for c in range(3)], axis=1)
+    n = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    corners = np.asarray(faces, dtype=np.int64).ravel()
+    per_corner = np.repeat(n, 3, axis=0)
+    out = np.stack([np.bincount(corners, per_corner[:, c], minlength=len(v)) for c in range(3)], axis=1)
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
@@ -107,15 +106,6 @@ def vertex_normals_frames(frames, faces, dtype=np.float32):
     out = np.empty(frames.shape, dtype)
     if frames.size:
         kernel(np.ascontiguousarray(frames), np.ascontiguousarray(faces, np.int64).reshape(-1, 3), out)
-    return out
-
-
-def _cross(u, v):
-    """Row-wise u x v of two (N, 3) arrays (numpy's cross, without its broadcasting's copies)."""
-    out = np.empty(np.broadcast_shapes(u.shape, v.shape), np.result_type(u, v))
-    out[..., 0] = u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1]
-    out[..., 1] = u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2]
-    out[..., 2] = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
     return out
 
 

@@ -118,8 +118,8 @@ def _check_anatomy(f: dict, width: float, axes: np.ndarray) -> None:
     axis over: the jaw stays shut; a menton above the lips puts the condyles below them): in the mouth frame
     (``axes`` columns: X from cheilion_r to cheilion_l, Y up, Z forward, the origin the stomion; the width is
     checked against :data:`MOUTH_WIDTH_RANGE_MM` before), gonion_l on the left and gonion_r on the right at
-    least a mouth's width apart, labiale superius and subnasale above the stomion, labiale inferius, pogonion and menton below it, in that
-    order down the chin."""
+    least a mouth's width apart, labiale superius and subnasale above the stomion, labiale inferius, pogonion
+    and menton below it, in that order down the chin."""
     local = {k: (v - f["stomion"]) @ axes for k, v in f.items()}
     if not (local["gonion_l"][0] > 0 > local["gonion_r"][0]):
         raise UsdFaceError("gonion_l and gonion_r are on the wrong sides of the mouth (swapped?)")

@@ -128,13 +128,7 @@ class Workspace:
 
     def clean_temps(self, folders) -> list[pathlib.Path]:
         """Remove temporary files of dead runs (:func:`usdface.files.stale_temps`) from ``folders``."""
-        removed = []
-        for folder in {pathlib.Path(f) for f in folders}:
-            for tmp in files.stale_temps(folder):
-                with contextlib.suppress(OSError):
-                    tmp.unlink()
-                    removed.append(tmp)
-        return removed
+        return files.remove_stale_temps(folders)
 
     def commit(self, pairs: Sequence[tuple[pathlib.Path, pathlib.Path]], name: str,
                removes: Sequence[pathlib.Path] = ()) -> None:
